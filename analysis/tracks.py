@@ -1,0 +1,187 @@
+"""The canonical trajectory table every reader produces and every consumer reads.
+
+One row per vehicle per frame, SI units, road frame (DESIGN §3):
+
+========================  ===================================================================
+column                    meaning
+========================  ===================================================================
+``vehicle_id``, ``frame``  int64; ``t = frame / fps`` [s]
+``x``                      [m] along the road in the direction of travel (front bumper)
+``y``                      [m] lateral, from the left edge of the section (vehicle centre)
+``speed``, ``accel``       [m/s], [m/s²] as recorded (features recompute their own derivatives)
+``lane``                   int, 1 = leftmost
+``length``, ``width``      [m]; 0 where the source does not give them
+``preceding``, ``following``  vehicle ids as recorded, 0 = none
+========================  ===================================================================
+
+A :class:`Tracks` holds one *site* (one road section of one recording). Readers return a list
+of them, so vehicles of two sites can never be mixed by construction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+__all__ = [
+    "CANONICAL_COLUMNS",
+    "INT_COLUMNS",
+    "TrackDataError",
+    "Tracks",
+    "from_frame",
+]
+
+CANONICAL_COLUMNS: tuple[str, ...] = (
+    "vehicle_id",
+    "frame",
+    "x",
+    "y",
+    "speed",
+    "accel",
+    "lane",
+    "length",
+    "width",
+    "preceding",
+    "following",
+)
+INT_COLUMNS: frozenset[str] = frozenset({"vehicle_id", "frame", "lane", "preceding", "following"})
+
+
+class TrackDataError(ValueError):
+    """Raised when a trajectory file or table is malformed.
+
+    The message always names the source, and where known the line and the column, and says what
+    was expected, so the CLI can print it as one line.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        source: str,
+        line: int | None = None,
+        column: str | None = None,
+    ) -> None:
+        self.source = source
+        self.line = line
+        self.column = column
+        self.reason = message
+        where = source
+        if line is not None:
+            where += f", line {line}"
+        if column is not None:
+            where += f", column {column!r}"
+        super().__init__(f"{where}: {message}")
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """The vehicles of one site, sorted by (vehicle_id, frame).
+
+    Parameters
+    ----------
+    data : DataFrame
+        The canonical columns (:data:`CANONICAL_COLUMNS`), one row per vehicle per frame.
+    fps : float
+        Frames per second of ``frame`` [Hz].
+    source : str
+        Path or name of the file the rows came from (for messages and manifests).
+    location : str or None
+        Site name where the source has several (NGSIM CSV ``Location``, highD direction).
+    has_lateral : bool
+        False when the source's lateral position is missing (all zero / constant): lateral
+        features are then NaN rather than nonsense.
+    has_size : bool
+        False when ``length``/``width`` are missing (all zero).
+    """
+
+    data: pd.DataFrame
+    fps: float
+    source: str
+    location: str | None = None
+    has_lateral: bool = True
+    has_size: bool = True
+    meta: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def t(self) -> np.ndarray:
+        """Time of every row [s]."""
+        return self.data["frame"].to_numpy() / self.fps
+
+    @property
+    def n_vehicles(self) -> int:
+        return int(self.data["vehicle_id"].nunique())
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
+def from_frame(
+    data: pd.DataFrame,
+    *,
+    fps: float,
+    source: str,
+    location: str | None = None,
+    meta: dict[str, object] | None = None,
+) -> Tracks:
+    """Validate a canonical table and wrap it as :class:`Tracks`.
+
+    Checks what every reader must guarantee: all canonical columns present and finite, no
+    duplicated (vehicle_id, frame), frames strictly increasing within a vehicle. Rows are sorted
+    by (vehicle_id, frame) in the result. ``has_lateral`` and ``has_size`` are detected here.
+    """
+    missing = [c for c in CANONICAL_COLUMNS if c not in data.columns]
+    if missing:
+        raise TrackDataError(
+            f"missing canonical column(s) {missing}; expected {list(CANONICAL_COLUMNS)}",
+            source=source,
+        )
+    if fps <= 0 or not np.isfinite(fps):
+        raise TrackDataError(f"`fps` must be > 0; got {fps}", source=source)
+    if len(data) == 0:
+        raise TrackDataError("no rows; expected at least one vehicle", source=source)
+    out = pd.DataFrame(
+        {
+            c: data[c].to_numpy(dtype=np.int64 if c in INT_COLUMNS else np.float64)
+            for c in CANONICAL_COLUMNS
+        }
+    )
+    for c in CANONICAL_COLUMNS:
+        values = out[c].to_numpy()
+        if c not in INT_COLUMNS and not np.isfinite(values).all():
+            bad = int(np.flatnonzero(~np.isfinite(values))[0])
+            raise TrackDataError(
+                f"value {values[bad]} is not finite; expected a number",
+                source=source,
+                line=bad + 1,
+                column=c,
+            )
+    vid = out["vehicle_id"].to_numpy()
+    frame = out["frame"].to_numpy()
+    order = np.lexsort((frame, vid))
+    if not (order == np.arange(len(order))).all():
+        out = out.iloc[order].reset_index(drop=True)
+        vid, frame = vid[order], frame[order]
+    same = vid[1:] == vid[:-1]
+    dup = same & (frame[1:] == frame[:-1])
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0]) + 1
+        raise TrackDataError(
+            f"duplicated (vehicle_id, frame) = ({vid[i]}, {frame[i]}); expected one row each",
+            source=source,
+            column="frame",
+        )
+    y = out["y"].to_numpy()
+    has_lateral = bool(np.ptp(y) > 1e-9)
+    has_size = bool((out["length"].to_numpy() > 0).any())
+    return Tracks(
+        data=out,
+        fps=float(fps),
+        source=source,
+        location=location,
+        has_lateral=has_lateral,
+        has_size=has_size,
+        meta=dict(meta or {}),
+    )

@@ -1,0 +1,1 @@
+"""Command modules of the `tdbm` CLI; each exposes ``register(cli: typer.Typer)``."""
