@@ -1,0 +1,59 @@
+"""TDBM-aware navigation (paper §V): AutonoVi-style candidates, collision elimination, the
+AutonoVi and TDBM proximity costs, and a closed-loop comparison in SUMO (:mod:`.closed_loop`,
+which needs the ``sim`` extra and is not imported here)."""
+
+from analysis.navigation.bicycle import BicycleParams, Rollout, rollout
+from analysis.navigation.candidates import CandidateParams, Candidates, sample_candidates
+from analysis.navigation.collision import CollisionParams
+from analysis.navigation.costs import (
+    CostWeights,
+    ProximityParams,
+    attention_weight,
+    autonovi_proximity,
+    risk_weight,
+    tdbm_proximity,
+)
+from analysis.navigation.planner import (
+    POLICIES,
+    Ego,
+    Evaluation,
+    Neighbor,
+    PlannerConfig,
+    Road,
+    Scene,
+    evaluate,
+)
+from analysis.navigation.scores import (
+    NeighborScores,
+    ScoreError,
+    scores_from_features,
+    scores_from_history,
+)
+
+__all__ = [
+    "POLICIES",
+    "BicycleParams",
+    "CandidateParams",
+    "Candidates",
+    "CollisionParams",
+    "CostWeights",
+    "Ego",
+    "Evaluation",
+    "Neighbor",
+    "NeighborScores",
+    "PlannerConfig",
+    "ProximityParams",
+    "Road",
+    "Rollout",
+    "Scene",
+    "ScoreError",
+    "attention_weight",
+    "autonovi_proximity",
+    "evaluate",
+    "risk_weight",
+    "rollout",
+    "sample_candidates",
+    "scores_from_features",
+    "scores_from_history",
+    "tdbm_proximity",
+]

@@ -1,0 +1,230 @@
+"""Candidate trajectories sampled in AutonoVi's spirit (Best et al. 2017; paper §V).
+
+AutonoVi samples steering and velocity into candidates. Here each candidate is a manoeuvre —
+keep the lane, change one lane left, change one lane right — crossed with a constant
+longitudinal acceleration. A manoeuvre is a minimum-jerk (quintic) lateral path from the ego's
+current lateral position and lateral velocity to the target lane centre; the steering sequence
+that makes the kinematic bicycle follow it is solved exactly (:func:`steering_for_path`) and the
+bicycle is then rolled forward, so every candidate is a steering × acceleration sequence that the
+vehicle model can drive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from analysis.navigation.bicycle import (
+    BicycleParams,
+    Rollout,
+    rollout,
+    saturated_speed,
+    steering_for_path,
+)
+
+__all__ = [
+    "CandidateParams",
+    "Candidates",
+    "lane_centre",
+    "lane_of",
+    "sample_candidates",
+    "candidates_from_controls",
+]
+
+
+@dataclass(frozen=True)
+class CandidateParams:
+    """How the default candidate set is sampled.
+
+    Attributes
+    ----------
+    accelerations : tuple of float
+        Constant longitudinal accelerations [m/s²] crossed with every manoeuvre.
+    lane_change_durations : tuple of float
+        Durations [s] of the lateral move of a lane change (3 s and 4.5 s: a brisk and a
+        relaxed change; 3.7 m in 3 s peaks at 2.4 m/s² lateral).
+    keep_duration : float
+        Time [s] to return to the lane centre when keeping the lane.
+    """
+
+    accelerations: tuple[float, ...] = (-4.0, -2.0, -1.0, 0.0, 1.0, 2.0)
+    lane_change_durations: tuple[float, ...] = (3.0, 4.5)
+    keep_duration: float = 2.0
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """``K`` candidate trajectories over one horizon.
+
+    Attributes
+    ----------
+    ids : list of str
+        Stable names such as ``"keep/a=+0.0"`` or ``"left/T=3.0/a=-2.0"``.
+    lane_offset : ndarray of int, shape (K,)
+        Target lane minus current lane (-1 left, 0 keep, +1 right); from the end position for
+        client-given candidates.
+    end_lane : ndarray of int, shape (K,)
+        Lane at the end of the horizon (1 = leftmost).
+    states : Rollout
+        The bicycle states.
+    feasible : ndarray of bool, shape (K,)
+        False when the candidate exceeds the steering or lateral-acceleration limit or leaves the
+        road.
+    """
+
+    ids: list[str]
+    lane_offset: np.ndarray
+    end_lane: np.ndarray
+    states: Rollout
+    feasible: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+def lane_centre(lane: np.ndarray | int, lane_width: float) -> np.ndarray:
+    """Lateral position [m] of the centre of ``lane`` (1 = leftmost) from the left edge."""
+    return (np.asarray(lane, dtype=np.float64) - 0.5) * lane_width
+
+
+def lane_of(y: np.ndarray | float, lane_width: float, lanes: int) -> np.ndarray:
+    """Lane number (1 = leftmost) containing lateral position ``y`` [m], clipped to the road."""
+    return np.clip(np.floor(np.asarray(y) / lane_width).astype(np.int64) + 1, 1, lanes)
+
+
+def _quintic(delta: np.ndarray, vy0: float, duration: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Minimum-jerk lateral offset [m] at times ``t`` [s] from (0, vy0, 0) to (delta, 0, 0).
+
+    ``delta`` and ``duration`` have shape (K, 1), ``t`` shape (n,); constant after ``duration``.
+    """
+    T = duration
+    c3 = (20.0 * delta - 12.0 * vy0 * T) / (2.0 * T**3)
+    c4 = (-30.0 * delta + 16.0 * vy0 * T) / (2.0 * T**4)
+    c5 = (12.0 * delta - 6.0 * vy0 * T) / (2.0 * T**5)
+    tau = np.minimum(t, T)
+    return vy0 * tau + c3 * tau**3 + c4 * tau**4 + c5 * tau**5
+
+
+def _feasibility(
+    states: Rollout, *, lanes: int, lane_width: float, ego_width: float, params: BicycleParams
+) -> np.ndarray:
+    """Steering, lateral-acceleration and road-edge limits, per candidate."""
+    raw_ok = np.ones(states.x.shape[0], dtype=bool)
+    lat_acc = states.v[:, :-1] ** 2 * np.tan(states.steer) / params.wheelbase
+    raw_ok &= np.abs(lat_acc).max(axis=1) <= params.max_lateral_accel
+    raw_ok &= np.abs(states.steer).max(axis=1) < params.max_steer
+    half = 0.5 * ego_width
+    raw_ok &= (states.y.min(axis=1) >= half - 0.3) & (
+        states.y.max(axis=1) <= lanes * lane_width - half + 0.3
+    )
+    return raw_ok
+
+
+def sample_candidates(
+    *,
+    x: float,
+    y: float,
+    heading: float,
+    speed: float,
+    lane: int,
+    lanes: int,
+    lane_width: float,
+    horizon_s: float = 3.0,
+    dt: float = 0.1,
+    ego_width: float = 1.9,
+    params: CandidateParams = CandidateParams(),
+    bicycle: BicycleParams = BicycleParams(),
+) -> Candidates:
+    """The default candidate set: {keep, left, right} × durations × accelerations.
+
+    Parameters
+    ----------
+    x, y : float
+        Ego centre [m] in the road frame.
+    heading : float
+        Ego heading [rad].
+    speed : float
+        Ego speed [m/s].
+    lane : int
+        Ego lane (1 = leftmost); lane changes that would leave ``1..lanes`` are not sampled.
+    lanes : int
+        Number of lanes.
+    lane_width : float
+        [m].
+    horizon_s, dt : float
+        Horizon and step [s].
+
+    Returns
+    -------
+    Candidates
+    """
+    n_steps = int(round(horizon_s / dt))
+    offsets: list[int] = []
+    durations: list[float] = []
+    accels: list[float] = []
+    ids: list[str] = []
+    for a in params.accelerations:  # a few dozen names; building them is not the hot path
+        offsets.append(0)
+        durations.append(params.keep_duration)
+        accels.append(a)
+        ids.append(f"keep/a={a:+.1f}")
+        for off, name in ((-1, "left"), (1, "right")):
+            if not 1 <= lane + off <= lanes:
+                continue
+            for dur in params.lane_change_durations:
+                offsets.append(off)
+                durations.append(dur)
+                accels.append(a)
+                ids.append(f"{name}/T={dur:.1f}/a={a:+.1f}")
+    off = np.asarray(offsets, dtype=np.int64)
+    acc = np.repeat(np.asarray(accels, dtype=np.float64)[:, None], n_steps, axis=1)
+    v = saturated_speed(max(speed, 0.0), acc, dt, bicycle.max_speed)
+    target = lane_centre(lane + off, lane_width)[:, None]
+    t_path = np.arange(n_steps + 2) * dt
+    vy0 = float(max(speed, 0.0) * np.sin(heading))
+    y_path = y + _quintic(target - y, vy0, np.asarray(durations)[:, None], t_path)
+    steer = steering_for_path(y_path, v, heading, dt=dt, params=bicycle)
+    states = rollout(x, y, heading, speed, steer, acc, dt=dt, params=bicycle)
+    feasible = _feasibility(
+        states, lanes=lanes, lane_width=lane_width, ego_width=ego_width, params=bicycle
+    )
+    # Raw (unclipped) steering beyond the limit marks the path itself as undrivable.
+    feasible &= np.abs(steer).max(axis=1) < bicycle.max_steer
+    end_lane = lane_of(states.y[:, -1], lane_width, lanes)
+    return Candidates(ids=ids, lane_offset=off, end_lane=end_lane, states=states, feasible=feasible)
+
+
+def candidates_from_controls(
+    ids: list[str],
+    steer: np.ndarray,
+    accel: np.ndarray,
+    *,
+    x: float,
+    y: float,
+    heading: float,
+    speed: float,
+    lane: int,
+    lanes: int,
+    lane_width: float,
+    dt: float = 0.1,
+    ego_width: float = 1.9,
+    bicycle: BicycleParams = BicycleParams(),
+) -> Candidates:
+    """Candidates given by a client as steering [rad] and acceleration [m/s²] sequences.
+
+    ``steer`` and ``accel`` have shape (K, T); the bicycle is rolled from the ego state.
+    """
+    states = rollout(x, y, heading, speed, steer, accel, dt=dt, params=bicycle)
+    feasible = _feasibility(
+        states, lanes=lanes, lane_width=lane_width, ego_width=ego_width, params=bicycle
+    )
+    feasible &= np.abs(np.asarray(steer)).max(axis=1) < bicycle.max_steer
+    end_lane = lane_of(states.y[:, -1], lane_width, lanes)
+    return Candidates(
+        ids=list(ids),
+        lane_offset=end_lane - lane,
+        end_lane=end_lane,
+        states=states,
+        feasible=feasible,
+    )

@@ -1,0 +1,119 @@
+"""Neighbour prediction at constant velocity and collision elimination of candidates.
+
+Vehicles are rectangles (length along the heading, width across) grown by a safety margin.
+The ego rectangle is rotated by its heading along the candidate; its axis-aligned extent
+``L/2·|cos psi| + W/2·|sin psi|`` (along x) and ``L/2·|sin psi| + W/2·|cos psi|`` (along y) is a
+conservative bound of the rotated box, so the test never misses an overlap. Neighbours keep their
+given heading (0 = along the lane).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["CollisionParams", "Predicted", "predict_constant_velocity", "first_collision"]
+
+
+@dataclass(frozen=True)
+class CollisionParams:
+    """Safety margins added to the rectangles.
+
+    Attributes
+    ----------
+    margin_long : float
+        Added to each half-length sum [m] (bumper-to-bumper clearance demanded).
+    margin_lat : float
+        Added to each half-width sum [m].
+    """
+
+    margin_long: float = 1.0
+    margin_lat: float = 0.3
+
+
+@dataclass(frozen=True)
+class Predicted:
+    """Neighbours predicted at constant velocity.
+
+    Attributes
+    ----------
+    x, y : ndarray of shape (N, T + 1)
+        Centre positions [m] at ``0, dt, ..., T·dt``.
+    length, width : ndarray of shape (N,)
+        [m].
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+
+
+def predict_constant_velocity(
+    x: np.ndarray,
+    y: np.ndarray,
+    speed: np.ndarray,
+    heading: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    *,
+    n_steps: int,
+    dt: float,
+) -> Predicted:
+    """Positions of ``N`` neighbours over ``n_steps`` steps of ``dt`` [s] at constant velocity.
+
+    ``x, y`` [m], ``speed`` [m/s], ``heading`` [rad], ``length, width`` [m], all shape (N,).
+    """
+    t = np.arange(n_steps + 1) * dt
+    speed = np.asarray(speed, dtype=np.float64)
+    heading = np.asarray(heading, dtype=np.float64)
+    vx = (speed * np.cos(heading))[:, None]
+    vy = (speed * np.sin(heading))[:, None]
+    return Predicted(
+        x=np.asarray(x, dtype=np.float64)[:, None] + vx * t,
+        y=np.asarray(y, dtype=np.float64)[:, None] + vy * t,
+        length=np.asarray(length, dtype=np.float64),
+        width=np.asarray(width, dtype=np.float64),
+    )
+
+
+def first_collision(
+    ex: np.ndarray,
+    ey: np.ndarray,
+    epsi: np.ndarray,
+    ego_length: float,
+    ego_width: float,
+    nbrs: Predicted,
+    *,
+    params: CollisionParams = CollisionParams(),
+) -> np.ndarray:
+    """Index of the first step at which each candidate overlaps a neighbour, or -1.
+
+    Parameters
+    ----------
+    ex, ey, epsi : ndarray of shape (K, T + 1)
+        Ego centre [m] and heading [rad] along each candidate.
+    ego_length, ego_width : float
+        [m].
+    nbrs : Predicted
+        Neighbours over the same instants.
+
+    Returns
+    -------
+    ndarray of int, shape (K,)
+        First overlapping step (0 = already overlapping now), -1 where collision-free.
+    """
+    k, steps = ex.shape
+    if nbrs.x.shape[0] == 0:
+        return np.full(k, -1, dtype=np.int64)
+    c, s = np.abs(np.cos(epsi)), np.abs(np.sin(epsi))
+    half_x = 0.5 * (ego_length * c + ego_width * s)  # (K, T+1)
+    half_y = 0.5 * (ego_length * s + ego_width * c)
+    reach_x = half_x[:, None, :] + (0.5 * nbrs.length + params.margin_long)[None, :, None]
+    reach_y = half_y[:, None, :] + (0.5 * nbrs.width + params.margin_lat)[None, :, None]
+    hit = (np.abs(nbrs.x[None, :, :] - ex[:, None, :]) < reach_x) & (
+        np.abs(nbrs.y[None, :, :] - ey[:, None, :]) < reach_y
+    )
+    any_hit = hit.any(axis=1)  # (K, T+1)
+    return np.where(any_hit.any(axis=1), any_hit.argmax(axis=1), -1)

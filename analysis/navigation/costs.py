@@ -1,0 +1,310 @@
+"""Navigation cost terms (AutonoVi, Best et al. 2017) and the two proximity costs of paper §V.
+
+Every term is an integral over the horizon (a sum over steps times ``dt``), vectorised over
+candidates × neighbours × steps. Proximity distances use the *effective distance*
+
+    d = sqrt(dx² + (κ·dy)²)
+
+with ``dx``, ``dy`` the centre-to-centre offsets [m] and ``κ = lateral_scale``: a car one lane
+over (3.7 m) is as far, for proximity, as a car κ·3.7 m ahead in the same lane. With plain
+Euclidean distance a lane change would barely change any distance, and the cost could not tell
+"beside, one lane over" from "right behind" (DESIGN §7 leaves d undefined; docs/navigation.md).
+
+TDBM proximity (DESIGN §7, fixed form), per neighbour::
+
+    c(d) = ρ · [ B_far · clip((d_t2 - d) / (d_t2 - d_t), 0, 1)
+               + (B_r - B_far) · clip((d_t - d) / d_t, 0, 1) ]
+
+which is B_r at d = 0, B_far at d = d_t, 0 from d_t2 on, linear in between and continuous; ρ is
+the risk weight, B the attention weights. ``paper_literal=True`` evaluates the paper's equation
+as printed: S_TDBM times the raw attentions (−2…2) and a middle piece ``(d_t2 - d)/d_t2``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "CostWeights",
+    "ProximityParams",
+    "attention_weight",
+    "autonovi_proximity",
+    "effective_distance",
+    "proximity_integrals",
+    "relative_place",
+    "risk_weight",
+    "smoothness_route_speed",
+    "tdbm_proximity",
+    "PLACE_AHEAD",
+    "PLACE_BEHIND",
+    "PLACE_BESIDE",
+]
+
+#: Codes of :func:`relative_place`: the neighbour is ahead (the ego *follows* it), behind (the
+#: ego *precedes* it) or beside.
+PLACE_AHEAD, PLACE_BEHIND, PLACE_BESIDE = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the AutonoVi cost terms; the total is their weighted sum.
+
+    Attributes
+    ----------
+    route : float
+        [1/(m²·s)] × ``∫ (y - y_ref)² dt``, ``y_ref`` the centre of the route lane (the scene's
+        ``road.route_lane``) or, without one, of the candidate's target lane: time spent between
+        lanes or off the route.
+    steer : float
+        [1/(rad²·s)] × ``∫ delta² dt`` (sharp steering).
+    steer_rate : float
+        [s/rad²] × ``∫ delta'² dt``.
+    accel : float
+        [s³/m²] × ``∫ a² dt`` (hard braking and acceleration).
+    jerk : float
+        [s⁵/m²] × ``∫ j² dt``, the first step's jerk taken from the ego's current acceleration.
+    lane_change : float
+        Per lane changed (unnecessary lane changes) [1].
+    speed : float
+        [s/m²] × ``∫ (v - v_desired)² dt``.
+    proximity : float
+        Multiplies the TDBM proximity integral ``∫ Σ_n c(n) dt`` [1/s].
+    f_vehicle : float
+        AutonoVi's ``F_vehicle`` [1/s] multiplying ``∫ Σ_n exp(-d) dt``.
+    """
+
+    route: float = 0.01
+    steer: float = 5.0
+    steer_rate: float = 5.0
+    accel: float = 0.05
+    jerk: float = 0.002
+    lane_change: float = 1.0
+    speed: float = 0.02
+    proximity: float = 5.0
+    f_vehicle: float = 50.0
+
+
+@dataclass(frozen=True)
+class ProximityParams:
+    """Geometry of the proximity costs and the transforms of fix (2).
+
+    Attributes
+    ----------
+    d_t : float
+        [m] effective distance up to which a neighbour is "near" (cost between B_r and B_far).
+    d_t2 : float
+        [m] effective distance beyond which a neighbour costs nothing.
+    lateral_scale : float
+        κ [1], weight of lateral offsets in the effective distance.
+    beside_band : float
+        [m] a neighbour in another lane within ±``beside_band`` longitudinally is *beside*
+        (``adjacent`` attention); otherwise ahead/behind by the sign of ``dx``.
+    risk_scale : float
+        [1] scale σ of the risk weight ``ρ = 1 / (1 + exp(S_TDBM / σ))``.
+    paper_literal : bool
+        Evaluate the paper's printed formula instead (see module docstring).
+    """
+
+    d_t: float = 15.0
+    d_t2: float = 35.0
+    lateral_scale: float = 5.0
+    beside_band: float = 6.0
+    risk_scale: float = 2.0
+    paper_literal: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.d_t < self.d_t2:
+            raise ValueError(f"need 0 < d_t < d_t2; got d_t={self.d_t}, d_t2={self.d_t2}")
+        if self.lateral_scale <= 0 or self.risk_scale <= 0:
+            raise ValueError("`lateral_scale` and `risk_scale` must be > 0")
+
+
+def risk_weight(s_tdbm: np.ndarray | float, scale: float = 2.0) -> np.ndarray:
+    """Fix (2): positive risk ``1 / (1 + exp(S_TDBM / scale))`` in (0, 1), decreasing in S.
+
+    ``S_TDBM`` is PC1 of the behaviour ratings, high = safe (DESIGN §6); 0 maps to 0.5.
+    """
+    z = np.clip(np.asarray(s_tdbm, dtype=np.float64) / scale, -60.0, 60.0)
+    return 1.0 / (1.0 + np.exp(z))
+
+
+def attention_weight(attention: np.ndarray | float) -> np.ndarray:
+    """Fix (2): attention on −2…2 mapped to [0, 1] as ``(a + 2) / 4`` (clipped)."""
+    return np.clip((np.asarray(attention, dtype=np.float64) + 2.0) / 4.0, 0.0, 1.0)
+
+
+def effective_distance(dx: np.ndarray, dy: np.ndarray, lateral_scale: float) -> np.ndarray:
+    """``sqrt(dx² + (κ dy)²)`` [m] (see module docstring)."""
+    return np.sqrt(dx * dx + (lateral_scale * dy) ** 2)
+
+
+def autonovi_proximity(d: np.ndarray, f_vehicle: float) -> np.ndarray:
+    """AutonoVi's ``F_vehicle · exp(-d)``, ``d`` [m]."""
+    return f_vehicle * np.exp(-np.asarray(d, dtype=np.float64))
+
+
+def tdbm_proximity(
+    d: np.ndarray,
+    b_r: np.ndarray,
+    b_far: np.ndarray,
+    weight: np.ndarray,
+    *,
+    d_t: float,
+    d_t2: float,
+    paper_literal: bool = False,
+) -> np.ndarray:
+    """The TDBM piecewise proximity cost ``c(n)``, elementwise with broadcasting.
+
+    Parameters
+    ----------
+    d : ndarray
+        Distance [m], ≥ 0.
+    b_r, b_far : ndarray
+        Attention for the neighbour's place and for "far": weights in [0, 1] (fixed form) or
+        the raw −2…2 values (``paper_literal``).
+    weight : ndarray
+        The risk weight ρ (fixed form) or ``S_TDBM`` itself (``paper_literal``).
+    d_t, d_t2 : float
+        Thresholds [m], ``0 < d_t < d_t2``.
+    paper_literal : bool
+        The paper's equation as printed (discontinuous at ``d_t``, sign follows S_TDBM).
+    """
+    d = np.asarray(d, dtype=np.float64)
+    if paper_literal:
+        inner = (d_t - d) * (b_r - b_far) / d_t + b_far
+        middle = b_far * (d_t2 - d) / d_t2
+        return np.where(d >= d_t2, 0.0, weight * np.where(d > d_t, middle, inner))
+    far = np.clip((d_t2 - d) / (d_t2 - d_t), 0.0, 1.0)
+    near = np.clip((d_t - d) / d_t, 0.0, 1.0)
+    return weight * (b_far * far + (b_r - b_far) * near)
+
+
+def relative_place(
+    dx: np.ndarray, dy: np.ndarray, *, lane_width: float, beside_band: float
+) -> np.ndarray:
+    """:data:`PLACE_AHEAD`, :data:`PLACE_BEHIND` or :data:`PLACE_BESIDE` of each neighbour.
+
+    ``dx, dy`` = neighbour minus ego [m]. Beside = at least half a lane over and within
+    ±``beside_band`` along the road; otherwise ahead (dx > 0) or behind.
+    """
+    beside = (np.abs(dy) >= 0.5 * lane_width) & (np.abs(dx) <= beside_band)
+    return np.where(beside, PLACE_BESIDE, np.where(dx > 0, PLACE_AHEAD, PLACE_BEHIND))
+
+
+def proximity_integrals(
+    ex: np.ndarray,
+    ey: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    place_weights: np.ndarray | None,
+    far_weight: np.ndarray | None,
+    *,
+    dt: float,
+    lane_width: float,
+    params: ProximityParams,
+    f_vehicle: float | None = None,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The cost kernel: ``∫ Σ_n c(n) dt`` (TDBM) and ``∫ Σ_n F exp(-d) dt`` (AutonoVi).
+
+    Parameters
+    ----------
+    ex, ey : ndarray of shape (K, T)
+        Ego centre [m] at the steps being costed.
+    nx, ny : ndarray of shape (N, T)
+        Predicted neighbour centres [m] at the same steps.
+    place_weights : ndarray of shape (N, 3) or None
+        ``ρ · B_r`` for r = ahead (``following``), behind (``preceding``), beside
+        (``adjacent``) in the fixed form, ``S · B_r`` with raw attentions in the paper-literal
+        form; None skips the TDBM cost.
+    far_weight : ndarray of shape (N,) or None
+        ``ρ · B_far`` (``S · B_far`` when paper-literal).
+    f_vehicle : float or None
+        AutonoVi's factor; None skips the AutonoVi cost.
+
+    Returns
+    -------
+    (tdbm, autonovi) : ndarray of shape (K,) or None each
+    """
+    dx = nx[None, :, :] - ex[:, None, :]
+    dy = ny[None, :, :] - ey[:, None, :]
+    d = dx * dx
+    d += (params.lateral_scale * dy) ** 2
+    np.sqrt(d, out=d)
+    tdbm = autonovi = None
+    if f_vehicle is not None:
+        autonovi = f_vehicle * dt * np.exp(-d).sum(axis=(1, 2))
+    if place_weights is None or far_weight is None:
+        return tdbm, autonovi
+    beside = np.abs(dy) >= 0.5 * lane_width
+    beside &= np.abs(dx) <= params.beside_band
+    ahead = dx > 0
+    w_ahead = place_weights[:, 0][None, :, None]
+    w_behind = place_weights[:, 1][None, :, None]
+    w_beside = place_weights[:, 2][None, :, None]
+    b_r = np.where(beside, w_beside, np.where(ahead, w_ahead, w_behind))
+    far = far_weight[None, :, None]
+    if params.paper_literal:
+        c = tdbm_proximity(d, b_r, far, 1.0, d_t=params.d_t, d_t2=params.d_t2, paper_literal=True)
+        return dt * c.sum(axis=(1, 2)), autonovi
+    # Fixed form with the clips done in place: this is the hot loop of the planner.
+    m_far = np.subtract(params.d_t2, d)
+    m_far *= 1.0 / (params.d_t2 - params.d_t)
+    np.clip(m_far, 0.0, 1.0, out=m_far)
+    m_near = np.subtract(params.d_t, d, out=d)
+    m_near *= 1.0 / params.d_t
+    np.clip(m_near, 0.0, 1.0, out=m_near)
+    b_r -= far
+    b_r *= m_near
+    total = b_r.sum(axis=(1, 2))
+    total += np.einsum("knt,n->k", m_far, far_weight)
+    return dt * total, autonovi
+
+
+def smoothness_route_speed(
+    y: np.ndarray,
+    v: np.ndarray,
+    steer: np.ndarray,
+    accel: np.ndarray,
+    *,
+    y_ref: np.ndarray,
+    v_desired: float,
+    steer0: float,
+    accel0: float,
+    dt: float,
+    weights: CostWeights,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Route, smoothness and speed terms per candidate.
+
+    Parameters
+    ----------
+    y : ndarray of shape (K, T)
+        Lateral positions [m] at the costed steps.
+    v : ndarray of shape (K, T)
+        Speeds [m/s] at the costed steps.
+    steer, accel : ndarray of shape (K, T)
+        Controls over each step [rad], [m/s²].
+    y_ref : ndarray of shape (K,) or (K, 1)
+        Reference lateral position [m] of each candidate.
+    v_desired : float
+        [m/s].
+    steer0, accel0 : float
+        The ego's current steering [rad] and acceleration [m/s²] (for the first rates).
+
+    Returns
+    -------
+    (route, smoothness, speed) : ndarray of shape (K,) each
+    """
+    y_ref = np.asarray(y_ref, dtype=np.float64).reshape(-1, 1)
+    route = weights.route * dt * ((y - y_ref) ** 2).sum(axis=1)
+    steer_rate = np.diff(steer, axis=1, prepend=steer0) / dt
+    jerk = np.diff(accel, axis=1, prepend=accel0) / dt
+    smooth = dt * (
+        weights.steer * (steer**2).sum(axis=1)
+        + weights.steer_rate * (steer_rate**2).sum(axis=1)
+        + weights.accel * (accel**2).sum(axis=1)
+        + weights.jerk * (jerk**2).sum(axis=1)
+    )
+    speed = weights.speed * dt * ((v - v_desired) ** 2).sum(axis=1)
+    return route, smooth, speed

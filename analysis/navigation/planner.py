@@ -1,0 +1,363 @@
+"""Evaluate a traffic scene: neighbours' scores, every candidate's cost terms, best per policy.
+
+This is the library behind ``POST /api/v1/planner/evaluate`` (DESIGN §10) and the closed loop.
+Positions are vehicle *centres* in the road frame (``x`` along travel, ``y`` from the left edge,
+[m]); lanes are numbered 1 = leftmost.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from analysis.navigation.bicycle import BicycleParams
+from analysis.navigation.candidates import (
+    CandidateParams,
+    Candidates,
+    candidates_from_controls,
+    lane_centre,
+    lane_of,
+    sample_candidates,
+)
+from analysis.navigation.collision import (
+    CollisionParams,
+    first_collision,
+    predict_constant_velocity,
+)
+from analysis.navigation.costs import (
+    CostWeights,
+    ProximityParams,
+    attention_weight,
+    proximity_integrals,
+    risk_weight,
+    smoothness_route_speed,
+)
+from analysis.navigation.scores import NeighborScores
+
+__all__ = [
+    "POLICIES",
+    "Ego",
+    "Evaluation",
+    "Neighbor",
+    "PlannerConfig",
+    "Road",
+    "Scene",
+    "evaluate",
+]
+
+#: The two proximity costs a scene can be evaluated with.
+POLICIES: tuple[str, ...] = ("tdbm", "autonovi")
+
+#: Max elements of one candidates × neighbours × steps block: bounds memory (~8 MB per array)
+#: for the largest allowed scenes while keeping blocks large enough for numpy to be efficient.
+_BLOCK = 1_000_000
+
+
+@dataclass(frozen=True)
+class Road:
+    """A straight multi-lane road.
+
+    Attributes
+    ----------
+    lanes : int
+        Number of lanes (1 = leftmost).
+    lane_width : float
+        [m].
+    speed_limit : float or None
+        [m/s]; the desired speed when the ego gives none.
+    route_lane : int or None
+        Lane the route wants the ego in (AutonoVi's route deviation); None = any lane.
+    """
+
+    lanes: int
+    lane_width: float = 3.7
+    speed_limit: float | None = None
+    route_lane: int | None = None
+
+
+@dataclass(frozen=True)
+class Ego:
+    """The planning vehicle. ``x, y`` [m] centre, ``speed`` [m/s], ``heading`` [rad],
+    ``accel`` [m/s²] and ``steer`` [rad] now, ``desired_speed`` [m/s] (None: the road's speed
+    limit, else the current speed), ``length``/``width`` [m], ``lane`` (None: from ``y``)."""
+
+    x: float
+    y: float
+    speed: float
+    heading: float = 0.0
+    lane: int | None = None
+    accel: float = 0.0
+    steer: float = 0.0
+    desired_speed: float | None = None
+    length: float = 4.8
+    width: float = 1.9
+
+
+@dataclass(frozen=True)
+class Neighbor:
+    """Another vehicle, predicted at constant velocity. Units as :class:`Ego`; ``scores`` are
+    needed for the TDBM cost."""
+
+    id: str
+    x: float
+    y: float
+    speed: float
+    heading: float = 0.0
+    lane: int | None = None
+    length: float = 4.8
+    width: float = 1.9
+    scores: NeighborScores | None = None
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One planning instant."""
+
+    road: Road
+    ego: Ego
+    neighbors: Sequence[Neighbor] = ()
+    horizon_s: float = 3.0
+    dt: float = 0.1
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Every tunable of the planner, documented in the dataclasses it groups."""
+
+    weights: CostWeights = field(default_factory=CostWeights)
+    proximity: ProximityParams = field(default_factory=ProximityParams)
+    candidates: CandidateParams = field(default_factory=CandidateParams)
+    collision: CollisionParams = field(default_factory=CollisionParams)
+    bicycle: BicycleParams = field(default_factory=BicycleParams)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Result of :func:`evaluate`.
+
+    Attributes
+    ----------
+    neighbor_ids : list of str
+    s_tdbm : ndarray of shape (N,)
+        NaN where a neighbour has no scores (AutonoVi-only evaluation).
+    attention : ndarray of shape (N, 4)
+        Raw attentions (``following, preceding, adjacent, far``), NaN without scores.
+    risk : ndarray of shape (N,)
+        Risk weight ρ of fix (2).
+    candidates : Candidates
+    collision_step : ndarray of int, shape (K,)
+        First colliding step, -1 if none.
+    collision_free : ndarray of bool, shape (K,)
+        Feasible and collision-free.
+    terms : dict of str to ndarray of shape (K,)
+        ``route``, ``smoothness``, ``lane_change``, ``speed`` and ``proximity_<policy>``.
+    total : dict of str to ndarray of shape (K,)
+        Total cost per policy.
+    best : dict of str to int
+        Index of the chosen candidate per policy.
+    """
+
+    neighbor_ids: list[str]
+    s_tdbm: np.ndarray
+    attention: np.ndarray
+    risk: np.ndarray
+    candidates: Candidates
+    collision_step: np.ndarray
+    collision_free: np.ndarray
+    terms: dict[str, np.ndarray]
+    total: dict[str, np.ndarray]
+    best: dict[str, int]
+
+    def best_id(self, policy: str) -> str:
+        return self.candidates.ids[self.best[policy]]
+
+
+def _choose(
+    total: np.ndarray, ok: np.ndarray, collision_step: np.ndarray, feasible: np.ndarray
+) -> int:
+    """Cheapest collision-free candidate; failing that, the feasible one colliding latest."""
+    if ok.any():
+        return int(np.flatnonzero(ok)[np.argmin(total[ok])])
+    pool = feasible if feasible.any() else np.ones_like(feasible)
+    late = np.where(collision_step < 0, np.iinfo(np.int64).max, collision_step)
+    late = np.where(pool, late, -1)
+    latest = late == late.max()
+    return int(np.flatnonzero(latest)[np.argmin(total[latest])])
+
+
+def evaluate(
+    scene: Scene,
+    *,
+    policies: Sequence[str] = POLICIES,
+    config: PlannerConfig = PlannerConfig(),
+    controls: tuple[list[str], np.ndarray, np.ndarray] | None = None,
+) -> Evaluation:
+    """Cost every candidate of ``scene`` under the requested policies.
+
+    Parameters
+    ----------
+    scene : Scene
+    policies : sequence of {"tdbm", "autonovi"}
+        Proximity costs to evaluate; "tdbm" needs every neighbour's ``scores``.
+    config : PlannerConfig
+    controls : (ids, steer (K, T), accel (K, T)) or None
+        Client-given candidates as controls [rad], [m/s²]; None samples the default set.
+
+    Returns
+    -------
+    Evaluation
+
+    Raises
+    ------
+    ValueError
+        Unknown policy, or "tdbm" requested with a neighbour lacking scores.
+    """
+    unknown = [p for p in policies if p not in POLICIES]
+    if unknown or not policies:
+        raise ValueError(f"policies must be a non-empty subset of {POLICIES}; got {list(policies)}")
+    road, ego, dt = scene.road, scene.ego, scene.dt
+    lane = ego.lane if ego.lane is not None else int(lane_of(ego.y, road.lane_width, road.lanes))
+    if controls is None:
+        cands = sample_candidates(
+            x=ego.x,
+            y=ego.y,
+            heading=ego.heading,
+            speed=ego.speed,
+            lane=lane,
+            lanes=road.lanes,
+            lane_width=road.lane_width,
+            horizon_s=scene.horizon_s,
+            dt=dt,
+            ego_width=ego.width,
+            params=config.candidates,
+            bicycle=config.bicycle,
+        )
+    else:
+        ids, steer, accel = controls
+        cands = candidates_from_controls(
+            ids,
+            steer,
+            accel,
+            x=ego.x,
+            y=ego.y,
+            heading=ego.heading,
+            speed=ego.speed,
+            lane=lane,
+            lanes=road.lanes,
+            lane_width=road.lane_width,
+            dt=dt,
+            ego_width=ego.width,
+            bicycle=config.bicycle,
+        )
+    st = cands.states
+    k, n_steps = st.steer.shape
+    nbrs = list(scene.neighbors)
+    n = len(nbrs)
+    pred = predict_constant_velocity(
+        np.array([b.x for b in nbrs], dtype=np.float64),
+        np.array([b.y for b in nbrs], dtype=np.float64),
+        np.array([b.speed for b in nbrs], dtype=np.float64),
+        np.array([b.heading for b in nbrs], dtype=np.float64),
+        np.array([b.length for b in nbrs], dtype=np.float64),
+        np.array([b.width for b in nbrs], dtype=np.float64),
+        n_steps=n_steps,
+        dt=dt,
+    )
+
+    s_tdbm = np.full(n, np.nan)
+    attention = np.full((n, 4), np.nan)
+    for i, b in enumerate(nbrs):  # N ≤ 200 small records: copying fields, not maths
+        if b.scores is not None:
+            s_tdbm[i] = b.scores.s_tdbm
+            attention[i] = b.scores.attention
+    prox = config.proximity
+    risk = risk_weight(s_tdbm, prox.risk_scale)
+    place_w = far_w = None
+    if "tdbm" in policies and n:
+        missing = [b.id for b in nbrs if b.scores is None]
+        if missing:
+            raise ValueError(f"the TDBM cost needs scores for every neighbour; none for {missing}")
+        if prox.paper_literal:
+            place_w = s_tdbm[:, None] * attention[:, :3]
+            far_w = s_tdbm * attention[:, 3]
+        else:
+            aw = attention_weight(attention)
+            place_w = risk[:, None] * aw[:, :3]
+            far_w = risk * aw[:, 3]
+
+    # Cost the steps 1..T: the state at t = 0 is the same for every candidate.
+    ex, ey, epsi = st.x[:, 1:], st.y[:, 1:], st.psi
+    f_vehicle = config.weights.f_vehicle if "autonovi" in policies else None
+    prox_tdbm = np.zeros(k)
+    prox_auto = np.zeros(k)
+    collision_step = np.full(k, -1, dtype=np.int64)
+    block = max(1, _BLOCK // max(1, n * n_steps))
+    for lo in range(0, k, block):  # blocks bound memory for the largest scenes (see _BLOCK)
+        sl = slice(lo, lo + block)
+        collision_step[sl] = first_collision(
+            st.x[sl], st.y[sl], epsi[sl], ego.length, ego.width, pred, params=config.collision
+        )
+        if n:
+            t_cost, a_cost = proximity_integrals(
+                ex[sl],
+                ey[sl],
+                pred.x[:, 1:],
+                pred.y[:, 1:],
+                place_w,
+                far_w,
+                dt=dt,
+                lane_width=road.lane_width,
+                params=prox,
+                f_vehicle=f_vehicle,
+            )
+            if t_cost is not None:
+                prox_tdbm[sl] = t_cost
+            if a_cost is not None:
+                prox_auto[sl] = a_cost
+    prox_tdbm *= config.weights.proximity
+
+    if road.route_lane is not None:
+        y_ref = np.full(k, float(lane_centre(road.route_lane, road.lane_width)))
+    else:
+        y_ref = lane_centre(cands.end_lane, road.lane_width)
+    v_des = ego.desired_speed
+    if v_des is None:
+        v_des = road.speed_limit if road.speed_limit is not None else ego.speed
+    route, smooth, speed = smoothness_route_speed(
+        ey,
+        st.v[:, 1:],
+        st.steer,
+        st.accel,
+        y_ref=y_ref,
+        v_desired=float(v_des),
+        steer0=ego.steer,
+        accel0=ego.accel,
+        dt=dt,
+        weights=config.weights,
+    )
+    lane_change = config.weights.lane_change * np.abs(cands.end_lane - lane).astype(np.float64)
+    terms = {"route": route, "smoothness": smooth, "lane_change": lane_change, "speed": speed}
+    base = route + smooth + lane_change + speed
+    ok = cands.feasible & (collision_step < 0)
+    total: dict[str, np.ndarray] = {}
+    best: dict[str, int] = {}
+    for p in POLICIES:
+        if p not in policies:
+            continue
+        terms[f"proximity_{p}"] = prox_tdbm if p == "tdbm" else prox_auto
+        total[p] = base + terms[f"proximity_{p}"]
+        best[p] = _choose(total[p], ok, collision_step, cands.feasible)
+    return Evaluation(
+        neighbor_ids=[b.id for b in nbrs],
+        s_tdbm=s_tdbm,
+        attention=attention,
+        risk=risk,
+        candidates=cands,
+        collision_step=collision_step,
+        collision_free=ok,
+        terms=terms,
+        total=total,
+        best=best,
+    )
