@@ -1,0 +1,316 @@
+"""``fit_tdbm``: every step of DESIGN §6 from responses and clip features to a :class:`Fit`.
+
+Order: validate -> scale (percentiles over the rated clips, NaN treatment of :mod:`.scaling`)
+-> Lasso convergence of all ten targets on all ten features -> feature sets (given, or by
+threshold) -> OLS maps -> leave-one-out and leave-one-clip-out errors -> PCA of the behaviour
+ratings -> ``S_TDBM`` -> participant bootstrap -> Krippendorff's α.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.mapping.bootstrap import (
+    participant_stats,
+    percentile_interval,
+    replicate_estimates,
+    resample_weights,
+)
+from analysis.mapping.errors import MappingError
+from analysis.mapping.lasso import lasso_convergence, select_features
+from analysis.mapping.pca import behavior_pca, pca_scores
+from analysis.mapping.record import TARGET_KEYS, BootstrapSummary, Fit, FitParams, LinearMap
+from analysis.mapping.regression import add_intercept, grouped_cv_residuals, loocv_residuals, ols
+from analysis.mapping.reliability import krippendorff_alpha_interval
+from analysis.mapping.scaling import apply_scaling, percentile_scaling
+
+__all__ = ["NAN_TREATMENT", "RATING_RANGES", "fit_tdbm", "validate_inputs"]
+
+#: Allowed integer range of every rated key (DESIGN §6 encodings).
+RATING_RANGES: dict[str, tuple[int, int]] = {
+    **{k: (-3, 3) for k in BEHAVIOR_KEYS},
+    **{k: (-2, 2) for k in ATTENTION_KEYS},
+}
+
+NAN_TREATMENT = (
+    "s_front NaN (no leader) -> p95 of the rated clips (scaled 1.0: 'no leader' = "
+    "'far'); any other NaN feature -> median of the rated clips; identical in fit "
+    "and predict (stored as scaling.fill)"
+)
+
+
+def validate_inputs(
+    responses: pd.DataFrame, clip_features: pd.DataFrame
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Check and normalise the two input tables.
+
+    Parameters
+    ----------
+    responses : DataFrame
+        One row per response: ``participant_id``, ``clip_id``, the ten rating keys (integers in
+        their ranges), optionally ``response_id``.
+    clip_features : DataFrame
+        One row per clip: ``clip_id`` (column or index) and the ten ``FEATURE_KEYS`` (raw
+        units, NaN where undefined).
+
+    Returns
+    -------
+    responses, clip_features : DataFrame
+        ``clip_features`` indexed by ``clip_id`` and restricted to the rated clips, in order of
+        first appearance in ``responses``.
+    """
+    if not isinstance(responses, pd.DataFrame) or not isinstance(clip_features, pd.DataFrame):
+        raise MappingError("responses and clip_features must be pandas DataFrames")
+    need = ["participant_id", "clip_id", *TARGET_KEYS]
+    missing = [c for c in need if c not in responses.columns]
+    if missing:
+        raise MappingError(f"responses lack column(s) {missing}")
+    if len(responses) == 0:
+        raise MappingError("there are no responses to fit")
+    for key in ("participant_id", "clip_id"):
+        if responses[key].isna().any():
+            row = int(np.flatnonzero(responses[key].isna().to_numpy())[0])
+            raise MappingError(f"responses row {row}: {key} is missing")
+    for key, (lo, hi) in RATING_RANGES.items():
+        col = pd.to_numeric(responses[key], errors="coerce").to_numpy(float)
+        bad = ~np.isfinite(col) | (col != np.round(col)) | (col < lo) | (col > hi)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise MappingError(
+                f"responses row {row}: {key} = {responses[key].iloc[row]!r} is not an integer "
+                f"in {lo}..{hi}"
+            )
+
+    feats = clip_features
+    if "clip_id" in feats.columns:
+        feats = feats.set_index("clip_id")
+    missing = [k for k in FEATURE_KEYS if k not in feats.columns]
+    if missing:
+        raise MappingError(f"clip_features lack feature column(s) {missing}")
+    if feats.index.has_duplicates:
+        dup = feats.index[feats.index.duplicated()].unique().tolist()[:5]
+        raise MappingError(f"clip_features list clip(s) {dup} more than once")
+    rated = pd.unique(responses["clip_id"])
+    unknown = [c for c in rated if c not in feats.index]
+    if unknown:
+        raise MappingError(
+            f"responses rate clip(s) {unknown[:5]} that have no features ({len(unknown)} in all)"
+        )
+    try:
+        feats = feats.loc[rated, list(FEATURE_KEYS)].astype(float)
+    except (TypeError, ValueError) as exc:
+        raise MappingError(f"clip_features must be numeric: {exc}") from None
+    return responses, feats
+
+
+def _check_targets(y: np.ndarray) -> None:
+    constant = [k for k, s in zip(TARGET_KEYS, y.std(axis=0), strict=True) if s == 0.0]
+    if constant:
+        raise MappingError(
+            f"target(s) {constant} have the same rating in every response: a constant target "
+            "has no relation to features to learn"
+        )
+
+
+def _check_size(name: str, p: int, n_responses: int, n_clips: int) -> None:
+    # Features are per clip, so the design has at most n_clips distinct rows: p slopes and an
+    # intercept need p + 1 of them, and leaving one clip out needs one more.
+    if n_clips < p + 2 or n_responses < p + 2:
+        raise MappingError(
+            f"too few responses for the {name} map: {p} features need at least {p + 2} rated "
+            f"clips and {p + 2} responses; got {n_clips} clips, {n_responses} responses"
+        )
+
+
+def _features_for(
+    group: str,
+    given: tuple[str, ...] | None,
+    threshold: float | None,
+    log10_alpha: np.ndarray,
+    rows: list[int],
+    aggregate: str,
+) -> tuple[str, ...]:
+    if given is not None:
+        return given
+    assert threshold is not None  # FitParams guarantees it
+    chosen = select_features(
+        log10_alpha[rows], FEATURE_KEYS, threshold=threshold, aggregate=aggregate
+    )
+    if not chosen:
+        raise MappingError(
+            f"no feature reaches {group}_threshold = {threshold} (log10 α); lower it or give "
+            f"{group}_features"
+        )
+    return chosen
+
+
+def fit_tdbm(
+    responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitParams | None = None
+) -> Fit:
+    """Fit the TDBM mapping (DESIGN §6) from survey responses.
+
+    Parameters
+    ----------
+    responses : DataFrame of n rows
+        ``participant_id``, ``clip_id``, ``aggressive`` ... ``timid`` (-3..3), ``following``
+        ... ``far`` (-2..2), optionally ``response_id``.
+    clip_features : DataFrame
+        ``clip_id`` and the ten raw features per clip (NaN where undefined).
+    params : FitParams, optional
+        Feature sets or thresholds, bootstrap settings. Default: the paper's feature sets.
+
+    Returns
+    -------
+    Fit
+        ``model == "fit"``; ``id`` and ``created_at`` are left to whoever stores it.
+
+    Raises
+    ------
+    MappingError
+        Bad or missing columns, ratings out of range, unknown clips, constant targets or
+        features, or too few responses/clips for the number of features.
+    """
+    params = params or FitParams()
+    responses, feats = validate_inputs(responses, clip_features)
+    clip_ids = feats.index.to_numpy()
+    clip_code = pd.Index(clip_ids).get_indexer(responses["clip_id"])
+    raw_clip = feats.to_numpy(float)  # (n_clips, 10)
+    y = responses.loc[:, list(TARGET_KEYS)].to_numpy(float)  # (n, 10)
+    n, n_clips = y.shape[0], raw_clip.shape[0]
+    _check_targets(y)
+
+    scaling = percentile_scaling(raw_clip, FEATURE_KEYS)
+
+    # Lasso on every feature that can be scaled; the rest never enter (null in the payload).
+    usable = [k for k in FEATURE_KEYS if np.isfinite(scaling[k].span) and scaling[k].span > 0]
+    log10_alpha = np.full((len(TARGET_KEYS), len(FEATURE_KEYS)), np.nan)
+    if usable:
+        cols = [FEATURE_KEYS.index(k) for k in usable]
+        x_clip = apply_scaling(raw_clip[:, cols], usable, scaling)
+        with np.errstate(divide="ignore"):
+            log10_alpha[:, cols] = np.log10(lasso_convergence(x_clip[clip_code], y))
+
+    nb = len(BEHAVIOR_KEYS)
+    b_feats = _features_for(
+        "behavior",
+        params.behavior_features,
+        params.behavior_threshold,
+        log10_alpha,
+        list(range(nb)),
+        params.selection_aggregate,
+    )
+    a_feats = _features_for(
+        "attention",
+        params.attention_features,
+        params.attention_threshold,
+        log10_alpha,
+        list(range(nb, len(TARGET_KEYS))),
+        params.selection_aggregate,
+    )
+    _check_size("behavior", len(b_feats), n, n_clips)
+    _check_size("attention", len(a_feats), n, n_clips)
+
+    def scaled(keys: tuple[str, ...]) -> np.ndarray:
+        cols = [FEATURE_KEYS.index(k) for k in keys]
+        return apply_scaling(raw_clip[:, cols], keys, scaling)[clip_code]
+
+    xb, xa = scaled(b_feats), scaled(a_feats)
+    yb, ya = y[:, :nb], y[:, nb:]
+    fit_b = ols(xb, yb, names=list(b_feats))
+    fit_a = ols(xa, ya, names=list(a_feats))
+    groups = clip_code
+    loo = np.hstack([loocv_residuals(fit_b), loocv_residuals(fit_a)])
+    loco = np.hstack(
+        [grouped_cv_residuals(xb, fit_b, groups), grouped_cv_residuals(xa, fit_a, groups)]
+    )
+
+    pca = behavior_pca(yb)
+    pc1 = pca_scores(yb, pca)[:, 0]
+    fit_s = ols(xb, pc1[:, None], names=list(b_feats))
+
+    participants = responses["participant_id"].to_numpy()
+    n_participants = int(pd.unique(participants).size)
+    boot = None
+    if params.n_boot > 0:
+        boot = _bootstrap(xb, yb, xa, ya, participants, params)
+
+    alpha = krippendorff_alpha_interval(y, clip_code)
+    pairable = int((np.bincount(clip_code) >= 2).sum())
+
+    response_ids: dict[str, Any] = {"response_id_min": None, "response_id_max": None}
+    if "response_id" in responses.columns and responses["response_id"].notna().all():
+        ids = responses["response_id"].to_numpy()
+        response_ids = {"response_id_min": int(ids.min()), "response_id_max": int(ids.max())}
+
+    return Fit(
+        model="fit",
+        scaling={k: scaling[k] for k in FEATURE_KEYS},
+        behavior=LinearMap(b_feats, BEHAVIOR_KEYS, fit_b.coef),
+        attention=LinearMap(a_feats, ATTENTION_KEYS, fit_a.coef),
+        s_tdbm=LinearMap(b_feats, ("s_tdbm",), fit_s.coef),
+        explained_variance_ratio=pca.explained_variance_ratio,
+        pc1_loadings={k: float(v) for k, v in zip(BEHAVIOR_KEYS, pca.components[0], strict=True)},
+        lasso_log10_alpha={
+            t: {
+                f: (None if np.isnan(log10_alpha[i, j]) else float(log10_alpha[i, j]))
+                for j, f in enumerate(FEATURE_KEYS)
+            }
+            for i, t in enumerate(TARGET_KEYS)
+        },
+        loocv_mae=dict(zip(TARGET_KEYS, np.abs(loo).mean(axis=0).tolist(), strict=True)),
+        loco_mae=dict(zip(TARGET_KEYS, np.abs(loco).mean(axis=0).tolist(), strict=True)),
+        bootstrap=boot,
+        reliability={
+            "method": "krippendorff_alpha_interval",
+            "alpha": {
+                k: (None if np.isnan(a) else float(a))
+                for k, a in zip(TARGET_KEYS, alpha, strict=True)
+            },
+            "n_clips_pairable": pairable,
+        },
+        params=params,
+        n_responses=n,
+        n_participants=n_participants,
+        n_clips=n_clips,
+        **response_ids,
+        notes={
+            "nan_treatment": NAN_TREATMENT,
+            "scaling": "p5/p95 over the rated clips, each clip once",
+            "pca": {"mean": pca.mean.tolist(), "components": pca.components.tolist()},
+        },
+    )
+
+
+def _bootstrap(
+    xb: np.ndarray,
+    yb: np.ndarray,
+    xa: np.ndarray,
+    ya: np.ndarray,
+    participants: np.ndarray,
+    params: FitParams,
+) -> BootstrapSummary:
+    stats = participant_stats(add_intercept(xb), yb, add_intercept(xa), ya, participants)
+    weights = resample_weights(stats.count.size, params.n_boot, params.seed)
+    est = replicate_estimates(stats, weights)
+    lo_b, hi_b = percentile_interval(est.behavior, params.level)
+    lo_a, hi_a = percentile_interval(est.attention, params.level)
+    lo_s, hi_s = percentile_interval(est.s_tdbm, params.level)
+    lo_e, hi_e = percentile_interval(est.evr, params.level)
+    return BootstrapSummary(
+        n_boot=params.n_boot,
+        seed=params.seed,
+        level=params.level,
+        n_failed=int(est.failed.sum()),
+        behavior_low=lo_b,
+        behavior_high=hi_b,
+        attention_low=lo_a,
+        attention_high=hi_a,
+        s_tdbm_low=lo_s,
+        s_tdbm_high=hi_s,
+        evr_low=lo_e,
+        evr_high=hi_e,
+    )

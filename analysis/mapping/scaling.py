@@ -1,0 +1,177 @@
+"""Percentile scaling of trajectory features and the treatment of undefined (NaN) features.
+
+Paper §IV-A scales every feature linearly with its 5th and 95th percentiles,
+``(f - p5) / (p95 - p5)``, so a typical value lies in [0, 1]. Percentiles are taken over the
+*rated clips* (each clip once, however many responses it has), so a clip rated often does not
+weigh more in the scale than one rated once.
+
+Undefined features. A feature is NaN when the neighbour it needs never appears in the window
+(no leader: ``v_front`` and ``s_front``; no follower: ``v_back``; no car in the lane to the
+left/right: ``v_left``/``v_right``). The treatment, applied identically when fitting and when
+predicting, is:
+
+* ``s_front`` NaN means "no leader in sight", i.e. the gap is as large as gaps get: it is
+  imputed with the 95th percentile (scaled value 1.0).
+* every other NaN is imputed with the median of the rated clips (an uninformative value: the
+  relative speed to a neighbour who is not there carries no evidence either way).
+
+The imputation values are stored with the scaling (``fill``), so a prediction made later with
+the fit's scaling treats NaN exactly as the fit did.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from analysis.mapping.errors import MappingError
+
+__all__ = [
+    "FILL_P95_FEATURES",
+    "FeatureScaling",
+    "apply_scaling",
+    "percentile_scaling",
+]
+
+#: Features whose NaN means "as large as it gets" and is imputed with p95 (scaled 1.0).
+FILL_P95_FEATURES: frozenset[str] = frozenset({"s_front"})
+
+
+@dataclass(frozen=True)
+class FeatureScaling:
+    """Linear scaling of one feature, in the feature's own unit.
+
+    Attributes
+    ----------
+    p5, p95 : float
+        5th and 95th percentiles of the feature over the reference clips [feature unit].
+    fill : float
+        Raw value that replaces NaN before scaling [feature unit].
+    fill_rule : str
+        ``"p95"`` or ``"median"``: how ``fill`` was chosen.
+    """
+
+    p5: float
+    p95: float
+    fill: float
+    fill_rule: str
+
+    @property
+    def span(self) -> float:
+        """``p95 - p5`` [feature unit]."""
+        return self.p95 - self.p5
+
+    def to_dict(self) -> dict[str, float | str | None]:
+        return {
+            "p5": _num_or_none(self.p5),
+            "p95": _num_or_none(self.p95),
+            "fill": _num_or_none(self.fill),
+            "fill_rule": self.fill_rule,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object], *, feature: str) -> FeatureScaling:
+        try:
+            p5 = _none_to_nan(data["p5"])
+            p95 = _none_to_nan(data["p95"])
+        except KeyError as exc:
+            raise MappingError(f"scaling of {feature!r} lacks {exc.args[0]!r}") from None
+        rule = str(data.get("fill_rule", "p95" if feature in FILL_P95_FEATURES else "median"))
+        fill = _none_to_nan(data.get("fill"))
+        if np.isnan(fill):
+            # Older payloads (or the bare §10 shape) carry only p5/p95: fall back to the rule.
+            fill = p95 if rule == "p95" else 0.5 * (p5 + p95)
+        return cls(p5=p5, p95=p95, fill=fill, fill_rule=rule)
+
+
+def percentile_scaling(
+    values: np.ndarray, keys: Sequence[str], *, lower: float = 5.0, upper: float = 95.0
+) -> dict[str, FeatureScaling]:
+    """Per-feature percentile scaling from a set of reference clips.
+
+    Parameters
+    ----------
+    values : ndarray of shape (n_clips, n_features)
+        Raw features, one row per clip (each clip once), NaN where undefined [feature units].
+    keys : sequence of str, length n_features
+        Feature keys naming the columns (``analysis.keys.FEATURE_KEYS`` order or any subset).
+    lower, upper : float
+        Percentiles [%] that map to 0 and 1.
+
+    Returns
+    -------
+    dict of str to FeatureScaling
+        One entry per key. A feature with no defined value has NaN percentiles; a feature whose
+        percentiles coincide has ``span == 0``. Both are legal here; :func:`apply_scaling` refuses
+        them for features a model actually uses.
+    """
+    x = np.asarray(values, dtype=float)
+    if x.ndim != 2 or x.shape[1] != len(keys):
+        raise MappingError(f"values must have shape (n_clips, {len(keys)}); got {x.shape}")
+    defined = ~np.isnan(x)
+    has_any = defined.any(axis=0)
+    # nanpercentile warns on all-NaN columns; compute those as NaN explicitly instead.
+    safe = np.where(has_any[None, :], x, 0.0)
+    p = np.full((3, x.shape[1]), np.nan)
+    p[:, has_any] = np.nanpercentile(safe[:, has_any], [lower, 50.0, upper], axis=0)
+    out: dict[str, FeatureScaling] = {}
+    for j, key in enumerate(keys):
+        rule = "p95" if key in FILL_P95_FEATURES else "median"
+        fill = p[2, j] if rule == "p95" else p[1, j]
+        out[key] = FeatureScaling(p5=p[0, j], p95=p[2, j], fill=fill, fill_rule=rule)
+    return out
+
+
+def apply_scaling(
+    values: np.ndarray, keys: Sequence[str], scaling: dict[str, FeatureScaling]
+) -> np.ndarray:
+    """Impute NaN and scale raw features with ``(f - p5) / (p95 - p5)``.
+
+    Parameters
+    ----------
+    values : ndarray of shape (n_samples, n_features)
+        Raw features [feature units], NaN where undefined.
+    keys : sequence of str, length n_features
+        Feature keys naming the columns; each must be in ``scaling``.
+    scaling : dict of str to FeatureScaling
+
+    Returns
+    -------
+    ndarray of shape (n_samples, n_features)
+        Scaled features (dimensionless; 0 at p5, 1 at p95; not clipped).
+
+    Raises
+    ------
+    MappingError
+        If a key has no scaling, undefined percentiles, or ``p95 == p5`` (a constant feature).
+    """
+    x = np.asarray(values, dtype=float)
+    if x.ndim != 2 or x.shape[1] != len(keys):
+        raise MappingError(f"values must have shape (n_samples, {len(keys)}); got {x.shape}")
+    missing = [k for k in keys if k not in scaling]
+    if missing:
+        raise MappingError(f"no scaling for feature(s) {missing}")
+    p5 = np.array([scaling[k].p5 for k in keys])
+    span = np.array([scaling[k].span for k in keys])
+    fill = np.array([scaling[k].fill for k in keys])
+    undefined = [k for k, s in zip(keys, span, strict=True) if not np.isfinite(s)]
+    if undefined:
+        raise MappingError(f"feature(s) {undefined} are undefined (NaN) for every reference clip")
+    constant = [k for k, s in zip(keys, span, strict=True) if s <= 0.0]
+    if constant:
+        raise MappingError(
+            f"feature(s) {constant} are constant over the rated clips (p5 == p95), "
+            "so they cannot be scaled or regressed on"
+        )
+    x = np.where(np.isnan(x), fill[None, :], x)
+    return (x - p5[None, :]) / span[None, :]
+
+
+def _num_or_none(value: float) -> float | None:
+    return None if not np.isfinite(value) else float(value)
+
+
+def _none_to_nan(value: object) -> float:
+    return float("nan") if value is None else float(value)  # type: ignore[arg-type]
