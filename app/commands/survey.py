@@ -1,7 +1,183 @@
-"""Placeholder until this command group is written; registers nothing."""
+"""``tdbm serve``, ``tdbm db upgrade|downgrade``, ``tdbm clips import``, ``tdbm simulate-raters``.
+
+Also :func:`serve_demo`, which ``tdbm demo`` calls: migrate, import the demo clips, print the
+admin token and the survey link, serve on 127.0.0.1:8000.
+"""
+
+from __future__ import annotations
+
+import secrets
+import sys
+from pathlib import Path
 
 import typer
 
+from app.settings import Settings, get_settings
+
+__all__ = ["register", "serve_demo"]
+
+
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code=1)
+
+
+def _build_app(settings: Settings):  # type: ignore[no-untyped-def]
+    from app.db import DatabaseNotMigratedError
+    from app.main import ConfigurationError, create_app
+
+    try:
+        return create_app(settings)
+    except (DatabaseNotMigratedError, ConfigurationError) as exc:
+        _fail(str(exc))
+
+
+def _run(settings: Settings, host: str, port: int) -> None:
+    import uvicorn
+
+    from app.services.clips import ManifestError
+
+    app = _build_app(settings)
+    try:
+        uvicorn.run(app, host=host, port=port, proxy_headers=True, log_level="info")
+    except ManifestError as exc:  # raised from the start-up import of TDBM_CLIPS_DIR
+        _fail(str(exc))
+
+
+def serve_demo(clips_dir: Path | None, host: str = "127.0.0.1", port: int = 8000) -> None:
+    """Migrate the (default SQLite) database, import ``clips_dir``, print links, serve.
+
+    Uses the environment's settings with demo mode on; an admin token is generated unless
+    ``TDBM_ADMIN_TOKEN`` is set. Blocks until the server is stopped (Ctrl-C).
+    """
+    from app.db import redact_url, upgrade
+
+    base = get_settings()
+    token = base.admin_token.get_secret_value() if base.admin_token else secrets.token_urlsafe(24)
+    settings = base.model_copy(
+        update={"demo": True, "admin_token": base.admin_token or _secret(token)}
+    )
+    if clips_dir is not None:
+        settings = settings.model_copy(update={"clips_dir": Path(clips_dir)})
+    upgrade(settings.database_url)
+    # localhost rather than 127.0.0.1 in links: browsers treat it as a secure context, so the
+    # dashboard's Secure cookie is accepted over plain http.
+    shown = "localhost" if host in ("127.0.0.1", "0.0.0.0") else host
+    typer.echo(
+        f"TDBM survey demo\n"
+        f"  database:     {redact_url(settings.database_url)}\n"
+        f"  clips:        {settings.clips_dir or '(none)'}\n"
+        f"  survey link:  http://{shown}:{port}/survey/start?PROLIFIC_PID=demo-participant\n"
+        f"  dashboard:    http://{shown}:{port}/dashboard\n"
+        f"  admin token:  {token}\n"
+        f"  API docs:     http://{shown}:{port}/docs\n"
+    )
+    _run(settings, host, port)
+
+
+def _secret(value: str):  # type: ignore[no-untyped-def]
+    from pydantic import SecretStr
+
+    return SecretStr(value)
+
 
 def register(cli: typer.Typer) -> None:
-    del cli
+    db = typer.Typer(help="Database schema (Alembic migrations).", no_args_is_help=True)
+    clips = typer.Typer(help="Survey clips.", no_args_is_help=True)
+    cli.add_typer(db, name="db")
+    cli.add_typer(clips, name="clips")
+
+    @cli.command()
+    def serve(
+        host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
+        port: int = typer.Option(8000, help="TCP port."),
+    ) -> None:
+        """Serve the survey, dashboard and REST API (settings from TDBM_* variables)."""
+        _run(get_settings(), host, port)
+
+    @db.command("upgrade")
+    def db_upgrade(
+        revision: str = typer.Argument("head", help="Target revision."),
+    ) -> None:
+        """Create or update the schema of TDBM_DATABASE_URL to the latest migration."""
+        from app.db import redact_url, upgrade
+
+        url = get_settings().database_url
+        upgrade(url, revision)
+        typer.echo(f"{redact_url(url)} is at revision {revision}")
+
+    @db.command("downgrade")
+    def db_downgrade(
+        revision: str = typer.Argument("base", help="Target revision (base = drop everything)."),
+        yes: bool = typer.Option(False, "--yes", help="Confirm: downgrading to base drops data."),
+    ) -> None:
+        """Revert migrations (to base: drops every table and its data)."""
+        from app.db import downgrade, redact_url
+
+        url = get_settings().database_url
+        if revision == "base" and not yes:
+            _fail(f"downgrading {redact_url(url)} to base deletes all data; add --yes to confirm")
+        downgrade(url, revision)
+        typer.echo(f"{redact_url(url)} is at revision {revision}")
+
+    @clips.command("import")
+    def clips_import(
+        manifest: Path = typer.Argument(..., help="DIR/manifest.json written by `tdbm render`."),
+    ) -> None:
+        """Insert or update the clips of a renderer manifest."""
+        from sqlalchemy.orm import Session
+
+        from app.db import DatabaseNotMigratedError, check_migrated, make_engine
+        from app.services.clips import ManifestError, import_manifest
+
+        engine = make_engine(get_settings().database_url)
+        try:
+            check_migrated(engine)
+            with Session(engine) as session:
+                report = import_manifest(session, manifest)
+        except (ManifestError, DatabaseNotMigratedError) as exc:
+            _fail(str(exc))
+        finally:
+            engine.dispose()
+        typer.echo(
+            f"{report.manifest}: {report.added} added, {report.updated} updated, "
+            f"{report.unchanged} unchanged, {report.deactivated} deactivated"
+        )
+
+    @cli.command("simulate-raters")
+    def simulate_raters_cmd(
+        url: str = typer.Option(..., help="Base URL of a running app, e.g. http://127.0.0.1:8000"),
+        participants: int = typer.Option(..., min=1, help="How many simulated participants."),
+        model: str = typer.Option("paper-2018", help="Rating model (paper-2018)."),
+        noise: float = typer.Option(
+            0.5, min=0.0, help="Std of Gaussian noise on scores [scale points]."
+        ),
+        seed: int = typer.Option(0, help="Seed of the noise and of the participants' choices."),
+        workers: int = typer.Option(4, min=1, help="Participants taking the survey at once."),
+        admin_token: str = typer.Option(
+            None, envvar="TDBM_ADMIN_TOKEN", help="Researcher token (reads the clips' features)."
+        ),
+    ) -> None:
+        """Programs that take the survey over HTTP like participants (create, next, respond)."""
+        from app.services.simulate import SimulationError, simulate_raters
+
+        if not admin_token:
+            _fail("--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips' features")
+        try:
+            report = simulate_raters(
+                url,
+                participants,
+                admin_token=admin_token,
+                model=model,
+                noise=noise,
+                seed=seed,
+                workers=workers,
+            )
+        except SimulationError as exc:
+            _fail(str(exc))
+        typer.echo(
+            f"{report.participants} participants, {report.responses} responses stored, "
+            f"{report.completed} completed"
+        )
+        if report.completed != report.participants:
+            sys.exit(1)

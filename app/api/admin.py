@@ -1,0 +1,34 @@
+"""Researcher JSON API (bearer ``TDBM_ADMIN_TOKEN``): response exports and the clip list."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import PlainTextResponse
+
+from app.api.deps import AdminDep, SessionDep
+from app.services.exports import clip_rows, response_rows, responses_csv
+
+router = APIRouter(tags=["researcher"])
+
+
+@router.get("/responses", response_model=None)
+def get_responses(
+    _admin: AdminDep,
+    session: SessionDep,
+    format: Literal["json", "csv"] = Query("json", description="json or csv"),
+) -> list[dict[str, Any]] | PlainTextResponse:
+    rows = response_rows(session)
+    if format == "csv":
+        return PlainTextResponse(
+            responses_csv(rows),
+            media_type="text/csv; charset=utf-8",
+            headers={"Content-Disposition": 'attachment; filename="responses.csv"'},
+        )
+    return rows
+
+
+@router.get("/clips")
+def get_clips(_admin: AdminDep, session: SessionDep) -> list[dict[str, Any]]:
+    return clip_rows(session)

@@ -1,0 +1,248 @@
+"""The database schema: SQLAlchemy 2 typed models on one :class:`Base` (DESIGN §10).
+
+Only the Alembic revision ``0001_initial`` creates these tables; keep the two in step.
+
+Tables and who relies on them:
+
+``clips``         one row per rendered clip, imported from a renderer manifest
+``participants``  one row per person who consented (platform ids, token hash, completion)
+``assignments``   which clips a participant sees, in which order (fixed when they start)
+``responses``     one row per participant × clip: the six behaviour ratings (−3…3) and four
+                  attention ratings (−2…2), named exactly by the keys; append-only
+``playback_events`` video errors the participant's page reported
+``fits``, ``fit_figures``  mapping results (written by the mapping area)
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    CheckConstraint,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    LargeBinary,
+    MetaData,
+    SmallInteger,
+    String,
+    Text,
+    TypeDecorator,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
+
+__all__ = [
+    "ATTENTION_RANGE",
+    "BEHAVIOR_RANGE",
+    "Assignment",
+    "Base",
+    "Clip",
+    "Fit",
+    "FitFigure",
+    "Participant",
+    "PlaybackEvent",
+    "Response",
+    "UTCDateTime",
+    "utcnow",
+]
+
+#: Encodings of DESIGN §6: 7-point agreement −3…3, 5-point attention −2…2 (inclusive bounds).
+BEHAVIOR_RANGE = (-3, 3)
+ATTENTION_RANGE = (-2, 2)
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timezone-aware timestamp on every backend.
+
+    PostgreSQL keeps the zone (``timestamptz``); SQLite has no zone type and hands back naive
+    values, so they are stored as UTC and read back with ``tzinfo=UTC``.
+    """
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Any) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError("naive datetime given for a timezone-aware column")
+        return value.astimezone(UTC)
+
+    def process_result_value(self, value: datetime | None, dialect: Any) -> datetime | None:
+        if value is None:
+            return None
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class Clip(Base):
+    __tablename__ = "clips"
+
+    clip_id: Mapped[str] = mapped_column(String(200), primary_key=True)
+    vehicle_id: Mapped[int] = mapped_column(BigInteger)
+    source: Mapped[str] = mapped_column(String(500))
+    source_sha256: Mapped[str | None] = mapped_column(String(64))
+    location: Mapped[str | None] = mapped_column(String(200))
+    start_frame: Mapped[int] = mapped_column(BigInteger)
+    end_frame: Mapped[int] = mapped_column(BigInteger)
+    fps: Mapped[float] = mapped_column(Float)
+    width: Mapped[int] = mapped_column(Integer)
+    height: Mapped[int] = mapped_column(Integer)
+    duration_s: Mapped[float] = mapped_column(Float)
+    #: Absolute paths, resolved at import and checked to lie inside the manifest's folder.
+    video_path: Mapped[str] = mapped_column(Text)
+    poster_path: Mapped[str | None] = mapped_column(Text)
+    #: The ten FEATURE_KEYS over the clip's window; null where the feature is undefined (NaN).
+    features: Mapped[dict[str, float | None]] = mapped_column(JSON)
+    manifest_path: Mapped[str] = mapped_column(Text)
+    renderer: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    imported_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    #: Inactive clips (absent from the latest import of their manifest) get no new assignments.
+    active: Mapped[bool] = mapped_column(Boolean, default=True)
+
+
+class Participant(Base):
+    __tablename__ = "participants"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    #: sha256 of the participant's bearer token; the token itself is never stored.
+    token_hash: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    consented_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    completed_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    completion_code: Mapped[str] = mapped_column(String(64))
+    #: "prolific", "mturk", "direct" (HTML without platform ids) or "api".
+    platform: Mapped[str] = mapped_column(String(16))
+    external_id: Mapped[str | None] = mapped_column(String(200), index=True)
+    study_id: Mapped[str | None] = mapped_column(String(200))
+    session_id: Mapped[str | None] = mapped_column(String(200))
+    worker_id: Mapped[str | None] = mapped_column(String(200), index=True)
+    assignment_id: Mapped[str | None] = mapped_column(String(200))
+    hit_id: Mapped[str | None] = mapped_column(String(200))
+    #: Seed of this participant's tie-breaking and clip order (reproducible assignment).
+    seed: Mapped[int] = mapped_column(BigInteger)
+    user_agent: Mapped[str | None] = mapped_column(String(500))
+
+
+class Assignment(Base):
+    __tablename__ = "assignments"
+    __table_args__ = (
+        UniqueConstraint("participant_id", "clip_id"),
+        UniqueConstraint("participant_id", "position"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    participant_id: Mapped[str] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE"), index=True
+    )
+    clip_id: Mapped[str] = mapped_column(ForeignKey("clips.clip_id"), index=True)
+    #: 1-based place in the participant's sequence ("Clip 3 of 10").
+    position: Mapped[int] = mapped_column(Integer)
+    #: Instructed-response attention check on this page: the value (−3…3) the participant is
+    #: told to pick; null when the page has no check.
+    check_value: Mapped[int | None] = mapped_column(SmallInteger)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+def _range_check(key: str, bounds: tuple[int, int]) -> CheckConstraint:
+    return CheckConstraint(f"{key} BETWEEN {bounds[0]} AND {bounds[1]}", name=f"{key}_range")
+
+
+class Response(Base):
+    """One participant's ratings of one clip. Append-only: rows are never updated."""
+
+    __tablename__ = "responses"
+    __table_args__ = (
+        UniqueConstraint("participant_id", "clip_id"),
+        *(_range_check(k, BEHAVIOR_RANGE) for k in BEHAVIOR_KEYS),
+        *(_range_check(k, ATTENTION_RANGE) for k in ATTENTION_KEYS),
+        CheckConstraint("watched_s >= 0", name="watched_s_nonnegative"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    participant_id: Mapped[str] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE"), index=True
+    )
+    clip_id: Mapped[str] = mapped_column(ForeignKey("clips.clip_id"), index=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    #: Seconds of the clip the page saw played (union of played ranges) [s].
+    watched_s: Mapped[float] = mapped_column(Float)
+    aggressive: Mapped[int] = mapped_column(SmallInteger)
+    reckless: Mapped[int] = mapped_column(SmallInteger)
+    threatening: Mapped[int] = mapped_column(SmallInteger)
+    careful: Mapped[int] = mapped_column(SmallInteger)
+    cautious: Mapped[int] = mapped_column(SmallInteger)
+    timid: Mapped[int] = mapped_column(SmallInteger)
+    following: Mapped[int] = mapped_column(SmallInteger)
+    preceding: Mapped[int] = mapped_column(SmallInteger)
+    adjacent: Mapped[int] = mapped_column(SmallInteger)
+    far: Mapped[int] = mapped_column(SmallInteger)
+    #: Attention check on this clip's page: the instructed value and the answer given (both
+    #: null when the page had no check). Kept on the row so exports flag it without a join.
+    check_value: Mapped[int | None] = mapped_column(SmallInteger)
+    check_answer: Mapped[int | None] = mapped_column(SmallInteger)
+
+
+class PlaybackEvent(Base):
+    """A video problem the participant's page reported (error, stall), per participant and clip."""
+
+    __tablename__ = "playback_events"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    participant_id: Mapped[str] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE"), index=True
+    )
+    clip_id: Mapped[str | None] = mapped_column(ForeignKey("clips.clip_id"))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    kind: Mapped[str] = mapped_column(String(32))
+    detail: Mapped[str | None] = mapped_column(Text)
+
+
+class Fit(Base):
+    __tablename__ = "fits"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    n_responses: Mapped[int] = mapped_column(Integer)
+    n_participants: Mapped[int] = mapped_column(Integer)
+    n_clips: Mapped[int] = mapped_column(Integer)
+    response_id_min: Mapped[int | None] = mapped_column(Integer)
+    response_id_max: Mapped[int | None] = mapped_column(Integer)
+    params: Mapped[dict[str, Any]] = mapped_column(JSON)
+    #: The DESIGN §10 fit payload.
+    result: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class FitFigure(Base):
+    __tablename__ = "fit_figures"
+
+    fit_id: Mapped[int] = mapped_column(ForeignKey("fits.id", ondelete="CASCADE"), primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    png: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+# The rating columns above are spelled out for typing; this keeps them equal to the shared keys.
+assert all(k in Response.__table__.columns for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS))

@@ -1,0 +1,1 @@
+"""Survey-side services: plain functions over a SQLAlchemy session, no HTTP."""

@@ -1,0 +1,213 @@
+"""Clips enter the database from a renderer manifest (``DIR/manifest.json``, HELPERS contract).
+
+Import is one transaction: either every clip of the manifest is stored or none is, and a bad
+entry gives a :class:`ManifestError` naming the file, the clip and the field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from analysis.keys import FEATURE_KEYS
+from app.models import Clip, Response
+
+__all__ = ["ImportReport", "ManifestError", "import_manifest", "load_manifest"]
+
+#: Clip ids become URL segments and file names: keep them to a safe alphabet.
+CLIP_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$"
+
+
+class ManifestError(ValueError):
+    """Raised when a manifest is missing, not JSON, or one of its entries is invalid."""
+
+
+class ManifestClip(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    clip_id: str = Field(pattern=CLIP_ID_PATTERN)
+    video: str = Field(min_length=1)
+    poster: str | None = None
+    source: str
+    source_sha256: str | None = None
+    location: str | None = None
+    vehicle_id: int
+    start_frame: int
+    end_frame: int
+    fps: float = Field(gt=0)
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    duration_s: float = Field(gt=0, allow_inf_nan=False)
+    features: dict[str, float | None]
+
+    @field_validator("features")
+    @classmethod
+    def _ten_keys(cls, value: dict[str, float | None]) -> dict[str, float | None]:
+        missing = [k for k in FEATURE_KEYS if k not in value]
+        unknown = [k for k in value if k not in FEATURE_KEYS]
+        if missing or unknown:
+            raise ValueError(
+                f"needs exactly the ten feature keys; missing {missing}, unknown {unknown}"
+            )
+        bad = [k for k, v in value.items() if v is not None and not math.isfinite(v)]
+        if bad:
+            raise ValueError(f"non-finite values for {bad} (write null where undefined)")
+        return {k: value[k] for k in FEATURE_KEYS}
+
+
+class Manifest(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    schema_version: int
+    renderer: dict[str, Any] | None = None
+    clips: list[ManifestClip]
+
+
+@dataclass(frozen=True)
+class ImportReport:
+    manifest: Path
+    added: int
+    updated: int
+    unchanged: int
+    deactivated: int
+
+    @property
+    def total(self) -> int:
+        return self.added + self.updated + self.unchanged
+
+
+def _format_errors(path: Path, raw: dict[str, Any], exc: ValidationError) -> str:
+    lines = []
+    for error in exc.errors():
+        loc = list(error["loc"])
+        where = ".".join(str(p) for p in loc)
+        if len(loc) >= 2 and loc[0] == "clips" and isinstance(loc[1], int):
+            clips = raw.get("clips") or []
+            clip_id = clips[loc[1]].get("clip_id") if loc[1] < len(clips) else None
+            where = f"clips[{loc[1]}] ({clip_id!r})" + "".join(f".{p}" for p in loc[2:])
+        lines.append(f"{where}: {error['msg']}")
+    return f"{path}: invalid manifest:\n  " + "\n  ".join(lines)
+
+
+def load_manifest(path: Path) -> Manifest:
+    """Read and validate ``manifest.json`` (a folder is taken to mean its manifest.json)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "manifest.json"
+    if not path.is_file():
+        raise ManifestError(f"{path}: no such manifest file")
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ManifestError(f"{path}: not readable JSON: {exc}") from exc
+    if not isinstance(raw, dict):
+        raise ManifestError(f"{path}: top level must be a JSON object")
+    try:
+        manifest = Manifest.model_validate(raw)
+    except ValidationError as exc:
+        raise ManifestError(_format_errors(path, raw, exc)) from None
+    if manifest.schema_version != 1:
+        raise ManifestError(
+            f"{path}: schema_version {manifest.schema_version} is not supported (1)"
+        )
+    seen: set[str] = set()
+    for i, clip in enumerate(manifest.clips):
+        if clip.clip_id in seen:
+            raise ManifestError(f"{path}: clips[{i}]: clip_id {clip.clip_id!r} appears twice")
+        seen.add(clip.clip_id)
+        if clip.end_frame < clip.start_frame:
+            raise ManifestError(
+                f"{path}: clips[{i}] ({clip.clip_id!r}).end_frame: before start_frame"
+            )
+    return manifest
+
+
+def _inside(folder: Path, relative: str, *, where: str) -> Path:
+    """``folder/relative`` resolved, refusing anything that escapes ``folder`` or is missing."""
+    candidate = (folder / relative).resolve()
+    if not candidate.is_relative_to(folder):
+        raise ManifestError(f"{where}: {relative!r} points outside the manifest's folder {folder}")
+    if not candidate.is_file():
+        raise ManifestError(f"{where}: file {candidate} does not exist")
+    return candidate
+
+
+def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
+    """Insert or update every clip of a manifest; clips it no longer lists become inactive.
+
+    A clip that already has responses keeps its identity: if the manifest changes its window
+    or features, the import is refused (give the new clip a new ``clip_id``), because existing
+    ratings describe the old seconds.
+    """
+    manifest_path = Path(manifest_path)
+    if manifest_path.is_dir():
+        manifest_path = manifest_path / "manifest.json"
+    manifest = load_manifest(manifest_path)
+    manifest_path = manifest_path.resolve()
+    folder = manifest_path.parent
+    added = updated = unchanged = 0
+    rated = dict(
+        session.execute(select(Response.clip_id, func.count()).group_by(Response.clip_id)).all()
+    )
+    listed: set[str] = set()
+    for i, entry in enumerate(manifest.clips):
+        where = f"{manifest_path}: clips[{i}] ({entry.clip_id!r})"
+        values: dict[str, Any] = {
+            "vehicle_id": entry.vehicle_id,
+            "source": entry.source,
+            "source_sha256": entry.source_sha256,
+            "location": entry.location,
+            "start_frame": entry.start_frame,
+            "end_frame": entry.end_frame,
+            "fps": entry.fps,
+            "width": entry.width,
+            "height": entry.height,
+            "duration_s": entry.duration_s,
+            "video_path": str(_inside(folder, entry.video, where=f"{where}.video")),
+            "poster_path": (
+                str(_inside(folder, entry.poster, where=f"{where}.poster"))
+                if entry.poster
+                else None
+            ),
+            "features": entry.features,
+            "manifest_path": str(manifest_path),
+            "renderer": manifest.renderer,
+            "active": True,
+        }
+        listed.add(entry.clip_id)
+        clip = session.get(Clip, entry.clip_id)
+        if clip is None:
+            session.add(Clip(clip_id=entry.clip_id, **values))
+            added += 1
+            continue
+        changed = {k for k, v in values.items() if getattr(clip, k) != v}
+        if not changed:
+            unchanged += 1
+            continue
+        identity = changed & {"vehicle_id", "source", "start_frame", "end_frame", "features"}
+        if identity and rated.get(entry.clip_id):
+            raise ManifestError(
+                f"{where}: this clip already has {rated[entry.clip_id]} responses and the "
+                f"manifest changes its {sorted(identity)}; render it under a new clip_id"
+            )
+        for key in changed:
+            setattr(clip, key, values[key])
+        updated += 1
+    stale = session.scalars(
+        select(Clip).where(
+            Clip.manifest_path == str(manifest_path),
+            Clip.active.is_(True),
+            Clip.clip_id.not_in(listed) if listed else Clip.clip_id.is_not(None),
+        )
+    ).all()
+    for clip in stale:
+        clip.active = False
+    session.commit()
+    return ImportReport(manifest_path, added, updated, unchanged, len(stale))

@@ -1,0 +1,103 @@
+"""Researcher exports (DESIGN §10): one row per response, as dicts, CSV or JSON."""
+
+from __future__ import annotations
+
+import csv
+import io
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from app.models import Clip, Participant, Response
+
+__all__ = ["RESPONSE_COLUMNS", "clip_rows", "response_rows", "responses_csv"]
+
+#: Columns of ``GET /api/v1/responses``: the §10 set first, then participant ids and the
+#: attention-check flags (``attention_check_passed`` is empty when the page had no check).
+RESPONSE_COLUMNS: tuple[str, ...] = (
+    "response_id",
+    "participant_id",
+    "clip_id",
+    "created_at",
+    "watched_s",
+    *BEHAVIOR_KEYS,
+    *ATTENTION_KEYS,
+    "attention_check_value",
+    "attention_check_answer",
+    "attention_check_passed",
+    "external_id",
+    "study_id",
+    "session_id",
+    "worker_id",
+    "platform",
+)
+
+
+def response_rows(session: Session) -> list[dict[str, Any]]:
+    """Every stored response in id order."""
+    rows = session.execute(
+        select(Response, Participant)
+        .join(Participant, Participant.id == Response.participant_id)
+        .order_by(Response.id)
+    ).all()
+    out = []
+    for response, participant in rows:
+        passed = (
+            None if response.check_value is None else response.check_answer == response.check_value
+        )
+        out.append(
+            {
+                "response_id": response.id,
+                "participant_id": response.participant_id,
+                "clip_id": response.clip_id,
+                "created_at": response.created_at.isoformat(),
+                "watched_s": response.watched_s,
+                **{k: getattr(response, k) for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS)},
+                "attention_check_value": response.check_value,
+                "attention_check_answer": response.check_answer,
+                "attention_check_passed": passed,
+                "external_id": participant.external_id,
+                "study_id": participant.study_id,
+                "session_id": participant.session_id,
+                "worker_id": participant.worker_id,
+                "platform": participant.platform,
+            }
+        )
+    return out
+
+
+def responses_csv(rows: list[dict[str, Any]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=RESPONSE_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: "" if v is None else v for k, v in row.items()})
+    return buffer.getvalue()
+
+
+def clip_rows(session: Session) -> list[dict[str, Any]]:
+    """Every clip (active or not) with its response count; URLs are relative to the app root."""
+    counts = dict(
+        session.execute(select(Response.clip_id, func.count()).group_by(Response.clip_id)).all()
+    )
+    clips = session.scalars(select(Clip).order_by(Clip.clip_id)).all()
+    return [
+        {
+            "clip_id": c.clip_id,
+            "vehicle_id": c.vehicle_id,
+            "source": c.source,
+            "location": c.location,
+            "start_frame": c.start_frame,
+            "end_frame": c.end_frame,
+            "fps": c.fps,
+            "duration_s": c.duration_s,
+            "video_url": f"/media/clips/{c.clip_id}/video.mp4",
+            "poster_url": f"/media/clips/{c.clip_id}/poster.png" if c.poster_path else None,
+            "features": {k: c.features.get(k) for k in FEATURE_KEYS},
+            "n_responses": int(counts.get(c.clip_id, 0)),
+            "active": c.active,
+        }
+        for c in clips
+    ]

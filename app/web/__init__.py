@@ -1,0 +1,1 @@
+"""HTML pages (participant survey, researcher dashboard) and clip media."""
