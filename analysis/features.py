@@ -110,6 +110,7 @@ class FrameQuantities:
     """Per-row quantities of one site, aligned with ``tracks.data`` (see module docstring)."""
 
     speed: np.ndarray  # [m/s]
+    leader: np.ndarray  # row index of the leader found from positions, -1 if none
     abs_jx: np.ndarray  # |jerk along the lane| [m/s³]
     abs_jy: np.ndarray  # |lateral jerk| [m/s³]
     rel_front: np.ndarray  # v - v_leader [m/s], NaN without leader
@@ -132,8 +133,8 @@ def _speed(tracks: Tracks, vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
 
 def _leader_follower(
     frame: np.ndarray, lane: np.ndarray, x: np.ndarray, length: np.ndarray, speed: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Relative speed to leader and follower and the gap to the leader, from positions."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Leader row, relative speed to leader and follower, gap to the leader, from positions."""
     n = len(x)
     order = np.lexsort((x, lane, frame))
     fo, lo = frame[order], lane[order]
@@ -142,10 +143,12 @@ def _leader_follower(
     rel_front = np.full(n, np.nan)
     gap = np.full(n, np.nan)
     rel_back = np.full(n, np.nan)
+    leader = np.full(n, -1, dtype=np.int64)
+    leader[me] = lead
     rel_front[me] = speed[me] - speed[lead]
     gap[me] = x[lead] - length[lead] - x[me]
     rel_back[lead] = speed[lead] - speed[me]
-    return rel_front, gap, rel_back
+    return leader, rel_front, gap, rel_back
 
 
 def _adjacent(
@@ -346,7 +349,8 @@ def frame_quantities(tracks: Tracks, params: FeatureParams | None = None) -> Fra
     x = d["x"].to_numpy()
     kin = _kinematics(tracks, params.smooth_window_s)
     speed = _speed(tracks, kin.vx, kin.vy)
-    rel_front, gap, rel_back = _leader_follower(frame, lane, x, d["length"].to_numpy(), speed)
+    length = d["length"].to_numpy()
+    leader, rel_front, gap, rel_back = _leader_follower(frame, lane, x, length, speed)
     rel_left, rel_right = _adjacent(frame, lane, x, speed, params.r_adj_m)
     if tracks.has_lateral:
         y_dist = d["y"].to_numpy()
@@ -365,6 +369,7 @@ def frame_quantities(tracks: Tracks, params: FeatureParams | None = None) -> Fra
         integrand = np.full(len(x), np.nan)
     return FrameQuantities(
         speed=speed,
+        leader=leader,
         abs_jx=np.abs(kin.jx),
         abs_jy=abs_jy,
         rel_front=rel_front,

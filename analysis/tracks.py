@@ -91,8 +91,8 @@ class Tracks:
     location : str or None
         Site name where the source has several (NGSIM CSV ``Location``, highD direction).
     has_lateral : bool
-        False when the source's lateral position is missing (all zero / constant): lateral
-        features are then NaN rather than nonsense.
+        False when the source's lateral position is missing (all zero, or one value shared by
+        cars in several lanes): lateral features are then NaN rather than nonsense.
     has_size : bool
         False when ``length``/``width`` are missing (all zero).
     """
@@ -173,8 +173,10 @@ def from_frame(
             source=source,
             column="frame",
         )
+    # Not recorded: all zero (NGSIM re-extractions), or one value shared by cars in several lanes.
     y = out["y"].to_numpy()
-    has_lateral = bool(np.ptp(y) > 1e-9)
+    constant = bool(np.ptp(y) <= 1e-9)
+    has_lateral = not (constant and (y[0] == 0 or out["lane"].nunique() > 1))
     has_size = bool((out["length"].to_numpy() > 0).any())
     return Tracks(
         data=out,

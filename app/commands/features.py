@@ -1,7 +1,105 @@
-"""Placeholder until this command group is written; registers nothing."""
+"""``tdbm features``: the ten TDBM features of every vehicle (or window) of track files."""
 
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Annotated
+
+import pandas as pd
 import typer
+
+from analysis.features import FeatureParams, MissingLateralWarning, compute_features
+from analysis.readers import read_tracks
+from app.commands.common import cli_errors, fail, progress
+
+__all__ = ["features_table", "parse_lane_centres", "register"]
+
+
+def parse_lane_centres(text: str | None) -> tuple[tuple[int, float], ...] | None:
+    """``"1:1.85,2:5.55"`` → ((1, 1.85), (2, 5.55)); None stays None."""
+    if not text:
+        return None
+    pairs = []
+    for item in text.split(","):
+        lane, sep, y = item.partition(":")
+        try:
+            if not sep:
+                raise ValueError
+            pairs.append((int(lane), float(y)))
+        except ValueError:
+            raise ValueError(f"--lane-centres: {item!r} is not LANE:METRES (e.g. 1:1.85)") from None
+    return tuple(pairs)
+
+
+def features_table(
+    paths: list[Path],
+    *,
+    format: str = "auto",  # noqa: A002
+    window_s: float | None = None,
+    params: FeatureParams | None = None,
+) -> pd.DataFrame:
+    """Features of every site of every file, one table; ``source`` added for several files."""
+    frames = []
+    for path in progress(paths, total=len(paths), description="features"):
+        for tracks in read_tracks(path, format=format):
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", MissingLateralWarning)
+                table = compute_features(tracks, params=params, window_s=window_s)
+            for w in caught:
+                typer.echo(f"warning: {w.message}", err=True)
+            if len(paths) > 1:
+                table.insert(0, "source", path.name)
+            frames.append(table)
+    out = pd.concat(frames, ignore_index=True)
+    if out["location"].isna().all():
+        out = out.drop(columns="location")
+    return out
+
+
+def _write(table: pd.DataFrame, out: Path) -> None:
+    """Write atomically, so a failed run leaves no partial file behind."""
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        if out.suffix == ".parquet":
+            table.to_parquet(tmp, index=False)
+        else:
+            table.to_csv(tmp, index=False)
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def register(cli: typer.Typer) -> None:
-    del cli
+    @cli.command("features")
+    def features(
+        tracks: Annotated[list[Path], typer.Argument(help="Track files (NGSIM, highD, SUMO FCD).")],
+        out: Annotated[Path, typer.Option("--out", help="Output table: .parquet or .csv.")],
+        format: Annotated[str, typer.Option(help="auto | ngsim | highd | sumo")] = "auto",  # noqa: A002
+        window: Annotated[float | None, typer.Option(
+            help="Tumbling windows of this many seconds (complete windows only) "
+                 "instead of whole tracks.")] = None,
+        k_s: Annotated[float, typer.Option(help="Lane-change persistence k [s].")] = 2.0,
+        tau_s: Annotated[float, typer.Option(help="Look-back τ of s_center [s].")] = 1.0,
+        mu_m: Annotated[float, typer.Option(help="Off-centre weight μ of s_center [m].")] = 0.1,
+        r_adj_m: Annotated[float, typer.Option(help="Reach of v_left/v_right [m].")] = 50.0,
+        r_nei_m: Annotated[float, typer.Option(help="Radius of v_nei [m].")] = 1609.0,
+        d_min_m: Annotated[float, typer.Option(help="Distance floor of v_nei [m].")] = 1.0,
+        smooth_window_s: Annotated[float, typer.Option(
+            help="Savitzky–Golay window for derivatives [s].")] = 1.5,
+        lane_centres: Annotated[str | None, typer.Option(
+            help="Lane-centre geometry LANE:METRES,... (default: median y per lane).")] = None,
+    ) -> None:
+        """Compute the ten TDBM features per vehicle (or per window) and write a table."""
+        if out.suffix not in (".parquet", ".csv"):
+            fail(f"--out {out}: expected a .parquet or .csv file name")
+        with cli_errors():
+            params = FeatureParams(k_s=k_s, tau_s=tau_s, mu_m=mu_m, r_adj_m=r_adj_m,
+                                   r_nei_m=r_nei_m, d_min_m=d_min_m,
+                                   smooth_window_s=smooth_window_s,
+                                   lane_centres_m=parse_lane_centres(lane_centres))
+            if window is not None and not window > 0:
+                raise ValueError(f"--window must be > 0 seconds; got {window}")
+            table = features_table(tracks, format=format, window_s=window, params=params)
+            _write(table, out)
+        typer.echo(f"wrote {len(table)} rows to {out}", err=True)

@@ -1,0 +1,46 @@
+"""What every command shares: one-line errors instead of tracebacks, and TTY-only progress."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from typing import TypeVar
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from analysis.tracks import TrackDataError
+
+__all__ = ["cli_errors", "fail", "progress"]
+
+T = TypeVar("T")
+
+
+def fail(message: str, *, code: int = 2) -> None:
+    """Print ``error: message`` on stderr and exit with ``code``."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+@contextmanager
+def cli_errors() -> Iterator[None]:
+    """Turn the library's input errors into one line on stderr and a non-zero exit."""
+    try:
+        yield
+    except (TrackDataError, ValueError, FileNotFoundError, PermissionError) as exc:
+        fail(str(exc))
+
+
+def progress(items: Iterable[T], *, total: int, description: str) -> Iterator[T]:
+    """Iterate with a progress bar on a terminal; silently when stderr is not a TTY (logs)."""
+    if not sys.stderr.isatty():
+        yield from items
+        return
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn())
+    with Progress(*columns, transient=True) as bar:
+        task = bar.add_task(description, total=total)
+        for item in items:
+            yield item
+            bar.advance(task)
