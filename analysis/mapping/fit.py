@@ -74,14 +74,16 @@ def validate_inputs(
     for key in ("participant_id", "clip_id"):
         if responses[key].isna().any():
             row = int(np.flatnonzero(responses[key].isna().to_numpy())[0])
-            raise MappingError(f"responses row {row}: {key} is missing")
+            raise MappingError(f"responses {_where(responses, row)}: {key} is missing")
     for key, (lo, hi) in RATING_RANGES.items():
         col = pd.to_numeric(responses[key], errors="coerce").to_numpy(float)
         bad = ~np.isfinite(col) | (col != np.round(col)) | (col < lo) | (col > hi)
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
+            value = responses[key].iloc[row]
+            value = value.item() if hasattr(value, "item") else value
             raise MappingError(
-                f"responses row {row}: {key} = {responses[key].iloc[row]!r} is not an integer "
+                f"responses {_where(responses, row)}: {key} = {value!r} is not an integer "
                 f"in {lo}..{hi}"
             )
 
@@ -105,6 +107,14 @@ def validate_inputs(
     except (TypeError, ValueError) as exc:
         raise MappingError(f"clip_features must be numeric: {exc}") from None
     return responses, feats
+
+
+def _where(responses: pd.DataFrame, row: int) -> str:
+    """'row 4' or 'row 4 (response_id 17)': the position, and the id a researcher can look up."""
+    if "response_id" in responses.columns:
+        rid = responses["response_id"].iloc[row]
+        return f"row {row} (response_id {rid.item() if hasattr(rid, 'item') else rid})"
+    return f"row {row}"
 
 
 def _check_targets(y: np.ndarray) -> None:

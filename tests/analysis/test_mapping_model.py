@@ -1,0 +1,100 @@
+"""The built-in paper-2018 model, predict, and the JSON round trip of the fit record."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pandas as pd
+import pytest
+
+import analysis.mapping as mapping
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
+from analysis.mapping import Fit, FitParams, MappingError, paper_2018, predict
+
+SCHEMA = json.loads((Path(mapping.__file__).with_name("fit.schema.json")).read_text())
+
+
+def test_paper_model_reproduces_the_papers_matrices_exactly():
+    fit = paper_2018()
+    assert fit.behavior.features == ("s_center", "v_nei", "s_front", "v_avg", "j_l")
+    assert fit.behavior.targets == BEHAVIOR_KEYS
+    # Eq. 6, typed from the paper row by row.
+    assert fit.behavior.matrix.tolist() == [
+        [1.63, 4.04, -0.46, -0.82, 0.88, -2.58],
+        [1.58, 3.08, -0.45, 0.02, -0.10, -1.67],
+        [1.35, 4.08, -0.58, -0.43, -0.28, -1.99],
+        [-1.51, -3.17, 1.06, 0.51, -0.51, 1.39],
+        [-2.47, -2.60, 1.43, 0.98, -0.82, 1.27],
+        [-3.59, -2.19, 1.75, 1.73, -0.30, 0.61],
+    ]
+    # Eq. 7: rows B_back, B_front, B_adj, B_far = following, preceding, adjacent, far.
+    assert fit.attention.features == ("s_center", "v_nei", "v_avg")
+    assert fit.attention.targets == ATTENTION_KEYS
+    assert fit.attention.matrix.tolist() == [
+        [0.54, 1.60, 0.11, -0.8],
+        [-0.73, 1.66, 0.63, -0.07],
+        [-0.14, 1.73, 0.25, 0.15],
+        [0.25, 1.47, 0.17, -1.43],
+    ]
+    # Eq. 8.
+    assert fit.s_tdbm.features == fit.behavior.features
+    assert fit.s_tdbm.matrix.tolist() == [[-4.78, -7.89, 2.24, 1.69, -0.83, 4.69]]
+    # Table III and the PCA percentages of §IV-D.
+    assert list(fit.loocv_mae.values()) == [0.75, 0.94, 0.78, 0.7, 0.6, 0.89, 0.2, 0.49, 0.38, 0.23]
+    np.testing.assert_allclose(
+        fit.explained_variance_ratio, [0.7342, 0.1197, 0.0778, 0.0296, 0.0230, 0.0158]
+    )
+    assert fit.notes["scaling_reference"]["status"] in ("computed", "provisional")
+
+
+def test_paper_model_payload_validates_against_the_schema():
+    payload = paper_2018().to_dict()
+    jsonschema.validate(payload, SCHEMA)
+    assert payload["lasso_log10_alpha"] is None  # the paper publishes Fig. 4 only as a picture
+    assert payload["behavior"]["coefficients"]["timid"] == [-3.59, -2.19, 1.75, 1.73, -0.30, 0.61]
+
+
+def _at(fit: Fit, where: str) -> dict[str, float]:
+    return {k: getattr(fit.scaling[k], where) for k in fit.used_features}
+
+
+def test_predict_at_p5_gives_the_intercepts_and_at_p95_slopes_plus_intercepts():
+    fit = paper_2018()
+    low = predict(fit, _at(fit, "p5"))
+    np.testing.assert_allclose(low.behavior.to_numpy()[0], fit.behavior.intercepts)
+    np.testing.assert_allclose(low.attention.to_numpy()[0], fit.attention.intercepts)
+    np.testing.assert_allclose(low.s_tdbm, [4.69])
+    high = predict(fit, pd.DataFrame([_at(fit, "p95")], index=["car7"]))
+    assert high.behavior.index.tolist() == ["car7"]
+    np.testing.assert_allclose(high.behavior.to_numpy()[0], fit.behavior.matrix.sum(axis=1))
+    np.testing.assert_allclose(high.s_tdbm, [-4.78 - 7.89 + 2.24 + 1.69 - 0.83 + 4.69])
+
+
+def test_predict_treats_a_missing_leader_as_far():
+    fit = paper_2018()
+    features = _at(fit, "p5")
+    features["s_front"] = None  # no leader
+    far = dict(features, s_front=fit.scaling["s_front"].p95)
+    np.testing.assert_allclose(predict(fit, features).behavior, predict(fit, far).behavior)
+
+
+def test_predict_names_a_missing_feature():
+    with pytest.raises(MappingError, match=r"lack column\(s\) \['v_nei'\]"):
+        predict(paper_2018(), {"s_center": 1.0, "s_front": 3.0, "v_avg": 20.0, "j_l": 0.1})
+
+
+def test_fit_params_reject_unknown_features_and_missing_thresholds():
+    with pytest.raises(MappingError, match="unknown feature"):
+        FitParams(behavior_features=("s_center", "speed"))
+    with pytest.raises(MappingError, match="behavior_threshold must be given"):
+        FitParams(behavior_features=None)
+    with pytest.raises(MappingError, match="unknown fit parameter"):
+        FitParams.from_dict({"alpha": 1})
+
+
+def test_paper_model_round_trips_through_json():
+    payload = json.loads(json.dumps(paper_2018().to_dict()))
+    assert Fit.from_dict(payload).to_dict() == payload
