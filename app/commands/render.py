@@ -1,7 +1,158 @@
-"""Placeholder until this command group is written; registers nothing."""
+"""``tdbm render``: top-down clips of target vehicles, a poster each, and a manifest."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
 
 import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from analysis.readers import read_tracks
+from analysis.tracks import Tracks
+from app.commands.common import cli_errors
+from renderer.clips import ClipPlan, render_clips
+
+__all__ = ["format_spread", "parse_size", "register"]
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"960x540"`` -> (960, 540); both even and >= 16 (yuv420p)."""
+    w, sep, h = text.lower().partition("x")
+    try:
+        if not sep:
+            raise ValueError
+        size = (int(w), int(h))
+    except ValueError:
+        raise ValueError(
+            f"--size must be WIDTHxHEIGHT in pixels (e.g. 960x540); got {text!r}"
+        ) from None
+    if min(size) < 16 or size[0] % 2 or size[1] % 2:
+        raise ValueError(f"--size: width and height must be even and >= 16 px; got {text!r}")
+    return size
+
+
+def format_spread(plan: ClipPlan) -> list[str]:
+    """Lines describing how the chosen windows spread over the candidates' quantile bins."""
+    lines = [f"{len(plan.jobs)} clip(s) chosen from {plan.n_candidates} candidate windows"]
+    if plan.spread is None:
+        return lines
+    lines.append("spread (quantile bins of the candidates that hold a chosen window):")
+    for row in plan.spread.to_dict("records"):
+        if row["key"] == "lane_changer":
+            lines.append(
+                f"  lane changers: {int(row['chosen_min'])} chosen "
+                f"of {int(row['cand_min'])} candidate windows"
+            )
+        elif row["bins"] == 0:
+            lines.append(f"  {row['key']}: undefined for every candidate (no data)")
+        else:
+            lines.append(
+                f"  {row['key']}: {row['covered']}/{row['bins']} bins; "
+                f"candidates {row['cand_min']:.3g}..{row['cand_max']:.3g}, "
+                f"chosen {row['chosen_min']:.3g}..{row['chosen_max']:.3g}"
+            )
+    return lines
+
+
+@contextmanager
+def _progress_bar() -> Iterator[Callable[[int, int, str, bool], None] | None]:
+    """A rich progress callback on a terminal; None (quiet) when stderr is not a TTY."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, transient=True) as bar:
+        task = bar.add_task("render", total=None)
+
+        def update(done: int, total: int, clip_id: str, skipped: bool) -> None:
+            bar.update(task, completed=done, total=total, description=f"render {clip_id}")
+
+        yield update
 
 
 def register(cli: typer.Typer) -> None:
-    del cli
+    @cli.command("render")
+    def render(
+        tracks: Annotated[
+            list[Path], typer.Argument(help="Trajectory files (NGSIM, highD, SUMO FCD).")
+        ],
+        out: Annotated[Path, typer.Option("--out", help="Folder for the clips and manifest.json.")],
+        n: Annotated[
+            int | None,
+            typer.Option("--n", help="Clips to choose (diverse: default 12; all: a cap)."),
+        ] = None,
+        seconds: Annotated[
+            float, typer.Option("--seconds", help="Clip length W in seconds.")
+        ] = 15.0,
+        fps: Annotated[
+            int, typer.Option("--fps", help="Video frame rate (frames per second).")
+        ] = 30,
+        size: Annotated[
+            str, typer.Option("--size", help="WIDTHxHEIGHT in pixels, both even.")
+        ] = "960x540",
+        select: Annotated[
+            str,
+            typer.Option("--select", help="diverse | all | ids:ID,ID,... (target vehicles)."),
+        ] = "diverse",
+        workers: Annotated[
+            int | None, typer.Option("--workers", help="Worker processes (default: cores).")
+        ] = None,
+        seed: Annotated[int, typer.Option("--seed", help="Seed of the diverse choice.")] = 0,
+        format: Annotated[  # noqa: A002 - the documented option name
+            str, typer.Option("--format", help="auto | ngsim | highd | sumo.")
+        ] = "auto",
+        px_per_m: Annotated[
+            float, typer.Option("--px-per-m", help="Scale of every clip in pixels per metre.")
+        ] = 8.0,
+    ) -> None:
+        """Render top-down clips (H.264 MP4 + poster PNG) of target windows and a manifest."""
+        with cli_errors():
+            frame_size = parse_size(size)
+            if workers is not None and workers < 1:
+                raise ValueError(f"--workers must be >= 1; got {workers}")
+            if n is not None and n < 1:
+                raise ValueError(f"--n must be >= 1; got {n}")
+            sites: list[Tracks] = []
+            for path in tracks:
+                sites.extend(read_tracks(path, format=format))
+            counts = {"rendered": 0, "skipped": 0}
+
+            def on_plan(plan: ClipPlan) -> None:
+                for line in plan.notes:
+                    typer.echo(f"note: {line}", err=True)
+                for line in format_spread(plan):
+                    typer.echo(line)
+
+            with _progress_bar() as bar:
+
+                def on_progress(done: int, total: int, clip_id: str, skipped: bool) -> None:
+                    counts["skipped" if skipped else "rendered"] += 1
+                    if bar is not None:
+                        bar(done, total, clip_id, skipped)
+
+                manifest = render_clips(
+                    sites,
+                    out,
+                    n=(12 if n is None else n) if select.strip() == "diverse" else n,
+                    seconds=seconds,
+                    fps=fps,
+                    size=frame_size,
+                    select=select,
+                    workers=workers,
+                    seed=seed,
+                    px_per_m=px_per_m,
+                    on_plan=on_plan,
+                    on_progress=on_progress,
+                )
+            typer.echo(
+                f"{counts['rendered']} rendered, {counts['skipped']} already present -> {manifest}"
+            )

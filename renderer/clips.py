@@ -1,0 +1,547 @@
+"""Render a set of clips from trajectory files: plan, draw and encode in parallel, write a manifest.
+
+``plan_clips`` decides *what* (candidate windows, selection, each clip's features over exactly
+its window via :func:`analysis.features.compute_features`); ``render_clips`` does it: one worker
+process per core renders whole clips (draw + encode of a clip is sequential, clips are
+independent), each clip's MP4 and poster PNG are written atomically, clips already present are
+skipped on a rerun with the same pixel settings, and ``DIR/manifest.json`` lists them all.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import multiprocessing
+import os
+import re
+import warnings
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from analysis.features import MissingLateralWarning, compute_features
+from analysis.tracks import Tracks
+from renderer import __version__
+from renderer.camera import Camera
+from renderer.draw import Boxes, FramePainter, Style
+from renderer.encode import EncoderSettings, H264Writer
+from renderer.interpolate import interpolate_motion
+from renderer.manifest import (
+    MANIFEST_NAME,
+    atomic_write_bytes,
+    features_json,
+    file_sha256,
+    read_manifest,
+    write_manifest,
+)
+from renderer.poses import row_poses
+from renderer.road import RoadGeometry, road_from_tracks
+from renderer.select import (
+    STRATIFY_KEYS,
+    SelectionError,
+    candidate_windows,
+    select_diverse,
+    select_ids,
+    window_frames,
+)
+
+__all__ = [
+    "ClipJob",
+    "ClipPlan",
+    "RenderSettings",
+    "clip_id_for",
+    "parse_select",
+    "plan_clips",
+    "render_clip",
+    "render_clips",
+]
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Everything that decides a clip's pixels (and so whether an existing clip can be kept).
+
+    Parameters
+    ----------
+    seconds : float
+        Clip length W [s]; a whole number of track frames.
+    fps : int
+        Video frame rate [Hz].
+    width, height : int
+        Frame size [px], even.
+    px_per_m : float
+        Scale of every clip [px/m]; 8 px/m shows 120 m of road across 960 px (±60 m around
+        the target, several car lengths of context each way) and a 6-lane road in a third of
+        the height.
+    lane_change_s : float
+        Displayed lane-change duration for sources without lateral data [s].
+    section_quantile : float
+        See :func:`renderer.road.visible_section`.
+    encoder, style
+        x264 settings and colours.
+    """
+
+    seconds: float = 15.0
+    fps: int = 30
+    width: int = 960
+    height: int = 540
+    px_per_m: float = 8.0
+    lane_change_s: float = 3.0
+    section_quantile: float = 0.95
+    encoder: EncoderSettings = field(default_factory=EncoderSettings)
+    style: Style = field(default_factory=Style)
+
+    def __post_init__(self) -> None:
+        if not self.seconds > 0:
+            raise ValueError(f"`seconds` must be > 0 [s]; got {self.seconds}")
+        if int(self.fps) != self.fps or self.fps < 1:
+            raise ValueError(f"`fps` must be a positive integer [Hz]; got {self.fps}")
+        Camera(self.width, self.height, self.px_per_m)  # validates size and scale
+
+    @property
+    def n_out(self) -> int:
+        """Output frames per clip."""
+        return int(round(self.seconds * self.fps))
+
+    def as_json(self) -> dict[str, Any]:
+        return json.loads(json.dumps(asdict(self)))
+
+
+@dataclass(frozen=True)
+class ClipJob:
+    """One clip to render: a window of one target in one site, and its features."""
+
+    clip_id: str
+    site: int
+    vehicle_id: int
+    start_frame: int
+    end_frame: int
+    features: dict[str, float | None]
+
+
+@dataclass(frozen=True)
+class ClipPlan:
+    """What :func:`render_clips` will render.
+
+    Attributes
+    ----------
+    jobs : list of ClipJob
+    roads : list of RoadGeometry
+        Per site (same order as the tracks).
+    n_candidates : int
+        Candidate windows considered.
+    spread : DataFrame or None
+        :func:`renderer.select.spread_table` of the choice (``diverse`` only).
+    notes : list of str
+        Things the user should know (e.g. a source without lateral data).
+    """
+
+    jobs: list[ClipJob]
+    roads: list[RoadGeometry]
+    n_candidates: int
+    spread: pd.DataFrame | None
+    notes: list[str] = field(default_factory=list)
+
+
+def parse_select(select: str) -> tuple[str, list[int]]:
+    """``"diverse"``, ``"all"`` or ``"ids:1,2,3"`` -> (kind, ids)."""
+    text = select.strip()
+    if text in ("diverse", "all"):
+        return text, []
+    if text.startswith("ids:"):
+        parts = [p.strip() for p in text[4:].split(",") if p.strip()]
+        try:
+            ids = [int(p) for p in parts]
+        except ValueError:
+            ids = []
+        if ids:
+            return "ids", ids
+    raise SelectionError(
+        f"`--select` must be 'diverse', 'all' or 'ids:ID,ID,...' (integers); got {select!r}"
+    )
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-.") or "tracks"
+
+
+def clip_id_for(tracks: Tracks, vehicle_id: int, start_frame: int, end_frame: int) -> str:
+    """``<source stem>[-<location>]-v<id>-f<start>-<end>``, e.g. ``sample_traffic-v12-f100-249``."""
+    stem = Path(tracks.source).name.split(".")[0]
+    site = _slug(stem) + (f"-{_slug(tracks.location)}" if tracks.location else "")
+    return f"{site}-v{vehicle_id}-f{start_frame}-{end_frame}"
+
+
+def _features(tracks: Tracks, windows: pd.DataFrame) -> pd.DataFrame:
+    """Features over exactly ``windows``, joined back onto them by (vehicle, start, end)."""
+    if len(windows) == 0:
+        return windows.assign(**{k: [] for k in STRATIFY_KEYS})
+    with warnings.catch_warnings():
+        # No lateral data: j_l and s_center are NaN, which the manifest states as null and
+        # plan_clips reports in its notes; the warning itself would repeat per call.
+        warnings.simplefilter("ignore", MissingLateralWarning)
+        feats = compute_features(
+            tracks, windows=windows[["vehicle_id", "start_frame", "end_frame"]]
+        )
+    keys = ["vehicle_id", "start_frame", "end_frame"]
+    return windows[keys].merge(feats, on=keys, how="left", validate="one_to_one")
+
+
+def plan_clips(
+    tracks_list: Sequence[Tracks],
+    *,
+    n: int | None = 12,
+    select: str = "diverse",
+    seed: int = 0,
+    settings: RenderSettings | None = None,
+) -> ClipPlan:
+    """Candidate windows, the selection, and each chosen clip's features.
+
+    Parameters
+    ----------
+    tracks_list : sequence of Tracks
+        Sites (readers return one per road section); candidates pool all of them.
+    n : int or None
+        Clips for ``diverse`` (default 12); for ``all`` a cap (None = every candidate).
+    select : str
+        ``diverse``, ``all`` (every candidate window, non-overlapping per vehicle) or
+        ``ids:1,2`` (the earliest candidate window of each listed vehicle).
+    seed : int
+        Seed of the diverse choice.
+    settings : RenderSettings
+    """
+    settings = settings or RenderSettings()
+    kind, ids = parse_select(select)
+    if not tracks_list:
+        raise SelectionError("no tracks given")
+    roads = [road_from_tracks(t, section_quantile=settings.section_quantile) for t in tracks_list]
+    for t in tracks_list:
+        window_frames(settings.seconds, t.fps)  # W must be whole track frames at every site
+    # Overlapping candidates (a third of W apart) give diverse more to choose from; 'all'
+    # and 'ids' want whole, non-overlapping windows.
+    stride = settings.seconds / 3 if kind == "diverse" else settings.seconds
+    cands = []
+    for site, (t, road) in enumerate(zip(tracks_list, roads, strict=True)):
+        c = candidate_windows(t, road, seconds=settings.seconds, stride_s=stride)
+        cands.append(c.assign(site=site))
+    candidates = pd.concat(cands, ignore_index=True)
+    if len(candidates) == 0:
+        raise SelectionError(
+            f"no vehicle stays whole inside the recorded section for {settings.seconds:g} s in "
+            f"{', '.join(t.source for t in tracks_list)}; use a shorter --seconds"
+        )
+
+    spread = None
+    if kind == "diverse":
+        n_pick = 12 if n is None else n
+        with_features = pd.concat(
+            [
+                _features(tracks_list[s], g.drop(columns="site")).assign(site=s)
+                for s, g in candidates.groupby("site", sort=True)
+            ],
+            ignore_index=True,
+        )
+        selection = select_diverse(
+            with_features, n_pick, seed=seed, vehicle_key=("site", "vehicle_id")
+        )
+        chosen = selection.chosen[["site", "vehicle_id", "start_frame", "end_frame"]]
+        spread = selection.spread
+    elif kind == "all":
+        chosen = candidates if n is None else candidates.iloc[:n]
+    else:
+        parts = []
+        for s, t in enumerate(tracks_list):
+            site_cands = candidates[candidates["site"] == s]
+            present = [v for v in ids if v in set(site_cands["vehicle_id"])]
+            if present:
+                parts.append(select_ids(site_cands, present, source=t.source).assign(site=s))
+        found = set().union(*(set(p["vehicle_id"]) for p in parts)) if parts else set()
+        missing = [v for v in ids if v not in found]
+        if missing:
+            select_ids(
+                candidates.iloc[:0], missing, source=", ".join(t.source for t in tracks_list)
+            )
+        chosen = pd.concat(parts, ignore_index=True)
+
+    jobs = []
+    for s, g in chosen.groupby("site", sort=False):
+        t = tracks_list[int(s)]
+        # The manifest's features: compute_features over exactly the clip windows.
+        feats = _features(t, g.drop(columns="site"))
+        for row in feats.to_dict("records"):
+            vid, a, b = int(row["vehicle_id"]), int(row["start_frame"]), int(row["end_frame"])
+            jobs.append(
+                ClipJob(
+                    clip_id=clip_id_for(t, vid, a, b),
+                    site=int(s),
+                    vehicle_id=vid,
+                    start_frame=a,
+                    end_frame=b,
+                    features=features_json(row),
+                )
+            )
+    notes = [
+        f"{t.source}: no lateral positions; cars are drawn on lane centres and j_l, s_center "
+        "are null"
+        for t in tracks_list
+        if not t.has_lateral
+    ] + [
+        f"{t.source}: no vehicle sizes; drawn as 4.5 m x 1.8 m"
+        for t in tracks_list
+        if not t.has_size
+    ]
+    return ClipPlan(
+        jobs=jobs, roads=roads, n_candidates=len(candidates), spread=spread, notes=notes
+    )
+
+
+@dataclass(frozen=True)
+class _Task:
+    """Everything a worker needs for one clip (small: only the rows of the clip's frames)."""
+
+    clip_id: str
+    video: Path
+    poster: Path
+    poses: dict[str, np.ndarray]
+    road: RoadGeometry
+    target: int
+    start_frame: int
+    fps_in: float
+    settings: RenderSettings
+
+
+def render_clip(task: _Task) -> str:
+    """Draw and encode one clip, then write its poster (the first frame); returns its id."""
+    s = task.settings
+    p = task.poses
+    motion = interpolate_motion(
+        p["vehicle_id"],
+        p["frame"],
+        p["cx"],
+        p["cy"],
+        p["heading"],
+        p["length"],
+        p["width"],
+        start_frame=task.start_frame,
+        n_out=s.n_out,
+        fps_in=task.fps_in,
+        fps_out=s.fps,
+    )
+    target = motion.index_of(task.target)
+    if not motion.visible[:, target].all():
+        raise SelectionError(f"{task.clip_id}: target {task.target} is not recorded all along")
+    painter = FramePainter(task.road, Camera(s.width, s.height, s.px_per_m), s.style)
+    image = np.empty((s.height, s.width, 3), np.uint8)
+    poster = None
+    with H264Writer(
+        task.video, width=s.width, height=s.height, fps=s.fps, settings=s.encoder
+    ) as writer:
+        # Frames are drawn and encoded in order, one at a time (the encoder is sequential);
+        # each frame's drawing is vectorised over its vehicles.
+        for k in range(s.n_out):
+            idx = np.flatnonzero(motion.visible[k])
+            boxes = Boxes(
+                motion.cx[k, idx],
+                motion.cy[k, idx],
+                motion.length[idx],
+                motion.width[idx],
+                motion.heading[k, idx],
+            )
+            tgt = int(np.searchsorted(idx, target))
+            painter.draw(motion.cx[k, target], motion.cy[k, target], boxes, target=tgt, out=image)
+            writer.write(image)
+            if k == 0:
+                poster = image.copy()
+    assert poster is not None
+    ok, png = cv2.imencode(".png", poster)
+    if not ok:
+        raise RuntimeError(f"{task.clip_id}: PNG encoding of the poster failed")
+    atomic_write_bytes(task.poster, png.tobytes())
+    return task.clip_id
+
+
+def _road_json(road: RoadGeometry) -> dict[str, int | float | None]:
+    """A road as JSON: an unbounded section edge (±inf) becomes null."""
+    return {
+        "n_lanes": road.n_lanes,
+        "lane_width": road.lane_width,
+        "x_start": road.x_start if np.isfinite(road.x_start) else None,
+        "x_end": road.x_end if np.isfinite(road.x_end) else None,
+    }
+
+
+ProgressFn = Callable[[int, int, str, bool], None]
+
+
+def render_clips(
+    tracks_list: Sequence[Tracks],
+    out_dir: str | os.PathLike[str],
+    *,
+    n: int | None = 12,
+    seconds: float = 15.0,
+    fps: int = 30,
+    size: tuple[int, int] = (960, 540),
+    select: str = "diverse",
+    workers: int | None = None,
+    seed: int = 0,
+    px_per_m: float = 8.0,
+    encoder: EncoderSettings | None = None,
+    on_plan: Callable[[ClipPlan], None] | None = None,
+    on_progress: ProgressFn | None = None,
+) -> Path:
+    """Render clips of the selected windows into ``out_dir`` and write its manifest.
+
+    Parameters
+    ----------
+    tracks_list : sequence of Tracks
+        Sites to take windows from.
+    out_dir : path
+        Created if absent; clips ``<clip_id>.mp4`` / ``.png`` and ``manifest.json`` go there.
+    n, select, seed
+        See :func:`plan_clips`.
+    seconds : float
+        Clip length W [s].
+    fps : int
+        Video rate [Hz].
+    size : (int, int)
+        (width, height) [px].
+    workers : int, optional
+        Worker processes; the number of cores by default; 1 renders in this process.
+    px_per_m : float
+        Scale [px/m], the same for every clip.
+    encoder : EncoderSettings, optional
+    on_plan : callable, optional
+        Called with the :class:`ClipPlan` before rendering (e.g. to print the spread).
+    on_progress : callable, optional
+        ``f(done, total, clip_id, skipped)`` after each clip.
+
+    Returns
+    -------
+    Path
+        ``out_dir/manifest.json``.
+    """
+    settings = RenderSettings(
+        seconds=float(seconds),
+        fps=int(fps),
+        width=int(size[0]),
+        height=int(size[1]),
+        px_per_m=float(px_per_m),
+        encoder=encoder or EncoderSettings(),
+    )
+    plan = plan_clips(tracks_list, n=n, select=select, seed=seed, settings=settings)
+    if on_plan is not None:
+        on_plan(plan)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / MANIFEST_NAME
+
+    pixel_settings = {"version": __version__, **settings.as_json()}
+    previous = read_manifest(manifest_path)
+    same_pixels = previous is None or (
+        previous.get("renderer", {}).get("settings", {}).get("pixels") == pixel_settings
+    )
+
+    poses = [
+        row_poses(t, road, lane_change_s=settings.lane_change_s)
+        for t, road in zip(tracks_list, plan.roads, strict=True)
+    ]
+    todo: list[_Task] = []
+    skipped: list[str] = []
+    for job in plan.jobs:
+        video, poster = out / f"{job.clip_id}.mp4", out / f"{job.clip_id}.png"
+        if same_pixels and video.is_file() and poster.is_file():
+            skipped.append(job.clip_id)
+            continue
+        site_poses = poses[job.site]
+        n_track = window_frames(settings.seconds, tracks_list[job.site].fps)
+        frames = site_poses["frame"].to_numpy()
+        rows = (frames >= job.start_frame) & (frames <= job.start_frame + n_track + 1)
+        todo.append(
+            _Task(
+                clip_id=job.clip_id,
+                video=video,
+                poster=poster,
+                poses={c: site_poses[c].to_numpy()[rows] for c in site_poses.columns},
+                road=plan.roads[job.site],
+                target=job.vehicle_id,
+                start_frame=job.start_frame,
+                fps_in=tracks_list[job.site].fps,
+                settings=settings,
+            )
+        )
+
+    total, done = len(plan.jobs), 0
+    for clip_id in skipped:
+        done += 1
+        if on_progress is not None:
+            on_progress(done, total, clip_id, True)
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
+    if n_workers == 1:
+        for task in todo:
+            render_clip(task)
+            done += 1
+            if on_progress is not None:
+                on_progress(done, total, task.clip_id, False)
+    else:
+        # spawn: workers start clean (no inherited threads or open encoders from the parent).
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
+            futures = [pool.submit(render_clip, task) for task in todo]
+            for fut in as_completed(futures):
+                clip_id = fut.result()
+                done += 1
+                if on_progress is not None:
+                    on_progress(done, total, clip_id, False)
+
+    hashes = {t.source: file_sha256(Path(t.source)) for t in tracks_list}
+    clips = []
+    for job in plan.jobs:
+        t = tracks_list[job.site]
+        clips.append(
+            {
+                "clip_id": job.clip_id,
+                "video": f"{job.clip_id}.mp4",
+                "poster": f"{job.clip_id}.png",
+                "source": Path(t.source).name,
+                "source_sha256": hashes[t.source],
+                "location": t.location,
+                "vehicle_id": job.vehicle_id,
+                "start_frame": job.start_frame,
+                "end_frame": job.end_frame,
+                "fps": settings.fps,
+                "width": settings.width,
+                "height": settings.height,
+                "duration_s": settings.n_out / settings.fps,
+                "features": job.features,
+            }
+        )
+    manifest = {
+        "schema_version": 1,
+        "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "renderer": {
+            "version": __version__,
+            "settings": {
+                "seconds": settings.seconds,
+                "fps": settings.fps,
+                "width": settings.width,
+                "height": settings.height,
+                "px_per_m": settings.px_per_m,
+                "select": select,
+                "seed": int(seed),
+                "n": n,
+                "encoder": settings.encoder.as_dict(),
+                "lane_change_s": settings.lane_change_s,
+                "section_quantile": settings.section_quantile,
+                "roads": [_road_json(r) for r in plan.roads],
+                "pixels": pixel_settings,
+            },
+        },
+        "clips": clips,
+    }
+    return write_manifest(manifest_path, manifest)
