@@ -1,7 +1,100 @@
-"""Placeholder until this command group is written; registers nothing."""
+"""``tdbm simulate-traffic`` and ``tdbm traffic-figure``: SUMO sample traffic and its box plots."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 import typer
 
+from analysis.simulation import (
+    DEFAULT_MIX,
+    SAMPLE_TRAFFIC,
+    FreewayLayout,
+    SimulationError,
+    parse_mix,
+    simulate_traffic,
+    types_path,
+    write_traffic,
+)
+from analysis.tracks import TrackDataError
+
+_DEFAULT_MIX = ",".join(f"{k}={v:g}" for k, v in DEFAULT_MIX.items())
+
+
+def simulate_traffic_command(
+    out: Path = typer.Option(..., "--out", help="Tracks file to write (NGSIM .txt or .txt.gz)."),
+    minutes: float = typer.Option(5.0, "--minutes", help="Recorded duration [min]."),
+    lanes: int = typer.Option(5, "--lanes", help="Through lanes."),
+    length_m: float = typer.Option(500.0, "--length-m", help="Recorded section length [m]."),
+    mix: str = typer.Option(_DEFAULT_MIX, "--mix", help="Driver-type shares TYPE=SHARE,..."),
+    demand: float = typer.Option(800.0, "--demand", help="Demand [veh/h/lane]."),
+    seed: int = typer.Option(0, "--seed", help="SUMO and weaving random seed."),
+    on_ramp: bool = typer.Option(False, "--on-ramp/--no-on-ramp", help="Add an on-ramp."),
+    warmup_s: float = typer.Option(60.0, "--warmup-s", help="Unrecorded warm-up [s]."),
+    lateral_resolution: float = typer.Option(
+        0.8, "--lateral-resolution", help="SUMO sublane width [m]."
+    ),
+    sumo_dir: Path | None = typer.Option(
+        None, "--sumo-dir", help="Keep the SUMO net/route/config files here."
+    ),
+) -> None:
+    """Simulate freeway traffic of known driver types in SUMO and write it in NGSIM format.
+
+    Also writes FILE.types.csv (vehicle_id, driver_type, SUMO parameters) beside the tracks.
+    """
+    try:
+        shares = parse_mix(mix)
+        layout = FreewayLayout(lanes=lanes, length_m=length_m, on_ramp=on_ramp)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    try:
+        if sys.stderr.isatty():
+            from rich.progress import Progress
+
+            with Progress(transient=True) as bar:
+                task = bar.add_task("simulating", total=1.0)
+                result = simulate_traffic(
+                    minutes=minutes, layout=layout, demand_vphpl=demand, mix=shares,
+                    seed=seed, warmup_s=warmup_s, lateral_resolution_m=lateral_resolution,
+                    workdir=sumo_dir, progress=lambda f: bar.update(task, completed=f),
+                )  # fmt: skip
+        else:
+            result = simulate_traffic(
+                minutes=minutes, layout=layout, demand_vphpl=demand, mix=shares, seed=seed,
+                warmup_s=warmup_s, lateral_resolution_m=lateral_resolution, workdir=sumo_dir,
+            )  # fmt: skip
+    except (SimulationError, ValueError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1) from None
+    tracks_file, types_file = write_traffic(result.tracks, result.vehicles, out)
+    counts = result.vehicles["driver_type"].value_counts().sort_index()
+    typer.echo(
+        f"wrote {tracks_file} ({result.tracks.n_vehicles} vehicles, {len(result.tracks)} rows, "
+        f"{tracks_file.stat().st_size} bytes) and {types_file}; "
+        + ", ".join(f"{k}={v}" for k, v in counts.items())
+    )
+
+
+def traffic_figure_command(
+    tracks: Path = typer.Argument(SAMPLE_TRAFFIC, help="Simulated tracks (with FILE.types.csv)."),
+    out: Path = typer.Option(..., "--out", help="PNG to write."),
+    window_s: float = typer.Option(
+        10.0, "--window-s", help="Feature window from each vehicle's first frame [s]."
+    ),
+) -> None:
+    """Box plots of the ten features per driver type of simulated traffic (PNG)."""
+    from analysis.simulation.figures import feature_table, plot_feature_boxes
+
+    try:
+        table = feature_table(tracks, types_path(tracks), window_s=window_s)
+    except (TrackDataError, ValueError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1) from None
+    plot_feature_boxes(table, out)
+    typer.echo(f"wrote {out} ({len(table)} vehicles)")
+
 
 def register(cli: typer.Typer) -> None:
-    del cli
+    cli.command("simulate-traffic")(simulate_traffic_command)
+    cli.command("traffic-figure")(traffic_figure_command)

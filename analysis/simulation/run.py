@@ -1,0 +1,337 @@
+"""Run the freeway in SUMO (in-process ``libsumo``) and record the section as canonical tracks.
+
+Every step (0.1 s) the position, heading, speed and acceleration of every vehicle are read
+through libsumo subscriptions; rows whose front bumper lies inside the section
+``0 <= x <= length`` and whose time is inside the recording window are kept, then converted
+to the road frame by :func:`analysis.simulation.geometry.sumo_to_road` in one vectorised call.
+
+``preceding``/``following`` are derived like NGSIM's: the nearest recorded vehicle ahead /
+behind in the same lane in the same frame (0 = none), so vehicles outside the section do not
+count. ``vehicle_id`` numbers vehicles 1, 2, ... in the order SUMO inserts them; ``frame`` is
+the SUMO step number (``t = frame * step``).
+
+``libsumo`` is imported inside the functions so that importing :mod:`analysis.simulation`
+never needs SUMO (the committed sample is read without it).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, Weave
+from analysis.simulation.geometry import sumo_to_road
+from analysis.simulation.scenario import (
+    FreewayLayout,
+    ScenarioFiles,
+    SimulationError,
+    write_scenario,
+)
+from analysis.tracks import CANONICAL_COLUMNS, Tracks, from_frame
+
+__all__ = [
+    "SimulationResult",
+    "WeavingController",
+    "run_scenario",
+    "simulate_traffic",
+]
+
+#: Correlation time of the weaving noise (an Ornstein-Uhlenbeck process) [s].
+WEAVE_NOISE_TIME_S = 1.0
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Recorded tracks and, per vehicle, its driver type and SUMO parameters.
+
+    Attributes
+    ----------
+    tracks : Tracks
+        Canonical tracks of the vehicles inside the section (``source`` = the sumocfg path).
+    vehicles : DataFrame
+        One row per recorded vehicle: ``vehicle_id``, ``sumo_id``, ``driver_type``,
+        ``depart_s``, then the type's parameters (:meth:`DriverType.as_record`) and, for
+        weaving vehicles, their drawn ``weave_period_s`` and ``weave_phase_rad``.
+    """
+
+    tracks: Tracks
+    vehicles: pd.DataFrame
+
+
+class WeavingController:
+    """Commands in-lane weaving of vehicles whose type has a :class:`Weave`.
+
+    Each weaving vehicle gets, from ``numpy.random.default_rng([seed, number])``, a period drawn
+    uniformly in ``weave.period_s`` and a phase in [0, 2 pi); its wanted offset from the lane
+    centre is ``A sin(2 pi t / P + phase) + e(t)`` with ``e`` an Ornstein-Uhlenbeck process of
+    standard deviation ``weave.noise_m`` and correlation time 1 s. Every step the controller asks
+    SUMO to move by the difference (``vehicle.changeSublane``); SUMO's sublane model carries it
+    out within ``maxSpeedLat``. Works with ``libsumo`` and ``traci`` alike (same API).
+
+    Parameters
+    ----------
+    sumo : module
+        ``libsumo`` or ``traci`` (connected).
+    seed : int
+    step_s : float
+        Simulation step [s].
+    """
+
+    def __init__(self, sumo: Any, *, seed: int, step_s: float) -> None:
+        self.sumo = sumo
+        self.seed = int(seed)
+        self.step_s = float(step_s)
+        self._decay = math.exp(-self.step_s / WEAVE_NOISE_TIME_S)
+        # keeps the stationary standard deviation of the noise equal to weave.noise_m
+        self._kick = math.sqrt(1.0 - self._decay**2)
+        self._state: dict[str, tuple[Weave, float, float, float, np.random.Generator]] = {}
+        self.drawn: dict[str, tuple[float, float]] = {}
+
+    def add(self, sumo_id: str, number: int, weave: Weave) -> None:
+        """Start weaving vehicle ``sumo_id`` (``number``: its insertion number, seeds its rng)."""
+        rng = np.random.default_rng([self.seed, int(number)])
+        period = float(rng.uniform(*weave.period_s))
+        phase = float(rng.uniform(0.0, 2.0 * math.pi))
+        noise0 = float(rng.normal(0.0, weave.noise_m))
+        self._state[sumo_id] = (weave, period, phase, noise0, rng)
+        self.drawn[sumo_id] = (period, phase)
+
+    def update(self, time_s: float, present: set[str]) -> None:
+        """Command every weaving vehicle still in ``present`` for the next step at ``time_s``."""
+        gone = [v for v in self._state if v not in present]
+        for v in gone:
+            del self._state[v]
+        # one command per weaving vehicle per step: the SUMO API takes vehicles one at a time
+        for v, (weave, period, phase, noise, rng) in self._state.items():
+            noise = noise * self._decay + weave.noise_m * self._kick * float(rng.normal())
+            self._state[v] = (weave, period, phase, noise, rng)
+            want = weave.amplitude_m * math.sin(2.0 * math.pi * time_s / period + phase) + noise
+            now = self.sumo.vehicle.getLateralLanePosition(v)
+            self.sumo.vehicle.changeSublane(v, want - now)
+
+
+def _import_libsumo() -> Any:
+    try:
+        import libsumo
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise SimulationError(
+            f"libsumo is not importable ({err}); install the `sim` extra (pip install -e '.[sim]')"
+        ) from None
+    return libsumo
+
+
+def _neighbours(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Preceding / following vehicle ids: nearest in the same lane and frame (0 = none)."""
+    order = np.lexsort((df["x"].to_numpy(), df["lane"].to_numpy(), df["frame"].to_numpy()))
+    fr = df["frame"].to_numpy()[order]
+    ln = df["lane"].to_numpy()[order]
+    vid = df["vehicle_id"].to_numpy()[order]
+    same_next = np.zeros(len(order), dtype=bool)
+    same_next[:-1] = (fr[1:] == fr[:-1]) & (ln[1:] == ln[:-1])
+    ahead = np.zeros(len(order), dtype=np.int64)
+    ahead[:-1] = np.where(same_next[:-1], vid[1:], 0)
+    behind = np.zeros(len(order), dtype=np.int64)
+    behind[1:] = np.where(same_next[:-1], vid[:-1], 0)
+    preceding = np.empty_like(ahead)
+    following = np.empty_like(behind)
+    preceding[order] = ahead
+    following[order] = behind
+    return preceding, following
+
+
+def run_scenario(
+    files: ScenarioFiles,
+    *,
+    record_from_s: float,
+    record_to_s: float,
+    progress: Callable[[float], None] | None = None,
+) -> SimulationResult:
+    """Run a written scenario in libsumo and record the section between two times.
+
+    Parameters
+    ----------
+    files : ScenarioFiles
+        From :func:`analysis.simulation.scenario.write_scenario`.
+    record_from_s, record_to_s : float
+        Recording window [s]; before it is warm-up (the section fills).
+    progress : callable, optional
+        Called with the fraction done (0..1) now and then.
+
+    Raises
+    ------
+    SimulationError
+        If libsumo is missing, SUMO fails, or nothing was recorded.
+    """
+    if not 0 <= record_from_s < record_to_s <= files.end_s:
+        raise ValueError(
+            f"need 0 <= record_from_s < record_to_s <= end_s={files.end_s}; "
+            f"got {record_from_s}, {record_to_s}"
+        )
+    ls = _import_libsumo()
+    from libsumo import constants as tc
+
+    vars_ = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION)
+    types = {**DRIVER_TYPES, EGO_TYPE.name: EGO_TYPE}
+    try:
+        ls.start([
+            "sumo", "-c", str(files.config), "--seed", str(files.seed),
+            "--no-step-log", "true", "--no-warnings", "true",
+        ])  # fmt: skip
+    except Exception as err:  # libsumo raises its own TraCIException / FatalSumoError
+        raise SimulationError(f"SUMO failed to start on {files.config}: {err}") from None
+    weaver = WeavingController(ls, seed=files.seed, step_s=files.step_s)
+    numbers: dict[str, int] = {}
+    info: dict[str, tuple[str, float, float, float, float]] = {}
+    cols: dict[str, list[float]] = {k: [] for k in ("num", "frame", "X", "Y", "a", "v", "acc")}
+    length_m = files.layout.length_m
+    n_steps = int(round(record_to_s / files.step_s))
+    try:
+        for step in range(1, n_steps + 1):
+            ls.simulationStep()
+            t = step * files.step_s
+            for v in ls.simulation.getDepartedIDList():
+                numbers[v] = len(numbers) + 1
+                tname = ls.vehicle.getTypeID(v)
+                info[v] = (
+                    tname,
+                    t,
+                    ls.vehicle.getLength(v),
+                    ls.vehicle.getWidth(v),
+                    ls.vehicle.getSpeedFactor(v),
+                )
+                ls.vehicle.subscribe(v, vars_)
+                if tname in types and types[tname].weave is not None:
+                    weaver.add(v, numbers[v], types[tname].weave)
+            results = ls.vehicle.getAllSubscriptionResults()
+            weaver.update(t, set(results))
+            if t < record_from_s - 1e-9:
+                continue
+            # the API hands vehicles over one dict at a time; collect plain lists, convert once
+            for v, r in results.items():
+                x, y = r[tc.VAR_POSITION]
+                if 0.0 <= x <= length_m:
+                    cols["num"].append(numbers[v])
+                    cols["frame"].append(step)
+                    cols["X"].append(x)
+                    cols["Y"].append(y)
+                    cols["a"].append(r[tc.VAR_ANGLE])
+                    cols["v"].append(r[tc.VAR_SPEED])
+                    cols["acc"].append(r[tc.VAR_ACCELERATION])
+            if progress is not None and step % 100 == 0:
+                progress(step / n_steps)
+    except Exception as err:
+        raise SimulationError(f"SUMO failed while running {files.config}: {err}") from None
+    finally:
+        ls.close()
+    if not cols["num"]:
+        raise SimulationError(
+            f"no vehicle was recorded in {files.config} between {record_from_s} s and "
+            f"{record_to_s} s; raise the demand or the duration"
+        )
+    by_number = {numbers[v]: v for v in numbers}
+    num = np.asarray(cols["num"], dtype=np.int64)
+    lengths = np.array([info[by_number[k]][2] for k in range(1, len(numbers) + 1)])
+    widths = np.array([info[by_number[k]][3] for k in range(1, len(numbers) + 1)])
+    x_road, y_road, lane = sumo_to_road(
+        np.asarray(cols["X"]),
+        np.asarray(cols["Y"]),
+        np.asarray(cols["a"]),
+        lengths[num - 1],
+        files.geometry,
+    )
+    df = pd.DataFrame(
+        {
+            "vehicle_id": num,
+            "frame": np.asarray(cols["frame"], dtype=np.int64),
+            "x": x_road,
+            "y": y_road,
+            "speed": np.asarray(cols["v"]),
+            "accel": np.asarray(cols["acc"]),
+            "lane": lane,
+            "length": lengths[num - 1],
+            "width": widths[num - 1],
+        }
+    )
+    df["preceding"], df["following"] = _neighbours(df)
+    tracks = from_frame(
+        df[list(CANONICAL_COLUMNS)],
+        fps=1.0 / files.step_s,
+        source=str(files.config),
+        meta={"generator": "analysis.simulation", "seed": files.seed},
+    )
+    recorded = np.unique(num)
+    rows = []
+    for k in recorded:
+        sid = by_number[int(k)]
+        tname, depart, _, _, drawn_factor = info[sid]
+        rec: dict[str, object] = {
+            "vehicle_id": int(k),
+            "sumo_id": sid,
+            "driver_type": tname,
+            "depart_s": round(depart, 3),
+        }
+        rec.update(types[tname].as_record() if tname in types else {})
+        rec["speed_factor_drawn"] = round(drawn_factor, 4)
+        period, phase = weaver.drawn.get(sid, (0.0, 0.0))
+        rec["weave_period_s"] = round(period, 4)
+        rec["weave_phase_rad"] = round(phase, 4)
+        rows.append(rec)
+    vehicles = pd.DataFrame(rows).drop(columns=["name"], errors="ignore")
+    return SimulationResult(tracks=tracks, vehicles=vehicles)
+
+
+def simulate_traffic(
+    *,
+    minutes: float = 5.0,
+    layout: FreewayLayout = FreewayLayout(),
+    demand_vphpl: float = 800.0,
+    mix: str | dict[str, float] = DEFAULT_MIX,  # type: ignore[assignment]
+    seed: int = 0,
+    warmup_s: float = 60.0,
+    lateral_resolution_m: float = 0.8,
+    workdir: str | Path | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SimulationResult:
+    """Build the freeway, simulate ``warmup_s + 60 minutes`` and record the last ``minutes``.
+
+    Parameters
+    ----------
+    minutes : float
+        Recorded duration [min].
+    layout : FreewayLayout
+    demand_vphpl : float
+        Demand per through lane [veh/h/lane].
+    mix : str or mapping
+        Driver-type shares (see :func:`analysis.simulation.drivers.parse_mix`).
+    seed : int
+        SUMO seed and the weaving rng seed.
+    warmup_s : float
+        Unrecorded time first, so the section is full when recording starts [s].
+    lateral_resolution_m : float
+        Sublane width [m].
+    workdir : path, optional
+        Where the SUMO files go; a temporary folder (deleted afterwards) when None.
+    """
+    if not minutes > 0:
+        raise ValueError(f"`minutes` must be > 0; got {minutes}")
+    if not warmup_s >= 0:
+        raise ValueError(f"`warmup_s` must be >= 0; got {warmup_s}")
+    end_s = warmup_s + 60.0 * minutes
+    with tempfile.TemporaryDirectory(prefix="tdbm-sumo-") as tmp:
+        files = write_scenario(
+            workdir if workdir is not None else tmp,
+            layout=layout,
+            demand_vphpl=demand_vphpl,
+            mix=mix,
+            end_s=end_s,
+            seed=seed,
+            lateral_resolution_m=lateral_resolution_m,
+        )
+        return run_scenario(files, record_from_s=warmup_s, record_to_s=end_s, progress=progress)
