@@ -46,6 +46,9 @@ __all__ = [
 #: ego *precedes* it) or beside.
 PLACE_AHEAD, PLACE_BEHIND, PLACE_BESIDE = 0, 1, 2
 
+#: [m] beyond this distance exp(-d) is dropped from the AutonoVi sum (see the kernel).
+_AUTONOVI_CUTOFF = 40.0
+
 
 @dataclass(frozen=True)
 class CostWeights:
@@ -227,38 +230,60 @@ def proximity_integrals(
     -------
     (tdbm, autonovi) : ndarray of shape (K,) or None each
     """
-    dx = nx[None, :, :] - ex[:, None, :]
-    dy = ny[None, :, :] - ey[:, None, :]
+    kappa = params.lateral_scale
+    # float32 after moving the origin to the ego: centimetre precision within kilometres, half
+    # the memory traffic and twice the SIMD width of float64 for the K×N×T arrays.
+    if ex.size == 0 or nx.size == 0:
+        zeros = np.zeros(ex.shape[0])
+        return (None if place_weights is None else zeros), (None if f_vehicle is None else zeros)
+    x0, y0 = float(ex.flat[0]), float(ey.flat[0])
+    f32 = np.float32
+    exs, nxs = (ex - x0).astype(f32), (nx - x0).astype(f32)
+    eys, nys = (kappa * (ey - y0)).astype(f32), (kappa * (ny - y0)).astype(f32)
+    dx = nxs[None, :, :] - exs[:, None, :]
+    dys = nys[None, :, :] - eys[:, None, :]  # κ·dy
     d = dx * dx
-    d += (params.lateral_scale * dy) ** 2
+    d += dys * dys
     np.sqrt(d, out=d)
+    k, n, t = d.shape
     tdbm = autonovi = None
     if f_vehicle is not None:
-        autonovi = f_vehicle * dt * np.exp(-d).sum(axis=(1, 2))
+        # exp(-d) < 5e-18 beyond 40 m: summing only the nearer elements changes the total by
+        # less than F·1e-17 per element and skips the costly exp on the rest.
+        flat = np.flatnonzero(d < _AUTONOVI_CUTOFF)
+        w = np.exp(-d.ravel()[flat].astype(np.float64))
+        autonovi = f_vehicle * dt * np.bincount(flat // (n * t), weights=w, minlength=k)
     if place_weights is None or far_weight is None:
         return tdbm, autonovi
-    beside = np.abs(dy) >= 0.5 * lane_width
-    beside &= np.abs(dx) <= params.beside_band
-    ahead = dx > 0
-    w_ahead = place_weights[:, 0][None, :, None]
-    w_behind = place_weights[:, 1][None, :, None]
-    w_beside = place_weights[:, 2][None, :, None]
-    b_r = np.where(beside, w_beside, np.where(ahead, w_ahead, w_behind))
-    far = far_weight[None, :, None]
+    # Far ramp on every element, the near ramp only where d < d_t: few elements in real
+    # scenes, so the place look-up runs on a small gathered subset.
+    m_far = np.subtract(f32(params.d_t2), d)
+    m_far *= f32(1.0 / (params.d_t2 - params.d_t))
+    np.clip(m_far, f32(0.0), f32(1.0), out=m_far)
     if params.paper_literal:
-        c = tdbm_proximity(d, b_r, far, 1.0, d_t=params.d_t, d_t2=params.d_t2, paper_literal=True)
-        return dt * c.sum(axis=(1, 2)), autonovi
-    # Fixed form with the clips done in place: this is the hot loop of the planner.
-    m_far = np.subtract(params.d_t2, d)
-    m_far *= 1.0 / (params.d_t2 - params.d_t)
-    np.clip(m_far, 0.0, 1.0, out=m_far)
-    m_near = np.subtract(params.d_t, d, out=d)
-    m_near *= 1.0 / params.d_t
-    np.clip(m_near, 0.0, 1.0, out=m_near)
-    b_r -= far
-    b_r *= m_near
-    total = b_r.sum(axis=(1, 2))
-    total += np.einsum("knt,n->k", m_far, far_weight)
+        # The printed middle piece has d_t2 as denominator; the near subset below then
+        # replaces whatever this ramp gave there with the printed inner piece.
+        m_far *= f32((params.d_t2 - params.d_t) / params.d_t2)
+    total = m_far.reshape(k, n, t).sum(axis=2, dtype=np.float64) @ np.asarray(far_weight, float)
+    near = d <= params.d_t if params.paper_literal else d < params.d_t
+    flat = np.flatnonzero(near)
+    if flat.size:
+        kk, rest = np.divmod(flat, n * t)
+        nn = rest // t
+        dn = d.ravel()[flat].astype(np.float64)
+        dxn = dx.ravel()[flat]
+        beside = (np.abs(dys.ravel()[flat]) >= 0.5 * kappa * lane_width) & (
+            np.abs(dxn) <= params.beside_band
+        )
+        place = np.where(beside, PLACE_BESIDE, np.where(dxn > 0, PLACE_AHEAD, PLACE_BEHIND))
+        b_r = place_weights[nn, place]
+        far = far_weight[nn]
+        if params.paper_literal:
+            inner = (params.d_t - dn) * (b_r - far) / params.d_t + far
+            contrib = inner - far * m_far.ravel()[flat]
+        else:
+            contrib = (b_r - far) * ((params.d_t - dn) / params.d_t)
+        total += np.bincount(kk, weights=contrib, minlength=k)
     return dt * total, autonovi
 
 

@@ -138,8 +138,8 @@ def test_kernel_equals_elementwise_reference(literal: bool) -> None:
                     )
                 )
                 want_auto[a] += dt * 7.0 * np.exp(-d)
-    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(auto, want_auto, rtol=1e-10, atol=1e-300)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)  # float32 kernel
+    np.testing.assert_allclose(auto, want_auto, rtol=1e-5, atol=1e-15)
 
 
 def test_proximity_params_reject_bad_thresholds() -> None:

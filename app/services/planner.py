@@ -1,0 +1,442 @@
+"""Planner service: request payloads (DESIGN §10) to :func:`analysis.navigation.evaluate`.
+
+Knows nothing of HTTP: it validates sizes, resolves the model (``"paper-2018"``, ``"latest"``
+or a fit id, from the ``fits`` table), computes neighbour scores from ``scores``, ``features``
+or ``history``, evaluates and shapes the response. Problems raise :class:`PlannerError` with
+the status a route should answer and a message naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from analysis.keys import ATTENTION_KEYS, FEATURE_KEYS
+from analysis.navigation import (
+    POLICIES,
+    Ego,
+    Neighbor,
+    NeighborScores,
+    PlannerConfig,
+    Road,
+    Scene,
+    ScoreError,
+    evaluate,
+    scores_from_features,
+    scores_from_history,
+)
+from analysis.navigation.candidates import lane_centre
+
+__all__ = [
+    "LIMITS",
+    "BatchIn",
+    "PlannerError",
+    "SceneIn",
+    "evaluate_batch",
+    "evaluate_scene",
+    "load_fit",
+]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Request size limits (each answered with 422 naming it; the work budget with 413)."""
+
+    neighbors: int = 200
+    candidates: int = 2000
+    history_points: int = 600
+    scenes: int = 20
+    horizon_s: float = 10.0
+    #: candidates × neighbours × steps summed over a request (≈ 8 ns each: ≤ 0.2 s of work).
+    work: int = 25_000_000
+
+
+LIMITS = Limits()
+
+
+class PlannerError(Exception):
+    """Raised when a request cannot be evaluated; ``status_code`` is 404, 413 or 422."""
+
+    def __init__(self, status_code: int, detail: Any) -> None:
+        super().__init__(str(detail))
+        self.status_code = status_code
+        self.detail = detail
+
+
+Finite = Field(allow_inf_nan=False)
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
+
+
+class RoadIn(_Model):
+    lanes: int = Field(ge=1, le=12)
+    lane_width: float = Field(3.7, ge=2.0, le=6.0)
+    speed_limit: float | None = Field(None, gt=0, le=100, description="[m/s]")
+    route_lane: int | None = Field(None, ge=1, le=12)
+
+
+class EgoIn(_Model):
+    x: float = Field(ge=-1e6, le=1e6, description="[m] centre along the road")
+    y: float = Field(ge=-50, le=100, description="[m] centre from the left edge")
+    speed: float = Field(ge=0, le=100, description="[m/s]")
+    heading: float = Field(0.0, ge=-math.pi / 2, le=math.pi / 2, description="[rad]")
+    lane: int | None = Field(None, ge=1, le=12)
+    accel: float = Field(0.0, ge=-20, le=20)
+    steer: float = Field(0.0, ge=-1, le=1)
+    desired_speed: float | None = Field(None, gt=0, le=100)
+    length: float = Field(4.8, gt=0, le=30)
+    width: float = Field(1.9, gt=0, le=5)
+
+
+class ScoresIn(_Model):
+    s_tdbm: float = Field(ge=-100, le=100)
+    following: float = Field(ge=-10, le=10)
+    preceding: float = Field(ge=-10, le=10)
+    adjacent: float = Field(ge=-10, le=10)
+    far: float = Field(ge=-10, le=10)
+
+
+class NeighborIn(_Model):
+    id: str | int = Field(description="any id, echoed back as a string")
+    x: float = Field(ge=-1e6, le=1e6)
+    y: float = Field(ge=-100, le=150)
+    speed: float = Field(ge=0, le=100)
+    heading: float = Field(0.0, ge=-math.pi, le=math.pi)
+    lane: int | None = None
+    length: float = Field(4.8, gt=0, le=30)
+    width: float = Field(1.9, gt=0, le=5)
+    scores: ScoresIn | None = None
+    features: dict[str, float | None] | None = None
+    history: list[tuple[float, float, float, float]] | None = Field(
+        None, max_length=LIMITS.history_points, description="rows [t s, x m, y m, speed m/s]"
+    )
+
+    @field_validator("id")
+    @classmethod
+    def _id_short(cls, v: str | int) -> str | int:
+        if len(str(v)) > 64:
+            raise ValueError("id must be at most 64 characters")
+        return v
+
+    @field_validator("features")
+    @classmethod
+    def _known_features(cls, v: dict[str, float | None] | None) -> dict[str, float | None] | None:
+        if v is not None:
+            unknown = sorted(set(v) - set(FEATURE_KEYS))
+            if unknown:
+                raise ValueError(f"unknown feature key(s) {unknown}; expected {list(FEATURE_KEYS)}")
+        return v
+
+    @field_validator("history")
+    @classmethod
+    def _history_increasing(cls, v: list[tuple[float, ...]] | None) -> Any:
+        if v is not None:
+            if len(v) < 2:
+                raise ValueError("history needs at least 2 rows [t, x, y, speed]")
+            t = np.array([r[0] for r in v])
+            if not (np.diff(t) > 1e-3).all():
+                raise ValueError("history times must increase (by more than 1 ms)")
+        return v
+
+
+class CandidateIn(_Model):
+    id: str | int
+    steer: list[float] = Field(description="[rad] per step")
+    accel: list[float] = Field(description="[m/s²] per step")
+
+
+class SceneIn(_Model):
+    road: RoadIn
+    ego: EgoIn
+    neighbors: list[NeighborIn] = Field(default_factory=list, max_length=LIMITS.neighbors)
+    model: str | int = "paper-2018"
+    cost: Literal["tdbm", "autonovi", "both"] = "both"
+    horizon_s: float = Field(3.0, gt=0, le=LIMITS.horizon_s)
+    dt: float = Field(0.1, ge=0.02, le=0.5)
+    candidates: list[CandidateIn] | None = Field(None, min_length=1, max_length=LIMITS.candidates)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SceneIn:
+        width = self.road.lanes * self.road.lane_width
+        if not 0 <= self.ego.y <= width:
+            raise ValueError(f"ego.y = {self.ego.y} m is off the road [0, {width:g}] m")
+        if self.ego.lane is not None:
+            if self.ego.lane > self.road.lanes:
+                raise ValueError(f"ego.lane {self.ego.lane} > road.lanes {self.road.lanes}")
+            off = abs(self.ego.y - float(lane_centre(self.ego.lane, self.road.lane_width)))
+            if off > self.road.lane_width:
+                raise ValueError(f"ego.lane {self.ego.lane} is more than a lane from ego.y")
+        if self.road.route_lane is not None and self.road.route_lane > self.road.lanes:
+            raise ValueError(f"road.route_lane {self.road.route_lane} > road.lanes")
+        steps = round(self.horizon_s / self.dt)
+        if steps < 1:
+            raise ValueError("horizon_s must be at least one dt")
+        for i, c in enumerate(self.candidates or []):
+            if len(c.steer) != steps or len(c.accel) != steps:
+                raise ValueError(
+                    f"candidates[{i}]: steer and accel need horizon_s/dt = {steps} values each; "
+                    f"got {len(c.steer)} and {len(c.accel)}"
+                )
+        return self
+
+
+class BatchIn(_Model):
+    scenes: list[SceneIn] = Field(min_length=1, max_length=LIMITS.scenes)
+
+
+def _steps(s: SceneIn) -> int:
+    return round(s.horizon_s / s.dt)
+
+
+def check_work(scenes: Sequence[SceneIn]) -> None:
+    """413 when the request's total candidates × neighbours × steps exceeds the budget."""
+    work = 0
+    for s in scenes:
+        k = len(s.candidates) if s.candidates is not None else 30
+        work += k * max(1, len(s.neighbors)) * _steps(s)
+    if work > LIMITS.work:
+        raise PlannerError(
+            413,
+            f"request needs {work:,} candidate×neighbour×step evaluations; the limit is "
+            f"{LIMITS.work:,} (fewer candidates, neighbours, scenes or a shorter horizon)",
+        )
+
+
+# --- models -----------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=1)
+def _paper() -> Any:
+    from analysis.mapping import paper_2018
+
+    return paper_2018()
+
+
+@lru_cache(maxsize=64)
+def _fit_from_result(fit_id: int, created_at: str, result_json: str) -> Any:
+    import json
+
+    from analysis.mapping import Fit
+
+    return Fit.from_dict(json.loads(result_json))
+
+
+def load_fit(session: Session | None, model: str | int) -> Any:
+    """The mapping fit named by ``model``: ``"paper-2018"``, ``"latest"`` or a fit id."""
+    if model == "paper-2018":
+        return _paper()
+    from app.models import Fit as FitRow
+
+    if isinstance(model, str) and model != "latest" and not model.isdigit():
+        raise PlannerError(422, f"model must be 'paper-2018', 'latest' or a fit id; got {model!r}")
+    if session is None:
+        raise PlannerError(422, f"model {model!r} needs the database")
+    if model == "latest":
+        row = session.scalars(select(FitRow).order_by(FitRow.id.desc()).limit(1)).first()
+        if row is None:
+            raise PlannerError(
+                404, "model 'latest': no fit is stored yet (POST /api/v1/fits, or use 'paper-2018')"
+            )
+    else:
+        row = session.get(FitRow, int(model))
+        if row is None:
+            raise PlannerError(404, f"model {model!r}: no fit with that id")
+    import json
+
+    from analysis.mapping import MappingError
+
+    try:
+        return _fit_from_result(row.id, str(row.created_at), json.dumps(row.result, sort_keys=True))
+    except MappingError as exc:
+        raise PlannerError(422, f"model {model!r}: stored fit is unusable: {exc}") from None
+
+
+# --- evaluation -------------------------------------------------------------------------------
+
+
+def _neighbour_scores(
+    s: SceneIn, fit_loader: Callable[[], Any], where: str
+) -> list[NeighborScores | None]:
+    out: list[NeighborScores | None] = [None] * len(s.neighbors)
+    by_features: list[int] = []
+    by_history: list[int] = []
+    for i, nb in enumerate(s.neighbors):  # ≤ 200 records: sorting inputs by kind, not maths
+        if nb.scores is not None:
+            out[i] = NeighborScores.from_mapping(nb.scores.model_dump())
+        elif nb.features is not None:
+            by_features.append(i)
+        elif nb.history is not None:
+            by_history.append(i)
+    try:
+        if by_features:
+            got = scores_from_features(
+                fit_loader(), [s.neighbors[i].features or {} for i in by_features]
+            )
+            for i, sc in zip(by_features, got, strict=True):
+                out[i] = sc
+        if by_history:
+            got = scores_from_history(
+                fit_loader(),
+                [np.asarray(s.neighbors[i].history, dtype=np.float64) for i in by_history],
+                lane_width=s.road.lane_width,
+                lanes=s.road.lanes,
+                lengths=[s.neighbors[i].length for i in by_history],
+                widths=[s.neighbors[i].width for i in by_history],
+            )
+            for i, sc in zip(by_history, got, strict=True):
+                out[i] = sc
+    except ScoreError as exc:
+        raise PlannerError(422, f"{where}neighbors: {exc}") from None
+    return out
+
+
+def evaluate_scene(
+    s: SceneIn,
+    *,
+    session: Session | None = None,
+    config: PlannerConfig = PlannerConfig(),
+    where: str = "",
+) -> dict[str, Any]:
+    """Evaluate one validated scene and return the §10 response object."""
+    policies = POLICIES if s.cost == "both" else (s.cost,)
+    fit_cache: list[Any] = []
+
+    def fit_loader() -> Any:
+        if not fit_cache:
+            fit_cache.append(load_fit(session, s.model))
+        return fit_cache[0]
+
+    scores = _neighbour_scores(s, fit_loader, where)
+    if "tdbm" in policies:
+        missing = [str(nb.id) for nb, sc in zip(s.neighbors, scores, strict=True) if sc is None]
+        if missing:
+            raise PlannerError(
+                422,
+                f"{where}neighbors {missing[:10]}: the TDBM cost needs `scores`, `features` or "
+                "`history` for every neighbour (or ask for cost 'autonovi')",
+            )
+    scene = Scene(
+        road=Road(
+            lanes=s.road.lanes,
+            lane_width=s.road.lane_width,
+            speed_limit=s.road.speed_limit,
+            route_lane=s.road.route_lane,
+        ),
+        ego=Ego(
+            x=s.ego.x,
+            y=s.ego.y,
+            speed=s.ego.speed,
+            heading=s.ego.heading,
+            lane=s.ego.lane,
+            accel=s.ego.accel,
+            steer=s.ego.steer,
+            desired_speed=s.ego.desired_speed,
+            length=s.ego.length,
+            width=s.ego.width,
+        ),
+        neighbors=[
+            Neighbor(
+                id=str(nb.id),
+                x=nb.x,
+                y=nb.y,
+                speed=nb.speed,
+                heading=nb.heading,
+                lane=nb.lane,
+                length=nb.length,
+                width=nb.width,
+                scores=sc,
+            )
+            for nb, sc in zip(s.neighbors, scores, strict=True)
+        ],
+        horizon_s=s.horizon_s,
+        dt=s.dt,
+    )
+    controls = None
+    if s.candidates is not None:
+        controls = (
+            [str(c.id) for c in s.candidates],
+            np.array([c.steer for c in s.candidates], dtype=np.float64),
+            np.array([c.accel for c in s.candidates], dtype=np.float64),
+        )
+    try:
+        ev = evaluate(scene, policies=policies, config=config, controls=controls)
+    except ValueError as exc:  # the library's own input checks, phrased for the caller
+        raise PlannerError(422, f"{where}{exc}") from None
+    return _response(ev, policies)
+
+
+def _num(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def _response(ev: Any, policies: Sequence[str]) -> dict[str, Any]:
+    both = len(policies) > 1
+    neighbors = [
+        {
+            "id": nid,
+            "s_tdbm": _num(ev.s_tdbm[i]),
+            "attention": {k: _num(ev.attention[i, j]) for j, k in enumerate(ATTENTION_KEYS)},
+            "risk": _num(ev.risk[i]),
+        }
+        for i, nid in enumerate(ev.neighbor_ids)
+    ]
+    st = ev.candidates.states
+    # Convert whole columns once; the per-candidate loop below only assembles dicts.
+    end_x, end_y = st.x[:, -1].tolist(), st.y[:, -1].tolist()
+    end_lane = ev.candidates.end_lane.tolist()
+    free = ev.collision_free.tolist()
+    terms = {k: v.tolist() for k, v in ev.terms.items()}
+    total = {p: ev.total[p].tolist() for p in policies}
+    cands = []
+    for i, cid in enumerate(ev.candidates.ids):
+        prox: Any = (
+            {p: terms[f"proximity_{p}"][i] for p in policies}
+            if both
+            else terms[f"proximity_{policies[0]}"][i]
+        )
+        cands.append(
+            {
+                "id": cid,
+                "end_lane": end_lane[i],
+                "end_x": end_x[i],
+                "end_y": end_y[i],
+                "collision_free": free[i],
+                "total_cost": {p: total[p][i] for p in policies} if both else total[policies[0]][i],
+                "terms": {
+                    "proximity": prox,
+                    "lane_change": terms["lane_change"][i],
+                    "route": terms["route"][i],
+                    "smoothness": terms["smoothness"][i],
+                    "speed": terms["speed"][i],
+                },
+            }
+        )
+    return {
+        "neighbors": neighbors,
+        "candidates": cands,
+        "best": {p: ev.candidates.ids[ev.best[p]] for p in policies},
+        "best_collision_free": {p: bool(ev.collision_free[ev.best[p]]) for p in policies},
+    }
+
+
+def evaluate_batch(
+    batch: BatchIn, *, session: Session | None = None, config: PlannerConfig = PlannerConfig()
+) -> dict[str, Any]:
+    """Evaluate every scene of a batch: ``{"results": [...]}`` in order."""
+    check_work(batch.scenes)
+    return {
+        "results": [
+            evaluate_scene(s, session=session, config=config, where=f"scenes[{i}].")
+            for i, s in enumerate(batch.scenes)
+        ]
+    }
