@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.mapping._groups import GroupIndex, outer_rows
 from analysis.mapping.pca import CAREFUL_INDEX, orient_components
 
 __all__ = [
@@ -94,32 +95,29 @@ def participant_stats(
     participant : ndarray of shape (n,)
         Participant id per response.
     """
-    _, inverse = np.unique(np.asarray(participant), return_inverse=True)
-    order = np.argsort(inverse, kind="stable")
-    starts = np.flatnonzero(np.r_[True, np.diff(inverse[order]) != 0])
-
-    def sums(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        a, b = a[order], b[order]
-        return np.add.reduceat(np.einsum("ni,nj->nij", a, b), starts, axis=0)
-
+    index = GroupIndex(participant)
     rb = np.asarray(ratings_b, dtype=float)
+    ra = np.asarray(ratings_a, dtype=float)
     return ParticipantStats(
-        count=np.diff(np.r_[starts, order.size]).astype(float),
-        gram_b=sums(design_b, design_b),
-        xty_b=sums(design_b, rb),
-        gram_a=sums(design_a, design_a),
-        xty_a=sums(design_a, np.asarray(ratings_a, dtype=float)),
-        s1=np.add.reduceat(rb[order], starts, axis=0),
-        s2=sums(rb, rb),
+        count=index.counts(),
+        gram_b=index.sum(outer_rows(design_b, design_b)),
+        xty_b=index.sum(outer_rows(design_b, rb)),
+        gram_a=index.sum(outer_rows(design_a, design_a)),
+        xty_a=index.sum(outer_rows(design_a, ra)),
+        s1=index.sum(rb),
+        s2=index.sum(outer_rows(rb, rb)),
     )
 
 
 def resample_weights(n_participants: int, n_boot: int, seed: int) -> np.ndarray:
     """How often each participant is drawn in each replicate, shape (n_boot, P), rows sum to P."""
     rng = np.random.default_rng(seed)
-    return rng.multinomial(
-        n_participants, np.full(n_participants, 1.0 / n_participants), size=n_boot
-    ).astype(float)
+    drawn = rng.integers(0, n_participants, size=(n_boot, n_participants))
+    # Counting draws per row with one bincount over offset indices: same distribution as a
+    # multinomial, several times faster for thousands of participants.
+    offset = drawn + n_participants * np.arange(n_boot)[:, None]
+    counts = np.bincount(offset.ravel(), minlength=n_boot * n_participants)
+    return counts.reshape(n_boot, n_participants).astype(float)
 
 
 def _weighted(weights: np.ndarray, stat: np.ndarray) -> np.ndarray:

@@ -230,17 +230,19 @@ def fit_tdbm(
 
     xb, xa = scaled(b_feats), scaled(a_feats)
     yb, ya = y[:, :nb], y[:, nb:]
-    fit_b = ols(xb, yb, names=list(b_feats))
-    fit_a = ols(xa, ya, names=list(a_feats))
-    groups = clip_code
-    loo = np.hstack([loocv_residuals(fit_b), loocv_residuals(fit_a)])
-    loco = np.hstack(
-        [grouped_cv_residuals(xb, fit_b, groups), grouped_cv_residuals(xa, fit_a, groups)]
-    )
-
     pca = behavior_pca(yb)
-    pc1 = pca_scores(yb, pca)[:, 0]
-    fit_s = ols(xb, pc1[:, None], names=list(b_feats))
+    pc1 = pca_scores(yb, pca)[:, :1]
+    # S_TDBM shares the behaviour design: one factorisation fits the six behaviours and PC1.
+    fit_bs = ols(xb, np.hstack([yb, pc1]), names=list(b_feats))
+    fit_a = ols(xa, ya, names=list(a_feats))
+    loo = np.hstack([loocv_residuals(fit_bs)[:, :nb], loocv_residuals(fit_a)])
+    loco = np.hstack(
+        [
+            grouped_cv_residuals(xb, fit_bs, clip_code)[:, :nb],
+            grouped_cv_residuals(xa, fit_a, clip_code),
+        ]
+    )
+    coef_b, coef_s = fit_bs.coef[:nb], fit_bs.coef[nb:]
 
     participants = responses["participant_id"].to_numpy()
     n_participants = int(pd.unique(participants).size)
@@ -259,9 +261,9 @@ def fit_tdbm(
     return Fit(
         model="fit",
         scaling={k: scaling[k] for k in FEATURE_KEYS},
-        behavior=LinearMap(b_feats, BEHAVIOR_KEYS, fit_b.coef),
+        behavior=LinearMap(b_feats, BEHAVIOR_KEYS, coef_b),
         attention=LinearMap(a_feats, ATTENTION_KEYS, fit_a.coef),
-        s_tdbm=LinearMap(b_feats, ("s_tdbm",), fit_s.coef),
+        s_tdbm=LinearMap(b_feats, ("s_tdbm",), coef_s),
         explained_variance_ratio=pca.explained_variance_ratio,
         pc1_loadings={k: float(v) for k, v in zip(BEHAVIOR_KEYS, pca.components[0], strict=True)},
         lasso_log10_alpha={

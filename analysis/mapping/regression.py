@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from analysis.mapping._groups import GroupIndex, outer_rows
 from analysis.mapping.errors import MappingError
 
 __all__ = [
@@ -126,15 +127,19 @@ def grouped_cv_residuals(x: np.ndarray, fit: OLSResult, groups: np.ndarray) -> n
         If leaving some group out makes the design singular (too few groups).
     """
     d = add_intercept(x)
-    codes, inverse = np.unique(np.asarray(groups), return_inverse=True)
+    index = GroupIndex(groups)
+    codes, inverse = index.labels, index.inverse
     k = d.shape[1]
-    order = np.argsort(inverse, kind="stable")
-    starts = np.flatnonzero(np.r_[True, np.diff(inverse[order]) != 0])
-    ds = d[order]
-    es = fit.residuals[order]
-    # Per-group sums of outer products d dᵀ and of d eᵀ, via one reduceat over sorted rows.
-    m = np.add.reduceat(np.einsum("ni,nj->nij", ds, ds), starts, axis=0)  # (g, k, k)
-    r = np.add.reduceat(np.einsum("ni,nt->nit", ds, es), starts, axis=0)  # (g, k, t)
+    d_first = d[index.first]  # (g, k)
+    # Responses of one clip share its features: then D_gᵀD_g = m_g d_g d_gᵀ and D_gᵀe_g =
+    # d_g (Σ e)ᵀ, sums over groups instead of over rows (same result, far less memory).
+    shared = bool(np.array_equal(d, d_first[inverse]))
+    if shared:
+        m = index.counts()[:, None, None] * outer_rows(d_first, d_first)
+        r = outer_rows(d_first, index.sum(fit.residuals))
+    else:
+        m = index.sum(outer_rows(d, d))  # (g, k, k): D_gᵀ D_g
+        r = index.sum(outer_rows(d, fit.residuals))  # (g, k, t): D_gᵀ e_g
     left_out = (d.T @ d)[None, :, :] - m
     ranks = np.linalg.matrix_rank(left_out, hermitian=True)
     singular = np.flatnonzero(ranks < k)
@@ -144,4 +149,6 @@ def grouped_cv_residuals(x: np.ndarray, fit: OLSResult, groups: np.ndarray) -> n
             f"samples to fit {k - 1} slopes and an intercept (need more rated clips)"
         )
     delta = np.linalg.solve(left_out, r)  # (g, k, t)
-    return fit.residuals + np.einsum("nk,nkt->nt", d, delta[inverse])
+    if shared:
+        return fit.residuals + np.einsum("gk,gkt->gt", d_first, delta)[inverse]
+    return fit.residuals + (d[:, :, None] * delta[inverse]).sum(axis=1)

@@ -127,12 +127,14 @@ def test_closed_form_loocv_equals_n_refits():
     np.testing.assert_allclose(fast, slow, rtol=1e-10, atol=1e-12)
 
 
-def test_grouped_cv_equals_refits_without_each_group():
+@pytest.mark.parametrize("shared", [True, False], ids=["shared-rows", "distinct-rows"])
+def test_grouped_cv_equals_refits_without_each_group(shared):
     rng = np.random.default_rng(2)
     clip_x = rng.random((12, 3))
     groups = rng.integers(0, 12, 80)
     x = clip_x[groups]  # every row of a group shares its features, as responses of a clip do
-    x[::7] += 0.01 * rng.normal(size=x[::7].shape)  # and the identity must hold without that
+    if not shared:  # and the identity must hold without that too
+        x[::7] += 0.01 * rng.normal(size=x[::7].shape)
     y = rng.normal(size=(80, 2))
     fast = grouped_cv_residuals(x, ols(x, y), groups)
     slow = np.empty_like(y)
