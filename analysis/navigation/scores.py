@@ -7,6 +7,7 @@ The fit is an :class:`analysis.mapping.Fit` passed in by the caller (the built-i
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -50,7 +51,8 @@ class NeighborScores:
 
     def __post_init__(self) -> None:
         values = (self.s_tdbm, *self.attention)
-        if len(self.attention) != len(ATTENTION_KEYS) or not np.isfinite(values).all():
+        # math.isfinite on five floats: this runs once per neighbour per request
+        if len(self.attention) != len(ATTENTION_KEYS) or not all(map(math.isfinite, values)):
             raise ScoreError(
                 f"scores must be 1 + {len(ATTENTION_KEYS)} finite numbers; got {values}"
             )
@@ -115,7 +117,11 @@ def scores_from_features(
             f"{table.iloc[i].to_dict()} (a feature the model needs is missing)"
         )
     return [
-        NeighborScores(s_tdbm=float(s[i]), attention=tuple(att[i]), source=source)  # type: ignore[arg-type]
+        NeighborScores(
+            s_tdbm=float(s[i]),
+            attention=tuple(float(a) for a in att[i]),  # type: ignore[arg-type]
+            source=source,
+        )
         for i in range(len(s))
     ]
 
@@ -138,6 +144,10 @@ def histories_to_tracks(
     """
     from analysis.tracks import from_frame
 
+    histories = [np.asarray(h, dtype=np.float64) for h in histories]
+    for i, h in enumerate(histories):
+        if h.ndim != 2 or h.shape[1] != 4 or len(h) == 0:
+            raise ScoreError(f"history of neighbour {i} must be rows of [t, x, y, speed]")
     if fps is None:
         steps = [np.diff(h[:, 0]) for h in histories if len(h) > 1]
         step = float(np.median(np.concatenate(steps))) if steps else 0.1
@@ -146,9 +156,6 @@ def histories_to_tracks(
         fps = 1.0 / step
     parts = []
     for i, h in enumerate(histories):  # one small table per neighbour, not a hot path
-        h = np.asarray(h, dtype=np.float64)
-        if h.ndim != 2 or h.shape[1] != 4 or len(h) == 0:
-            raise ScoreError(f"history of neighbour {i} must be rows of [t, x, y, speed]")
         frames = np.round(h[:, 0] * fps).astype(np.int64)
         if (np.diff(frames) <= 0).any():
             raise ScoreError(f"history of neighbour {i}: times must increase by ≥ 1/{fps:.3g} s")

@@ -1,24 +1,33 @@
-"""``POST /api/v1/planner/evaluate`` (DESIGN §10): one scene, or ``{"scenes": [...]}``."""
+"""``POST /api/v1/planner/evaluate`` (DESIGN §10): one scene, or ``{"scenes": [...]}``.
+
+The route reads the raw body and answers a pre-serialised JSON response: the planner's own work
+is ~1 ms, so FastAPI's generic body handling and ``jsonable_encoder`` would dominate latency.
+Requests that may read a stored fit run in the thread pool (the database call blocks); the rest
+run on the event loop (pure CPU, no I/O).
+"""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
-from fastapi import APIRouter, Body, HTTPException
+from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
-from app.api.deps import SessionDep
 from app.services.planner import (
     BatchIn,
     PlannerError,
     SceneIn,
-    check_work,
-    evaluate_batch,
-    evaluate_scene,
+    evaluate_payload,
+    needs_database,
 )
 
 router = APIRouter(tags=["planner"])
+
+#: Largest body accepted [bytes]: 200 neighbours × 600 history rows fit in about 10 MB.
+MAX_BODY_BYTES = 16_000_000
 
 _EXAMPLE = {
     "road": {"lanes": 3, "lane_width": 3.7},
@@ -45,26 +54,61 @@ _EXAMPLE = {
     "candidates": None,
 }
 
+_OPENAPI = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {
+                "schema": {
+                    "oneOf": [
+                        SceneIn.model_json_schema(ref_template="#/components/schemas/{model}"),
+                        BatchIn.model_json_schema(ref_template="#/components/schemas/{model}"),
+                    ]
+                },
+                "example": _EXAMPLE,
+            }
+        },
+    }
+}
 
-@router.post("/planner/evaluate")
-def evaluate(
-    session: SessionDep,
-    payload: dict[str, Any] = Body(openapi_examples={"scene": {"value": _EXAMPLE}}),
-) -> dict[str, Any]:
+
+def _run(payload: Any, sessionmaker: Any) -> bytes:
+    try:
+        out = evaluate_payload(payload, session=sessionmaker)
+    except ValidationError as exc:
+        raise RequestValidationError(exc.errors(include_url=False, include_context=False)) from None
+    except PlannerError as exc:
+        raise HTTPException(exc.status_code, detail=exc.detail) from None
+    return json.dumps(out, allow_nan=False, separators=(",", ":")).encode()
+
+
+@router.post("/planner/evaluate", openapi_extra=_OPENAPI)
+async def evaluate(request: Request) -> Response:
     """Scores of every neighbour, costs of every candidate, best candidate per cost.
 
     A body with ``scenes`` is a batch and answers ``{"results": [...]}``; otherwise it is one
     scene (DESIGN §10). Sizes: ≤ 200 neighbours, ≤ 2,000 candidates, ≤ 600 history rows each,
     ≤ 20 scenes (422 naming the field); a request whose total work exceeds the budget → 413.
+    With ``cost: "both"``, ``total_cost`` and ``terms.proximity`` are objects keyed by cost.
     """
+    raw = await request.body()
+    if len(raw) > MAX_BODY_BYTES:
+        raise HTTPException(
+            413, detail=f"body is {len(raw):,} bytes; the limit is {MAX_BODY_BYTES:,}"
+        )
     try:
-        if "scenes" in payload:
-            batch = BatchIn.model_validate(payload)
-            return evaluate_batch(batch, session=session)
-        scene = SceneIn.model_validate(payload)
-        check_work([scene])
-        return evaluate_scene(scene, session=session)
-    except ValidationError as exc:
-        raise RequestValidationError(exc.errors(include_url=False, include_context=False)) from None
-    except PlannerError as exc:
-        raise HTTPException(exc.status_code, detail=exc.detail) from None
+        payload = json.loads(raw)
+    except RecursionError:
+        raise RequestValidationError(
+            [{"loc": ("body",), "msg": "body nests too deeply", "type": "json_invalid"}]
+        ) from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RequestValidationError(
+            [{"loc": ("body",), "msg": f"body is not JSON: {exc}", "type": "json_invalid"}]
+        ) from None
+    sessionmaker = request.app.state.sessionmaker
+    if needs_database(payload):
+        body = await run_in_threadpool(_run, payload, sessionmaker)
+    else:
+        body = _run(payload, None)
+    return Response(content=body, media_type="application/json")

@@ -41,8 +41,10 @@ __all__ = [
     "PlannerError",
     "SceneIn",
     "evaluate_batch",
+    "evaluate_payload",
     "evaluate_scene",
     "load_fit",
+    "needs_database",
 ]
 
 
@@ -235,12 +237,12 @@ def load_fit(session: Session | None, model: str | int) -> Any:
     """The mapping fit named by ``model``: ``"paper-2018"``, ``"latest"`` or a fit id."""
     if model == "paper-2018":
         return _paper()
+    if session is None:
+        raise PlannerError(422, f"model {model!r} needs the database")
     from app.models import Fit as FitRow
 
     if isinstance(model, str) and model != "latest" and not model.isdigit():
         raise PlannerError(422, f"model must be 'paper-2018', 'latest' or a fit id; got {model!r}")
-    if session is None:
-        raise PlannerError(422, f"model {model!r} needs the database")
     if model == "latest":
         row = session.scalars(select(FitRow).order_by(FitRow.id.desc()).limit(1)).first()
         if row is None:
@@ -300,10 +302,13 @@ def _neighbour_scores(
     return out
 
 
+SessionFactory = Callable[[], Session]
+
+
 def evaluate_scene(
     s: SceneIn,
     *,
-    session: Session | None = None,
+    session: Session | SessionFactory | None = None,
     config: PlannerConfig = PlannerConfig(),
     where: str = "",
 ) -> dict[str, Any]:
@@ -313,7 +318,11 @@ def evaluate_scene(
 
     def fit_loader() -> Any:
         if not fit_cache:
-            fit_cache.append(load_fit(session, s.model))
+            if callable(session) and not isinstance(session, Session):
+                with session() as opened:  # open a session only when a model needs the DB
+                    fit_cache.append(load_fit(opened, s.model))
+            else:
+                fit_cache.append(load_fit(session, s.model))
         return fit_cache[0]
 
     scores = _neighbour_scores(s, fit_loader, where)
@@ -429,8 +438,37 @@ def _response(ev: Any, policies: Sequence[str]) -> dict[str, Any]:
     }
 
 
+def needs_database(payload: Any) -> bool:
+    """Whether a raw payload may read the ``fits`` table (a stored model and derived scores)."""
+    scenes = payload.get("scenes") if isinstance(payload, dict) else None
+    items = scenes if isinstance(scenes, list) else [payload]
+    return any(isinstance(s, dict) and s.get("model", "paper-2018") != "paper-2018" for s in items)
+
+
+def evaluate_payload(
+    payload: Any, *, session: Session | SessionFactory | None = None
+) -> dict[str, Any]:
+    """Validate and evaluate a raw JSON payload: a scene, or ``{"scenes": [...]}``.
+
+    Raises
+    ------
+    pydantic.ValidationError
+        A field is missing, mistyped, out of range or over a size limit.
+    PlannerError
+        The request is too large (413), names an unknown model (404) or cannot be scored (422).
+    """
+    if isinstance(payload, dict) and "scenes" in payload:
+        return evaluate_batch(BatchIn.model_validate(payload), session=session)
+    scene = SceneIn.model_validate(payload)
+    check_work([scene])
+    return evaluate_scene(scene, session=session)
+
+
 def evaluate_batch(
-    batch: BatchIn, *, session: Session | None = None, config: PlannerConfig = PlannerConfig()
+    batch: BatchIn,
+    *,
+    session: Session | SessionFactory | None = None,
+    config: PlannerConfig = PlannerConfig(),
 ) -> dict[str, Any]:
     """Evaluate every scene of a batch: ``{"results": [...]}`` in order."""
     check_work(batch.scenes)

@@ -249,3 +249,23 @@ def test_random_json_never_gives_a_500(client, path, value, whole) -> None:  # t
         r = client.post(URL, json=body)
         assert r.status_code in (200, 404, 413, 422), (body, r.status_code, r.text)
         assert "detail" in r.json() or r.status_code == 200
+
+
+def test_deeply_nested_json_is_422_not_500(client) -> None:  # type: ignore[no-untyped-def]
+    body = b"[" * 100_000 + b"]" * 100_000
+    r = client.post(URL, content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 422
+
+
+def test_history_gives_the_trajectory_core_scores(client) -> None:  # type: ignore[no-untyped-def]
+    from analysis.navigation.scores import scores_from_history
+
+    t = np.arange(0.0, 10.0, 0.1)
+    weave = np.c_[t, 25 * t - 230, 5.55 + 1.2 * np.sin(2 * np.pi * t / 4), np.full_like(t, 25.0)]
+    body = scene(
+        neighbors=[{"id": "w", "x": 20, "y": 5.55, "speed": 25, "history": weave.tolist()}]
+    )
+    r = client.post(URL, json=body)
+    assert r.status_code == 200, r.text
+    (want,) = scores_from_history(paper_2018(), [weave], lane_width=3.7, lanes=3)
+    assert r.json()["neighbors"][0]["s_tdbm"] == pytest.approx(want.s_tdbm)
