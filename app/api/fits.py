@@ -1,5 +1,127 @@
-"""Placeholder router until this part of the API is written."""
+"""Mapping fits over REST (DESIGN §10): refit on demand, list, fetch, figures, paper model.
 
-from fastapi import APIRouter
+Every route is a researcher route (``Authorization: Bearer <TDBM_ADMIN_TOKEN>`` or the
+dashboard cookie). The work is in :mod:`app.services.fits`; a
+:class:`~analysis.mapping.MappingError` (too few responses, a constant rating or feature, an
+unknown feature name ...) becomes a 422 whose ``detail`` is the reason.
+"""
 
-router = APIRouter()
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, status
+from fastapi.responses import Response
+from pydantic import BaseModel, ConfigDict, Field
+
+from analysis.mapping import FitParams, MappingError
+from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
+from app.api.deps import AdminDep, SessionDep
+from app.services import fits as service
+
+router = APIRouter(tags=["mapping"])
+
+
+class FitRequest(BaseModel):
+    """Optional body of ``POST /fits``; every field may be left out."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    behavior_features: list[str] | None = Field(
+        None,
+        description="Features of the behaviour and S_TDBM maps; default the paper's "
+        f"{list(PAPER_BEHAVIOR_FEATURES)}, or selection by behavior_threshold when given.",
+    )
+    attention_features: list[str] | None = Field(
+        None,
+        description=f"Features of the attention map; default {list(PAPER_ATTENTION_FEATURES)}.",
+    )
+    behavior_threshold: float | None = Field(
+        None, description="Select behaviour features with log10 α >= this (Lasso, Fig. 4)."
+    )
+    attention_threshold: float | None = Field(None, description="Same for attention.")
+    n_boot: int = Field(200, ge=0, le=5000, description="Bootstrap replicates (participants).")
+    seed: int = Field(0, description="Seed of the bootstrap.")
+
+    def params(self) -> FitParams:
+        def choose(given: list[str] | None, threshold: float | None, default: tuple[str, ...]):
+            if given is not None:
+                return tuple(given)
+            return None if threshold is not None else default
+
+        return FitParams(
+            behavior_features=choose(
+                self.behavior_features, self.behavior_threshold, PAPER_BEHAVIOR_FEATURES
+            ),
+            attention_features=choose(
+                self.attention_features, self.attention_threshold, PAPER_ATTENTION_FEATURES
+            ),
+            behavior_threshold=self.behavior_threshold,
+            attention_threshold=self.attention_threshold,
+            n_boot=self.n_boot,
+            seed=self.seed,
+        )
+
+
+def _unprocessable(exc: MappingError) -> HTTPException:
+    return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc))
+
+
+def _not_found(exc: service.FitNotFoundError) -> HTTPException:
+    return HTTPException(status.HTTP_404_NOT_FOUND, detail=str(exc.args[0]))
+
+
+@router.post("/fits", status_code=status.HTTP_201_CREATED)
+def create_fit(
+    _admin: AdminDep, session: SessionDep, body: FitRequest | None = None
+) -> dict[str, Any]:
+    """Refit from every stored response; store the fit with its figures; return it."""
+    try:
+        params = (body or FitRequest()).params()
+        return service.refit(session, params=params)
+    except MappingError as exc:
+        raise _unprocessable(exc) from None
+
+
+@router.get("/fits")
+def list_fits(_admin: AdminDep, session: SessionDep) -> list[dict[str, Any]]:
+    """Every stored fit, newest first (summary lines; the payload is at ``url``)."""
+    return service.fit_summaries(session)
+
+
+@router.get("/fits/latest")
+def latest_fit(_admin: AdminDep, session: SessionDep) -> dict[str, Any]:
+    try:
+        return service.latest_fit_payload(session)
+    except service.FitNotFoundError as exc:
+        raise _not_found(exc) from None
+
+
+@router.get("/fits/{fit_id}")
+def get_fit(fit_id: int, _admin: AdminDep, session: SessionDep) -> dict[str, Any]:
+    try:
+        return service.fit_payload(session, fit_id=fit_id)
+    except service.FitNotFoundError as exc:
+        raise _not_found(exc) from None
+
+
+@router.get(
+    "/fits/{fit_id}/figures/{name}.png",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}}},
+)
+def get_figure(fit_id: int, name: str, _admin: AdminDep, session: SessionDep) -> Response:
+    try:
+        png = service.figure_png(session, fit_id=fit_id, name=name)
+    except service.FitNotFoundError as exc:
+        raise _not_found(exc) from None
+    return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})
+
+
+@router.get("/models/paper-2018")
+def paper_model(_admin: AdminDep) -> dict[str, Any]:
+    """The built-in model of the paper's eqs. 6-8 (same shape as a fit)."""
+    try:
+        return service.paper_model_payload()
+    except MappingError as exc:
+        raise _unprocessable(exc) from None

@@ -1,0 +1,256 @@
+"""Refitting the TDBM mapping from the stored survey, and reading stored fits back.
+
+Keyword-only functions on a SQLAlchemy :class:`~sqlalchemy.orm.Session`; no HTTP here (the
+router in :mod:`app.api.fits` turns :class:`~analysis.mapping.MappingError` into 422 and
+:class:`FitNotFoundError` into 404).
+
+A refit works in three steps so that concurrent refits cannot corrupt one another:
+
+1. read a consistent snapshot of the responses and their clips' features (one transaction),
+   remembering the smallest and largest response id it saw;
+2. fit and draw the figures with no transaction open (the slow part);
+3. insert the ``fits`` row and its ``fit_figures`` rows in one short transaction; the id comes
+   from the database's autoincrement, so two refits get two complete, distinct fits.
+
+Participants who failed any instructed-response attention check are left out of the fit
+(their count is stored in the fit's ``notes``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.mapping import Fit, FitParams, MappingError, fit_tdbm, paper_2018
+from analysis.mapping.figures import FIGURE_NAMES, render_figures
+from app.models import Clip, FitFigure, Response, utcnow
+from app.models import Fit as FitRow
+
+__all__ = [
+    "FitNotFoundError",
+    "SurveySnapshot",
+    "fit_payload",
+    "fit_summaries",
+    "figure_png",
+    "latest_fit_payload",
+    "load_snapshot",
+    "paper_model_payload",
+    "refit",
+]
+
+RATING_KEYS = (*BEHAVIOR_KEYS, *ATTENTION_KEYS)
+
+
+class FitNotFoundError(LookupError):
+    """Raised when a fit id (or a figure of it) is not stored, or no fit is stored yet."""
+
+
+@dataclass(frozen=True)
+class SurveySnapshot:
+    """Everything a refit reads from the database.
+
+    Attributes
+    ----------
+    responses : DataFrame
+        ``response_id``, ``participant_id``, ``clip_id`` and the ten rating keys, in id order.
+    clip_features : DataFrame
+        ``clip_id`` and the ten raw features (NaN where the manifest had null) of rated clips.
+    n_excluded_participants : int
+        Participants left out for failing an attention check.
+    """
+
+    responses: pd.DataFrame
+    clip_features: pd.DataFrame
+    n_excluded_participants: int
+
+
+def load_snapshot(session: Session) -> SurveySnapshot:
+    """Read every response usable for a fit and the features of the clips they rate."""
+    with session.begin():
+        failed = set(
+            session.scalars(
+                select(Response.participant_id)
+                .where(Response.check_value.is_not(None))
+                .where(
+                    (Response.check_answer.is_(None))
+                    | (Response.check_answer != Response.check_value)
+                )
+                .distinct()
+            )
+        )
+        columns = [Response.id, Response.participant_id, Response.clip_id]
+        columns += [getattr(Response, k) for k in RATING_KEYS]
+        # Core rows, not ORM objects: 100k responses load in a fraction of a second this way.
+        rows = session.execute(select(*columns).order_by(Response.id)).all()
+        clip_rows = session.execute(
+            select(Clip.clip_id, Clip.features).where(
+                Clip.clip_id.in_(select(Response.clip_id).distinct())
+            )
+        ).all()
+    responses = pd.DataFrame(
+        rows, columns=["response_id", "participant_id", "clip_id", *RATING_KEYS]
+    )
+    if failed:
+        responses = responses[~responses["participant_id"].isin(failed)].reset_index(drop=True)
+    features = pd.DataFrame(
+        [
+            {
+                "clip_id": clip_id,
+                **{
+                    k: np.nan if (feats or {}).get(k) is None else float(feats[k])
+                    for k in FEATURE_KEYS
+                },
+            }
+            for clip_id, feats in clip_rows
+        ],
+        columns=["clip_id", *FEATURE_KEYS],
+    )
+    return SurveySnapshot(responses, features, len(failed))
+
+
+def refit(
+    session: Session, *, params: FitParams | None = None, figures: bool = True
+) -> dict[str, Any]:
+    """Fit from every stored response, store the fit and its figures, return its payload.
+
+    Parameters
+    ----------
+    session : Session
+        Not inside a transaction (the function opens its own).
+    params : FitParams, optional
+        Feature sets / thresholds and bootstrap settings; default the paper's feature sets.
+    figures : bool
+        Draw and store the PNG figures (the payload's ``figures`` lists what was stored).
+
+    Raises
+    ------
+    MappingError
+        When the stored responses cannot give a fit (too few, constant ratings, undefined
+        features ...); nothing is stored then.
+    """
+    snapshot = load_snapshot(session)
+    if snapshot.responses.empty:
+        raise MappingError(
+            "no responses are stored yet"
+            + (
+                f" ({snapshot.n_excluded_participants} participants excluded for failed "
+                "attention checks)"
+                if snapshot.n_excluded_participants
+                else ""
+            )
+        )
+    fit = fit_tdbm(snapshot.responses, snapshot.clip_features, params or FitParams())
+    fit.notes["n_excluded_participants"] = snapshot.n_excluded_participants
+    pngs: dict[str, bytes] = {}
+    if figures:
+        pngs = render_figures(
+            fit,
+            snapshot.responses[list(BEHAVIOR_KEYS)].to_numpy(float),
+            snapshot.responses[list(ATTENTION_KEYS)].to_numpy(float),
+        )
+        fit.figures = [name for name in FIGURE_NAMES if name in pngs]
+    return store_fit(session, fit, pngs)
+
+
+def store_fit(session: Session, fit: Fit, pngs: dict[str, bytes]) -> dict[str, Any]:
+    """Insert a fit and its figures in one transaction; returns the stored payload (with id)."""
+    created = utcnow()
+    with session.begin():
+        row = FitRow(
+            created_at=created,
+            n_responses=int(fit.n_responses or 0),
+            n_participants=int(fit.n_participants or 0),
+            n_clips=int(fit.n_clips or 0),
+            response_id_min=fit.response_id_min,
+            response_id_max=fit.response_id_max,
+            params=fit.params.to_dict() if fit.params else {},
+            result={},
+        )
+        session.add(row)
+        session.flush()  # the autoincrement id, inside this transaction
+        fit.id = row.id
+        fit.created_at = created.isoformat()
+        payload = fit.to_dict()
+        row.result = payload
+        session.add_all(FitFigure(fit_id=row.id, name=n, png=png) for n, png in pngs.items())
+    return payload
+
+
+def fit_summaries(session: Session) -> list[dict[str, Any]]:
+    """One line per stored fit, newest first (``GET /fits``)."""
+    with session.begin():
+        rows = session.execute(
+            select(
+                FitRow.id,
+                FitRow.created_at,
+                FitRow.n_responses,
+                FitRow.n_participants,
+                FitRow.n_clips,
+                FitRow.response_id_min,
+                FitRow.response_id_max,
+                FitRow.params,
+            ).order_by(FitRow.id.desc())
+        ).all()
+        names: dict[int, list[str]] = {}
+        for fit_id, name in session.execute(select(FitFigure.fit_id, FitFigure.name)):
+            names.setdefault(fit_id, []).append(name)
+    return [
+        {
+            "id": r.id,
+            "created_at": r.created_at.isoformat(),
+            "n_responses": r.n_responses,
+            "n_participants": r.n_participants,
+            "n_clips": r.n_clips,
+            "response_id_min": r.response_id_min,
+            "response_id_max": r.response_id_max,
+            "params": r.params,
+            "figures": [n for n in FIGURE_NAMES if n in names.get(r.id, [])],
+            "url": f"/api/v1/fits/{r.id}",
+        }
+        for r in rows
+    ]
+
+
+def fit_payload(session: Session, *, fit_id: int) -> dict[str, Any]:
+    """The stored §10 payload of fit ``fit_id``."""
+    with session.begin():
+        result = session.scalar(select(FitRow.result).where(FitRow.id == fit_id))
+    if result is None:
+        raise FitNotFoundError(f"no fit with id {fit_id}")
+    return result
+
+
+def latest_fit_payload(session: Session) -> dict[str, Any]:
+    """The newest stored fit's payload."""
+    with session.begin():
+        latest = session.scalar(select(func.max(FitRow.id)))
+    if latest is None:
+        raise FitNotFoundError("no fit is stored yet: POST /api/v1/fits to make one")
+    return fit_payload(session, fit_id=latest)
+
+
+def figure_png(session: Session, *, fit_id: int, name: str) -> bytes:
+    """PNG bytes of one stored figure."""
+    with session.begin():
+        png = session.scalar(
+            select(FitFigure.png).where(FitFigure.fit_id == fit_id, FitFigure.name == name)
+        )
+        exists = png is not None or session.get(FitRow, fit_id) is not None
+    if png is None:
+        if not exists:
+            raise FitNotFoundError(f"no fit with id {fit_id}")
+        raise FitNotFoundError(
+            f"fit {fit_id} has no figure {name!r}; figures are {list(FIGURE_NAMES)}"
+        )
+    return png
+
+
+def paper_model_payload() -> dict[str, Any]:
+    """The built-in ``paper-2018`` model's payload (same shape as a fit)."""
+    return paper_2018().to_dict()
