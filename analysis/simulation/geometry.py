@@ -26,8 +26,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-__all__ = ["RoadGeometry", "road_to_sumo", "sumo_to_road"]
+__all__ = ["RoadGeometry", "road_to_sumo", "same_lane_neighbours", "sumo_to_road"]
 
 
 @dataclass(frozen=True)
@@ -182,3 +183,32 @@ def road_to_sumo(
     fx, fy = cx + half * hx, cy + half * hy
     angle = np.degrees(np.arctan2(hx, hy)) % 360.0
     return fx, fy, angle
+
+
+def same_lane_neighbours(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Preceding / following vehicle ids: the nearest ahead / behind in the same lane and frame.
+
+    Parameters
+    ----------
+    df : DataFrame
+        With ``vehicle_id``, ``frame``, ``lane`` and ``x`` [m].
+
+    Returns
+    -------
+    preceding, following : ndarray of int64 aligned with ``df`` rows (0 = none)
+    """
+    order = np.lexsort((df["x"].to_numpy(), df["lane"].to_numpy(), df["frame"].to_numpy()))
+    fr = df["frame"].to_numpy()[order]
+    ln = df["lane"].to_numpy()[order]
+    vid = df["vehicle_id"].to_numpy()[order]
+    same_next = np.zeros(len(order), dtype=bool)
+    same_next[:-1] = (fr[1:] == fr[:-1]) & (ln[1:] == ln[:-1])
+    ahead = np.zeros(len(order), dtype=np.int64)
+    ahead[:-1] = np.where(same_next[:-1], vid[1:], 0)
+    behind = np.zeros(len(order), dtype=np.int64)
+    behind[1:] = np.where(same_next[:-1], vid[:-1], 0)
+    preceding = np.empty_like(ahead)
+    following = np.empty_like(behind)
+    preceding[order] = ahead
+    following[order] = behind
+    return preceding, following

@@ -8,7 +8,8 @@ to the road frame by :func:`analysis.simulation.geometry.sumo_to_road` in one ve
 ``preceding``/``following`` are derived like NGSIM's: the nearest recorded vehicle ahead /
 behind in the same lane in the same frame (0 = none), so vehicles outside the section do not
 count. ``vehicle_id`` numbers vehicles 1, 2, ... in the order SUMO inserts them; ``frame`` is
-the SUMO step number (``t = frame * step``).
+``t / step`` with ``t`` SUMO's label of the state (the time the step started, as in SUMO's FCD
+output), so a vehicle departing at ``t`` appears first in frame ``t / step``.
 
 ``libsumo`` is imported inside the functions so that importing :mod:`analysis.simulation`
 never needs SUMO (the committed sample is read without it).
@@ -27,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, Weave
-from analysis.simulation.geometry import sumo_to_road
+from analysis.simulation.geometry import same_lane_neighbours, sumo_to_road
 from analysis.simulation.scenario import (
     FreewayLayout,
     ScenarioFiles,
@@ -127,25 +128,6 @@ def _import_libsumo() -> Any:
     return libsumo
 
 
-def _neighbours(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """Preceding / following vehicle ids: nearest in the same lane and frame (0 = none)."""
-    order = np.lexsort((df["x"].to_numpy(), df["lane"].to_numpy(), df["frame"].to_numpy()))
-    fr = df["frame"].to_numpy()[order]
-    ln = df["lane"].to_numpy()[order]
-    vid = df["vehicle_id"].to_numpy()[order]
-    same_next = np.zeros(len(order), dtype=bool)
-    same_next[:-1] = (fr[1:] == fr[:-1]) & (ln[1:] == ln[:-1])
-    ahead = np.zeros(len(order), dtype=np.int64)
-    ahead[:-1] = np.where(same_next[:-1], vid[1:], 0)
-    behind = np.zeros(len(order), dtype=np.int64)
-    behind[1:] = np.where(same_next[:-1], vid[:-1], 0)
-    preceding = np.empty_like(ahead)
-    following = np.empty_like(behind)
-    preceding[order] = ahead
-    following[order] = behind
-    return preceding, following
-
-
 def run_scenario(
     files: ScenarioFiles,
     *,
@@ -160,7 +142,8 @@ def run_scenario(
     files : ScenarioFiles
         From :func:`analysis.simulation.scenario.write_scenario`.
     record_from_s, record_to_s : float
-        Recording window [s]; before it is warm-up (the section fills).
+        Recording window ``[record_from_s, record_to_s)`` [s]; before it is warm-up (the
+        section fills). Frames are ``t / step``.
     progress : callable, optional
         Called with the fraction done (0..1) now and then.
 
@@ -193,7 +176,9 @@ def run_scenario(
     length_m = files.layout.length_m
     n_steps = int(round(record_to_s / files.step_s))
     try:
-        for step in range(1, n_steps + 1):
+        for step in range(n_steps):
+            # SUMO labels the state after a step with the time the step started (as its FCD
+            # output and departure times do): frame = that time / step
             ls.simulationStep()
             t = step * files.step_s
             for v in ls.simulation.getDepartedIDList():
@@ -225,7 +210,7 @@ def run_scenario(
                     cols["v"].append(r[tc.VAR_SPEED])
                     cols["acc"].append(r[tc.VAR_ACCELERATION])
             if progress is not None and step % 100 == 0:
-                progress(step / n_steps)
+                progress((step + 1) / n_steps)
     except Exception as err:
         raise SimulationError(f"SUMO failed while running {files.config}: {err}") from None
     finally:
@@ -259,7 +244,7 @@ def run_scenario(
             "width": widths[num - 1],
         }
     )
-    df["preceding"], df["following"] = _neighbours(df)
+    df["preceding"], df["following"] = same_lane_neighbours(df)
     tracks = from_frame(
         df[list(CANONICAL_COLUMNS)],
         fps=1.0 / files.step_s,
