@@ -7,4 +7,6 @@ Modules, one job each: :mod:`~renderer.road` (road geometry and the recorded sec
 :mod:`~renderer.manifest` (manifest.json), :mod:`~renderer.clips` (orchestration).
 """
 
-__version__ = "0.1.0"
+from renderer._version import __version__
+
+__all__ = ["__version__"]

@@ -15,7 +15,7 @@ import multiprocessing
 import os
 import re
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,7 +27,7 @@ import pandas as pd
 
 from analysis.features import MissingLateralWarning, compute_features
 from analysis.tracks import Tracks
-from renderer import __version__
+from renderer._version import __version__
 from renderer.camera import Camera
 from renderer.draw import Boxes, FramePainter, Style
 from renderer.encode import EncoderSettings, H264Writer
@@ -55,6 +55,7 @@ __all__ = [
     "ClipJob",
     "ClipPlan",
     "RenderSettings",
+    "clip_frames",
     "clip_id_for",
     "parse_select",
     "plan_clips",
@@ -316,47 +317,82 @@ class _Task:
     settings: RenderSettings
 
 
+def clip_frames(
+    poses: dict[str, np.ndarray],
+    road: RoadGeometry,
+    *,
+    target: int,
+    start_frame: int,
+    fps_in: float,
+    settings: RenderSettings,
+) -> Iterator[np.ndarray]:
+    """The frames of one clip, in order, as BGR images (one buffer, overwritten each time).
+
+    Parameters
+    ----------
+    poses : dict of ndarray
+        :data:`renderer.poses.POSE_COLUMNS` of the rows around the clip (any superset).
+    road : RoadGeometry
+    target : int
+        Vehicle id the camera follows, drawn red.
+    start_frame : int
+        Track frame of output frame 0.
+    fps_in : float
+        Track rate [Hz].
+    settings : RenderSettings
+    """
+    s = settings
+    motion = interpolate_motion(
+        poses["vehicle_id"],
+        poses["frame"],
+        poses["cx"],
+        poses["cy"],
+        poses["heading"],
+        poses["length"],
+        poses["width"],
+        start_frame=start_frame,
+        n_out=s.n_out,
+        fps_in=fps_in,
+        fps_out=s.fps,
+    )
+    col = motion.index_of(target)
+    if not motion.visible[:, col].all():
+        raise SelectionError(f"target {target} is not recorded all along the clip")
+    painter = FramePainter(road, Camera(s.width, s.height, s.px_per_m), s.style)
+    image = np.empty((s.height, s.width, 3), np.uint8)
+    # Frames are produced in order, one at a time (the encoder consumes them sequentially);
+    # each frame's drawing is vectorised over its vehicles.
+    for k in range(s.n_out):
+        idx = np.flatnonzero(motion.visible[k])
+        boxes = Boxes(
+            motion.cx[k, idx],
+            motion.cy[k, idx],
+            motion.length[idx],
+            motion.width[idx],
+            motion.heading[k, idx],
+        )
+        tgt = int(np.searchsorted(idx, col))
+        yield painter.draw(motion.cx[k, col], motion.cy[k, col], boxes, target=tgt, out=image)
+
+
 def render_clip(task: _Task) -> str:
     """Draw and encode one clip, then write its poster (the first frame); returns its id."""
     s = task.settings
-    p = task.poses
-    motion = interpolate_motion(
-        p["vehicle_id"],
-        p["frame"],
-        p["cx"],
-        p["cy"],
-        p["heading"],
-        p["length"],
-        p["width"],
+    frames = clip_frames(
+        task.poses,
+        task.road,
+        target=task.target,
         start_frame=task.start_frame,
-        n_out=s.n_out,
         fps_in=task.fps_in,
-        fps_out=s.fps,
+        settings=s,
     )
-    target = motion.index_of(task.target)
-    if not motion.visible[:, target].all():
-        raise SelectionError(f"{task.clip_id}: target {task.target} is not recorded all along")
-    painter = FramePainter(task.road, Camera(s.width, s.height, s.px_per_m), s.style)
-    image = np.empty((s.height, s.width, 3), np.uint8)
     poster = None
     with H264Writer(
         task.video, width=s.width, height=s.height, fps=s.fps, settings=s.encoder
     ) as writer:
-        # Frames are drawn and encoded in order, one at a time (the encoder is sequential);
-        # each frame's drawing is vectorised over its vehicles.
-        for k in range(s.n_out):
-            idx = np.flatnonzero(motion.visible[k])
-            boxes = Boxes(
-                motion.cx[k, idx],
-                motion.cy[k, idx],
-                motion.length[idx],
-                motion.width[idx],
-                motion.heading[k, idx],
-            )
-            tgt = int(np.searchsorted(idx, target))
-            painter.draw(motion.cx[k, target], motion.cy[k, target], boxes, target=tgt, out=image)
+        for image in frames:
             writer.write(image)
-            if k == 0:
+            if poster is None:
                 poster = image.copy()
     assert poster is not None
     ok, png = cv2.imencode(".png", poster)

@@ -127,7 +127,7 @@ class FramePainter:
         self._period_px = self.style.dash_period_m * camera.px_per_m
         self._margin_px = int(math.ceil(self.style.verge_m * camera.px_per_m)) + 2
         self._band = self._render_band()
-        self._scale_bar = self._scale_bar_segments()
+        self._scale_bar = self._scale_bar_slices()
         # Whole-frame fills are copies of these (a memcpy), not broadcasts of a BGR triple,
         # which numpy does ~20x slower.
         self._background = _solid(camera, self.style.background)
@@ -177,17 +177,21 @@ class FramePainter:
             cv2.fillPoly(band, polys, st.marking, lineType=cv2.LINE_AA, shift=_SHIFT)
         return band
 
-    def _scale_bar_segments(self) -> list[tuple[tuple[int, int], tuple[int, int]]]:
-        """A horizontal bar of ``scale_bar_m`` with end ticks, bottom left, as line segments."""
+    def _scale_bar_slices(self) -> list[tuple[slice, slice]]:
+        """A horizontal bar of ``scale_bar_m`` with end ticks, bottom left, as (rows, cols).
+
+        Drawn as whole pixels so its length is exact: the white columns span
+        ``scale_bar_m * px_per_m`` pixels from first to last.
+        """
         cam = self.camera
         length = int(round(self.style.scale_bar_m * cam.px_per_m))
         pad = max(8, cam.height // 30)
-        u0, v0 = pad, cam.height - 1 - pad
+        u0, v0 = pad, cam.height - pad - 2
         tick = max(3, cam.height // 90)
         return [
-            ((u0, v0), (u0 + length, v0)),
-            ((u0, v0 - tick), (u0, v0)),
-            ((u0 + length, v0 - tick), (u0 + length, v0)),
+            (slice(v0, v0 + 2), slice(u0, u0 + length + 1)),
+            (slice(v0 - tick, v0), slice(u0, u0 + 2)),
+            (slice(v0 - tick, v0), slice(u0 + length - 1, u0 + length + 1)),
         ]
 
     # -- per frame ------------------------------------------------------------------------
@@ -203,13 +207,14 @@ class FramePainter:
         cam = self.camera
         u_start, _ = cam.to_pixels(self.road.x_start, 0.0, view_x, 0.0)
         u_end, _ = cam.to_pixels(self.road.x_end, 0.0, view_x, 0.0)
+        # Columns whose pixel centre lies inside [x_start, x_end].
         lo = (
-            int(np.clip(math.ceil(float(u_start) - 0.5), 0, cam.width))
+            int(np.clip(math.ceil(float(u_start)), 0, cam.width))
             if math.isfinite(self.road.x_start)
             else 0
         )
         hi = (
-            int(np.clip(math.floor(float(u_end) + 0.5), 0, cam.width))
+            int(np.clip(math.floor(float(u_end)) + 1, 0, cam.width))
             if math.isfinite(self.road.x_end)
             else cam.width
         )
@@ -265,8 +270,8 @@ class FramePainter:
         # vehicle crossing the section edge is cut there and slides in or out across it.
         out[:, :lo] = self._off_section[:, :lo]
         out[:, hi:] = self._off_section[:, hi:]
-        for a, b in self._scale_bar:
-            cv2.line(out, a, b, st.marking, 2, lineType=cv2.LINE_8)
+        for rows, cols in self._scale_bar:
+            out[rows, cols] = st.marking
         return out
 
     def _paste_road(self, out: np.ndarray, view_x: float, view_y: float) -> None:

@@ -1,0 +1,32 @@
+"""Fixtures of the renderer tests: the hand-made traffic as a file, as the CLI reads it."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+# The suite runs with --import-mode=importlib and pythonpath = ["tests"]; the renderer's own
+# builders (clipfactory.py) live beside its tests, so this folder joins the path too.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from clipfactory import traffic  # noqa: E402
+
+from analysis.readers import read_tracks
+from analysis.readers.ngsim import write_ngsim_txt
+from analysis.tracks import Tracks
+
+
+@pytest.fixture(scope="session")
+def traffic_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The hand-made traffic written as an NGSIM .txt file (what `tdbm render` reads)."""
+    path = tmp_path_factory.mktemp("traffic") / "handmade.txt"
+    write_ngsim_txt(traffic(), path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def traffic_tracks(traffic_file: Path) -> Tracks:
+    (tracks,) = read_tracks(traffic_file)
+    return tracks
