@@ -47,7 +47,7 @@ def test_paper_model_reproduces_the_papers_matrices_exactly():
     np.testing.assert_allclose(
         fit.explained_variance_ratio, [0.7342, 0.1197, 0.0778, 0.0296, 0.0230, 0.0158]
     )
-    assert fit.notes["scaling_reference"]["status"] in ("computed", "provisional")
+    assert fit.notes["scaling_reference"]["status"] == "computed"
 
 
 def test_paper_model_payload_validates_against_the_schema():
@@ -98,3 +98,21 @@ def test_fit_params_reject_unknown_features_and_missing_thresholds():
 def test_paper_model_round_trips_through_json():
     payload = json.loads(json.dumps(paper_2018().to_dict()))
     assert Fit.from_dict(payload).to_dict() == payload
+
+
+def test_committed_reference_scaling_is_what_the_sample_traffic_gives():
+    from analysis.mapping.reference import DEFAULT_REFERENCE_TRACKS, reference_scaling_payload
+
+    if not DEFAULT_REFERENCE_TRACKS.is_file():
+        pytest.skip(f"{DEFAULT_REFERENCE_TRACKS} is absent")
+    fresh = reference_scaling_payload(DEFAULT_REFERENCE_TRACKS, window_s=15.0)
+    committed = json.loads(mapping.model.PAPER_SCALING_PATH.read_text())
+    # If this fails, the sample traffic changed: run `python -m analysis.mapping.reference`.
+    assert committed["reference"]["source_sha256"] == fresh["reference"]["source_sha256"]
+    assert committed["reference"]["n_windows"] == fresh["reference"]["n_windows"]
+    for key, want in fresh["scaling"].items():
+        got = committed["scaling"][key]
+        assert got["fill_rule"] == want["fill_rule"]
+        for field in ("p5", "p95", "fill"):
+            assert got[field] == pytest.approx(want[field], rel=1e-12, abs=1e-12), (key, field)
+    assert paper_2018().scaling["s_front"].p95 == committed["scaling"]["s_front"]["p95"]
