@@ -1,0 +1,189 @@
+"""End to end on hand-made traffic: clips decode as promised, the target stays put, the
+manifest matches its schema and the trajectory core, reruns skip finished clips."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import cv2
+import jsonschema
+import numpy as np
+import pandas as pd
+import pytest
+from clipfactory import centroid, decode, red_mask, top_level_boxes
+
+from analysis.features import compute_features
+from analysis.keys import FEATURE_KEYS
+from analysis.tracks import Tracks
+from renderer.clips import plan_clips, render_clips
+from renderer.manifest import SCHEMA_PATH
+from renderer.select import SelectionError
+
+SECONDS, FPS, SIZE = 3.0, 30, (320, 180)
+
+
+@pytest.fixture(scope="module")
+def rendered(traffic_tracks: Tracks, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("clips")
+    # Two worker processes: the parallel path is the one users run.
+    return render_clips(
+        [traffic_tracks], out, n=4, seconds=SECONDS, fps=FPS, size=SIZE, workers=2, seed=0
+    )
+
+
+def clips_of(manifest_path: Path) -> list[dict]:
+    return json.loads(manifest_path.read_text())["clips"]
+
+
+def test_every_clip_is_h264_yuv420p_with_w_times_fps_frames(rendered: Path) -> None:
+    clips = clips_of(rendered)
+    assert len(clips) == 4
+    for clip in clips:
+        video = decode(rendered.parent / clip["video"])
+        assert video["codec"] == "h264" and video["pix_fmt"] == "yuv420p"
+        assert (video["width"], video["height"]) == SIZE
+        assert abs(len(video["frames"]) - SECONDS * FPS) <= 1
+        assert top_level_boxes(rendered.parent / clip["video"]).index("moov") < top_level_boxes(
+            rendered.parent / clip["video"]
+        ).index("mdat")
+
+
+def test_red_target_stays_within_2_px_of_one_point_in_every_frame(rendered: Path) -> None:
+    for clip in clips_of(rendered):
+        frames = decode(rendered.parent / clip["video"])["frames"]
+        points = np.array([centroid(red_mask(f)) for f in frames])
+        assert np.isfinite(points).all()  # red in every frame
+        anchor = ((SIZE[0] - 1) / 2, (SIZE[1] - 1) / 2)
+        assert np.abs(points - anchor).max() <= 2.0
+        # And the red area is one car's worth, not a smear (4.5 m x 1.8 m at 8 px/m ~ 518 px).
+        areas = [int(red_mask(f).sum()) for f in frames]
+        assert 350 < min(areas) <= max(areas) < 800
+
+
+def test_poster_is_the_first_frame(rendered: Path) -> None:
+    for clip in clips_of(rendered):
+        poster = cv2.imread(str(rendered.parent / clip["poster"]))
+        assert poster is not None and poster.shape == (SIZE[1], SIZE[0], 3)
+        first = decode(rendered.parent / clip["video"])["frames"][0]
+        assert np.abs(poster.astype(int) - first.astype(int)).mean() < 4.0
+
+
+def test_manifest_validates_against_the_committed_schema(
+    rendered: Path, traffic_tracks: Tracks
+) -> None:
+    manifest = json.loads(rendered.read_text())
+    schema = json.loads(SCHEMA_PATH.read_text())
+    jsonschema.Draft202012Validator(schema).validate(manifest)
+    settings = manifest["renderer"]["settings"]
+    assert settings["px_per_m"] == 8.0 and settings["seconds"] == SECONDS
+    source = Path(traffic_tracks.source)
+    sha = hashlib.sha256(source.read_bytes()).hexdigest()
+    for clip in manifest["clips"]:
+        assert clip["source"] == source.name and clip["source_sha256"] == sha
+        assert clip["end_frame"] - clip["start_frame"] + 1 == SECONDS * 10
+        assert clip["duration_s"] == SECONDS and clip["fps"] == FPS
+        assert (rendered.parent / clip["video"]).is_file()
+    broken = json.loads(rendered.read_text())
+    del broken["clips"][0]["features"]["v_avg"]
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.Draft202012Validator(schema).validate(broken)
+
+
+def test_manifest_features_equal_compute_features_on_the_same_window(
+    rendered: Path, traffic_tracks: Tracks
+) -> None:
+    for clip in clips_of(rendered):
+        window = pd.DataFrame(
+            {
+                "vehicle_id": [clip["vehicle_id"]],
+                "start_frame": [clip["start_frame"]],
+                "end_frame": [clip["end_frame"]],
+            }
+        )
+        expected = compute_features(traffic_tracks, windows=window).iloc[0]
+        assert set(clip["features"]) == set(FEATURE_KEYS)
+        for key in FEATURE_KEYS:
+            got = clip["features"][key]
+            if math.isnan(expected[key]):
+                assert got is None, key
+            else:
+                assert got == pytest.approx(float(expected[key]), rel=1e-12, abs=1e-12), key
+
+
+def test_rerun_skips_finished_clips_and_redoes_missing_ones(
+    rendered: Path, traffic_tracks: Tracks
+) -> None:
+    out = rendered.parent
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("*.mp4")}
+    events: list[tuple[str, bool]] = []
+    render_clips(
+        [traffic_tracks],
+        out,
+        n=4,
+        seconds=SECONDS,
+        fps=FPS,
+        size=SIZE,
+        workers=1,
+        seed=0,
+        on_progress=lambda done, total, cid, skipped: events.append((cid, skipped)),
+    )
+    assert len(events) == 4 and all(skipped for _, skipped in events)
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.mp4")} == before
+
+    # A clip whose video is gone (or only a crashed run's temporary file remains) is redone.
+    victim = clips_of(rendered)[0]
+    (out / victim["video"]).unlink()
+    (out / f".{victim['video']}.12345.part").write_bytes(b"half a file")
+    events.clear()
+    render_clips(
+        [traffic_tracks],
+        out,
+        n=4,
+        seconds=SECONDS,
+        fps=FPS,
+        size=SIZE,
+        workers=1,
+        seed=0,
+        on_progress=lambda done, total, cid, skipped: events.append((cid, skipped)),
+    )
+    redone = [cid for cid, skipped in events if not skipped]
+    assert redone == [victim["clip_id"]]
+    assert len(decode(out / victim["video"])["frames"]) == SECONDS * FPS
+
+
+def test_changed_pixel_settings_rerender_instead_of_skipping(
+    traffic_tracks: Tracks, tmp_path: Path
+) -> None:
+    kwargs = {"n": 1, "seconds": 2.0, "fps": FPS, "workers": 1, "seed": 0}
+    render_clips([traffic_tracks], tmp_path, size=(160, 96), **kwargs)
+    events: list[bool] = []
+    path = render_clips(
+        [traffic_tracks],
+        tmp_path,
+        size=(192, 108),
+        on_progress=lambda d, t, c, skipped: events.append(skipped),
+        **kwargs,
+    )
+    assert events == [False]
+    clip = clips_of(path)[0]
+    assert decode(tmp_path / clip["video"])["width"] == 192
+
+
+def test_selection_modes(traffic_tracks: Tracks) -> None:
+    from renderer.clips import RenderSettings
+
+    settings = RenderSettings(seconds=SECONDS, fps=FPS, width=SIZE[0], height=SIZE[1])
+    every = plan_clips([traffic_tracks], n=None, select="all", settings=settings)
+    assert len(every.jobs) == every.n_candidates > 10
+    some = plan_clips([traffic_tracks], select="ids:4,2", settings=settings)
+    assert [j.vehicle_id for j in some.jobs] == [4, 2]
+    with pytest.raises(SelectionError, match=r"\[77\]"):
+        plan_clips([traffic_tracks], select="ids:2,77", settings=settings)
+    with pytest.raises(SelectionError, match="--select"):
+        plan_clips([traffic_tracks], select="fastest", settings=settings)
+    long = RenderSettings(seconds=60.0, fps=FPS, width=SIZE[0], height=SIZE[1])
+    with pytest.raises(SelectionError, match="shorter --seconds"):
+        plan_clips([traffic_tracks], settings=long)
