@@ -128,6 +128,15 @@ def check_frame_order(
     raise TrackDataError(msg, source=source, line=line, column="frame")
 
 
+def _single_spaced(path: Path) -> bool:
+    """Whether the file's head uses exactly one space between fields (our writer's layout)."""
+    head = read_head(path)
+    lines = [ln for ln in head.splitlines()[:-1] if ln.strip()]
+    return bool(lines) and all(
+        ln == ln.strip() and "  " not in ln and "\t" not in ln for ln in lines
+    )
+
+
 def parse_numeric(
     path: Path,
     *,
@@ -135,28 +144,32 @@ def parse_numeric(
     sep: str | None,
     header: bool,
 ) -> pd.DataFrame:
-    """Parse a numeric table quickly; on any defect raise a precise :class:`TrackDataError`."""
+    """Parse a numeric table quickly; on any defect raise a precise :class:`TrackDataError`.
+
+    ``sep=None`` means runs of whitespace. pandas parses a single-space separator about four
+    times faster than a whitespace regex, so that is tried first when the file's head is
+    single-spaced; any surprise later in the file falls back to the general parse.
+    """
     first_data_line = 2 if header else 1
-    try:
-        with open_text(path) as fh:
-            df = pd.read_csv(
-                fh,
-                sep=r"\s+" if sep is None else sep,
-                header=None,
-                skiprows=1 if header else 0,
-                names=list(columns),
-                dtype=np.float64,
-                engine="c",
-                skip_blank_lines=True,
-            )
-    except (ValueError, pd.errors.ParserError, UnicodeDecodeError, EOFError, OSError):
-        raise diagnose_numeric(
-            path, columns=columns, sep=sep, first_data_line=first_data_line
-        ) from None
-    if len(df) == 0:
-        raise TrackDataError("the file has no data rows; expected trajectory rows",
-                             source=str(path))
-    values = df.to_numpy()
-    if not np.isfinite(values).all():
-        raise diagnose_numeric(path, columns=columns, sep=sep, first_data_line=first_data_line)
-    return df
+    attempts = [sep] if sep is not None else ([" ", r"\s+"] if _single_spaced(path) else [r"\s+"])
+    for attempt in attempts:
+        try:
+            with open_text(path) as fh:
+                df = pd.read_csv(
+                    fh,
+                    sep=attempt,
+                    header=None,
+                    skiprows=1 if header else 0,
+                    names=list(columns),
+                    dtype=np.float64,
+                    engine="c",
+                    skip_blank_lines=True,
+                )
+        except (ValueError, pd.errors.ParserError, UnicodeDecodeError, EOFError, OSError):
+            continue
+        if len(df) and np.isfinite(df.to_numpy()).all():
+            return df
+        if len(df) == 0:
+            raise TrackDataError("the file has no data rows; expected trajectory rows",
+                                 source=str(path))
+    raise diagnose_numeric(path, columns=columns, sep=sep, first_data_line=first_data_line)
