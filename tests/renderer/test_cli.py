@@ -1,0 +1,91 @@
+"""`tdbm render` as a user runs it: clips, the printed spread, and one-line errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from app.cli import cli
+
+
+def run(*args: str) -> tuple[int, str]:
+    result = CliRunner().invoke(cli, ["render", *args])
+    return result.exit_code, result.output
+
+
+def test_render_writes_clips_and_prints_the_spread(traffic_file: Path, tmp_path: Path) -> None:
+    out = tmp_path / "clips"
+    code, text = run(
+        str(traffic_file),
+        "--out",
+        str(out),
+        "--n",
+        "2",
+        "--seconds",
+        "2",
+        "--size",
+        "160x96",
+        "--workers",
+        "1",
+        "--seed",
+        "3",
+    )
+    assert code == 0, text
+    assert "2 clip(s) chosen from" in text
+    assert "v_avg:" in text and "bins" in text
+    assert "2 rendered, 0 already present" in text
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert len(manifest["clips"]) == 2
+    assert manifest["renderer"]["settings"]["seed"] == 3
+    code, text = run(
+        str(traffic_file),
+        "--out",
+        str(out),
+        "--n",
+        "2",
+        "--seconds",
+        "2",
+        "--size",
+        "160x96",
+        "--workers",
+        "1",
+        "--seed",
+        "3",
+    )
+    assert code == 0 and "0 rendered, 2 already present" in text
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--size", "960by540"], "--size must be WIDTHxHEIGHT"),
+        (["--size", "961x540"], "even"),
+        (["--select", "best"], "--select"),
+        (["--select", "ids:999999"], "999999"),
+        (["--seconds", "2.05"], "whole number"),
+        (["--workers", "0"], "--workers"),
+        (["--format", "csv"], "format"),
+    ],
+)
+def test_bad_options_give_one_line_errors(
+    traffic_file: Path, tmp_path: Path, args: list[str], message: str
+) -> None:
+    code, text = run(str(traffic_file), "--out", str(tmp_path), "--seconds", "2", *args)
+    assert code == 2
+    assert "Traceback" not in text
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], text
+
+
+def test_bad_input_files_are_named(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.txt"
+    code, text = run(str(missing), "--out", str(tmp_path / "o"))
+    assert code == 2 and "nope.txt" in text and "Traceback" not in text
+    garbage = tmp_path / "garbage.txt"
+    garbage.write_text("1 2 3 four\n")
+    code, text = run(str(garbage), "--out", str(tmp_path / "o"))
+    assert code == 2 and "garbage.txt" in text and "Traceback" not in text
+    assert not (tmp_path / "o" / "manifest.json").exists()
