@@ -15,6 +15,7 @@ import pytest
 import analysis.mapping as mapping
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping import Fit, FitParams, LinearMap, MappingError, fit_tdbm, predict
+from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
 from analysis.mapping.scaling import percentile_scaling
 
 SCHEMA = json.loads((Path(mapping.__file__).with_name("fit.schema.json")).read_text())
@@ -58,16 +59,33 @@ def clip_features(ngsim_csv: Path) -> pd.DataFrame:
     return feats[["clip_id", *FEATURE_KEYS]].reset_index(drop=True)
 
 
-def _truth(clips: pd.DataFrame) -> Fit:
-    used = sorted(set(BEHAVIOR_FEATURES) | set(ATTENTION_FEATURES))
+def _truth(
+    clips: pd.DataFrame,
+    behavior: tuple[str, ...] = BEHAVIOR_FEATURES,
+    attention: tuple[str, ...] = ATTENTION_FEATURES,
+) -> Fit:
+    """The known model, on features scaled exactly as a fit on these clips scales them."""
+    used = sorted(set(behavior) | set(attention))
     scaling = percentile_scaling(clips[used].to_numpy(float), used)
     return Fit(
         model="truth",
         scaling=scaling,
-        behavior=LinearMap(BEHAVIOR_FEATURES, BEHAVIOR_KEYS, TRUE_BEHAVIOR),
-        attention=LinearMap(ATTENTION_FEATURES, ATTENTION_KEYS, TRUE_ATTENTION),
-        s_tdbm=LinearMap(BEHAVIOR_FEATURES, ("s_tdbm",), np.zeros((1, 6))),
+        behavior=LinearMap(behavior, BEHAVIOR_KEYS, TRUE_BEHAVIOR),
+        attention=LinearMap(attention, ATTENTION_KEYS, TRUE_ATTENTION),
+        s_tdbm=LinearMap(behavior, ("s_tdbm",), np.zeros((1, 6))),
     )
+
+
+def _coverage(truth: Fit, fit: Fit) -> tuple[np.ndarray, np.ndarray]:
+    """Per coefficient: is the truth inside its interval; |estimate - truth| / half-width."""
+    boot = fit.bootstrap
+    assert boot is not None and boot.n_failed == 0
+    true = np.concatenate([truth.behavior.matrix.ravel(), truth.attention.matrix.ravel()])
+    low = np.concatenate([boot.behavior_low.ravel(), boot.attention_low.ravel()])
+    high = np.concatenate([boot.behavior_high.ravel(), boot.attention_high.ravel()])
+    est = np.concatenate([fit.behavior.matrix.ravel(), fit.attention.matrix.ravel()])
+    assert (low <= est).all() and (est <= high).all()
+    return (low <= true) & (true <= high), np.abs(est - true) / ((high - low) / 2)
 
 
 def _simulate(
@@ -112,18 +130,39 @@ def recovered(clip_features: pd.DataFrame) -> tuple[Fit, Fit, pd.DataFrame]:
 
 def test_refit_recovers_the_coefficients_within_their_bootstrap_intervals(recovered):
     truth, fit, _ = recovered
-    boot = fit.bootstrap
-    assert boot is not None and boot.n_failed == 0
-    true = np.concatenate([truth.behavior.matrix.ravel(), truth.attention.matrix.ravel()])
-    low = np.concatenate([boot.behavior_low.ravel(), boot.attention_low.ravel()])
-    high = np.concatenate([boot.behavior_high.ravel(), boot.attention_high.ravel()])
-    est = np.concatenate([fit.behavior.matrix.ravel(), fit.attention.matrix.ravel()])
-    inside = (low <= true) & (true <= high)
+    inside, distance = _coverage(truth, fit)
     # 95 % intervals: of 52 coefficients a few may miss by chance, never many, never by far.
     assert inside.mean() >= 0.88, np.flatnonzero(~inside)
-    half = (high - low) / 2
-    assert (np.abs(est - true) <= 2.0 * half).all()
-    assert (low <= est).all() and (est <= high).all()
+    assert (distance <= 2.0).all()
+
+
+@pytest.fixture(scope="module")
+def sample_clip_features() -> pd.DataFrame:
+    from analysis.features import compute_features
+    from analysis.mapping.reference import DEFAULT_REFERENCE_TRACKS
+    from analysis.readers import read_tracks
+
+    if not DEFAULT_REFERENCE_TRACKS.is_file():
+        pytest.skip(f"{DEFAULT_REFERENCE_TRACKS} is absent")
+    feats = compute_features(read_tracks(DEFAULT_REFERENCE_TRACKS)[0], window_s=15)
+    feats["clip_id"] = [
+        f"sample-v{v}-f{s}" for v, s in zip(feats.vehicle_id, feats.start_frame, strict=True)
+    ]
+    return feats[["clip_id", *FEATURE_KEYS]].reset_index(drop=True)
+
+
+def test_refit_on_sample_traffic_recovers_a_model_on_the_papers_features(sample_clip_features):
+    # The SUMO sample has lateral motion, so the paper's own feature sets apply (default params).
+    truth = _truth(sample_clip_features, PAPER_BEHAVIOR_FEATURES, PAPER_ATTENTION_FEATURES)
+    responses = _simulate(sample_clip_features, truth, n_participants=400, per=20, seed=11)
+    fit = fit_tdbm(responses, sample_clip_features, FitParams(n_boot=300, seed=2))
+    assert fit.behavior.features == PAPER_BEHAVIOR_FEATURES
+    inside, distance = _coverage(truth, fit)
+    assert inside.mean() >= 0.88, np.flatnonzero(~inside)
+    assert (distance <= 2.0).all()
+    want, got = predict(truth, sample_clip_features), predict(fit, sample_clip_features)
+    rmse = np.sqrt(((want.behavior - got.behavior) ** 2).to_numpy().mean())
+    assert rmse < 0.2 * BEHAVIOR_NOISE
 
 
 def test_refit_predicts_the_model_with_rmse_well_under_the_noise(recovered, clip_features):

@@ -116,3 +116,23 @@ def test_committed_reference_scaling_is_what_the_sample_traffic_gives():
         for field in ("p5", "p95", "fill"):
             assert got[field] == pytest.approx(want[field], rel=1e-12, abs=1e-12), (key, field)
     assert paper_2018().scaling["s_front"].p95 == committed["scaling"]["s_front"]["p95"]
+
+
+def test_paper_model_ranks_the_sample_traffic_driver_types_by_safety():
+    """The published S_TDBM, with the reference scaling, on SUMO drivers of known type."""
+    from analysis.features import compute_features
+    from analysis.mapping.reference import DEFAULT_REFERENCE_TRACKS
+    from analysis.readers import read_tracks
+
+    types_csv = DEFAULT_REFERENCE_TRACKS.with_name("sample_traffic.types.csv")
+    if not types_csv.is_file():
+        pytest.skip(f"{types_csv} is absent")
+    windows = compute_features(read_tracks(DEFAULT_REFERENCE_TRACKS)[0], window_s=15.0)
+    types = pd.read_csv(types_csv, usecols=["vehicle_id", "driver_type"])
+    scored = windows.assign(s_tdbm=predict(paper_2018(), windows).s_tdbm).merge(
+        types, on="vehicle_id"
+    )
+    mean = scored.groupby("driver_type")["s_tdbm"].mean()
+    # High S_TDBM = safe: timid above careful above the weaving and the aggressive drivers.
+    assert mean["timid"] > mean["careful"] > max(mean["weaving"], mean["aggressive"])
+    assert mean["aggressive"] < 0 < mean["careful"]
