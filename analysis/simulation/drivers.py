@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from types import MappingProxyType
 
 __all__ = [
     "DEFAULT_MIX",
@@ -127,108 +128,110 @@ class DriverType:
 
 
 #: The four driver types of the sample traffic, by name.
-DRIVER_TYPES: Mapping[str, DriverType] = {
-    t.name: t
-    for t in (
-        DriverType(
-            name="aggressive",
-            reason=(
-                "short headway and small standstill gap (tailgating), desired speed 25 % over "
-                "the limit, brisk acceleration and hard braking, eager and assertive lane "
-                "changes that accept small gaps, look ahead for a faster lane, overtake on "
-                "the right and yield little; little dawdling"
+DRIVER_TYPES: Mapping[str, DriverType] = MappingProxyType(
+    {
+        t.name: t
+        for t in (
+            DriverType(
+                name="aggressive",
+                reason=(
+                    "short headway and small standstill gap (tailgating), desired speed 25 % over "
+                    "the limit, brisk acceleration and hard braking, eager and assertive lane "
+                    "changes that accept small gaps, look ahead for a faster lane, overtake on "
+                    "the right and yield little; little dawdling"
+                ),
+                tau=0.6,
+                accel=3.5,
+                decel=6.0,
+                sigma=0.2,
+                speed_factor=1.25,
+                speed_dev=0.05,
+                min_gap=1.0,
+                lc_assertive=3.0,
+                lc_speed_gain=5.0,
+                lc_cooperative=0.1,
+                lc_keep_right=0.0,
+                lc_sigma=0.1,
+                lat_alignment="center",
+                max_speed_lat=1.5,
+                color="1,0.2,0.2",
+                # looks 5 s ahead for a faster lane and overtakes on the right too: without these
+                # SL2015 leaves aggressive drivers stuck behind slower cars at moderate density
+                sumo_extra=(("lcSpeedGainLookahead", "5"), ("lcOvertakeRight", "1")),
             ),
-            tau=0.6,
-            accel=3.5,
-            decel=6.0,
-            sigma=0.2,
-            speed_factor=1.25,
-            speed_dev=0.05,
-            min_gap=1.0,
-            lc_assertive=3.0,
-            lc_speed_gain=5.0,
-            lc_cooperative=0.1,
-            lc_keep_right=0.0,
-            lc_sigma=0.1,
-            lat_alignment="center",
-            max_speed_lat=1.5,
-            color="1,0.2,0.2",
-            # looks 5 s ahead for a faster lane and overtakes on the right too: without these
-            # SL2015 leaves aggressive drivers stuck behind slower cars at moderate density
-            sumo_extra=(("lcSpeedGainLookahead", "5"), ("lcOvertakeRight", "1")),
-        ),
-        DriverType(
-            name="careful",
-            reason=(
-                "SUMO's defaults for a passenger car: 1 s headway, the speed limit, centred "
-                "in the lane, ordinary lane changing"
+            DriverType(
+                name="careful",
+                reason=(
+                    "SUMO's defaults for a passenger car: 1 s headway, the speed limit, centred "
+                    "in the lane, ordinary lane changing"
+                ),
+                tau=1.0,
+                accel=2.6,
+                decel=4.5,
+                sigma=0.3,
+                speed_factor=1.0,
+                speed_dev=0.05,
+                min_gap=2.5,
+                lc_assertive=1.0,
+                lc_speed_gain=1.0,
+                lc_cooperative=1.0,
+                lc_keep_right=1.0,
+                lc_sigma=0.0,
+                lat_alignment="center",
+                max_speed_lat=1.0,
+                color="0.2,0.6,1",
             ),
-            tau=1.0,
-            accel=2.6,
-            decel=4.5,
-            sigma=0.3,
-            speed_factor=1.0,
-            speed_dev=0.05,
-            min_gap=2.5,
-            lc_assertive=1.0,
-            lc_speed_gain=1.0,
-            lc_cooperative=1.0,
-            lc_keep_right=1.0,
-            lc_sigma=0.0,
-            lat_alignment="center",
-            max_speed_lat=1.0,
-            color="0.2,0.6,1",
-        ),
-        DriverType(
-            name="timid",
-            reason=(
-                "long headway and large gap, desired speed 25 % under the limit, gentle "
-                "acceleration and braking, reluctant lane changes that need large gaps, "
-                "cooperative, keeps right"
+            DriverType(
+                name="timid",
+                reason=(
+                    "long headway and large gap, desired speed 25 % under the limit, gentle "
+                    "acceleration and braking, reluctant lane changes that need large gaps, "
+                    "cooperative, keeps right"
+                ),
+                tau=2.0,
+                accel=1.5,
+                decel=3.0,
+                sigma=0.2,
+                speed_factor=0.75,
+                speed_dev=0.05,
+                min_gap=4.0,
+                lc_assertive=0.5,
+                lc_speed_gain=0.1,
+                lc_cooperative=1.0,
+                lc_keep_right=2.0,
+                lc_sigma=0.0,
+                lat_alignment="center",
+                max_speed_lat=0.6,
+                color="0.3,0.8,0.3",
             ),
-            tau=2.0,
-            accel=1.5,
-            decel=3.0,
-            sigma=0.2,
-            speed_factor=0.75,
-            speed_dev=0.05,
-            min_gap=4.0,
-            lc_assertive=0.5,
-            lc_speed_gain=0.1,
-            lc_cooperative=1.0,
-            lc_keep_right=2.0,
-            lc_sigma=0.0,
-            lat_alignment="center",
-            max_speed_lat=0.6,
-            color="0.3,0.8,0.3",
-        ),
-        DriverType(
-            name="weaving",
-            reason=(
-                "an inattentive driver who drifts side to side inside the lane: lateral "
-                "imperfection (lcSigma) and arbitrary lateral alignment in SUMO, plus a "
-                "commanded sinusoidal weave of about 0.7 m with a period of 3-6 s and "
-                "random noise; otherwise an ordinary driver (speed limit, 1.2 s headway)"
+            DriverType(
+                name="weaving",
+                reason=(
+                    "an inattentive driver who drifts side to side inside the lane: lateral "
+                    "imperfection (lcSigma) and arbitrary lateral alignment in SUMO, plus a "
+                    "commanded sinusoidal weave of about 0.7 m with a period of 3-6 s and "
+                    "random noise; otherwise an ordinary driver (speed limit, 1.2 s headway)"
+                ),
+                tau=1.2,
+                accel=2.6,
+                decel=4.5,
+                sigma=0.5,
+                speed_factor=1.0,
+                speed_dev=0.05,
+                min_gap=2.5,
+                lc_assertive=1.0,
+                lc_speed_gain=1.0,
+                lc_cooperative=0.5,
+                lc_keep_right=0.5,
+                lc_sigma=0.5,
+                lat_alignment="arbitrary",
+                max_speed_lat=1.5,
+                color="1,0.8,0",
+                weave=Weave(amplitude_m=0.7, period_s=(3.0, 6.0), noise_m=0.15),
             ),
-            tau=1.2,
-            accel=2.6,
-            decel=4.5,
-            sigma=0.5,
-            speed_factor=1.0,
-            speed_dev=0.05,
-            min_gap=2.5,
-            lc_assertive=1.0,
-            lc_speed_gain=1.0,
-            lc_cooperative=0.5,
-            lc_keep_right=0.5,
-            lc_sigma=0.5,
-            lat_alignment="arbitrary",
-            max_speed_lat=1.5,
-            color="1,0.8,0",
-            weave=Weave(amplitude_m=0.7, period_s=(3.0, 6.0), noise_m=0.15),
-        ),
-    )
-}
+        )
+    }
+)
 
 #: A vehicle type for an externally driven ego vehicle (navigation): no imperfection, no
 #: autonomous lane changes worth speaking of; the controller sets speed and lane.
@@ -253,12 +256,9 @@ EGO_TYPE = DriverType(
 )
 
 #: Share of each type in the default traffic mix (``--mix``).
-DEFAULT_MIX: Mapping[str, float] = {
-    "aggressive": 0.15,
-    "careful": 0.55,
-    "timid": 0.15,
-    "weaving": 0.15,
-}
+DEFAULT_MIX: Mapping[str, float] = MappingProxyType(
+    {"aggressive": 0.15, "careful": 0.55, "timid": 0.15, "weaving": 0.15}
+)
 
 
 def parse_mix(text: str | Mapping[str, float]) -> dict[str, float]:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -192,8 +192,9 @@ def run_scenario(
                     ls.vehicle.getSpeedFactor(v),
                 )
                 ls.vehicle.subscribe(v, vars_)
-                if tname in types and types[tname].weave is not None:
-                    weaver.add(v, numbers[v], types[tname].weave)
+                weave = types[tname].weave if tname in types else None
+                if weave is not None:
+                    weaver.add(v, numbers[v], weave)
             results = ls.vehicle.getAllSubscriptionResults()
             weaver.update(t, set(results))
             if t < record_from_s - 1e-9:
@@ -277,7 +278,7 @@ def simulate_traffic(
     minutes: float = 5.0,
     layout: FreewayLayout = FreewayLayout(),
     demand_vphpl: float = 800.0,
-    mix: str | dict[str, float] = DEFAULT_MIX,  # type: ignore[assignment]
+    mix: str | Mapping[str, float] = DEFAULT_MIX,
     seed: int = 0,
     warmup_s: float = 60.0,
     lateral_resolution_m: float = 0.8,
