@@ -203,16 +203,18 @@ def _adjacent(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean ``v - v_n`` over vehicles in lane - 1 (left) and lane + 1 (right) within ±r_adj.
 
-    Prefix sums of the sorted speeds give each range's speed sum.
+    Prefix sums of the sorted speeds give each range's speed sum. The speeds are centred on
+    their mean first, so the prefix sums stay small and their differences keep their digits.
     """
-    csum = np.concatenate(([0.0], np.cumsum(speed[index.order])))
+    mean_all = float(speed.mean())
+    csum = np.concatenate(([0.0], np.cumsum(speed[index.order] - mean_all)))
     out = []
     for side in (-1, 1):
         lo = index.search(side, -r_adj, "left")
         hi = index.search(side, r_adj, "right")
         count = hi - lo
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean_v = (csum[hi] - csum[lo]) / count
+            mean_v = mean_all + (csum[hi] - csum[lo]) / count
         out.append(np.where(count > 0, speed - mean_v, np.nan))
     return out[0], out[1]
 
