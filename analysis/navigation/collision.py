@@ -26,10 +26,19 @@ class CollisionParams:
         Added to each half-length sum [m] (bumper-to-bumper clearance demanded).
     margin_lat : float
         Added to each half-width sum [m].
+    headway_s : float
+        Extra clearance to vehicles *ahead* of the ego, ``headway_s × ego speed`` [s]: the
+        time gap AutonoVi's control obstacles keep. It ramps in linearly over ``headway_ramp_s``
+        so that a car that is already too close (a cut-in) leaves the braking candidates
+        collision-free rather than eliminating every candidate at t = 0.
+    headway_ramp_s : float
+        [s].
     """
 
     margin_long: float = 1.0
     margin_lat: float = 0.3
+    headway_s: float = 0.5
+    headway_ramp_s: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -87,6 +96,8 @@ def first_collision(
     nbrs: Predicted,
     *,
     params: CollisionParams = CollisionParams(),
+    ev: np.ndarray | None = None,
+    dt: float = 0.1,
 ) -> np.ndarray:
     """Index of the first step at which each candidate overlaps a neighbour, or -1.
 
@@ -98,6 +109,10 @@ def first_collision(
         [m].
     nbrs : Predicted
         Neighbours over the same instants.
+    ev : ndarray of shape (K, T + 1), optional
+        Ego speed [m/s], for the headway clearance (none without it).
+    dt : float
+        Step [s].
 
     Returns
     -------
@@ -115,5 +130,16 @@ def first_collision(
     hit = (np.abs(nbrs.x[None, :, :] - ex[:, None, :]) < reach_x) & (
         np.abs(nbrs.y[None, :, :] - ey[:, None, :]) < reach_y
     )
+    if params.headway_s > 0 and ev is not None:
+        t = np.arange(steps) * dt
+        ramp = np.minimum(1.0, t / params.headway_ramp_s) if params.headway_ramp_s > 0 else 1.0
+        extra = (params.headway_s * ev * ramp)[:, None, :]  # (K, 1, T+1)
+        dx = nbrs.x[None, :, :] - ex[:, None, :]
+        ahead_hit = (
+            (dx > 0)
+            & (dx < reach_x + extra)
+            & (np.abs(nbrs.y[None, :, :] - ey[:, None, :]) < reach_y)
+        )
+        hit |= ahead_hit
     any_hit = hit.any(axis=1)  # (K, T+1)
     return np.where(any_hit.any(axis=1), any_hit.argmax(axis=1), -1)

@@ -114,7 +114,7 @@ class ProximityParams:
     d_t2: float = 35.0
     lateral_scale: float = 5.0
     beside_band: float = 6.0
-    risk_scale: float = 2.0
+    risk_scale: float = 1.0
     paper_literal: bool = False
 
     def __post_init__(self) -> None:
@@ -124,7 +124,7 @@ class ProximityParams:
             raise ValueError("`lateral_scale` and `risk_scale` must be > 0")
 
 
-def risk_weight(s_tdbm: np.ndarray | float, scale: float = 2.0) -> np.ndarray:
+def risk_weight(s_tdbm: np.ndarray | float, scale: float = 1.0) -> np.ndarray:
     """Fix (2): positive risk ``1 / (1 + exp(S_TDBM / scale))`` in (0, 1), decreasing in S.
 
     ``S_TDBM`` is PC1 of the behaviour ratings, high = safe (DESIGN §6); 0 maps to 0.5.

@@ -297,7 +297,15 @@ def evaluate(
     for lo in range(0, k, block):  # blocks bound memory for the largest scenes (see _BLOCK)
         sl = slice(lo, lo + block)
         collision_step[sl] = first_collision(
-            st.x[sl], st.y[sl], epsi[sl], ego.length, ego.width, pred, params=config.collision
+            st.x[sl],
+            st.y[sl],
+            epsi[sl],
+            ego.length,
+            ego.width,
+            pred,
+            params=config.collision,
+            ev=st.v[sl],
+            dt=dt,
         )
         if n:
             t_cost, a_cost = proximity_integrals(

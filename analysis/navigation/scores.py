@@ -27,6 +27,10 @@ __all__ = [
 ]
 
 
+#: Features defined as time integrals over the window (DESIGN §4): they scale with its length.
+INTEGRAL_FEATURES: tuple[str, ...] = ("v_nei", "s_center")
+
+
 class ScoreError(ValueError):
     """Raised when scores cannot be computed from what was given (the message says which)."""
 
@@ -188,12 +192,18 @@ def scores_from_history(
     lengths: Sequence[float] | None = None,
     widths: Sequence[float] | None = None,
     feature_params: Any = None,
+    reference_window_s: float | None = None,
 ) -> list[NeighborScores]:
     """Scores of each neighbour from its recent ``[t, x, y, speed]`` history.
 
     The histories go through :func:`analysis.features.compute_features` (each neighbour's whole
     history is its window) and then :func:`analysis.mapping.predict`. Histories too short for a
     feature leave it NaN, which the mapping treats by its own rule.
+
+    ``reference_window_s`` [s]: the two integral features (``v_nei``, ``s_center``, DESIGN §4)
+    grow with the window, and the mapping was fitted on clips of one length; when given, each
+    neighbour's integrals are rescaled by ``reference_window_s / its history length`` so a
+    vehicle seen for 5 s is judged like one seen for a whole clip (None: no rescaling).
     """
     from analysis.features import FeatureParams, compute_features
 
@@ -204,6 +214,10 @@ def scores_from_history(
     feats = feats.sort_values("vehicle_id").reset_index(drop=True)
     if len(feats) != len(histories):
         raise ScoreError(f"features came back for {len(feats)} of {len(histories)} histories")
+    if reference_window_s is not None:
+        span = np.array([max(h[-1, 0] - h[0, 0], 1e-3) for h in map(np.asarray, histories)])
+        for key in INTEGRAL_FEATURES:
+            feats[key] = feats[key].to_numpy() * (reference_window_s / span)
     rows = [
         {k: (None if pd.isna(v) else float(v)) for k, v in row.items()}
         for row in feats.loc[:, list(FEATURE_KEYS)].to_dict("records")

@@ -50,7 +50,7 @@ def manoeuvre(ev, policy: str) -> str:  # type: ignore[no-untyped-def]
 def test_aggressive_car_close_ahead_tdbm_changes_lane_autonovi_stays(gap: float) -> None:
     ev = evaluate(three_lane_scene(car(gap, 2, AGGRESSIVE)))
     assert manoeuvre(ev, "tdbm") in {"left", "right"}
-    assert ev.best_id("autonovi") == "keep/a=+0.0"
+    assert manoeuvre(ev, "autonovi") == "keep"
     assert ev.collision_free[ev.best["tdbm"]]
 
 
@@ -65,7 +65,7 @@ def test_careful_car_close_ahead_both_stay(gap: float) -> None:
 def test_risky_tailgater_tdbm_moves_over(gap: float) -> None:
     ev = evaluate(three_lane_scene(car(-gap, 2, AGGRESSIVE)))
     assert manoeuvre(ev, "tdbm") in {"left", "right"}
-    assert ev.best_id("autonovi") == "keep/a=+0.0"
+    assert manoeuvre(ev, "autonovi") == "keep"
 
 
 def test_careful_car_behind_tdbm_stays() -> None:

@@ -44,13 +44,13 @@ def test_scene_answers_the_section_10_shape(client) -> None:  # type: ignore[no-
     (nb,) = out["neighbors"]
     assert nb["id"] == "7" and nb["s_tdbm"] == -5.0
     assert nb["attention"] == {k: AGGRESSIVE[k] for k in ATTENTION_KEYS}
-    assert nb["risk"] == pytest.approx(1 / (1 + np.exp(-2.5)))
+    assert nb["risk"] == pytest.approx(1 / (1 + np.exp(-5.0)))  # ρ = 1 / (1 + exp(S / 1))
     c = out["candidates"][0]
     assert set(c) >= {"id", "end_lane", "end_x", "end_y", "collision_free", "total_cost", "terms"}
     assert set(c["terms"]) == {"proximity", "lane_change", "route", "smoothness", "speed"}
     assert set(c["total_cost"]) == {"tdbm", "autonovi"}
     ids = [c["id"] for c in out["candidates"]]
-    assert out["best"]["autonovi"] == "keep/a=+0.0"
+    assert out["best"]["autonovi"].startswith("keep/")
     assert out["best"]["tdbm"].split("/")[0] in {"left", "right"}  # the aggressive car ahead
     assert out["best"]["tdbm"] in ids
     for c in out["candidates"]:  # totals are the sum of their terms
