@@ -16,6 +16,9 @@ from analysis.readers.ngsim import write_ngsim_txt
 from analysis.tracks import TrackDataError, Tracks
 
 __all__ = [
+    "SAMPLE_MINUTES",
+    "SAMPLE_SEED",
+    "SAMPLE_SUMO_VERSION",
     "SAMPLE_TRAFFIC",
     "SAMPLE_TRAFFIC_TYPES",
     "read_driver_types",
@@ -28,6 +31,11 @@ _DATA = Path(__file__).resolve().parents[1] / "data"
 SAMPLE_TRAFFIC = _DATA / "sample_traffic.txt.gz"
 #: Its driver types.
 SAMPLE_TRAFFIC_TYPES = _DATA / "sample_traffic.types.csv"
+#: The SUMO release that wrote the committed sample (other releases may move cars differently).
+SAMPLE_SUMO_VERSION = "1.28.0"
+#: How it was made: ``tdbm simulate-traffic --out FILE --minutes 8 --seed 0``, defaults otherwise.
+SAMPLE_MINUTES = 8.0
+SAMPLE_SEED = 0
 
 
 def types_path(tracks_path: str | Path) -> Path:

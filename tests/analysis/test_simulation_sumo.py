@@ -170,3 +170,37 @@ def test_sumo_fcd_output_matches_the_in_process_recording(tmp_path: Path) -> Non
     for col in ("x", "y", "speed", "accel", "length", "width"):
         np.testing.assert_allclose(m[f"{col}_fcd"], m[col], atol=0.02, err_msg=col)
     assert (m["lane_fcd"] == m["lane"]).mean() > 0.999
+
+
+def test_documented_command_regenerates_the_committed_sample(tmp_path: Path) -> None:
+    import libsumo
+
+    from analysis.simulation.figures import mann_whitney_auc, window_features
+    from analysis.simulation.sample import (
+        SAMPLE_MINUTES,
+        SAMPLE_SEED,
+        SAMPLE_SUMO_VERSION,
+        SAMPLE_TRAFFIC,
+        SAMPLE_TRAFFIC_TYPES,
+    )
+
+    r = simulate_traffic(minutes=SAMPLE_MINUTES, seed=SAMPLE_SEED)
+    out, types = write_traffic(r.tracks, r.vehicles, tmp_path / "sample_traffic.txt.gz")
+    running = libsumo.getVersion()[1].split()[-1]
+    if running == SAMPLE_SUMO_VERSION:
+        assert _sha(out) == _sha(SAMPLE_TRAFFIC)
+        assert _sha(types) == _sha(SAMPLE_TRAFFIC_TYPES)
+        return
+    # another SUMO release moves cars differently: the types must still separate
+    t = window_features(r.tracks, r.vehicles, window_s=10.0)
+    for feature, a, b in [
+        ("j_l", "weaving", "careful"),
+        ("s_center", "weaving", "careful"),
+        ("v_avg", "aggressive", "timid"),
+        ("v_nei", "aggressive", "timid"),
+    ]:
+        auc = mann_whitney_auc(
+            t.loc[t["driver_type"] == a, feature], t.loc[t["driver_type"] == b, feature]
+        )
+        print(f"SUMO {running}: AUC {feature} {a} > {b}: {auc:.3f}")
+        assert auc >= 0.9
