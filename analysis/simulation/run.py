@@ -134,6 +134,7 @@ def run_scenario(
     record_from_s: float,
     record_to_s: float,
     progress: Callable[[float], None] | None = None,
+    on_step: Callable[[Any, float], None] | None = None,
 ) -> SimulationResult:
     """Run a written scenario in libsumo and record the section between two times.
 
@@ -146,6 +147,11 @@ def run_scenario(
         section fills). Frames are ``t / step``.
     progress : callable, optional
         Called with the fraction done (0..1) now and then.
+    on_step : callable, optional
+        ``on_step(libsumo, t)`` after every step (state labelled ``t`` [s]) and after the
+        weaving commands: a hook for an external controller (an ego vehicle driven by a
+        planner) to read the state and command vehicles for the next step. Its exceptions
+        propagate unchanged.
 
     Raises
     ------
@@ -197,6 +203,8 @@ def run_scenario(
                     weaver.add(v, numbers[v], weave)
             results = ls.vehicle.getAllSubscriptionResults()
             weaver.update(t, set(results))
+            if on_step is not None:
+                on_step(ls, t)
             if t < record_from_s - 1e-9:
                 continue
             # the API hands vehicles over one dict at a time; collect plain lists, convert once
@@ -212,7 +220,7 @@ def run_scenario(
                     cols["acc"].append(r[tc.VAR_ACCELERATION])
             if progress is not None and step % 100 == 0:
                 progress((step + 1) / n_steps)
-    except Exception as err:
+    except (ls.TraCIException, ls.FatalTraCIError) as err:
         raise SimulationError(f"SUMO failed while running {files.config}: {err}") from None
     finally:
         ls.close()

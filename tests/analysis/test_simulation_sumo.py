@@ -204,3 +204,29 @@ def test_documented_command_regenerates_the_committed_sample(tmp_path: Path) -> 
         )
         print(f"SUMO {running}: AUC {feature} {a} > {b}: {auc:.3f}")
         assert auc >= 0.9
+
+
+def test_on_step_hook_drives_a_placed_ego(tmp_path: Path) -> None:
+    files = write_scenario(
+        tmp_path,
+        demand_vphpl=100.0,
+        end_s=8.0,
+        seed=1,
+        extra_vehicles=[PlacedVehicle("ego", "ego", depart_s=1.0, lane=3, x_m=10.0, speed=25.0)],
+    )
+    seen: list[float] = []
+
+    def planner(sumo: object, t: float) -> None:
+        # an external controller: hold the ego at 15 m/s once it is on the road
+        if "ego" in sumo.vehicle.getIDList():  # type: ignore[attr-defined]
+            sumo.vehicle.setSpeed("ego", 15.0)  # type: ignore[attr-defined]
+            seen.append(t)
+
+    result = run_scenario(files, record_from_s=1.0, record_to_s=8.0, on_step=planner)
+    assert seen[0] == pytest.approx(1.0)
+    ego_id = result.vehicles.set_index("sumo_id").loc["ego", "vehicle_id"]
+    d = result.tracks.data
+    ego = d[d["vehicle_id"] == ego_id]
+    # the ego brakes from 25 to 15 m/s (at most decel 4.5 m/s² -> about 2.2 s), then holds
+    assert ego["speed"].iloc[0] == pytest.approx(25.0, abs=0.5)
+    assert ego.loc[ego["frame"] >= 50, "speed"].to_numpy() == pytest.approx(15.0, abs=0.01)
