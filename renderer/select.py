@@ -6,13 +6,14 @@ interpolate towards it), and its whole body (front bumper ``x`` to rear ``x - le
 inside the visible section (:func:`renderer.road.visible_section`) all that time.
 
 ``--select diverse`` (paper §IV-A: a wide spread of behaviour, not the first N vehicles) is a
-greedy stratified choice: each stratification feature's candidate values are cut into
-quantile bins (quintiles when N >= 5), and every (feature, bin) cell plus "lane changer" is a
-cell to cover. Each pick is the candidate covering most uncovered cells, ties broken by the
-largest distance (in per-feature rank space) from the windows already picked, then by a
-seeded random order; when every cell is covered the remaining picks are farthest-point picks
-in the same space. At most one window per target vehicle. The result is deterministic for a
-seed, and :func:`spread_table` reports which cells were covered.
+greedy stratified choice over *cells*: each stratification feature's candidate values are cut
+into quantile bins (quintiles when N >= 5) and every (feature, bin) wants one pick; the named
+strata of DESIGN §5 (:data:`STRATA`: lane changers, fast, slow, close followers, weavers) each
+want their quota (lane changers a quarter of N, the others one). Each pick is the candidate
+serving most still-wanted cells, ties broken by the largest distance (in per-feature rank space)
+from the windows already picked, then by a seeded random order; once every cell is served the
+remaining picks are farthest-point picks in that space. At most one window per target vehicle.
+The result is deterministic for a seed, and :func:`spread_table` reports what was covered.
 """
 
 from __future__ import annotations
@@ -27,10 +28,13 @@ from analysis.tracks import Tracks
 from renderer.road import RoadGeometry, display_sizes
 
 __all__ = [
+    "STRATA",
     "STRATIFY_KEYS",
     "Selection",
     "SelectionError",
+    "Stratum",
     "candidate_windows",
+    "default_bins",
     "quantile_bins",
     "select_diverse",
     "select_ids",
@@ -40,7 +44,6 @@ __all__ = [
 
 #: Features the diverse selection stratifies on (the paper's behaviour features).
 STRATIFY_KEYS: tuple[str, ...] = ("v_nei", "s_center", "j_l", "v_avg", "s_front")
-LANE_CHANGER = "lane_changer"
 
 
 class SelectionError(ValueError):
@@ -144,6 +147,56 @@ def quantile_bins(values: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarr
 
 
 @dataclass(frozen=True)
+class Stratum:
+    """A named kind of driver the choice must include (DESIGN §5: lane changers, fast, slow,
+    close followers, weavers).
+
+    Parameters
+    ----------
+    name : str
+    key : str
+        Feature (or ``lane_changes``) it is defined on.
+    quantile : float or None
+        Members are at or above (``above`` True) / at or below this quantile of the candidates'
+        finite values; None means ``key > 0`` (a count).
+    above : bool
+    share : float
+        Wanted share of the ``n`` picks (at least one when the stratum has members).
+    """
+
+    name: str
+    key: str
+    quantile: float | None = None
+    above: bool = True
+    share: float = 0.0
+
+    def members(self, candidates: pd.DataFrame) -> np.ndarray:
+        if self.key not in candidates:
+            return np.zeros(len(candidates), bool)
+        v = candidates[self.key].to_numpy(dtype=np.float64)
+        finite = np.isfinite(v)
+        if self.quantile is None:
+            return finite & (v > 0)
+        if not finite.any():
+            return np.zeros(len(v), bool)
+        q = float(np.quantile(v[finite], self.quantile))
+        return finite & ((v >= q) if self.above else (v <= q))
+
+    def quota(self, n: int, candidates: pd.DataFrame) -> int:
+        return int(self.members(candidates).any()) * max(1, int(round(self.share * n)))
+
+
+#: The default strata; with quintile cells on STRATIFY_KEYS they make up the cells to cover.
+STRATA: tuple[Stratum, ...] = (
+    Stratum("lane changer", "lane_changes", None, share=0.25),
+    Stratum("fast (v_avg >= p90)", "v_avg", 0.9, above=True),
+    Stratum("slow (v_avg <= p10)", "v_avg", 0.1, above=False),
+    Stratum("close follower (s_front <= p10)", "s_front", 0.1, above=False),
+    Stratum("weaver (s_center >= p90)", "s_center", 0.9, above=True),
+)
+
+
+@dataclass(frozen=True)
 class Selection:
     """The chosen windows (rows of the candidate table) and how they spread.
 
@@ -169,24 +222,28 @@ def _rank_space(features: pd.DataFrame, keys: Sequence[str]) -> np.ndarray:
 
 
 def _cells(
-    features: pd.DataFrame, keys: Sequence[str], n_bins: int
-) -> tuple[np.ndarray, list[tuple[str, int]]]:
-    """Cell membership matrix (n_candidates, n_cells) and the cell names (key, bin)."""
-    columns, names = [], []
+    features: pd.DataFrame,
+    keys: Sequence[str],
+    n_bins: int,
+    strata: Sequence[Stratum],
+    n: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cell membership (n_candidates, n_cells) and how many picks each cell wants."""
+    columns, need = [], []
     for k in keys:
         bins, _ = quantile_bins(features[k].to_numpy(), n_bins)
         for b in range(n_bins):
             member = bins == b
             if member.any():
                 columns.append(member)
-                names.append((k, b))
-    if "lane_changes" in features:
-        lc = features["lane_changes"].fillna(0).to_numpy() > 0
-        if lc.any():
-            columns.append(lc)
-            names.append((LANE_CHANGER, 0))
+                need.append(1)
+    for st in strata:
+        q = st.quota(n, features)
+        if q:
+            columns.append(st.members(features))
+            need.append(q)
     matrix = np.column_stack(columns) if columns else np.zeros((len(features), 0), bool)
-    return matrix, names
+    return matrix, np.array(need, dtype=np.int64)
 
 
 def default_bins(n: int) -> int:
@@ -200,6 +257,7 @@ def select_diverse(
     *,
     seed: int = 0,
     keys: Sequence[str] = STRATIFY_KEYS,
+    strata: Sequence[Stratum] = STRATA,
     n_bins: int | None = None,
     vehicle_key: Sequence[str] = ("vehicle_id",),
 ) -> Selection:
@@ -215,7 +273,9 @@ def select_diverse(
     seed : int
         Seed of the tie-breaking order.
     keys : sequence of str
-        Stratification features.
+        Features whose quantile bins must each hold a pick.
+    strata : sequence of Stratum
+        Named kinds of driver, each wanting its quota of picks.
     n_bins : int, optional
         Quantile bins per feature; :func:`default_bins` of ``n`` by default.
     vehicle_key : sequence of str
@@ -227,29 +287,29 @@ def select_diverse(
         raise SelectionError("no candidate windows to choose from")
     candidates = candidates.reset_index(drop=True)
     bins = n_bins or default_bins(n)
-    cells, _ = _cells(candidates, keys, bins)
+    cells, need = _cells(candidates, keys, bins, strata, n)
     space = _rank_space(candidates, keys)
     rng = np.random.default_rng(seed)
-    tiebreak = rng.permutation(len(candidates)).astype(np.float64) / max(1, len(candidates))
+    tiebreak = rng.permutation(len(candidates)).astype(np.float64)
     vehicle = candidates.groupby(list(vehicle_key), sort=False).ngroup().to_numpy()
 
     available = np.ones(len(candidates), bool)
-    uncovered = np.ones(cells.shape[1], bool)
     nearest = np.full(len(candidates), np.inf)  # distance to the closest pick so far
     picks: list[int] = []
     # n picks, each a vectorised scoring of every candidate.
     while len(picks) < n and available.any():
-        gain = cells[:, uncovered].sum(axis=1).astype(np.float64)
-        spread = np.where(np.isfinite(nearest), nearest, 0.0)
+        gain = cells[:, need > 0].sum(axis=1).astype(np.float64)
         gain[~available] = -1.0
-        # Lexicographic: gain first, then distance, then the seeded order.
+        spread = np.where(np.isfinite(nearest), nearest, 0.0)
+        # Lexicographic: gain first, then distance to the picks so far, then the seeded order.
         best = int(np.lexsort((tiebreak, spread, gain))[-1])
         picks.append(best)
-        uncovered &= ~cells[best]
+        need = need - cells[best]
         available &= vehicle != vehicle[best]
         nearest = np.minimum(nearest, np.linalg.norm(space - space[best], axis=1))
     chosen = candidates.iloc[picks].reset_index(drop=True)
-    return Selection(chosen=chosen, spread=spread_table(candidates, chosen, keys=keys, n_bins=bins))
+    table = spread_table(candidates, chosen, keys=keys, strata=strata, n_bins=bins, n=n)
+    return Selection(chosen=chosen, spread=table)
 
 
 def spread_table(
@@ -257,50 +317,63 @@ def spread_table(
     chosen: pd.DataFrame,
     *,
     keys: Sequence[str] = STRATIFY_KEYS,
+    strata: Sequence[Stratum] = STRATA,
     n_bins: int = 5,
+    n: int | None = None,
 ) -> pd.DataFrame:
-    """How a choice spreads over the candidates' quantile bins, one row per key.
+    """How a choice spreads over the candidates, one row per key, then one per stratum.
 
-    Columns: ``key, bins`` (bins holding at least one candidate), ``covered`` (those holding a
-    chosen window), ``cand_min, cand_max, chosen_min, chosen_max``; a last row
-    ``lane_changer`` has ``bins`` = 1 if any candidate changes lane and ``covered`` = 1 if a
-    chosen one does, with candidate and chosen counts in the min/max columns.
+    Key rows (``kind`` = "quantiles"): ``bins`` (quantile bins holding at least one candidate),
+    ``covered`` (those holding a chosen window), and the candidates' and chosen windows'
+    min/max. Stratum rows (``kind`` = "stratum"): ``bins`` = its quota for ``n`` picks (0 when
+    no candidate belongs to it), ``covered`` = chosen members up to the quota, and
+    ``n_candidates`` / ``n_chosen`` members.
     """
+    n = len(chosen) if n is None else n
     rows = []
     for k in keys:
         cand = candidates[k].to_numpy(dtype=np.float64)
         ch = chosen[k].to_numpy(dtype=np.float64)
         cb, edges = quantile_bins(cand, n_bins)
-        # Chosen values binned with the candidates' edges (they are candidates, so they fall
-        # in the same bins).
         chb = (
-            np.searchsorted(edges[1:-1], ch, side="right")[np.isfinite(ch)]
+            np.searchsorted(edges[1:-1], ch[np.isfinite(ch)], side="right")
             if np.isfinite(edges).all()
             else np.array([], int)
         )
+        present = np.unique(cb[cb >= 0])
         rows.append(
             {
                 "key": k,
-                "bins": int(len(np.unique(cb[cb >= 0]))),
-                "covered": int(len(np.intersect1d(np.unique(chb), np.unique(cb[cb >= 0])))),
+                "kind": "quantiles",
+                "bins": int(len(present)),
+                "covered": int(len(np.intersect1d(np.unique(chb), present))),
                 "cand_min": float(np.nanmin(cand)) if np.isfinite(cand).any() else np.nan,
                 "cand_max": float(np.nanmax(cand)) if np.isfinite(cand).any() else np.nan,
                 "chosen_min": float(np.nanmin(ch)) if np.isfinite(ch).any() else np.nan,
                 "chosen_max": float(np.nanmax(ch)) if np.isfinite(ch).any() else np.nan,
+                "n_candidates": int(np.isfinite(cand).sum()),
+                "n_chosen": int(np.isfinite(ch).sum()),
             }
         )
-    if "lane_changes" in candidates:
-        n_cand = int((candidates["lane_changes"].fillna(0) > 0).sum())
-        n_chosen = int((chosen["lane_changes"].fillna(0) > 0).sum())
+    for st in strata:
+        members = st.members(candidates)
+        # Chosen rows are candidates: membership is judged with the candidates' thresholds.
+        key = [c for c in ("site", "vehicle_id", "start_frame", "end_frame") if c in chosen]
+        flagged = candidates.loc[members, key]
+        n_chosen = len(chosen[key].merge(flagged, on=key)) if len(flagged) else 0
+        quota = st.quota(n, candidates)
         rows.append(
             {
-                "key": LANE_CHANGER,
-                "bins": int(n_cand > 0),
-                "covered": int(n_chosen > 0),
-                "cand_min": float(n_cand),
-                "cand_max": float(n_cand),
-                "chosen_min": float(n_chosen),
-                "chosen_max": float(n_chosen),
+                "key": st.name,
+                "kind": "stratum",
+                "bins": quota,
+                "covered": min(quota, n_chosen),
+                "cand_min": np.nan,
+                "cand_max": np.nan,
+                "chosen_min": np.nan,
+                "chosen_max": np.nan,
+                "n_candidates": int(members.sum()),
+                "n_chosen": int(n_chosen),
             }
         )
     return pd.DataFrame(rows)

@@ -40,18 +40,18 @@ def format_spread(plan: ClipPlan) -> list[str]:
     lines = [f"{len(plan.jobs)} clip(s) chosen from {plan.n_candidates} candidate windows"]
     if plan.spread is None:
         return lines
-    lines.append("spread (quantile bins of the candidates that hold a chosen window):")
+    lines.append("spread over the candidates (bins and strata holding a chosen window):")
     for row in plan.spread.to_dict("records"):
-        if row["key"] == "lane_changer":
+        if row["kind"] == "stratum":
             lines.append(
-                f"  lane changers: {int(row['chosen_min'])} chosen "
-                f"of {int(row['cand_min'])} candidate windows"
+                f"  {row['key']}: {row['n_chosen']} chosen (wanted {row['bins']}) "
+                f"of {row['n_candidates']} candidate windows"
             )
         elif row["bins"] == 0:
             lines.append(f"  {row['key']}: undefined for every candidate (no data)")
         else:
             lines.append(
-                f"  {row['key']}: {row['covered']}/{row['bins']} bins; "
+                f"  {row['key']}: {row['covered']}/{row['bins']} quantile bins; "
                 f"candidates {row['cand_min']:.3g}..{row['cand_max']:.3g}, "
                 f"chosen {row['chosen_min']:.3g}..{row['chosen_max']:.3g}"
             )

@@ -53,15 +53,24 @@ def test_diverse_choice_covers_every_quintile_of_every_key_and_a_lane_changer() 
         got = got[np.isfinite(chosen[key].to_numpy())]
         assert claimed["bins"] == len(set(cand_bins[cand_bins >= 0])) == 5
         assert claimed["covered"] == len(set(got)) == 5
-    lc = sel.spread.set_index("key").loc["lane_changer"]
-    assert lc["covered"] == 1 and (chosen["lane_changes"] > 0).any()
+    # Strata: a quarter lane changers (3 of 12), one each of fast, slow, close follower, weaver,
+    # judged against thresholds recomputed here.
+    table = sel.spread.set_index("key")
+    assert table.loc["lane changer", "bins"] == 3
+    assert (chosen["lane_changes"] > 0).sum() >= 3
+    assert (chosen["v_avg"] >= cands["v_avg"].quantile(0.9)).any()
+    assert (chosen["v_avg"] <= cands["v_avg"].quantile(0.1)).any()
+    assert (chosen["s_front"] <= cands["s_front"].quantile(0.1)).any()
+    assert (chosen["s_center"] >= cands["s_center"].quantile(0.9)).any()
+    strata = sel.spread[sel.spread["kind"] == "stratum"]
+    assert (strata["covered"] == strata["bins"]).all() and len(strata) == 5
 
 
 def test_spread_reports_partial_coverage_honestly() -> None:
     cands = feature_table()
     sel = select_diverse(cands, 3, seed=0)  # 3 windows cannot cover more than 3 terciles each
     for row in sel.spread.to_dict("records"):
-        if row["key"] in STRATIFY_KEYS:
+        if row["kind"] == "quantiles":
             values = sel.chosen[row["key"]].to_numpy()
             edges = np.quantile(cands[row["key"]].dropna(), np.linspace(0, 1, 4))
             got = np.clip(np.digitize(values[np.isfinite(values)], edges[1:-1]), 0, 2)
