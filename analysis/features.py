@@ -403,15 +403,18 @@ def frame_quantities(tracks: Tracks, params: FeatureParams | None = None) -> Fra
     x = d["x"].to_numpy()
     kin = _kinematics(tracks, params.smooth_window_s)
     speed = _speed(tracks, kin.vx, kin.vy)
+    length = d["length"].to_numpy()
     index = _LaneIndex.build(frame, lane, x, params.r_adj_m)
-    leader, rel_front, gap, rel_back = _leader_follower(index, x, d["length"].to_numpy(), speed)
+    leader, rel_front, gap, rel_back = _leader_follower(index, x, length, speed)
     rel_left, rel_right = _adjacent(index, speed, params.r_adj_m)
     if tracks.has_lateral:
         y_dist = d["y"].to_numpy()
     else:
         # No lateral position: put every car on its lane's nominal centre for distances only.
         y_dist = (lane - 0.5) * params.nominal_lane_width_m
-    nei_rate, has_nei = _nei_rates(frame, x, y_dist, speed, r_nei=params.r_nei_m,
+    # Centre to centre: x is the front bumper, the centre is half a length behind it.
+    x_centre = x - length / 2
+    nei_rate, has_nei = _nei_rates(frame, x_centre, y_dist, speed, r_nei=params.r_nei_m,
                                    d_min=params.d_min_m)
     min_frames = int(np.ceil(params.k_s * tracks.fps - 1e-9))
     change = lane_change_rows(vid, frame, lane, min_frames=min_frames)

@@ -91,7 +91,8 @@ def reference_features(tracks: Tracks, params: FeatureParams | None = None) -> p
                         left.append(speed[i] - speed[j])
                     if other["lane"] == me["lane"] + 1:
                         right.append(speed[i] - speed[j])
-                dist = math.hypot(dx, y_for_distance(other) - y_for_distance(me))
+                centre_dx = (other["x"] - other["length"] / 2) - (me["x"] - me["length"] / 2)
+                dist = math.hypot(centre_dx, y_for_distance(other) - y_for_distance(me))
                 if dist <= p.r_nei_m:
                     any_nei = True
                     rate += max(0.0, (speed[i] - speed[j]) / max(dist, p.d_min_m))

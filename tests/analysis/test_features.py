@@ -161,23 +161,26 @@ def test_lane_change_rows_k_second_rule():
     assert np.flatnonzero(rows).tolist() == [35]
 
 
-def test_features_passing_cars_v_nei_matches_asinh():
-    # A (lane 1, 30 m/s) overtakes B (lane 2, 24 m/s) starting 40 m behind it.
+@pytest.mark.parametrize("length_b", [4.5, 16.0])
+def test_features_passing_cars_v_nei_matches_asinh(length_b):
+    # A (lane 1, 30 m/s, 4.5 m) overtakes B (lane 2, 24 m/s) whose front bumper is 40 m ahead.
     f = frames(20)
     t = f * DT
     va, vb, x0 = 30.0, 24.0, 40.0
     h = LANE_WIDTH
     tr = make_tracks(
         vehicle(1, f, x=va * t, y=np.full(f.size, lane_centre(1))),
-        vehicle(2, f, x=x0 + vb * t, y=np.full(f.size, lane_centre(2))),
+        vehicle(2, f, x=x0 + vb * t, y=np.full(f.size, lane_centre(2)), length=length_b),
     )
     table = compute_features(tr, params=PARAMS)
     a, b = only(table, 1), only(table, 2)
     dv = va - vb
-    # ∫ dv / sqrt((x0 - dv·t)² + h²) dt = asinh((dv·t - x0) / h); the frames sum is the midpoint
+    # Distances are centre to centre: B's centre starts c0 ahead of A's.
+    c0 = (x0 - length_b / 2) - (0.0 - 4.5 / 2)
+    # ∫ dv / sqrt((c0 - dv·t)² + h²) dt = asinh((dv·t - c0) / h); the frames sum is the midpoint
     # rule, i.e. the integral over [t0 - dt/2, t_last + dt/2].
     t0, t1 = -DT / 2, t[-1] + DT / 2
-    closed = np.arcsinh((dv * t1 - x0) / h) - np.arcsinh((dv * t0 - x0) / h)
+    closed = np.arcsinh((dv * t1 - c0) / h) - np.arcsinh((dv * t0 - c0) / h)
     assert a["v_nei"] == pytest.approx(closed, rel=1e-3)
     assert b["v_nei"] == 0.0  # never faster than A
     # Adjacent-lane relative speed, over the frames where the other car is within ±50 m.
