@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +70,7 @@ __all__ = [
     "run_episode",
     "summarise",
     "summary_markdown",
+    "type_scores",
 ]
 
 #: Situations of DESIGN §7 by key.
@@ -112,6 +113,11 @@ class EpisodeConfig:
         At most this many nearest neighbours go into a scene.
     score_window_s, score_every_s, min_history_s : float
         Online scoring window, period and the least history scored [s].
+    scores : {"online", "by-type"}
+        ``online``: each neighbour's own last ``score_window_s`` seconds through the features
+        and the model (DESIGN §7). ``by-type``: every vehicle of a SUMO driver type gets the
+        model's median scores over the 15-s windows of that type in the sample traffic
+        (:func:`type_scores`): the same model, without the noise of short online histories.
     record : bool
         Keep per-step frames (for the rendered clip).
     """
@@ -122,7 +128,7 @@ class EpisodeConfig:
     duration_s: float = 30.0
     warmup_s: float = 40.0
     lanes: int = 3
-    demand_vphpl: float = 600.0
+    demand_vphpl: float = 800.0
     ego_x_m: float = 300.0
     ego_lane: int = 2
     sensing_range_m: float = 120.0
@@ -130,6 +136,7 @@ class EpisodeConfig:
     score_window_s: float = 15.0
     score_every_s: float = 1.0
     min_history_s: float = 2.0
+    scores: str = "online"
     record: bool = False
 
     def __post_init__(self) -> None:
@@ -139,6 +146,8 @@ class EpisodeConfig:
             )
         if self.policy not in POLICIES:
             raise ValueError(f"policy must be one of {POLICIES}; got {self.policy!r}")
+        if self.scores not in ("online", "by-type"):
+            raise ValueError(f"scores must be 'online' or 'by-type'; got {self.scores!r}")
         if not 1 <= self.ego_lane <= self.lanes:
             raise ValueError(f"ego_lane must be in 1..{self.lanes}; got {self.ego_lane}")
 
@@ -169,6 +178,40 @@ class EpisodeResult:
     config: EpisodeConfig
     metrics: dict[str, float]
     frames: list[Frame] = field(default_factory=list)
+
+
+_TYPE_SCORES: dict[int, dict[str, NeighborScores]] = {}
+
+
+def type_scores(fit: Any) -> dict[str, NeighborScores]:
+    """Median model scores per SUMO driver type over the sample traffic's 15-s windows."""
+    key = id(fit)
+    if key not in _TYPE_SCORES:
+        from analysis.features import compute_features
+        from analysis.keys import ATTENTION_KEYS
+        from analysis.mapping import predict
+        from analysis.readers import read_tracks
+        from analysis.simulation import SAMPLE_TRAFFIC, SAMPLE_TRAFFIC_TYPES, read_driver_types
+
+        tracks = read_tracks(SAMPLE_TRAFFIC)[0]
+        feats = compute_features(tracks, window_s=15.0)
+        pred = predict(fit, feats)
+        table = pd.DataFrame(
+            {"vehicle_id": feats["vehicle_id"].to_numpy(), "s_tdbm": np.asarray(pred.s_tdbm)}
+        )
+        for k in ATTENTION_KEYS:
+            table[k] = pred.attention[k].to_numpy()
+        kinds = read_driver_types(SAMPLE_TRAFFIC_TYPES)[["vehicle_id", "driver_type"]]
+        med = table.merge(kinds, on="vehicle_id").groupby("driver_type").median()
+        _TYPE_SCORES[key] = {
+            str(t): NeighborScores(
+                s_tdbm=float(r["s_tdbm"]),
+                attention=tuple(float(r[k]) for k in ATTENTION_KEYS),  # type: ignore[arg-type]
+                source="by-type",
+            )
+            for t, r in med.iterrows()
+        }
+    return _TYPE_SCORES[key]
 
 
 def _libsumo() -> Any:
@@ -212,7 +255,7 @@ def _place_scene(
     x0 = cfg.ego_x_m
     for v in ls.vehicle.getIDList():
         x, _ = ls.vehicle.getPosition(v)
-        if x0 - 90.0 <= x <= x0 + 130.0:
+        if x0 - 100.0 <= x <= x0 + 70.0:
             ls.vehicle.remove(v)
     ls.route.add("from_section", ["section", "exit"])
     placed: dict[str, str] = {}
@@ -231,17 +274,17 @@ def _place_scene(
 
     if cfg.situation == "a":
         kind = "weaving" if rng.random() < 0.5 else "aggressive"
-        add("risky", kind, cfg.ego_lane, x0 + rng.uniform(15.0, 25.0) + 4.8, speed * 0.9)
+        add("risky", kind, cfg.ego_lane, x0 + 25.0, speed * 0.9)
     elif cfg.situation == "b":
-        add("risky", "aggressive", cfg.ego_lane, x0 - rng.uniform(8.0, 12.0) - 4.8, speed)
+        add("risky", "aggressive", cfg.ego_lane, x0 - 15.0, speed)
     else:
         risky_lane = int(rng.integers(1, lanes + 1))
         for lane in range(1, lanes + 1):
             kind = "weaving" if lane == risky_lane else "careful"
             vid = "risky" if lane == risky_lane else f"slow{lane}"
-            add(vid, kind, lane, x0 + rng.uniform(25.0, 40.0) + 4.8, 15.0)
-    # the ego goes last: SUMO inserts one vehicle per lane and step, in the order added
-    add("ego", "ego", cfg.ego_lane, x0, speed)
+            add(vid, kind, lane, x0 + rng.uniform(30.0, 45.0), 15.0)
+    # the ego goes in last, well behind; run_episode then puts it exactly where it belongs
+    add("ego", "ego", cfg.ego_lane, x0 - 80.0, speed)
     return placed
 
 
@@ -251,7 +294,11 @@ def _after_insertion(ls: Any, cfg: EpisodeConfig, speed: float) -> None:
     if cfg.situation == "a":
         ls.vehicle.setMaxSpeed("risky", speed * 0.9)
     elif cfg.situation == "b":
+        # a real tailgater: Krauss with a 0.25 s headway and 0.5 m standstill gap keeps ~8 m
+        # at freeway speed (the aggressive type's 0.6 s would sit ~18 m back, not tailgating)
         ls.vehicle.setLaneChangeMode("risky", 0)
+        ls.vehicle.setTau("risky", 0.25)
+        ls.vehicle.setMinGap("risky", 0.5)
     else:
         for v in ls.vehicle.getIDList():
             if v == "risky" or v.startswith("slow"):
@@ -361,10 +408,19 @@ def run_episode(
         if missing:
             raise SimulationError(f"SUMO could not insert {missing} (seed {cfg.seed})")
         _after_insertion(ls, cfg, speed0)
-        ex, ey_front = ls.vehicle.getPosition("ego")
         el, ew = sizes["ego"]
+        # SUMO delays an insertion until the spot is safe, so the ego is placed relative to
+        # where the situation's vehicles actually are (it is moved by moveToXY from now on).
+        front = {v: ls.vehicle.getPosition(v)[0] for v in placed if v != "ego"}
+        if cfg.situation == "a":
+            ego_x = front["risky"] - sizes["risky"][0] - rng.uniform(15.0, 25.0) - el / 2
+        elif cfg.situation == "b":
+            ego_x = front["risky"] + rng.uniform(8.0, 12.0) + el / 2
+        else:
+            rear = min(x - sizes[v][0] for v, x in front.items())
+            ego_x = rear - rng.uniform(20.0, 35.0) - el / 2
         ego = Ego(
-            x=ex - el / 2,
+            x=float(ego_x),
             y=float(lane_centre(cfg.ego_lane, lw)),
             speed=speed0,
             lane=cfg.ego_lane,
@@ -373,6 +429,10 @@ def run_episode(
             width=ew,
         )
         ego_lane = cfg.ego_lane
+        # The lane the ego is committed to: candidates are sampled around it and pay the
+        # lane-change cost only for leaving it, so a started change is continued rather than
+        # re-decided every 0.1 s (without this the ego dithers between two lanes).
+        target_lane = cfg.ego_lane
         t0 = step * dt
         n_steps = int(round(cfg.duration_s / dt))
         for k in range(n_steps):  # one planner decision per SUMO step: inherently sequential
@@ -399,7 +459,12 @@ def run_episode(
             near_ids = [ids[i] for i in near]
 
             # online scores from the last W seconds (TDBM needs them; recorded runs draw them)
-            if (cfg.policy == "tdbm" or cfg.record) and (
+            if cfg.scores == "by-type":
+                by_type = type_scores(fit)
+                for v in near_ids:
+                    if types.get(v) in by_type:
+                        scores[v] = by_type[types[v]]
+            elif (cfg.policy == "tdbm" or cfg.record) and (
                 k == 0 or (k * dt) % cfg.score_every_s < dt / 2
             ):
                 scored = [v for v in near_ids if len(hist[v]) * dt >= cfg.min_history_s]
@@ -430,11 +495,13 @@ def run_episode(
                 )
                 for i in near
             ]
+            ego = replace(ego, lane=target_lane)
             scene = Scene(road=road, ego=ego, neighbors=nbrs, horizon_s=3.0, dt=dt)
             policies = POLICIES if cfg.record else (cfg.policy,)
             ev = evaluate(scene, policies=policies, config=planner)
             b = ev.best[cfg.policy]
             st = ev.candidates.states
+            target_lane = int(ev.candidates.end_lane[b])
 
             # --- metrics at time t ---------------------------------------------------------
             speeds.append(ego.speed)
@@ -553,6 +620,7 @@ def run_comparison(
     *,
     workdir: str | Path,
     duration_s: float = 30.0,
+    scores: str = "online",
     fit: Any = None,
     progress: Callable[[EpisodeResult], None] | None = None,
 ) -> pd.DataFrame:
@@ -562,7 +630,9 @@ def run_comparison(
     for sit in situations:  # episodes are whole SUMO runs; libsumo allows one per process
         for seed in seeds:
             for pol in policies:
-                cfg = EpisodeConfig(situation=sit, policy=pol, seed=seed, duration_s=duration_s)
+                cfg = EpisodeConfig(
+                    situation=sit, policy=pol, seed=seed, duration_s=duration_s, scores=scores
+                )
                 res = run_episode(cfg, workdir=workdir, fit=fit)
                 rows.append(
                     {**{k: v for k, v in asdict(cfg).items() if k != "record"}, **res.metrics}

@@ -85,7 +85,7 @@ class CostWeights:
     jerk: float = 0.002
     lane_change: float = 1.0
     speed: float = 0.02
-    proximity: float = 5.0
+    proximity: float = 12.0
     f_vehicle: float = 50.0
 
 
