@@ -60,7 +60,9 @@ class RoadGeometry:
     def direction(self) -> np.ndarray:
         """Unit vector of travel in SUMO coordinates."""
         a = math.radians(self.angle_deg)
-        return np.array([math.sin(a), math.cos(a)])
+        # rounded so that axis-aligned roads are exact (cos 90° is 6e-17, not 0): a car on
+        # the section start line then has x = 0.0, not -1e-15
+        return np.round(np.array([math.sin(a), math.cos(a)]), 15)
 
     @property
     def left_normal(self) -> np.ndarray:

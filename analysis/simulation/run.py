@@ -180,6 +180,8 @@ def run_scenario(
     info: dict[str, tuple[str, float, float, float, float]] = {}
     cols: dict[str, list[float]] = {k: [] for k in ("num", "frame", "X", "Y", "a", "v", "acc")}
     length_m = files.layout.length_m
+    g = files.geometry
+    ux, uy = g.direction
     n_steps = int(round(record_to_s / files.step_s))
     try:
         for step in range(n_steps):
@@ -210,7 +212,7 @@ def run_scenario(
             # the API hands vehicles over one dict at a time; collect plain lists, convert once
             for v, r in results.items():
                 x, y = r[tc.VAR_POSITION]
-                if 0.0 <= x <= length_m:
+                if 0.0 <= (x - g.origin_x) * ux + (y - g.origin_y) * uy <= length_m:
                     cols["num"].append(numbers[v])
                     cols["frame"].append(step)
                     cols["X"].append(x)
