@@ -342,6 +342,10 @@ def run_episode(
         fit = paper_2018()
     ls = _libsumo()
     layout = FreewayLayout(lanes=cfg.lanes, length_m=2500.0)
+    # the ego keeps to the speed limit (+5 %), like AutonoVi's traffic rules
+    planner = replace(
+        planner, bicycle=replace(planner.bicycle, max_speed=1.05 * layout.speed_limit)
+    )
     end_s = cfg.warmup_s + cfg.duration_s + 5.0
     files = write_scenario(
         Path(workdir) / f"seed{cfg.seed}",

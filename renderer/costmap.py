@@ -1,0 +1,209 @@
+"""A closed-loop episode as a clip: vehicles, each policy's chosen route and the TDBM cost map
+around the neighbours (paper Fig. 5), drawn with :class:`renderer.draw.FramePainter` and encoded
+with :class:`renderer.encode.H264Writer`.
+
+The cost map at a road point ``p`` is the TDBM proximity ``Σ_n c(n)`` the ego would pay if its
+centre were at ``p`` now (DESIGN §7, fixed form), with each neighbour's place (ahead, behind,
+beside) taken relative to ``p``: it is exactly the field the planner integrates along a
+candidate, sampled on a grid every ``grid_px`` pixels and shown as a heat layer under the
+vehicles. Routes: red = the TDBM cost's best candidate, white = AutonoVi's (paper Fig. 5),
+both evaluated in the same state; the ego is the red car, high-risk drivers (SUMO types
+aggressive/weaving) are orange, the others grey.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from analysis.navigation.costs import (
+    PLACE_AHEAD,
+    PLACE_BEHIND,
+    PLACE_BESIDE,
+    ProximityParams,
+    effective_distance,
+    tdbm_proximity,
+)
+from renderer.camera import Camera
+from renderer.draw import Boxes, FramePainter
+from renderer.encode import H264Writer
+from renderer.road import RoadGeometry
+
+__all__ = ["cost_field", "render_episode_clip"]
+
+#: BGR colours of the overlay.
+TDBM_ROUTE = (40, 40, 235)
+AUTONOVI_ROUTE = (245, 245, 245)
+HIGH_RISK = (0, 140, 255)
+OTHER = (185, 185, 185)
+EGO = (30, 30, 220)
+
+
+def cost_field(
+    px: np.ndarray,
+    py: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    place_w: np.ndarray,
+    far_w: np.ndarray,
+    *,
+    lane_width: float,
+    params: ProximityParams = ProximityParams(),
+) -> np.ndarray:
+    """TDBM proximity ``Σ_n c(n)`` with the ego centre at each point ``(px, py)`` [m].
+
+    Parameters
+    ----------
+    px, py : ndarray of shape (G,)
+        Road points [m].
+    nx, ny : ndarray of shape (N,)
+        Neighbour centres [m].
+    place_w : ndarray of shape (N, 3)
+        ``ρ · B_r`` for ahead/behind/beside; ``far_w`` (N,) is ``ρ · B_far``.
+
+    Returns
+    -------
+    ndarray of shape (G,)
+    """
+    if len(nx) == 0:
+        return np.zeros(len(px))
+    dx = nx[None, :] - px[:, None]
+    dy = ny[None, :] - py[:, None]
+    d = effective_distance(dx, dy, params.lateral_scale)
+    beside = (np.abs(dy) >= 0.5 * lane_width) & (np.abs(dx) <= params.beside_band)
+    place = np.where(beside, PLACE_BESIDE, np.where(dx > 0, PLACE_AHEAD, PLACE_BEHIND))
+    b_r = np.take_along_axis(np.broadcast_to(place_w[None], (*d.shape, 3)), place[..., None], -1)
+    c = tdbm_proximity(d, b_r[..., 0], far_w[None, :], 1.0, d_t=params.d_t, d_t2=params.d_t2)
+    return c.sum(axis=1)
+
+
+def render_episode_clip(
+    result: Any,
+    path: str | Path,
+    *,
+    width: int = 1280,
+    height: int = 320,
+    px_per_m: float = 11.0,
+    fps: int = 10,
+    grid_px: int = 4,
+    params: ProximityParams = ProximityParams(),
+    lane_width: float = 3.7,
+) -> Path:
+    """Encode a recorded episode (``EpisodeConfig(record=True)``) as an H.264 MP4.
+
+    Parameters
+    ----------
+    result : analysis.navigation.closed_loop.EpisodeResult
+        With ``frames`` (one per planner step, 0.1 s apart).
+    path : path
+        Output ``.mp4``; its folder is created.
+    width, height : int
+        Frame size [px] (even).
+    px_per_m : float
+        Scale [px/m].
+    fps : int
+        Output frame rate [Hz]; 10 = one frame per planner step (real time).
+    grid_px : int
+        Cost-map sampling step [px] (bilinear upsampling in between).
+
+    Raises
+    ------
+    ValueError
+        If the episode has no frames (it was not run with ``record=True``).
+    """
+    frames = result.frames
+    if not frames:
+        raise ValueError("episode has no frames; run it with EpisodeConfig(record=True)")
+    lanes = result.config.lanes
+    road = RoadGeometry(n_lanes=lanes, lane_width=lane_width)
+    camera = Camera(
+        width=width, height=height, px_per_m=px_per_m, anchor=(width * 0.35, height / 2)
+    )
+    painter = FramePainter(road, camera)
+    view_y = road.width / 2
+    gw, gh = width // grid_px, height // grid_px
+    gu = (np.arange(gw) + 0.5) * grid_px - 0.5
+    gv = (np.arange(gh) + 0.5) * grid_px - 0.5
+    uu, vv = np.meshgrid(gu, gv)
+    on_road_rows = None
+    # The largest cost any neighbour can add is ρ·max(B) ≤ 1; a fixed scale keeps colours
+    # comparable across frames and clips.
+    scale = 1.0
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image = np.empty((height, width, 3), np.uint8)
+    with H264Writer(path, width=width, height=height, fps=fps) as writer:
+        for f in frames:  # one image per recorded step: encoding is sequential
+            ex, ey, epsi, espeed = f.ego
+            gx, gy = camera.to_road(uu, vv, ex, view_y)
+            field = cost_field(
+                gx.ravel(),
+                gy.ravel(),
+                f.x,
+                f.y,
+                f.place_w,
+                f.far_w,
+                lane_width=lane_width,
+                params=params,
+            ).reshape(gh, gw)
+            if on_road_rows is None:
+                on_road_rows = ((gy >= 0) & (gy <= road.width)).astype(np.float32)
+            heat = np.clip(field / scale, 0.0, 1.0).astype(np.float32) * on_road_rows
+            heat_full = cv2.resize(heat, (width, height), interpolation=cv2.INTER_LINEAR)
+            colour = cv2.applyColorMap((heat_full * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
+            alpha = (0.75 * np.sqrt(heat_full))[..., None]
+
+            def underlay(img: np.ndarray, cam: Camera, vx: float, vy: float) -> None:
+                img[:] = (img * (1 - alpha) + colour * alpha).astype(np.uint8)  # noqa: B023
+
+            def overlay(img: np.ndarray, cam: Camera, vx: float, vy: float) -> None:
+                for policy, col in (("autonovi", AUTONOVI_ROUTE), ("tdbm", TDBM_ROUTE)):
+                    if policy not in f.routes:  # noqa: B023
+                        continue
+                    rx, ry = f.routes[policy]  # noqa: B023
+                    u, v = cam.to_pixels(rx, ry, vx, vy)
+                    pts = np.round(np.stack([u, v], -1) * 16).astype(np.int32)
+                    cv2.polylines(img, [pts], False, col, 2, cv2.LINE_AA, shift=4)
+                text = (
+                    f"situation {result.config.situation}  t = {f.t:4.1f} s  "  # noqa: B023
+                    f"ego {espeed:4.1f} m/s   red: TDBM route   white: AutonoVi route   "  # noqa: B023
+                    f"heat: TDBM cost c(n)   orange: aggressive/weaving"
+                )
+                cv2.putText(
+                    img,
+                    text,
+                    (10, 22),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.5,
+                    (255, 255, 255),
+                    1,
+                    cv2.LINE_AA,
+                )
+
+            n = len(f.x)
+            boxes = Boxes(
+                cx=np.r_[f.x, ex],
+                cy=np.r_[f.y, ey],
+                length=np.r_[f.length, 4.8],
+                width=np.r_[f.width, 1.9],
+                heading=np.r_[f.heading, epsi],
+            )
+            colors = np.array(
+                [HIGH_RISK if t in ("aggressive", "weaving") else OTHER for t in f.vtype] + [EGO],
+                dtype=np.uint8,
+            ).reshape(n + 1, 3)
+            painter.draw(
+                ex,
+                view_y,
+                boxes,
+                target=n,
+                colors=colors,
+                underlay=underlay,
+                overlay=overlay,
+                out=image,
+            )
+            writer.write(image)
+    return path
