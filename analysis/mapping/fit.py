@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from threadpoolctl import threadpool_limits
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping.bootstrap import (
@@ -21,7 +22,7 @@ from analysis.mapping.bootstrap import (
     resample_weights,
 )
 from analysis.mapping.errors import MappingError
-from analysis.mapping.lasso import lasso_convergence, select_features
+from analysis.mapping.lasso import lasso_convergence_grouped, select_features
 from analysis.mapping.pca import behavior_pca, pca_scores
 from analysis.mapping.record import TARGET_KEYS, BootstrapSummary, Fit, FitParams, LinearMap
 from analysis.mapping.regression import add_intercept, grouped_cv_residuals, loocv_residuals, ols
@@ -184,7 +185,13 @@ def fit_tdbm(
         Bad or missing columns, ratings out of range, unknown clips, constant targets or
         features, or too few responses/clips for the number of features.
     """
-    params = params or FitParams()
+    # Every matrix here is n x (at most 11): BLAS threads cannot speed that up, and on a busy
+    # machine their spin-waiting made a 2,000-response fit 100x slower. One thread, always.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fit_tdbm(responses, clip_features, params or FitParams())
+
+
+def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitParams) -> Fit:
     responses, feats = validate_inputs(responses, clip_features)
     clip_ids = feats.index.to_numpy()
     clip_code = pd.Index(clip_ids).get_indexer(responses["clip_id"])
@@ -201,8 +208,11 @@ def fit_tdbm(
     if usable:
         cols = [FEATURE_KEYS.index(k) for k in usable]
         x_clip = apply_scaling(raw_clip[:, cols], usable, scaling)
+        counts = np.bincount(clip_code, minlength=n_clips).astype(float)
+        y_sums = np.zeros((n_clips, y.shape[1]))
+        np.add.at(y_sums, clip_code, y)
         with np.errstate(divide="ignore"):
-            log10_alpha[:, cols] = np.log10(lasso_convergence(x_clip[clip_code], y))
+            log10_alpha[:, cols] = np.log10(lasso_convergence_grouped(x_clip, counts, y_sums))
 
     nb = len(BEHAVIOR_KEYS)
     b_feats = _features_for(
@@ -244,8 +254,9 @@ def fit_tdbm(
     )
     coef_b, coef_s = fit_bs.coef[:nb], fit_bs.coef[nb:]
 
-    participants = responses["participant_id"].to_numpy()
-    n_participants = int(pd.unique(participants).size)
+    # Integer codes (hash-based factorize): sorting 1e5 id strings would cost more than the fit.
+    participants, participant_ids = pd.factorize(responses["participant_id"])
+    n_participants = int(participant_ids.size)
     boot = None
     if params.n_boot > 0:
         boot = _bootstrap(xb, yb, xa, ya, participants, params)

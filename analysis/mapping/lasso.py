@@ -24,7 +24,7 @@ from sklearn.linear_model import lars_path_gram
 
 from analysis.mapping.errors import MappingError
 
-__all__ = ["lasso_convergence", "select_features"]
+__all__ = ["lasso_convergence", "lasso_convergence_grouped", "select_features"]
 
 
 def lasso_convergence(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -51,30 +51,56 @@ def lasso_convergence(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         raise MappingError(
             f"x must be (n, p) and y (n, t) with the same n; got {x.shape}, {y.shape}"
         )
-    n = x.shape[0]
-    xc = x - x.mean(axis=0)
-    yc = y - y.mean(axis=0)
-    live = np.flatnonzero(xc.var(axis=0) > 1e-12 * max(1.0, float(np.abs(x).max(initial=0.0))))
-    out = np.full((y.shape[1], x.shape[1]), np.nan)
+    return lasso_convergence_grouped(x, np.ones(x.shape[0]), y)
+
+
+def lasso_convergence_grouped(
+    x_group: np.ndarray, counts: np.ndarray, y_sums: np.ndarray
+) -> np.ndarray:
+    """:func:`lasso_convergence` for samples that come in groups sharing their features.
+
+    Responses of one clip share the clip's features, so the centred Gram matrix and ``Xᵀy``
+    are sums over clips: ``Σ_c m_c (x_c - x̄)(x_c - x̄)ᵀ`` and ``Σ_c (x_c - x̄) (Σ_{i∈c} y_i)ᵀ``.
+    The result equals :func:`lasso_convergence` on the expanded rows.
+
+    Parameters
+    ----------
+    x_group : ndarray of shape (n_groups, n_features)
+        Features of each group (clip).
+    counts : ndarray of shape (n_groups,)
+        Samples per group ``m_c``.
+    y_sums : ndarray of shape (n_groups, n_targets)
+        Per-group sums of the targets.
+    """
+    xg = np.asarray(x_group, dtype=float)
+    m = np.asarray(counts, dtype=float)
+    sums = np.asarray(y_sums, dtype=float)
+    n = m.sum()
+    xc = xg - (m @ xg) / n
+    # Σ_c m_c xc = 0, so the target means drop out of Xᵀy.
+    gram_all = xc.T @ (m[:, None] * xc)
+    scale = max(1.0, float(np.abs(xg).max(initial=0.0))) ** 2
+    live = np.flatnonzero(np.diag(gram_all) / n > 1e-12 * scale)
+    out = np.full((sums.shape[1], xg.shape[1]), np.nan)
     if live.size == 0:
         return out
-    # The Gram form costs O(n p²) once instead of O(n p) per knot and target: with n ~ 1e5
-    # responses and p = 10 the path itself is then negligible.
-    gram = xc[:, live].T @ xc[:, live]
-    xy = xc[:, live].T @ yc
-    for i in range(y.shape[1]):  # one path per target; there are ten targets
+    # The Gram form costs O(n p²) once instead of O(n p) per knot and target.
+    gram = gram_all[np.ix_(live, live)]
+    xy = xc[:, live].T @ sums
+    for i in range(sums.shape[1]):  # one path per target; there are ten targets
         with warnings.catch_warnings():
             # Duplicate rows (every response of a clip shares its features) can make LARS
             # report a degenerate active set at the tail of the path; knots stay exact.
             warnings.simplefilter("ignore", ConvergenceWarning)
-            alphas, _, coefs = lars_path_gram(xy[:, i], gram, n_samples=n, method="lasso")
+            alphas, _, coefs = lars_path_gram(
+                xy[:, i], gram, n_samples=int(round(n)), method="lasso"
+            )
         nonzero = coefs != 0.0  # (p_live, n_knots); column k is beta at knot alphas[k]
         entered = nonzero.any(axis=1)
         first = np.argmax(nonzero, axis=1)  # first knot with a non-zero coefficient
         # Non-zero at knot k means non-zero on (alphas[k], alphas[k-1]): the supremum is the
         # knot before, where the feature entered.
-        values = np.where(entered, alphas[np.maximum(first - 1, 0)], np.nan)
-        out[i, live] = values
+        out[i, live] = np.where(entered, alphas[np.maximum(first - 1, 0)], np.nan)
     return out
 
 

@@ -86,14 +86,16 @@ def load_snapshot(session: Session) -> SurveySnapshot:
         )
         columns = [Response.id, Response.participant_id, Response.clip_id]
         columns += [getattr(Response, k) for k in RATING_KEYS]
-        # Core rows, not ORM objects: 100k responses load in a fraction of a second this way.
-        rows = session.execute(select(*columns).order_by(Response.id)).all()
+        # Plain DB-API tuples, not Row objects: pandas builds a frame from 1e5 tuples in
+        # milliseconds but spends seconds probing Row objects (measured, bench/fit.py).
+        result = session.connection().execute(select(*columns).order_by(Response.id))
+        rows = [tuple(r) for r in result]
         clip_rows = session.execute(
             select(Clip.clip_id, Clip.features).where(
                 Clip.clip_id.in_(select(Response.clip_id).distinct())
             )
         ).all()
-    responses = pd.DataFrame(
+    responses = pd.DataFrame.from_records(
         rows, columns=["response_id", "participant_id", "clip_id", *RATING_KEYS]
     )
     if failed:

@@ -10,7 +10,7 @@ from analysis.keys import BEHAVIOR_KEYS
 from analysis.mapping import MappingError
 from analysis.mapping.bootstrap import participant_stats, replicate_estimates
 from analysis.mapping.labels import pca_labels
-from analysis.mapping.lasso import lasso_convergence, select_features
+from analysis.mapping.lasso import lasso_convergence, lasso_convergence_grouped, select_features
 from analysis.mapping.pca import CAREFUL_INDEX, behavior_pca, orient_components, pca_scores
 from analysis.mapping.regression import add_intercept, grouped_cv_residuals, loocv_residuals, ols
 from analysis.mapping.reliability import krippendorff_alpha_interval
@@ -82,6 +82,17 @@ def test_lasso_knot_is_the_exact_switch_point():
     for j, knot in enumerate(knots):
         assert _sk_lasso(x, y, knot * 1.001)[j] == 0.0
         assert _sk_lasso(x, y, knot * 0.999)[j] != 0.0
+
+
+def test_lasso_on_clip_sums_equals_lasso_on_the_expanded_rows():
+    rng = np.random.default_rng(8)
+    x_clip = rng.random((25, 4))
+    clip = rng.integers(0, 25, 300)
+    y = rng.normal(size=(300, 3)) + x_clip[clip] @ rng.normal(size=(4, 3))
+    sums = np.zeros((25, 3))
+    np.add.at(sums, clip, y)
+    grouped = lasso_convergence_grouped(x_clip, np.bincount(clip, minlength=25), sums)
+    np.testing.assert_allclose(grouped, lasso_convergence(x_clip[clip], y), rtol=1e-10)
 
 
 def test_lasso_constant_feature_never_enters():
