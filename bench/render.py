@@ -71,7 +71,8 @@ def reference_clip(
         f = start_frame + k * tracks.fps / s.fps
         f0, f1 = int(np.floor(f + 1e-9)), int(np.floor(f + 1e-9)) + 1
         a = f - f0
-        g0, g1 = by_frame.get(f0), by_frame.get(f1)
+        # The target is recorded at both (candidate windows guarantee it).
+        g0, g1 = by_frame[f0], by_frame[f1]
         img = np.zeros((s.height, s.width, 3), np.uint8)
         img[:] = st.background
         t0 = g0[g0["vehicle_id"] == target].iloc[0]
@@ -97,8 +98,8 @@ def reference_clip(
         for _, r0 in g0.iterrows():
             vid = r0["vehicle_id"]
             if a > 0:
-                m = g1[g1["vehicle_id"] == vid] if g1 is not None else g1
-                if m is None or len(m) == 0:
+                m = g1[g1["vehicle_id"] == vid]
+                if len(m) == 0:
                     continue
                 r1 = m.iloc[0]
             else:

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["Camera"]
 
@@ -51,7 +52,7 @@ class Camera:
         return ((self.width - 1) / 2, (self.height - 1) / 2)
 
     def to_pixels(
-        self, x: np.ndarray, y: np.ndarray, view_x: np.ndarray, view_y: np.ndarray
+        self, x: npt.ArrayLike, y: npt.ArrayLike, view_x: npt.ArrayLike, view_y: npt.ArrayLike
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pixel ``(u, v)`` of road points ``(x, y)`` [m] while following ``(view_x, view_y)`` [m].
 
@@ -60,18 +61,18 @@ class Camera:
         """
         u0, v0 = self.anchor_px
         return (
-            u0 + (np.asarray(x) - view_x) * self.px_per_m,
-            v0 + (np.asarray(y) - view_y) * self.px_per_m,
+            u0 + (np.asarray(x, dtype=np.float64) - np.asarray(view_x)) * self.px_per_m,
+            v0 + (np.asarray(y, dtype=np.float64) - np.asarray(view_y)) * self.px_per_m,
         )
 
     def to_road(
-        self, u: np.ndarray, v: np.ndarray, view_x: np.ndarray, view_y: np.ndarray
+        self, u: npt.ArrayLike, v: npt.ArrayLike, view_x: npt.ArrayLike, view_y: npt.ArrayLike
     ) -> tuple[np.ndarray, np.ndarray]:
         """Inverse of :meth:`to_pixels`: road ``(x, y)`` [m] of pixels ``(u, v)``."""
         u0, v0 = self.anchor_px
         return (
-            view_x + (np.asarray(u) - u0) / self.px_per_m,
-            view_y + (np.asarray(v) - v0) / self.px_per_m,
+            np.asarray(view_x) + (np.asarray(u, dtype=np.float64) - u0) / self.px_per_m,
+            np.asarray(view_y) + (np.asarray(v, dtype=np.float64) - v0) / self.px_per_m,
         )
 
     def view_x_range(self, view_x: float) -> tuple[float, float]:

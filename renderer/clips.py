@@ -517,7 +517,7 @@ def render_clips(
         done += 1
         if on_progress is not None:
             on_progress(done, total, clip_id, True)
-    n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
+    n_workers = max(1, min(workers or len(os.sched_getaffinity(0)), len(todo)))
     if n_workers == 1:
         for task in todo:
             render_clip(task)

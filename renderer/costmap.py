@@ -138,7 +138,7 @@ def render_episode_clip(
     with H264Writer(path, width=width, height=height, fps=fps) as writer:
         for f in frames:  # one image per recorded step: encoding is sequential
             ex, ey, epsi, espeed = f.ego
-            gx, gy = camera.to_road(uu, vv, ex, view_y)
+            gx, gy = camera.to_road(uu, vv, np.asarray(ex), np.asarray(view_y))
             field = cost_field(
                 gx.ravel(),
                 gy.ravel(),
@@ -164,7 +164,7 @@ def render_episode_clip(
                     if policy not in f.routes:  # noqa: B023
                         continue
                     rx, ry = f.routes[policy]  # noqa: B023
-                    u, v = cam.to_pixels(rx, ry, vx, vy)
+                    u, v = cam.to_pixels(rx, ry, np.asarray(vx), np.asarray(vy))
                     pts = np.round(np.stack([u, v], -1) * 16).astype(np.int32)
                     cv2.polylines(img, [pts], False, col, 2, cv2.LINE_AA, shift=4)
                 text = (

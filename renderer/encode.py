@@ -109,7 +109,10 @@ class H264Writer:
             stream = self._container.add_stream("libx264", rate=self.fps)
             stream.width, stream.height = self.width, self.height
             stream.pix_fmt = "yuv420p"
-            opts = {"crf": str(self.settings.crf), "preset": self.settings.preset}
+            opts: dict[str, object] = {
+                "crf": str(self.settings.crf),
+                "preset": self.settings.preset,
+            }
             if self.settings.tune:
                 opts["tune"] = self.settings.tune
             stream.options = opts
@@ -132,7 +135,7 @@ class H264Writer:
                 f"got {image.dtype} {image.shape}"
             )
         # OpenCV's SIMD BGR->I420 is ~10x faster than swscale's bgr24 reformat here.
-        yuv = cv2.cvtColor(image, cv2.COLOR_BGR2YUV_I420)
+        yuv = np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2YUV_I420), dtype=np.uint8)
         frame = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
         frame.pts = self.frames_written
         self._container.mux(self._stream.encode(frame))
