@@ -1,7 +1,209 @@
-"""Placeholder until this command group is written; registers nothing."""
+"""``tdbm fit``: refit the TDBM mapping offline, from the database or from exported files.
 
+From the database (``TDBM_DATABASE_URL``, the embedded SQLite file by default) it does what
+``POST /api/v1/fits`` does: fit every stored response, store the fit with its figures (unless
+``--no-store``). From files (``--responses responses.csv --manifest DIR/manifest.json``) it
+fits a ``GET /api/v1/responses?format=csv`` export against the clips' features in a renderer
+manifest, touching no database.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import pandas as pd
 import typer
+
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.mapping import FitParams, MappingError, fit_tdbm
+from analysis.mapping.figures import render_figures
+from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
+from app.commands.common import cli_errors, fail
+
+__all__ = ["fit_from_files", "manifest_features", "register", "summary"]
+
+
+def _features(option: str, text: str | None) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    names = tuple(t.strip() for t in text.split(",") if t.strip())
+    unknown = [n for n in names if n not in FEATURE_KEYS]
+    if unknown or not names:
+        raise ValueError(f"{option}: unknown feature(s) {unknown}; expected some of {FEATURE_KEYS}")
+    return names
+
+
+def manifest_features(path: Path) -> pd.DataFrame:
+    """``clip_id`` and the ten features (NaN for null) of every clip of a renderer manifest."""
+    try:
+        manifest = json.loads(path.read_text())
+        clips = manifest["clips"]
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such manifest") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a renderer manifest ({exc})") from None
+    rows = []
+    for i, clip in enumerate(clips):
+        feats = clip.get("features") or {}
+        missing = [k for k in FEATURE_KEYS if k not in feats]
+        if "clip_id" not in clip or missing:
+            raise ValueError(f"{path}: clips[{i}] lacks clip_id or feature(s) {missing}")
+        rows.append(
+            {
+                "clip_id": clip["clip_id"],
+                **{k: np.nan if feats[k] is None else float(feats[k]) for k in FEATURE_KEYS},
+            }
+        )
+    return pd.DataFrame(rows, columns=["clip_id", *FEATURE_KEYS])
+
+
+def fit_from_files(
+    responses_csv: Path, manifest: Path, params: FitParams
+) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """Fit a responses export against a manifest; (payload, figures)."""
+    try:
+        responses = pd.read_csv(responses_csv)
+    except FileNotFoundError:
+        raise ValueError(f"{responses_csv}: no such file") from None
+    except pd.errors.ParserError as exc:
+        raise ValueError(f"{responses_csv}: not a CSV file ({exc})") from None
+    fit = fit_tdbm(responses, manifest_features(manifest), params)
+    fit.notes["source"] = {"responses": str(responses_csv), "manifest": str(manifest)}
+    pngs = render_figures(
+        fit,
+        responses[list(BEHAVIOR_KEYS)].to_numpy(float),
+        responses[list(ATTENTION_KEYS)].to_numpy(float),
+    )
+    fit.figures = list(pngs)
+    return fit.to_dict(), pngs
+
+
+def fit_from_database(params: FitParams, *, store: bool) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """Fit every stored response; store it (like ``POST /fits``) unless ``store`` is False."""
+    from sqlalchemy.orm import Session
+
+    from app.db import check_migrated, make_engine
+    from app.services import fits as service
+    from app.settings import get_settings
+
+    engine = make_engine(get_settings().database_url)
+    try:
+        check_migrated(engine)
+        with Session(engine, expire_on_commit=False) as session:
+            if store:
+                payload = service.refit(session, params=params)
+                pngs = {
+                    n: service.figure_png(session, fit_id=payload["id"], name=n)
+                    for n in payload["figures"]
+                }
+                return payload, pngs
+            snapshot = service.load_snapshot(session)
+        if snapshot.responses.empty:
+            raise MappingError("no responses are stored yet")
+        fit = fit_tdbm(snapshot.responses, snapshot.clip_features, params)
+        pngs = render_figures(
+            fit,
+            snapshot.responses[list(BEHAVIOR_KEYS)].to_numpy(float),
+            snapshot.responses[list(ATTENTION_KEYS)].to_numpy(float),
+        )
+        fit.figures = list(pngs)
+        return fit.to_dict(), pngs
+    finally:
+        engine.dispose()
+
+
+def summary(payload: dict[str, Any]) -> str:
+    """Plain-text tables of a fit: coefficients, cross-validated errors, PCA, reliability."""
+
+    def row(name: str, values: list[float | None]) -> str:
+        return f"  {name:<12}" + "".join(
+            f"{'-' if v is None else format(v, '.3f'):>10}" for v in values
+        )
+
+    lines = [
+        f"fit {payload.get('id') or '(not stored)'}: {payload['n_responses']} responses, "
+        f"{payload['n_participants']} participants, {payload['n_clips']} clips"
+    ]
+    for part in ("behavior", "attention"):
+        feats = payload[part]["features"]
+        lines.append(f"{part} (slopes on scaled features, then intercept):")
+        lines.append("  " + " " * 12 + "".join(f"{f:>10}" for f in [*feats, "1"]))
+        lines += [row(k, v) for k, v in payload[part]["coefficients"].items()]
+    lines.append("s_tdbm:")
+    lines.append(row("S_TDBM", payload["s_tdbm"]["coefficients"]))
+    keys = list(payload["loocv_mae"])
+    lines.append("cross-validated MAE:" + " " * 2 + "".join(f"{k[:9]:>10}" for k in keys))
+    lines.append(row("leave-1-out", [payload["loocv_mae"][k] for k in keys]))
+    if payload.get("loco_mae"):
+        lines.append(row("leave-clip", [payload["loco_mae"][k] for k in keys]))
+    if payload.get("reliability"):
+        lines.append(row("kripp. α", [payload["reliability"]["alpha"][k] for k in keys]))
+    evr = payload["pca"]["explained_variance_ratio"]
+    lines.append("PCA explained variance: " + ", ".join(f"{100 * v:.2f} %" for v in evr))
+    return "\n".join(lines)
 
 
 def register(cli: typer.Typer) -> None:
-    del cli
+    @cli.command("fit")
+    def fit(
+        out: Annotated[Path | None, typer.Option("--out", help="Write the fit JSON here.")] = None,
+        responses: Annotated[
+            Path | None,
+            typer.Option(
+                help="Responses CSV (GET /api/v1/responses?format=csv); fit from files, no DB."
+            ),
+        ] = None,
+        manifest: Annotated[
+            Path | None,
+            typer.Option(
+                help="Renderer manifest.json with the clips' features (with --responses)."
+            ),
+        ] = None,
+        figures: Annotated[
+            Path | None,
+            typer.Option(help="Folder to write the figures to (lasso.png, pca_labels.png, ...)."),
+        ] = None,
+        behavior_features: Annotated[
+            str | None,
+            typer.Option(help=f"Comma-separated; default {','.join(PAPER_BEHAVIOR_FEATURES)}."),
+        ] = None,
+        attention_features: Annotated[
+            str | None,
+            typer.Option(help=f"Comma-separated; default {','.join(PAPER_ATTENTION_FEATURES)}."),
+        ] = None,
+        n_boot: Annotated[int, typer.Option(help="Bootstrap replicates (participants).")] = 200,
+        seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
+        store: Annotated[
+            bool, typer.Option(help="Store the fit in the database (database mode only).")
+        ] = True,
+    ) -> None:
+        """Refit the TDBM mapping (Lasso, OLS, LOO/LOCO, PCA, S_TDBM, bootstrap, reliability)."""
+        if (responses is None) != (manifest is None):
+            fail("--responses and --manifest go together (or neither: fit from the database)")
+        with cli_errors():
+            params = FitParams(
+                behavior_features=_features("--behavior-features", behavior_features)
+                or PAPER_BEHAVIOR_FEATURES,
+                attention_features=_features("--attention-features", attention_features)
+                or PAPER_ATTENTION_FEATURES,
+                n_boot=n_boot,
+                seed=seed,
+            )
+            if responses is not None and manifest is not None:
+                payload, pngs = fit_from_files(responses, manifest, params)
+            else:
+                payload, pngs = fit_from_database(params, store=store)
+            if out is not None:
+                tmp = out.with_name(f".{out.name}.tmp")
+                tmp.write_text(json.dumps(payload, indent=1) + "\n")
+                tmp.replace(out)
+            if figures is not None:
+                figures.mkdir(parents=True, exist_ok=True)
+                for name, png in pngs.items():
+                    (figures / f"{name}.png").write_bytes(png)
+        typer.echo(summary(payload), err=True)
+        if out is not None:
+            typer.echo(f"wrote {out}", err=True)
