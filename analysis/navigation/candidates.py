@@ -177,10 +177,10 @@ def sample_candidates(
                 durations.append(dur)
                 accels.append(a)
                 ids.append(f"{name}/T={dur:.1f}/a={a:+.1f}")
-    off = np.asarray(offsets, dtype=np.int64)
+    offset = np.asarray(offsets, dtype=np.int64)
     acc = np.repeat(np.asarray(accels, dtype=np.float64)[:, None], n_steps, axis=1)
     v = saturated_speed(max(speed, 0.0), acc, dt, bicycle.max_speed)
-    target = lane_centre(lane + off, lane_width)[:, None]
+    target = lane_centre(lane + offset, lane_width)[:, None]
     t_path = np.arange(n_steps + 2) * dt
     vy0 = float(max(speed, 0.0) * np.sin(heading))
     y_path = y + _quintic(target - y, vy0, np.asarray(durations)[:, None], t_path)
@@ -192,7 +192,9 @@ def sample_candidates(
     # Raw (unclipped) steering beyond the limit marks the path itself as undrivable.
     feasible &= np.abs(steer).max(axis=1) < bicycle.max_steer
     end_lane = lane_of(states.y[:, -1], lane_width, lanes)
-    return Candidates(ids=ids, lane_offset=off, end_lane=end_lane, states=states, feasible=feasible)
+    return Candidates(
+        ids=ids, lane_offset=offset, end_lane=end_lane, states=states, feasible=feasible
+    )
 
 
 def candidates_from_controls(

@@ -150,9 +150,9 @@ def autonovi_proximity(d: np.ndarray, f_vehicle: float) -> np.ndarray:
 
 def tdbm_proximity(
     d: np.ndarray,
-    b_r: np.ndarray,
-    b_far: np.ndarray,
-    weight: np.ndarray,
+    b_r: np.ndarray | float,
+    b_far: np.ndarray | float,
+    weight: np.ndarray | float,
     *,
     d_t: float,
     d_t2: float,
