@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test lint bench sample clean
 
 # Idempotent: reinstalls only when pyproject.toml changed since the last install.
 install: $(STAMP)
@@ -25,6 +25,11 @@ test: install
 lint: install
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+
+# Regenerate the committed SUMO sample traffic and its figure (needs the `sim` extra; ~10 s).
+sample: install
+	$(BIN)/tdbm simulate-traffic --out analysis/data/sample_traffic.txt.gz --minutes 8 --seed 0
+	$(BIN)/tdbm traffic-figure --out docs/figures/sample_traffic_features.png
 
 bench: install
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done
