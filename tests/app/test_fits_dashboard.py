@@ -1,0 +1,121 @@
+"""The dashboard's mapping panel in a real browser against a live server (Playwright, chromium)."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import numpy as np
+import pytest
+import uvicorn
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
+from app.api.deps import ADMIN_COOKIE
+from app.main import create_app
+from app.models import Fit as FitRow
+from app.models import Participant, Response
+from app.security import admin_cookie_value
+
+pytestmark = pytest.mark.browser
+TEMPLATES = Path(__file__).resolve().parents[2] / "app" / "templates"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def live_server(make_settings: Any) -> Iterator[tuple[str, str]]:
+    settings = make_settings(secure_cookies=False)
+    port = _free_port()
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning")
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        if time.monotonic() > deadline:
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.05)
+    try:
+        yield f"http://127.0.0.1:{port}", settings.admin_token.get_secret_value()
+    finally:
+        server.should_exit = True
+        thread.join(10)
+
+
+def _insert_ratings(engine: Any, clip_ids: list[str], n_participants: int) -> None:
+    rng = np.random.default_rng(0)
+    with Session(engine) as session, session.begin():
+        for p in range(n_participants):
+            session.add(
+                Participant(
+                    id=f"p{p}", token_hash="0" * 64, completion_code="C", platform="api", seed=0
+                )
+            )
+        session.flush()
+        for p in range(n_participants):
+            for c in clip_ids:
+                values = {k: int(rng.integers(-3, 4)) for k in BEHAVIOR_KEYS}
+                values |= {k: int(rng.integers(-2, 3)) for k in ATTENTION_KEYS}
+                session.add(Response(participant_id=f"p{p}", clip_id=c, watched_s=15.0, **values))
+
+
+def _panel_page() -> str:
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True)
+    panel = env.get_template("dashboard_fit.html").render()
+    return f"<!doctype html><html><head><meta charset='utf-8'></head><body>{panel}</body></html>"
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_panel_refits_and_shows_tables_and_figures(
+    live_server, browser, engine, tmp_path, import_clips, write_manifest
+):
+    base, token = live_server
+    import_clips(write_manifest(tmp_path / "clips", 8))
+    _insert_ratings(engine, [f"clip-{i:03d}" for i in range(8)], 6)
+    context = browser.new_context()
+    context.add_cookies([{"name": ADMIN_COOKIE, "value": admin_cookie_value(token), "url": base}])
+    page = context.new_page()
+    page.goto(f"{base}/api/v1/models/paper-2018")  # same origin as the API for the panel
+    page.set_content(_panel_page())
+    page.get_by_text("No fit yet").wait_for()
+
+    page.fill("input[name=behavior_features]", "v_nei,v_avg")
+    page.fill("input[name=attention_features]", "v_nei")
+    page.click("#tdbm-fit-refit-button")
+    page.get_by_text("stored.").wait_for(timeout=30_000)
+    with Session(engine) as session:
+        fit_id = session.scalar(select(func.max(FitRow.id)))
+        assert session.scalar(select(func.count()).select_from(FitRow)) == 1
+    assert page.get_by_text(f"Fit {fit_id}", exact=False).first.is_visible()
+    captions = page.locator("#tdbm-fit-body caption").all_inner_texts()
+    assert any(c.startswith("Behaviour map") and "bootstrap 95 %" in c for c in captions)
+    assert "Cross-validation and inter-rater reliability" in captions
+    # Row 'aggressive' of the behaviour table: two slopes and an intercept with intervals.
+    first_row = page.locator("#tdbm-fit-body table").first.locator("tr").nth(1)
+    assert first_row.locator("th").inner_text() == "aggressive"
+    assert first_row.locator("td").count() == 3
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('#tdbm-fit-body img')]"
+        ".every(i => i.complete && i.naturalWidth > 0)",
+        timeout=30_000,
+    )
+    assert page.locator("#tdbm-fit-body img").count() == 3
+
+    page.fill("input[name=behavior_features]", "speed")
+    page.click("#tdbm-fit-refit-button")
+    alert = page.locator("#tdbm-fit-error")
+    alert.wait_for(state="visible")
+    assert "422" in alert.inner_text() and "unknown feature" in alert.inner_text()
+    context.close()
