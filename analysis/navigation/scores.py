@@ -8,6 +8,7 @@ The fit is an :class:`analysis.mapping.Fit` passed in by the caller (the built-i
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -112,7 +113,10 @@ def scores_from_features(
     table = pd.DataFrame(
         [{k: (np.nan if f.get(k) is None else float(f[k])) for k in FEATURE_KEYS} for f in features]  # type: ignore[arg-type]
     )
-    s, att = _predict(fit, table)
+    try:
+        s, att = _predict(fit, table)
+    except ValueError as exc:  # MappingError: a fit that cannot be applied to these features
+        raise ScoreError(f"the model cannot score these features: {exc}") from None
     bad = ~(np.isfinite(s) & np.isfinite(att).all(axis=1))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
@@ -180,7 +184,10 @@ def histories_to_tracks(
                 }
             )
         )
-    return from_frame(pd.concat(parts, ignore_index=True), fps=fps, source="planner history")
+    try:
+        return from_frame(pd.concat(parts, ignore_index=True), fps=fps, source="planner history")
+    except ValueError as exc:  # TrackDataError: say it in the planner's terms
+        raise ScoreError(f"histories are not valid tracks: {exc}") from None
 
 
 def scores_from_history(
@@ -205,12 +212,19 @@ def scores_from_history(
     neighbour's integrals are rescaled by ``reference_window_s / its history length`` so a
     vehicle seen for 5 s is judged like one seen for a whole clip (None: no rescaling).
     """
-    from analysis.features import FeatureParams, compute_features
+    from analysis.features import FeatureParams, MissingLateralWarning, compute_features
 
     tracks = histories_to_tracks(
         histories, lane_width=lane_width, lanes=lanes, lengths=lengths, widths=widths
     )
-    feats = compute_features(tracks, params=feature_params or FeatureParams())
+    with warnings.catch_warnings():
+        # Histories that never move sideways (e.g. one neighbour keeping its lane perfectly)
+        # give NaN lateral features by design; the mapping's missing-value rule handles them.
+        warnings.simplefilter("ignore", MissingLateralWarning)
+        try:
+            feats = compute_features(tracks, params=feature_params or FeatureParams())
+        except ValueError as exc:  # TrackDataError and parameter errors of the trajectory core
+            raise ScoreError(f"features of the histories failed: {exc}") from None
     feats = feats.sort_values("vehicle_id").reset_index(drop=True)
     if len(feats) != len(histories):
         raise ScoreError(f"features came back for {len(feats)} of {len(histories)} histories")

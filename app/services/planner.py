@@ -73,9 +73,6 @@ class PlannerError(Exception):
         self.detail = detail
 
 
-Finite = Field(allow_inf_nan=False)
-
-
 class _Model(BaseModel):
     model_config = ConfigDict(extra="ignore", allow_inf_nan=False)
 

@@ -269,3 +269,14 @@ def test_history_gives_the_trajectory_core_scores(client) -> None:  # type: igno
     assert r.status_code == 200, r.text
     (want,) = scores_from_history(paper_2018(), [weave], lane_width=3.7, lanes=3)
     assert r.json()["neighbors"][0]["s_tdbm"] == pytest.approx(want.s_tdbm)
+
+
+def test_straight_single_history_is_scored_not_an_error(client) -> None:  # type: ignore[no-untyped-def]
+    """One neighbour that never moves sideways: lateral features are NaN by design and the
+    mapping's missing-value rule fills them; the answer is 200 with finite scores."""
+    t = np.arange(0.0, 5.0, 0.1)
+    hist = np.c_[t, 25 * t - 100, np.full_like(t, 5.55), np.full_like(t, 25.0)].tolist()
+    body = scene(neighbors=[{"id": "s", "x": 25, "y": 5.55, "speed": 25, "history": hist}])
+    r = client.post(URL, json=body)
+    assert r.status_code == 200, r.text
+    assert np.isfinite(r.json()["neighbors"][0]["s_tdbm"])
