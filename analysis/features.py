@@ -35,7 +35,10 @@ __all__ = [
     "COUNT_COLUMNS",
     "FeatureParams",
     "MissingLateralWarning",
+    "FrameQuantities",
+    "aggregate",
     "compute_features",
+    "default_windows",
     "frame_quantities",
     "lane_change_rows",
     "tumbling_windows",
@@ -469,6 +472,17 @@ def _segment_sum(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarr
     return np.where(hi > lo, sums, 0.0)
 
 
+def default_windows(tracks: Tracks, window_s: float | None) -> pd.DataFrame:
+    """Whole tracks, or tumbling windows of ``window_s`` seconds when given."""
+    if window_s is not None:
+        return tumbling_windows(tracks, window_s)
+    vid = tracks.data["vehicle_id"].to_numpy()
+    frame = tracks.data["frame"].to_numpy()
+    starts, ends = track_bounds(vid)
+    return pd.DataFrame({"vehicle_id": vid[starts], "start_frame": frame[starts],
+                         "end_frame": frame[ends - 1]})
+
+
 def compute_features(
     tracks: Tracks,
     *,
@@ -511,18 +525,24 @@ def compute_features(
             MissingLateralWarning,
             stacklevel=2,
         )
-    d = tracks.data
-    vid = d["vehicle_id"].to_numpy()
-    frame = d["frame"].to_numpy()
     if windows is None:
-        if window_s is None:
-            starts, ends = track_bounds(vid)
-            windows = pd.DataFrame({"vehicle_id": vid[starts], "start_frame": frame[starts],
-                                    "end_frame": frame[ends - 1]})
-        else:
-            windows = tumbling_windows(tracks, window_s)
+        windows = default_windows(tracks, window_s)
+    return aggregate(tracks, frame_quantities(tracks, params), windows)
+
+
+def aggregate(tracks: Tracks, q: FrameQuantities, windows: pd.DataFrame) -> pd.DataFrame:
+    """The feature table of ``windows`` from per-frame quantities (second pass, see module doc).
+
+    Parameters
+    ----------
+    tracks : Tracks
+        The site the quantities belong to (row for row).
+    q : FrameQuantities
+        From :func:`frame_quantities` (or assembled from partitions by :mod:`analysis.scale`).
+    windows : DataFrame
+        ``vehicle_id``, ``start_frame``, ``end_frame`` (inclusive).
+    """
     lo, hi = _window_rows(tracks, windows)
-    q = frame_quantities(tracks, params)
     dt = 1.0 / tracks.fps
     n_frames = hi - lo
 

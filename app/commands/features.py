@@ -13,7 +13,7 @@ from analysis.features import FeatureParams, MissingLateralWarning, compute_feat
 from analysis.readers import read_tracks
 from app.commands.common import cli_errors, fail, progress
 
-__all__ = ["features_table", "parse_lane_centres", "register"]
+__all__ = ["features_table", "features_table_on_cluster", "parse_lane_centres", "register"]
 
 
 def parse_lane_centres(text: str | None) -> tuple[tuple[int, float], ...] | None:
@@ -32,6 +32,24 @@ def parse_lane_centres(text: str | None) -> tuple[tuple[int, float], ...] | None
     return tuple(pairs)
 
 
+def _combine(results: list[tuple[Path, pd.DataFrame]], n_paths: int) -> pd.DataFrame:
+    """One table; ``source`` added for several files, ``location`` dropped when no site has one."""
+    frames = []
+    for path, table in results:
+        if n_paths > 1:
+            table.insert(0, "source", path.name)
+        frames.append(table)
+    out = pd.concat(frames, ignore_index=True)
+    if out["location"].isna().all():
+        out = out.drop(columns="location")
+    return out
+
+
+def _lateral_warning(source: str) -> None:
+    typer.echo(f"warning: {source}: the lateral position is constant (not recorded), so j_l "
+               "and s_center are NaN", err=True)
+
+
 def features_table(
     paths: list[Path],
     *,
@@ -39,22 +57,52 @@ def features_table(
     window_s: float | None = None,
     params: FeatureParams | None = None,
 ) -> pd.DataFrame:
-    """Features of every site of every file, one table; ``source`` added for several files."""
-    frames = []
+    """Features of every site of every file, in this process."""
+    results = []
     for path in progress(paths, total=len(paths), description="features"):
         for tracks in read_tracks(path, format=format):
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", MissingLateralWarning)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", MissingLateralWarning)
                 table = compute_features(tracks, params=params, window_s=window_s)
-            for w in caught:
-                typer.echo(f"warning: {w.message}", err=True)
-            if len(paths) > 1:
-                table.insert(0, "source", path.name)
-            frames.append(table)
-    out = pd.concat(frames, ignore_index=True)
-    if out["location"].isna().all():
-        out = out.drop(columns="location")
-    return out
+            if not tracks.has_lateral:
+                _lateral_warning(tracks.source)
+            results.append((path, table))
+    return _combine(results, len(paths))
+
+
+def features_table_on_cluster(
+    paths: list[Path],
+    *,
+    scheduler: str,
+    format: str = "auto",  # noqa: A002
+    window_s: float | None = None,
+    params: FeatureParams | None = None,
+    partition_s: float = 60.0,
+) -> pd.DataFrame:
+    """The same table, computed as Dask tasks (``scheduler``: ``local`` or an address)."""
+    from distributed import Client, LocalCluster
+
+    from analysis.scale import features_on_cluster
+
+    if scheduler == "local":
+        cluster = LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    else:
+        cluster, client = None, Client(scheduler, timeout="10s")
+    try:
+        sites = features_on_cluster([str(p) for p in paths], client=client, format=format,
+                                    params=params, window_s=window_s, partition_s=partition_s)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    by_name = {str(p): p for p in paths}
+    results = []
+    for site in sites:
+        if not site.has_lateral:
+            _lateral_warning(site.source)
+        results.append((by_name[site.source], site.table))
+    return _combine(results, len(paths))
 
 
 def _write(table: pd.DataFrame, out: Path) -> None:
@@ -89,6 +137,11 @@ def register(cli: typer.Typer) -> None:
             help="Savitzky–Golay window for derivatives [s].")] = 1.5,
         lane_centres: Annotated[str | None, typer.Option(
             help="Lane-centre geometry LANE:METRES,... (default: median y per lane).")] = None,
+        scheduler: Annotated[str | None, typer.Option(
+            help="Run as Dask tasks: 'local' (a LocalCluster) or a scheduler address "
+                 "(tcp://host:8786); the workers must see the files.")] = None,
+        partition_s: Annotated[float, typer.Option(
+            help="With --scheduler: seconds of each time partition.")] = 60.0,
     ) -> None:
         """Compute the ten TDBM features per vehicle (or per window) and write a table."""
         if out.suffix not in (".parquet", ".csv"):
@@ -100,6 +153,11 @@ def register(cli: typer.Typer) -> None:
                                    lane_centres_m=parse_lane_centres(lane_centres))
             if window is not None and not window > 0:
                 raise ValueError(f"--window must be > 0 seconds; got {window}")
-            table = features_table(tracks, format=format, window_s=window, params=params)
+            if scheduler is None:
+                table = features_table(tracks, format=format, window_s=window, params=params)
+            else:
+                table = features_table_on_cluster(tracks, scheduler=scheduler, format=format,
+                                                  window_s=window, params=params,
+                                                  partition_s=partition_s)
             _write(table, out)
         typer.echo(f"wrote {len(table)} rows to {out}", err=True)
