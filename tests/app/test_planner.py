@@ -280,3 +280,41 @@ def test_straight_single_history_is_scored_not_an_error(client) -> None:  # type
     r = client.post(URL, json=body)
     assert r.status_code == 200, r.text
     assert np.isfinite(r.json()["neighbors"][0]["s_tdbm"])
+
+
+num = st.one_of(st.floats(0, 30), st.floats(-1e4, 1e4, allow_nan=False), st.integers(-1000, 1000))
+history_rows = st.lists(st.tuples(num, num, num, num), min_size=0, max_size=12)
+neighbor_json = st.fixed_dictionaries(
+    {"id": st.text(max_size=4), "x": num, "y": num, "speed": num},
+    optional={
+        "history": history_rows,
+        "features": st.dictionaries(st.sampled_from(FEATURE_KEYS), st.none() | num, max_size=4),
+        "scores": st.fixed_dictionaries(
+            {k: num for k in ("s_tdbm", "following", "preceding", "adjacent", "far")}
+        ),
+        "heading": num,
+    },
+)
+
+
+@settings(
+    max_examples=60,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    st.lists(neighbor_json, max_size=4),
+    st.sampled_from(["tdbm", "autonovi", "both"]),
+    st.floats(0.05, 12),
+    num,
+    num,
+)
+def test_random_scenes_never_give_a_500(client, neighbors, cost, horizon, ego_y, ego_speed) -> None:  # type: ignore[no-untyped-def]
+    body = scene(
+        neighbors=neighbors,
+        cost=cost,
+        horizon_s=horizon,
+        ego={"x": 0, "y": ego_y, "speed": ego_speed},
+    )
+    r = client.post(URL, json=body)
+    assert r.status_code in (200, 404, 413, 422), (body, r.status_code, r.text)
