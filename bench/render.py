@@ -65,7 +65,12 @@ def reference_clip(
     out = av.open(str(path), "w", format="mp4", options={"movflags": "+faststart"})
     stream = out.add_stream("libx264", rate=s.fps)
     stream.width, stream.height, stream.pix_fmt = s.width, s.height, "yuv420p"
-    stream.options = {"crf": "23", "preset": "ultrafast", "tune": "animation"}
+    enc = EncoderSettings()
+    stream.options = {
+        "crf": str(enc.crf),
+        "preset": enc.preset,
+        **({"tune": enc.tune} if enc.tune else {}),
+    }
     stream.codec_context.thread_count = 1
     for k in range(s.n_out):
         f = start_frame + k * tracks.fps / s.fps
@@ -205,7 +210,10 @@ def main() -> None:
                 out = av.open(str(tmpdir / f"x264-{j}.mp4"), "w", format="mp4")
                 stream = out.add_stream("libx264", rate=settings.fps)
                 stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
-                stream.options = {"crf": "23", "preset": "ultrafast", "tune": "animation"}
+                enc = EncoderSettings()
+                stream.options = {"crf": str(enc.crf), "preset": enc.preset}
+                if enc.tune:
+                    stream.options = {**stream.options, "tune": enc.tune}
                 stream.codec_context.thread_count = 1
                 for k, plane in enumerate(frames):
                     f = av.VideoFrame.from_ndarray(plane, format="yuv420p")
@@ -242,7 +250,7 @@ def main() -> None:
         results["product, one process (draw + convert + x264)"] = timed(product, n_frames)
         results["  draw only"] = timed(draw_only, n_frames)
         results["  BGR->I420 (cv2) only"] = timed(convert_only, n_frames)
-        results["  x264 ultrafast/animation threads=1 only"] = timed(encode_only, n_enc * len(jobs))
+        results["  x264 (same settings, threads=1) only"] = timed(encode_only, n_enc * len(jobs))
         planes.clear()  # free the pre-converted frames before the next runs
         results["reference loop, one process"] = timed(reference, n_frames)
         results[f"render_clips, {args.workers} workers, {n_par} clips, incl. planning"] = timed(

@@ -40,10 +40,11 @@ class EncoderSettings:
     crf : int
         Constant rate factor (lower = better); 23 is x264's default quality.
     preset : str
-        x264 speed preset; ``ultrafast`` measured ~2x faster than ``veryfast`` on these frames,
-        and flat colours compress well anyway (a 15 s clip is a few hundred kB).
+        x264 speed preset; ``ultrafast`` measured ~2x faster than ``superfast`` on these frames,
+        and flat colours compress well anyway (a 15 s 960x540 clip is 0.2-0.7 MB).
     tune : str or None
-        ``animation`` suits large flat areas with sharp edges (our frames).
+        None: ``tune=animation`` measured 15-25 % slower at ``ultrafast`` for the same size, and
+        ``ultrafast`` turns off the tools it would tune.
     threads : int
         Encoder threads; 1 so that one worker process uses one core (parallelism comes from
         rendering several clips at once).
@@ -51,7 +52,7 @@ class EncoderSettings:
 
     crf: int = 23
     preset: str = "ultrafast"
-    tune: str | None = "animation"
+    tune: str | None = None
     threads: int = 1
 
     def as_dict(self) -> dict[str, object]:
