@@ -86,17 +86,20 @@ def load_snapshot(session: Session) -> SurveySnapshot:
         )
         columns = [Response.id, Response.participant_id, Response.clip_id]
         columns += [getattr(Response, k) for k in RATING_KEYS]
-        # Plain DB-API tuples, not Row objects: pandas builds a frame from 1e5 tuples in
-        # milliseconds but spends seconds probing Row objects (measured, bench/fit.py).
-        result = session.connection().execute(select(*columns).order_by(Response.id))
-        rows = [tuple(r) for r in result]
+        rows = _fetch_plain(session, select(*columns).order_by(Response.id))
         clip_rows = session.execute(
             select(Clip.clip_id, Clip.features).where(
                 Clip.clip_id.in_(select(Response.clip_id).distinct())
             )
         ).all()
-    responses = pd.DataFrame.from_records(
-        rows, columns=["response_id", "participant_id", "clip_id", *RATING_KEYS]
+    names = ["response_id", "participant_id", "clip_id", *RATING_KEYS]
+    # Column-wise from the tuples: integers straight into numpy arrays.
+    by_column = list(zip(*rows, strict=True)) if rows else [()] * len(names)
+    responses = pd.DataFrame(
+        {
+            name: np.array(col, dtype=object if name in ("participant_id", "clip_id") else int)
+            for name, col in zip(names, by_column, strict=True)
+        }
     )
     if failed:
         responses = responses[~responses["participant_id"].isin(failed)].reset_index(drop=True)
@@ -114,6 +117,23 @@ def load_snapshot(session: Session) -> SurveySnapshot:
         columns=["clip_id", *FEATURE_KEYS],
     )
     return SurveySnapshot(responses, features, len(failed))
+
+
+def _fetch_plain(session: Session, statement: Any) -> list[tuple[Any, ...]]:
+    """Rows of a parameterless SELECT as DB-API tuples, inside the session's transaction.
+
+    SQLAlchemy's Row objects cost about as much again as the database's own fetch for 1e5
+    responses (measured with bench/fit.py); the selected columns are plain integers and
+    strings, which need no result processing on SQLite or PostgreSQL.
+    """
+    connection = session.connection()
+    sql = str(statement.compile(dialect=connection.dialect))
+    cursor = connection.connection.cursor()
+    try:
+        cursor.execute(sql)
+        return cursor.fetchall()
+    finally:
+        cursor.close()
 
 
 def refit(
