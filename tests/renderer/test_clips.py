@@ -187,3 +187,30 @@ def test_selection_modes(traffic_tracks: Tracks) -> None:
     long = RenderSettings(seconds=60.0, fps=FPS, width=SIZE[0], height=SIZE[1])
     with pytest.raises(SelectionError, match="shorter --seconds"):
         plan_clips([traffic_tracks], settings=long)
+
+
+def test_diverse_plan_covers_the_quantiles_it_claims(traffic_tracks: Tracks) -> None:
+    from renderer.clips import RenderSettings
+    from renderer.road import road_from_tracks
+    from renderer.select import STRATIFY_KEYS, candidate_windows
+
+    settings = RenderSettings(seconds=SECONDS, fps=FPS, width=SIZE[0], height=SIZE[1])
+    plan = plan_clips([traffic_tracks], n=5, select="diverse", seed=0, settings=settings)
+    # The candidates recomputed here: same rule, same features.
+    road = road_from_tracks(traffic_tracks)
+    cands = candidate_windows(traffic_tracks, road, seconds=SECONDS, stride_s=SECONDS / 3)
+    feats = compute_features(traffic_tracks, windows=cands)
+    assert plan.n_candidates == len(cands)
+    chosen = pd.DataFrame([j.features for j in plan.jobs], dtype=float)
+    table = plan.spread.set_index("key")
+    for key in STRATIFY_KEYS:
+        values = feats[key].to_numpy()
+        if not np.isfinite(values).any():
+            assert table.loc[key, "bins"] == 0
+            continue
+        edges = np.quantile(values[np.isfinite(values)], np.linspace(0, 1, 6))
+        cand_bins = set(np.clip(np.digitize(values[np.isfinite(values)], edges[1:-1]), 0, 4))
+        got = chosen[key].to_numpy()
+        got_bins = set(np.clip(np.digitize(got[np.isfinite(got)], edges[1:-1]), 0, 4))
+        assert table.loc[key, "bins"] == len(cand_bins)
+        assert table.loc[key, "covered"] == len(got_bins & cand_bins)
