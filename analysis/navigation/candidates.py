@@ -40,7 +40,9 @@ class CandidateParams:
     Attributes
     ----------
     accelerations : tuple of float
-        Constant longitudinal accelerations [m/s²] crossed with every manoeuvre.
+        Constant longitudinal accelerations [m/s²] crossed with every manoeuvre; −6 and −8 are
+        emergency braking, there so that closing fast on a slow car leaves a collision-free
+        candidate (smoothness makes them expensive otherwise).
     lane_change_durations : tuple of float
         Durations [s] of the lateral move of a lane change (3 s and 4.5 s: a brisk and a
         relaxed change; 3.7 m in 3 s peaks at 2.4 m/s² lateral).
@@ -48,7 +50,7 @@ class CandidateParams:
         Time [s] to return to the lane centre when keeping the lane.
     """
 
-    accelerations: tuple[float, ...] = (-4.0, -2.0, -1.0, 0.0, 1.0, 2.0)
+    accelerations: tuple[float, ...] = (-8.0, -6.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0)
     lane_change_durations: tuple[float, ...] = (3.0, 4.5)
     keep_duration: float = 2.0
 

@@ -374,6 +374,7 @@ def run_episode(
     weaver = WeavingController(ls, seed=cfg.seed, step_s=dt)
     frames: list[Frame] = []
     m_time_near = 0.0
+    m_time_dt2 = 0.0
     m_min_gap = math.inf
     m_min_ttc = math.inf
     speeds: list[float] = []
@@ -422,7 +423,7 @@ def run_episode(
             ego_x = front["risky"] + rng.uniform(8.0, 12.0) + el / 2
         else:
             rear = min(x - sizes[v][0] for v, x in front.items())
-            ego_x = rear - rng.uniform(20.0, 35.0) - el / 2
+            ego_x = rear - rng.uniform(50.0, 70.0) - el / 2  # 12 m/s faster: room to slow
         ego = Ego(
             x=float(ego_x),
             y=float(lane_centre(cfg.ego_lane, lw)),
@@ -532,6 +533,8 @@ def run_episode(
                     d = effective_distance(dx, dy, prox.lateral_scale)
                     if (d < prox.d_t).any():
                         m_time_near += dt
+                    if (d < prox.d_t2).any():
+                        m_time_dt2 += dt
                     same = np.abs(dy) < lw / 2
                     if same.any():
                         gap = np.abs(dx[same]) - (el + ln[r][same]) / 2
@@ -609,6 +612,7 @@ def run_episode(
     metrics = {
         "collisions": float(collisions),
         "time_near_high_risk_s": round(m_time_near, 3),
+        "time_within_dt2_high_risk_s": round(m_time_dt2, 3),
         "min_gap_high_risk_m": m_min_gap if math.isfinite(m_min_gap) else float("nan"),
         "min_ttc_high_risk_s": m_min_ttc if math.isfinite(m_min_ttc) else float("nan"),
         "mean_speed_mps": float(np.mean(speeds)) if speeds else float("nan"),
@@ -656,6 +660,7 @@ def summarise(episodes: pd.DataFrame) -> pd.DataFrame:
             "episodes_with_collision": g["collisions"].apply(lambda c: int((c > 0).sum())),
             "time_near_high_risk_s_mean": g["time_near_high_risk_s"].mean(),
             "time_near_high_risk_s_sd": g["time_near_high_risk_s"].std(ddof=1),
+            "time_within_dt2_high_risk_s_mean": g["time_within_dt2_high_risk_s"].mean(),
             "min_gap_high_risk_m_mean": g["min_gap_high_risk_m"].mean(),
             "min_gap_high_risk_m_min": g["min_gap_high_risk_m"].min(),
             "min_ttc_high_risk_s_median": g["min_ttc_high_risk_s"].median(),
@@ -677,9 +682,9 @@ def summary_markdown(summary: pd.DataFrame) -> str:
 
     head = (
         "| situation | policy | seeds | collisions (episodes) | time within d_t of high-risk "
-        "[s] mean ± sd | min gap to high-risk [m] mean / min | min TTC to high-risk [s] "
-        "median / min | mean speed [m/s] | lane changes |\n"
-        "|---|---|---|---|---|---|---|---|---|\n"
+        "[s] mean ± sd | within d_t2 [s] | min gap to high-risk [m] mean / min | "
+        "min TTC to high-risk [s] median / min | mean speed [m/s] | lane changes |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for _, r in summary.iterrows():
@@ -687,6 +692,7 @@ def summary_markdown(summary: pd.DataFrame) -> str:
             f"| {r['situation']} | {r['policy']} | {r['seeds']} | "
             f"{int(r['collisions'])} ({int(r['episodes_with_collision'])}) | "
             f"{f(r['time_near_high_risk_s_mean'], 1)} ± {f(r['time_near_high_risk_s_sd'], 1)} | "
+            f"{f(r['time_within_dt2_high_risk_s_mean'], 1)} | "
             f"{f(r['min_gap_high_risk_m_mean'], 1)} / {f(r['min_gap_high_risk_m_min'], 1)} | "
             f"{f(r['min_ttc_high_risk_s_median'], 1)} / {f(r['min_ttc_high_risk_s_min'], 1)} | "
             f"{f(r['mean_speed_mps'], 1)} | {f(r['lane_changes_mean'], 2)} |"

@@ -201,7 +201,7 @@ def check_work(scenes: Sequence[SceneIn]) -> None:
     """413 when the request's total candidates × neighbours × steps exceeds the budget."""
     work = 0
     for s in scenes:
-        k = len(s.candidates) if s.candidates is not None else 30
+        k = len(s.candidates) if s.candidates is not None else 40  # default set ≤ 40
         work += k * max(1, len(s.neighbors)) * _steps(s)
     if work > LIMITS.work:
         raise PlannerError(

@@ -68,4 +68,4 @@ def test_sampler_never_leaves_the_road() -> None:
     )
     assert not any(i.startswith("left") for i in c.ids)
     assert set(c.end_lane.tolist()) <= {1, 2}
-    assert len(c) == 6 * 3  # 6 accelerations × (keep + 2 right-change durations)
+    assert len(c) == 8 * 3  # 8 accelerations × (keep + 2 right-change durations)

@@ -98,10 +98,13 @@ def test_blocked_lane_change_is_eliminated() -> None:
         )
     )
     ids = ev.candidates.ids
-    changes = [i for i, c in enumerate(ids) if not c.startswith("keep") and "a=-4" not in c]
+    def accel(cid: str) -> float:
+        return float(cid.split("a=")[1])
+
+    changes = [i for i, c in enumerate(ids) if not c.startswith("keep") and accel(c) > -4]
     assert not ev.collision_free[changes].any()
     assert ev.collision_free[ev.best["tdbm"]]
-    assert "a=-4" in ev.best_id("tdbm") or manoeuvre(ev, "tdbm") == "keep"
+    assert accel(ev.best_id("tdbm")) <= -4 or manoeuvre(ev, "tdbm") == "keep"
 
 
 def test_tdbm_needs_scores_but_autonovi_does_not() -> None:
