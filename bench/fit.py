@@ -103,7 +103,7 @@ def bench_refit(clips: pd.DataFrame, n: int, repeat: int) -> None:
     rb = responses[list(BEHAVIOR_KEYS)].to_numpy(float)
     ra = responses[list(ATTENTION_KEYS)].to_numpy(float)
     wall_f, _, _ = timed(lambda: render_figures(fit, rb, ra), max(1, repeat // 2))
-    print(f"  figures (3 PNGs, scatters of a 20,000-response subset): {wall_f:.3f} s")
+    print(f"  figures (3 PNGs, scatters of a 10,000-response subset): {wall_f:.3f} s")
     bench_service(clips, responses, repeat)
 
 

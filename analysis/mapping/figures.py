@@ -102,22 +102,18 @@ def _scores(fit: FitRecord, behavior: np.ndarray) -> np.ndarray:
 
 
 def pca_label_figure(
-    fit: FitRecord, behavior: np.ndarray, *, max_points: int = 20_000, seed: int = 0
+    fit: FitRecord, behavior: np.ndarray, *, max_points: int = 10_000, seed: int = 0
 ) -> bytes:
     """PC1-PC2 and PC1-PC3 scatters coloured by label, alpha by strength."""
     keep = _subset(behavior.shape[0], max_points, seed)
     scores = _scores(fit, behavior[keep])
     labels, strength = pca_labels(behavior[keep])
-    colors = (
-        np.array(
-            [
-                to_rgba(LABEL_COLORS[lab], _STRENGTH_ALPHA[int(s)])
-                for lab, s in zip(labels, strength, strict=True)
-            ]
-        )
-        if keep.size
-        else None
-    )
+    names = np.array(list(LABEL_COLORS))
+    palette = np.array([to_rgba(LABEL_COLORS[n]) for n in names])  # (7, RGBA)
+    order = np.argsort(names)
+    colors = palette[order[np.searchsorted(names[order], labels)]]
+    alphas = np.array([_STRENGTH_ALPHA[k] for k in range(4)])
+    colors[:, 3] = alphas[np.clip(strength, 0, 3)]
     rng = np.random.default_rng(seed)
     jitter = rng.normal(0.0, 0.04, scores.shape)  # ratings are discrete: separate stacked dots
     fig = Figure(figsize=(11.0, 5.0))
@@ -155,7 +151,7 @@ def pca_attention_figure(
     behavior: np.ndarray,
     attention: np.ndarray,
     *,
-    max_points: int = 20_000,
+    max_points: int = 10_000,
     seed: int = 0,
 ) -> bytes:
     """PC1-PC2 and PC1-PC3 scatters coloured by the mean of the four attention ratings."""
@@ -191,7 +187,7 @@ def render_figures(
     behavior: np.ndarray,
     attention: np.ndarray,
     *,
-    max_points: int = 20_000,
+    max_points: int = 10_000,
     seed: int = 0,
 ) -> dict[str, bytes]:
     """Every figure of a fit, as PNG bytes by name (:data:`FIGURE_NAMES`).

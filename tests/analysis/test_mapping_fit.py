@@ -273,3 +273,22 @@ def test_too_few_clips_for_the_features_is_refused(clip_features):
     few = responses[responses.clip_id.isin(clip_features.clip_id[:6])]
     with pytest.raises(MappingError, match="5 features need at least 7 rated clips"):
         fit_tdbm(few, clip_features, PARAMS)
+
+
+def test_figures_are_pngs_of_the_stated_size(recovered):
+    import io
+
+    from matplotlib.image import imread
+
+    from analysis.mapping.figures import FIGURE_NAMES, render_figures
+
+    _, fit, responses = recovered
+    pngs = render_figures(
+        fit,
+        responses[list(BEHAVIOR_KEYS)].to_numpy(float),
+        responses[list(ATTENTION_KEYS)].to_numpy(float),
+        max_points=2000,
+    )
+    assert tuple(pngs) == FIGURE_NAMES
+    sizes = {name: imread(io.BytesIO(png), format="png").shape[:2] for name, png in pngs.items()}
+    assert sizes == {"lasso": (550, 800), "pca_labels": (500, 1100), "pca_attention": (500, 1100)}
