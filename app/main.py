@@ -75,9 +75,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     engine = make_engine(settings.database_url)
     try:
         check_migrated(engine)
-    except Exception:
+    finally:
+        # Close the checking connection now: an app built but never served (a script, a
+        # test) then holds no open connection; requests reopen the pool lazily.
         engine.dispose()
-        raise
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

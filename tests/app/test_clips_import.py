@@ -1,0 +1,114 @@
+"""Clips enter from a renderer manifest; bad manifests are refused naming the clip and field."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.models import Clip
+from app.services.clips import ManifestError, import_manifest
+
+
+def _edit(path: Path, change: Any) -> None:
+    data = json.loads(path.read_text())
+    change(data)
+    path.write_text(json.dumps(data))
+
+
+def test_import_stores_every_clip_then_is_idempotent(
+    tmp_path: Path, db_session: Session, write_manifest: Any
+) -> None:
+    manifest = write_manifest(tmp_path / "m", 3)
+    first = import_manifest(db_session, manifest)
+    again = import_manifest(db_session, manifest)
+    assert (first.added, again.added, again.unchanged) == (3, 0, 3)
+    clip = db_session.get(Clip, "clip-001")
+    assert clip is not None
+    assert clip.video_path == str((tmp_path / "m" / "clip-001.mp4").resolve())
+    assert (clip.vehicle_id, clip.start_frame, clip.end_frame, clip.duration_s) == (
+        101,
+        10,
+        29,
+        2.0,
+    )
+
+
+def test_import_keeps_null_features(
+    tmp_path: Path, db_session: Session, write_manifest: Any
+) -> None:
+    from analysis.keys import FEATURE_KEYS
+
+    feats = [{k: (None if k == "v_front" else 1.5) for k in FEATURE_KEYS}]
+    import_manifest(db_session, write_manifest(tmp_path / "m", 1, features=feats))
+    clip = db_session.get(Clip, "clip-000")
+    assert clip is not None and clip.features["v_front"] is None and clip.features["v_avg"] == 1.5
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d["clips"][1].update(video="../../etc/passwd"), "clips[1] ('clip-001').video"),
+        (lambda d: d["clips"][1].update(video="missing.mp4"), "does not exist"),
+        (lambda d: d["clips"][0]["features"].pop("s_center"), "clips[0] ('clip-000').features"),
+        (lambda d: d["clips"][0]["features"].update(speed=1), "unknown ['speed']"),
+        (lambda d: d["clips"][2].update(duration_s=-1), "clips[2] ('clip-002').duration_s"),
+        (lambda d: d["clips"][2].update(clip_id="../x"), "clip_id"),
+        (lambda d: d["clips"][2].update(clip_id="clip-000"), "appears twice"),
+        (lambda d: d["clips"][0].pop("vehicle_id"), "clips[0] ('clip-000').vehicle_id"),
+        (lambda d: d.update(schema_version=2), "schema_version 2"),
+    ],
+)
+def test_import_refuses_bad_manifest_and_stores_nothing(
+    tmp_path: Path, db_session: Session, write_manifest: Any, change: Any, message: str
+) -> None:
+    manifest = write_manifest(tmp_path / "m", 3)
+    _edit(manifest, change)
+    with pytest.raises(
+        ManifestError,
+        match=message.replace("[", r"\[")
+        .replace("(", r"\(")
+        .replace(")", r"\)")
+        .replace("]", r"\]")
+        .replace(".", r"\."),
+    ):
+        import_manifest(db_session, manifest)
+    db_session.rollback()
+    assert db_session.scalars(select(Clip)).all() == []
+
+
+def test_import_refuses_not_json(tmp_path: Path, db_session: Session) -> None:
+    bad = tmp_path / "manifest.json"
+    bad.write_text("{not json")
+    with pytest.raises(ManifestError, match="not readable JSON"):
+        import_manifest(db_session, bad)
+
+
+def test_import_deactivates_clips_dropped_from_manifest(
+    tmp_path: Path, db_session: Session, write_manifest: Any
+) -> None:
+    manifest = write_manifest(tmp_path / "m", 3)
+    import_manifest(db_session, manifest)
+    _edit(manifest, lambda d: d["clips"].pop(0))
+    report = import_manifest(db_session, manifest)
+    assert report.deactivated == 1
+    active = db_session.scalars(select(Clip.clip_id).where(Clip.active)).all()
+    assert sorted(active) == ["clip-001", "clip-002"]
+
+
+def test_clips_dir_is_imported_at_startup(
+    tmp_path: Path, make_settings: Any, write_manifest: Any, admin_headers: dict[str, str]
+) -> None:
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+
+    write_manifest(tmp_path / "startup", 2)
+    app = create_app(make_settings(clips_dir=tmp_path / "startup"))
+    with TestClient(app, base_url="https://testserver") as client:
+        rows = client.get("/api/v1/clips", headers=admin_headers).json()
+    assert [r["clip_id"] for r in rows] == ["clip-000", "clip-001"]
