@@ -122,6 +122,24 @@ def first_collision(
     k, steps = ex.shape
     if nbrs.x.shape[0] == 0:
         return np.full(k, -1, dtype=np.int64)
+    # Cheap prefilter on (N, T+1): a neighbour can only hit a candidate if, at some step, it is
+    # within reach of the box spanning every candidate's ego position. Usually few are.
+    reach_max = 0.5 * (ego_length + ego_width) + nbrs.length.max() / 2 + params.margin_long
+    if ev is not None and params.headway_s > 0:
+        reach_max += params.headway_s * float(ev.max())
+    reach_lat = 0.5 * (ego_length + ego_width) + nbrs.width.max() / 2 + params.margin_lat
+    near = (
+        (nbrs.x >= ex.min(axis=0) - reach_max)
+        & (nbrs.x <= ex.max(axis=0) + reach_max)
+        & (nbrs.y >= ey.min(axis=0) - reach_lat)
+        & (nbrs.y <= ey.max(axis=0) + reach_lat)
+    ).any(axis=1)
+    if not near.any():
+        return np.full(k, -1, dtype=np.int64)
+    if not near.all():
+        nbrs = Predicted(
+            x=nbrs.x[near], y=nbrs.y[near], length=nbrs.length[near], width=nbrs.width[near]
+        )
     c, s = np.abs(np.cos(epsi)), np.abs(np.sin(epsi))
     half_x = 0.5 * (ego_length * c + ego_width * s)  # (K, T+1)
     half_y = 0.5 * (ego_length * s + ego_width * c)
