@@ -402,6 +402,18 @@ def render_clip(task: _Task) -> str:
     return task.clip_id
 
 
+def _render_on_dask(tasks: list[_Task], scheduler: str, finished: Callable[[str], None]) -> None:
+    """Render ``tasks`` as Dask tasks on the cluster at ``scheduler``, reporting each finish."""
+    from distributed import Client
+    from distributed import as_completed as dask_completed
+
+    with Client(scheduler) as client:
+        # pure=False: two clips are never "the same computation" to Dask's cache.
+        futures = client.map(render_clip, tasks, pure=False)
+        for fut in dask_completed(futures):
+            finished(fut.result())
+
+
 def _road_json(road: RoadGeometry) -> dict[str, int | float | None]:
     """A road as JSON: an unbounded section edge (±inf) becomes null."""
     return {
@@ -430,6 +442,7 @@ def render_clips(
     encoder: EncoderSettings | None = None,
     on_plan: Callable[[ClipPlan], None] | None = None,
     on_progress: ProgressFn | None = None,
+    scheduler: str | None = None,
 ) -> Path:
     """Render clips of the selected windows into ``out_dir`` and write its manifest.
 
@@ -456,6 +469,10 @@ def render_clips(
         Called with the :class:`ClipPlan` before rendering (e.g. to print the spread).
     on_progress : callable, optional
         ``f(done, total, clip_id, skipped)`` after each clip.
+    scheduler : str, optional
+        Address of a ``dask.distributed`` scheduler (DESIGN §9): clips are then rendered as
+        Dask tasks on its workers instead of local processes (``workers`` is ignored). The
+        workers must see ``out_dir`` at the same path (a shared filesystem).
 
     Returns
     -------
@@ -473,7 +490,8 @@ def render_clips(
     plan = plan_clips(tracks_list, n=n, select=select, seed=seed, settings=settings)
     if on_plan is not None:
         on_plan(plan)
-    out = Path(out_dir)
+    # Absolute: task paths must mean the same on Dask workers started elsewhere.
+    out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / MANIFEST_NAME
 
@@ -517,23 +535,26 @@ def render_clips(
         done += 1
         if on_progress is not None:
             on_progress(done, total, clip_id, True)
+
+    def finished(clip_id: str) -> None:
+        nonlocal done
+        done += 1
+        if on_progress is not None:
+            on_progress(done, total, clip_id, False)
+
     n_workers = max(1, min(workers or len(os.sched_getaffinity(0)), len(todo)))
-    if n_workers == 1:
+    if scheduler is not None and todo:
+        _render_on_dask(todo, scheduler, finished)
+    elif n_workers == 1:
         for task in todo:
-            render_clip(task)
-            done += 1
-            if on_progress is not None:
-                on_progress(done, total, task.clip_id, False)
+            finished(render_clip(task))
     else:
         # spawn: workers start clean (no inherited threads or open encoders from the parent).
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
             futures = [pool.submit(render_clip, task) for task in todo]
             for fut in as_completed(futures):
-                clip_id = fut.result()
-                done += 1
-                if on_progress is not None:
-                    on_progress(done, total, clip_id, False)
+                finished(fut.result())
 
     hashes = {t.source: file_sha256(Path(t.source)) for t in tracks_list}
     clips = []

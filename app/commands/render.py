@@ -113,6 +113,14 @@ def register(cli: typer.Typer) -> None:
         px_per_m: Annotated[
             float, typer.Option("--px-per-m", help="Scale of every clip in pixels per metre.")
         ] = 8.0,
+        scheduler: Annotated[
+            str | None,
+            typer.Option(
+                "--scheduler",
+                help="dask.distributed scheduler address: render clips as Dask tasks there "
+                "(workers must share --out).",
+            ),
+        ] = None,
     ) -> None:
         """Render top-down clips (H.264 MP4 + poster PNG) of target windows and a manifest."""
         with cli_errors():
@@ -150,6 +158,7 @@ def register(cli: typer.Typer) -> None:
                     workers=workers,
                     seed=seed,
                     px_per_m=px_per_m,
+                    scheduler=scheduler,
                     on_plan=on_plan,
                     on_progress=on_progress,
                 )

@@ -214,3 +214,28 @@ def test_diverse_plan_covers_the_quantiles_it_claims(traffic_tracks: Tracks) -> 
         got_bins = set(np.clip(np.digitize(got[np.isfinite(got)], edges[1:-1]), 0, 4))
         assert table.loc[key, "bins"] == len(cand_bins)
         assert table.loc[key, "covered"] == len(got_bins & cand_bins)
+
+
+def test_clips_render_as_dask_tasks_on_a_local_cluster(
+    traffic_tracks: Tracks, tmp_path: Path
+) -> None:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        path = render_clips(
+            [traffic_tracks],
+            tmp_path,
+            n=2,
+            seconds=2.0,
+            fps=FPS,
+            size=(160, 96),
+            seed=1,
+            scheduler=cluster.scheduler_address,
+        )
+    clips = clips_of(path)
+    assert len(clips) == 2
+    for clip in clips:
+        video = decode(tmp_path / clip["video"])
+        assert video["codec"] == "h264" and len(video["frames"]) == 2 * FPS
+        assert (tmp_path / clip["poster"]).is_file()
