@@ -94,11 +94,9 @@ def _subset(n: int, max_points: int, seed: int) -> np.ndarray:
 
 
 def _scores(fit: FitRecord, behavior: np.ndarray) -> np.ndarray:
-    pca = fit.notes.get("pca") if fit.notes else None
-    if not pca:
+    if fit.pca_mean is None or fit.pca_components is None:
         raise MappingError(f"model {fit.model!r} carries no PCA components to project ratings")
-    mean, comps = np.asarray(pca["mean"]), np.asarray(pca["components"])
-    return (behavior - mean[None, :]) @ comps[:3].T
+    return (behavior - fit.pca_mean[None, :]) @ fit.pca_components[:3].T
 
 
 def pca_label_figure(

@@ -277,6 +277,8 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
         s_tdbm=LinearMap(b_feats, ("s_tdbm",), coef_s),
         explained_variance_ratio=pca.explained_variance_ratio,
         pc1_loadings={k: float(v) for k, v in zip(BEHAVIOR_KEYS, pca.components[0], strict=True)},
+        pca_mean=pca.mean,
+        pca_components=pca.components,
         lasso_log10_alpha={
             t: {
                 f: (None if np.isnan(log10_alpha[i, j]) else float(log10_alpha[i, j]))
@@ -303,7 +305,6 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
         notes={
             "nan_treatment": NAN_TREATMENT,
             "scaling": "p5/p95 over the rated clips, each clip once",
-            "pca": {"mean": pca.mean.tolist(), "components": pca.components.tolist()},
         },
     )
 

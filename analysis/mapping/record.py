@@ -306,6 +306,9 @@ class Fit:
     s_tdbm: LinearMap
     explained_variance_ratio: np.ndarray | None = None
     pc1_loadings: dict[str, float] | None = None
+    #: Mean rating (6,) and all component rows (6, 6) of the PCA, to project new ratings.
+    pca_mean: np.ndarray | None = None
+    pca_components: np.ndarray | None = None
     lasso_log10_alpha: dict[str, dict[str, float | None]] | None = None
     loocv_mae: dict[str, float] | None = None
     loco_mae: dict[str, float] | None = None
@@ -359,6 +362,10 @@ class Fit:
                 if self.explained_variance_ratio is None
                 else _floats(self.explained_variance_ratio),
                 "pc1_loadings": self.pc1_loadings,
+                "mean": None if self.pca_mean is None else _floats(self.pca_mean),
+                "components": None
+                if self.pca_components is None
+                else [_floats(row) for row in self.pca_components],
             },
             "s_tdbm": {
                 "features": list(self.s_tdbm.features),
@@ -412,6 +419,10 @@ class Fit:
             s_tdbm=s_tdbm,
             explained_variance_ratio=None if evr is None else _arr(evr),
             pc1_loadings=pca.get("pc1_loadings"),
+            pca_mean=None if pca.get("mean") is None else _arr(pca["mean"]),
+            pca_components=None
+            if pca.get("components") is None
+            else np.array([_arr(row) for row in pca["components"]]),
             lasso_log10_alpha=data.get("lasso_log10_alpha"),
             loocv_mae=data.get("loocv_mae"),
             loco_mae=data.get("loco_mae"),
