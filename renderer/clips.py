@@ -9,6 +9,7 @@ skipped on a rerun with the same pixel settings, and ``DIR/manifest.json`` lists
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 import multiprocessing
@@ -287,6 +288,13 @@ def plan_clips(
                     features=features_json(row),
                 )
             )
+    ids_seen: dict[str, int] = {}
+    for i, job in enumerate(jobs):
+        if job.clip_id in ids_seen:
+            # Two sites whose files share a name (in different folders) and the same vehicle
+            # and frames: keep every id unique by naming the site.
+            jobs[i] = dataclasses.replace(job, clip_id=f"{job.clip_id}-s{job.site}")
+        ids_seen[jobs[i].clip_id] = i
     notes = [
         f"{t.source}: no lateral positions; cars are drawn on lane centres and j_l, s_center "
         "are null"

@@ -239,3 +239,39 @@ def test_clips_render_as_dask_tasks_on_a_local_cluster(
         video = decode(tmp_path / clip["video"])
         assert video["codec"] == "h264" and len(video["frames"]) == 2 * FPS
         assert (tmp_path / clip["poster"]).is_file()
+
+
+def test_two_files_with_the_same_name_get_distinct_clip_ids(
+    traffic_tracks: Tracks, tmp_path: Path
+) -> None:
+    from renderer.clips import RenderSettings
+
+    twin = Tracks(
+        data=traffic_tracks.data,
+        fps=traffic_tracks.fps,
+        source=str(tmp_path / "other" / Path(traffic_tracks.source).name),
+        has_lateral=traffic_tracks.has_lateral,
+        has_size=traffic_tracks.has_size,
+    )
+    settings = RenderSettings(seconds=SECONDS, fps=FPS, width=SIZE[0], height=SIZE[1])
+    plan = plan_clips([traffic_tracks, twin], select="ids:4", settings=settings)
+    ids = [j.clip_id for j in plan.jobs]
+    assert len(ids) == 2 and len(set(ids)) == 2
+
+
+def test_real_ngsim_clip_without_lateral_or_size_data(ngsim_csv: Path, tmp_path: Path) -> None:
+    from analysis.readers import read_tracks
+
+    (tracks,) = read_tracks(ngsim_csv)
+    assert not tracks.has_lateral and not tracks.has_size
+    path = render_clips(
+        [tracks], tmp_path, n=1, select="all", seconds=3.0, fps=FPS, size=SIZE, workers=1
+    )
+    (clip,) = clips_of(path)
+    assert clip["features"]["j_l"] is None and clip["features"]["s_center"] is None
+    frames = decode(tmp_path / clip["video"])["frames"]
+    assert len(frames) == 3 * FPS
+    points = np.array([centroid(red_mask(f)) for f in frames])
+    assert np.abs(points - ((SIZE[0] - 1) / 2, (SIZE[1] - 1) / 2)).max() <= 2.0
+    settings = json.loads(path.read_text())["renderer"]["settings"]
+    assert settings["roads"][0]["n_lanes"] == 6 and settings["roads"][0]["lane_width"] == 3.7

@@ -126,3 +126,33 @@ def test_road_geometry_rejects_nonsense() -> None:
     with pytest.raises(ValueError, match="x_end"):
         RoadGeometry(n_lanes=2, lane_width=3.7, x_start=10.0, x_end=5.0)
     assert isinstance(pd.DataFrame, type)
+
+
+def test_lane_change_without_lateral_data_is_drawn_as_a_ramp() -> None:
+    # One car, lane 1 for 5 s then lane 2; no lateral data (y = 0 everywhere).
+    frame = np.arange(100)
+    df = pd.DataFrame(
+        {
+            "vehicle_id": 1,
+            "frame": frame,
+            "x": 20.0 * frame / 10,
+            "y": 0.0,
+            "speed": 20.0,
+            "accel": 0.0,
+            "lane": np.where(frame < 50, 1, 2),
+            "length": 0.0,
+            "width": 0.0,
+            "preceding": 0,
+            "following": 0,
+        }
+    )
+    tracks = from_frame(df, fps=10.0, source="lane-change")
+    road = RoadGeometry(n_lanes=2, lane_width=3.7)
+    poses = row_poses(tracks, road, lane_change_s=3.0)
+    cy = poses["cy"].to_numpy() + 2.25 * np.sin(poses["heading"].to_numpy())  # front centre
+    # Lane centres 1.85 m and 5.55 m; the 3 s moving average ramps between them from
+    # frame 35 to frame 64, monotonically, and the heading turns right (positive) meanwhile.
+    assert np.allclose(cy[:35], 1.85) and np.allclose(cy[65:], 5.55)
+    assert (np.diff(cy) >= -1e-12).all()
+    assert (poses["heading"].to_numpy()[40:60] > 0).all()
+    assert np.allclose(poses["length"], 4.5) and np.allclose(poses["width"], 1.8)
