@@ -412,14 +412,24 @@ def render_clip(task: _Task) -> str:
 
 def _render_on_dask(tasks: list[_Task], scheduler: str, finished: Callable[[str], None]) -> None:
     """Render ``tasks`` as Dask tasks on the cluster at ``scheduler``, reporting each finish."""
-    from distributed import Client
+    from distributed import Client, LocalCluster
     from distributed import as_completed as dask_completed
 
-    with Client(scheduler) as client:
-        # pure=False: two clips are never "the same computation" to Dask's cache.
-        futures = client.map(render_clip, tasks, pure=False)
-        for fut in dask_completed(futures):
-            finished(fut.result())
+    # "local", as for `tdbm features --scheduler`: a LocalCluster of one process per core.
+    cluster = (
+        LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None)
+        if scheduler == "local"
+        else None
+    )
+    try:
+        with Client(cluster if cluster is not None else scheduler) as client:
+            # pure=False: two clips are never "the same computation" to Dask's cache.
+            futures = client.map(render_clip, tasks, pure=False)
+            for fut in dask_completed(futures):
+                finished(fut.result())
+    finally:
+        if cluster is not None:
+            cluster.close()
 
 
 def _road_json(road: RoadGeometry) -> dict[str, int | float | None]:
@@ -478,9 +488,10 @@ def render_clips(
     on_progress : callable, optional
         ``f(done, total, clip_id, skipped)`` after each clip.
     scheduler : str, optional
-        Address of a ``dask.distributed`` scheduler (DESIGN §9): clips are then rendered as
-        Dask tasks on its workers instead of local processes (``workers`` is ignored). The
-        workers must see ``out_dir`` at the same path (a shared filesystem).
+        Address of a ``dask.distributed`` scheduler, or ``"local"`` for a LocalCluster
+        (DESIGN §9): clips are then rendered as Dask tasks on its workers instead of local
+        processes (``workers`` is ignored). The workers must see ``out_dir`` at the same path
+        (a shared filesystem).
 
     Returns
     -------

@@ -117,8 +117,8 @@ def register(cli: typer.Typer) -> None:
             str | None,
             typer.Option(
                 "--scheduler",
-                help="dask.distributed scheduler address: render clips as Dask tasks there "
-                "(workers must share --out).",
+                help="dask.distributed scheduler address, or 'local' for a LocalCluster: "
+                "render clips as Dask tasks there (workers must share --out).",
             ),
         ] = None,
     ) -> None:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from analysis.keys import FEATURE_KEYS
 from app.cli import cli
 
 
@@ -89,3 +91,40 @@ def test_bad_input_files_are_named(tmp_path: Path) -> None:
     code, text = run(str(garbage), "--out", str(tmp_path / "o"))
     assert code == 2 and "garbage.txt" in text and "Traceback" not in text
     assert not (tmp_path / "o" / "manifest.json").exists()
+
+
+def test_manifest_features_equal_tdbm_features_on_the_same_window(
+    traffic_file: Path, tmp_path: Path
+) -> None:
+    # Vehicle 1 is inside the section from frame 0, so its first 3 s clip window is the
+    # first 3 s tumbling window of `tdbm features --window 3`.
+    out = tmp_path / "clips"
+    code, text = run(
+        str(traffic_file),
+        "--out",
+        str(out),
+        "--select",
+        "ids:1",
+        "--seconds",
+        "3",
+        "--size",
+        "160x96",
+        "--workers",
+        "1",
+    )
+    assert code == 0, text
+    (clip,) = json.loads((out / "manifest.json").read_text())["clips"]
+    assert (clip["start_frame"], clip["end_frame"]) == (0, 29)
+    table_path = tmp_path / "features.csv"
+    result = CliRunner().invoke(
+        cli, ["features", str(traffic_file), "--window", "3", "--out", str(table_path)]
+    )
+    assert result.exit_code == 0, result.output
+    table = pd.read_csv(table_path)
+    row = table[(table["vehicle_id"] == 1) & (table["start_frame"] == 0)].iloc[0]
+    assert row["end_frame"] == 29
+    for key in FEATURE_KEYS:
+        if pd.isna(row[key]):
+            assert clip["features"][key] is None, key
+        else:
+            assert clip["features"][key] == pytest.approx(row[key], rel=1e-9, abs=1e-9), key
