@@ -129,6 +129,13 @@ def select_features(
         Selected features, most robust (largest aggregated value) first.
     """
     values = np.where(np.isnan(log10_alpha), -np.inf, log10_alpha)
-    agg = {"max": np.max, "median": np.median, "min": np.min}[aggregate](values, axis=0)
+    if aggregate == "max":
+        agg = values.max(axis=0)
+    elif aggregate == "min":
+        agg = values.min(axis=0)
+    elif aggregate == "median":
+        agg = np.median(values, axis=0)
+    else:
+        raise MappingError(f"aggregate must be 'max', 'median' or 'min'; got {aggregate!r}")
     order = np.argsort(-agg, kind="stable")
     return tuple(feature_keys[j] for j in order if agg[j] >= threshold)

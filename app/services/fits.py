@@ -19,7 +19,7 @@ Participants who failed any instructed-response attention check are left out of 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -107,16 +107,18 @@ def load_snapshot(session: Session) -> SurveySnapshot:
         [
             {
                 "clip_id": clip_id,
-                **{
-                    k: np.nan if (feats or {}).get(k) is None else float(feats[k])
-                    for k in FEATURE_KEYS
-                },
+                **{k: _feature_value((feats or {}).get(k)) for k in FEATURE_KEYS},
             }
             for clip_id, feats in clip_rows
         ],
         columns=["clip_id", *FEATURE_KEYS],
     )
     return SurveySnapshot(responses, features, len(failed))
+
+
+def _feature_value(value: float | None) -> float:
+    """A clip feature from the JSON column: null (undefined) becomes NaN."""
+    return np.nan if value is None else float(value)
 
 
 def _fetch_plain(session: Session, statement: Any) -> list[tuple[Any, ...]]:
@@ -131,7 +133,7 @@ def _fetch_plain(session: Session, statement: Any) -> list[tuple[Any, ...]]:
     cursor = connection.connection.cursor()
     try:
         cursor.execute(sql)
-        return cursor.fetchall()
+        return cast(list[tuple[Any, ...]], cursor.fetchall())  # DB-API rows are tuples
     finally:
         cursor.close()
 
