@@ -36,6 +36,20 @@ def test_writer_output_is_h264_yuv420p_at_constant_rate(tmp_path: Path) -> None:
     assert abs(int(frame[10, 10, 0]) - 90) <= 3
 
 
+def test_stream_is_constrained_baseline_with_bt601_limited_range_tags(tmp_path: Path) -> None:
+    import av
+
+    path = tmp_path / "clip.mp4"
+    with H264Writer(path, width=160, height=96, fps=30) as w:
+        for k in range(5):
+            w.write(moving_square(k))
+    with av.open(str(path)) as container:
+        cc = container.streams.video[0].codec_context
+        # The most widely decodable H.264 profile (every phone's hardware decoder has it).
+        assert cc.profile == "Constrained Baseline"
+        assert (cc.colorspace, cc.color_range) == (6, 1)  # SMPTE 170M (BT.601), limited
+
+
 def test_moov_box_precedes_mdat(tmp_path: Path) -> None:
     path = tmp_path / "clip.mp4"
     with H264Writer(path, width=160, height=96, fps=30) as w:
