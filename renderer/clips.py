@@ -506,12 +506,13 @@ def render_clips(
         px_per_m=float(px_per_m),
         encoder=encoder or EncoderSettings(),
     )
+    # Absolute: task paths must mean the same on Dask workers started elsewhere. Created
+    # first, so an unusable folder fails before the planning work.
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
     plan = plan_clips(tracks_list, n=n, select=select, seed=seed, settings=settings)
     if on_plan is not None:
         on_plan(plan)
-    # Absolute: task paths must mean the same on Dask workers started elsewhere.
-    out = Path(out_dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / MANIFEST_NAME
 
     pixel_settings = {"version": __version__, **settings.as_json()}

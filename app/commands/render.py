@@ -12,8 +12,8 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from analysis.readers import read_tracks
-from analysis.tracks import Tracks
-from app.commands.common import cli_errors
+from analysis.tracks import TrackDataError, Tracks
+from app.commands.common import cli_errors, fail
 from renderer.clips import ClipPlan, render_clips
 
 __all__ = ["format_spread", "parse_size", "register"]
@@ -56,6 +56,18 @@ def format_spread(plan: ClipPlan) -> list[str]:
                 f"chosen {row['chosen_min']:.3g}..{row['chosen_max']:.3g}"
             )
     return lines
+
+
+@contextmanager
+def _os_errors() -> Iterator[None]:
+    """File-system failures (output folder is a file, disk full, ...) as one line, too."""
+    try:
+        yield
+    except (FileNotFoundError, PermissionError, TrackDataError):
+        raise  # cli_errors words these
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        fail(f"{where}{exc.strerror or exc}")
 
 
 @contextmanager
@@ -123,7 +135,7 @@ def register(cli: typer.Typer) -> None:
         ] = None,
     ) -> None:
         """Render top-down clips (H.264 MP4 + poster PNG) of target windows and a manifest."""
-        with cli_errors():
+        with cli_errors(), _os_errors():
             frame_size = parse_size(size)
             if workers is not None and workers < 1:
                 raise ValueError(f"--workers must be >= 1; got {workers}")

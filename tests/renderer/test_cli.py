@@ -128,3 +128,12 @@ def test_manifest_features_equal_tdbm_features_on_the_same_window(
             assert clip["features"][key] is None, key
         else:
             assert clip["features"][key] == pytest.approx(row[key], rel=1e-9, abs=1e-9), key
+
+
+def test_output_folder_that_is_a_file_is_one_line(traffic_file: Path, tmp_path: Path) -> None:
+    blocker = tmp_path / "clips"
+    blocker.write_text("not a folder")
+    code, text = run(str(traffic_file), "--out", str(blocker), "--seconds", "2", "--n", "1")
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    assert code == 2 and "Traceback" not in text
+    assert len(lines) == 1 and lines[0].startswith("error:") and "clips" in lines[0], text
