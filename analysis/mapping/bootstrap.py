@@ -26,7 +26,9 @@ from analysis.mapping.pca import CAREFUL_INDEX, orient_components
 __all__ = [
     "ParticipantStats",
     "ReplicateEstimates",
+    "bootstrap_estimates",
     "participant_stats",
+    "percentile_interval",
     "replicate_estimates",
     "resample_weights",
 ]
@@ -109,8 +111,13 @@ def participant_stats(
     )
 
 
-def resample_weights(n_participants: int, n_boot: int, seed: int) -> np.ndarray:
-    """How often each participant is drawn in each replicate, shape (n_boot, P), rows sum to P."""
+def resample_weights(
+    n_participants: int, n_boot: int, seed: int | np.random.Generator
+) -> np.ndarray:
+    """How often each participant is drawn in each replicate, shape (n_boot, P), rows sum to P.
+
+    ``seed`` may be a Generator, so replicates can be drawn in chunks from one stream.
+    """
     rng = np.random.default_rng(seed)
     drawn = rng.integers(0, n_participants, size=(n_boot, n_participants))
     # Counting draws per row with one bincount over offset indices: same distribution as a
@@ -118,6 +125,29 @@ def resample_weights(n_participants: int, n_boot: int, seed: int) -> np.ndarray:
     offset = drawn + n_participants * np.arange(n_boot)[:, None]
     counts = np.bincount(offset.ravel(), minlength=n_boot * n_participants)
     return counts.reshape(n_boot, n_participants).astype(float)
+
+
+def bootstrap_estimates(
+    stats: ParticipantStats, n_boot: int, seed: int, *, chunk: int = 256
+) -> ReplicateEstimates:
+    """``n_boot`` participant-resampling replicates, drawn and solved ``chunk`` at a time.
+
+    The weights matrix is ``n_boot x P``; chunking bounds it at ``chunk x P`` floats whatever
+    ``n_boot`` is. The draws come from one generator in order, so the result does not depend
+    on ``chunk``.
+    """
+    rng = np.random.default_rng(seed)
+    parts = []
+    for start in range(0, n_boot, chunk):  # a handful of chunks; each is vectorised
+        weights = resample_weights(stats.count.size, min(chunk, n_boot - start), rng)
+        parts.append(replicate_estimates(stats, weights))
+    return ReplicateEstimates(
+        behavior=np.concatenate([p.behavior for p in parts]),
+        attention=np.concatenate([p.attention for p in parts]),
+        s_tdbm=np.concatenate([p.s_tdbm for p in parts]),
+        evr=np.concatenate([p.evr for p in parts]),
+        failed=np.concatenate([p.failed for p in parts]),
+    )
 
 
 def _weighted(weights: np.ndarray, stat: np.ndarray) -> np.ndarray:

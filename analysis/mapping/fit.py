@@ -16,10 +16,9 @@ from threadpoolctl import threadpool_limits
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping.bootstrap import (
+    bootstrap_estimates,
     participant_stats,
     percentile_interval,
-    replicate_estimates,
-    resample_weights,
 )
 from analysis.mapping.errors import MappingError
 from analysis.mapping.lasso import lasso_convergence_grouped, select_features
@@ -318,8 +317,7 @@ def _bootstrap(
     params: FitParams,
 ) -> BootstrapSummary:
     stats = participant_stats(add_intercept(xb), yb, add_intercept(xa), ya, participants)
-    weights = resample_weights(stats.count.size, params.n_boot, params.seed)
-    est = replicate_estimates(stats, weights)
+    est = bootstrap_estimates(stats, params.n_boot, params.seed)
     lo_b, hi_b = percentile_interval(est.behavior, params.level)
     lo_a, hi_a = percentile_interval(est.attention, params.level)
     lo_s, hi_s = percentile_interval(est.s_tdbm, params.level)

@@ -8,7 +8,12 @@ from sklearn.linear_model import Lasso
 
 from analysis.keys import BEHAVIOR_KEYS
 from analysis.mapping import MappingError
-from analysis.mapping.bootstrap import participant_stats, replicate_estimates
+from analysis.mapping.bootstrap import (
+    bootstrap_estimates,
+    participant_stats,
+    replicate_estimates,
+    resample_weights,
+)
 from analysis.mapping.labels import pca_labels
 from analysis.mapping.lasso import lasso_convergence, lasso_convergence_grouped, select_features
 from analysis.mapping.pca import CAREFUL_INDEX, behavior_pca, orient_components, pca_scores
@@ -301,3 +306,15 @@ def test_bootstrap_weights_equal_a_refit_on_the_resampled_participants():
     pc1 = pca_scores(rb[rows], pca)[:, :1]
     np.testing.assert_allclose(est.s_tdbm[0], ols(xb[rows], pc1).coef, atol=1e-10)
     assert BEHAVIOR_KEYS[CAREFUL_INDEX] == "careful"
+
+
+def test_bootstrap_chunks_do_not_change_the_draws():
+    xb, rb, xa, ra, participant = _boot_inputs(2)
+    stats = participant_stats(add_intercept(xb), rb, add_intercept(xa), ra, participant)
+    whole = replicate_estimates(stats, resample_weights(stats.count.size, 50, 9))
+    chunked = bootstrap_estimates(stats, 50, 9, chunk=7)
+    # Same draws; only the matrix products' blocking differs (last-bit rounding).
+    np.testing.assert_allclose(chunked.behavior, whole.behavior, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(chunked.evr, whole.evr, rtol=1e-12, atol=1e-14)
+    weights = resample_weights(stats.count.size, 50, 9)
+    assert (weights.sum(axis=1) == stats.count.size).all()

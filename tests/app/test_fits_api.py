@@ -273,3 +273,20 @@ def test_concurrent_refits_store_two_complete_fits(engine, tmp_path, import_clip
     # Same data, same seed: the three fits agree number for number.
     strip = [{k: v for k, v in r.items() if k not in ("id", "created_at")} for r in results]
     assert strip[0] == strip[1] == strip[2]
+
+
+def test_participants_failing_an_attention_check_are_left_out(
+    client, admin_headers, engine, tmp_path, import_clips, write_manifest
+):
+    import_clips(write_manifest(tmp_path / "c", 8, features=_clip_features(8, seed=3)))
+    rows = _rows([f"clip-{i:03d}" for i in range(8)], 5, seed=5)
+    for r in rows:
+        if r["participant_id"] == "p001" and r["clip_id"] == "clip-002":
+            r |= {"check_value": 2, "check_answer": -1}  # failed the instructed item
+        if r["participant_id"] == "p002" and r["clip_id"] == "clip-003":
+            r |= {"check_value": -3, "check_answer": -3}  # passed
+    _insert(engine, rows)
+    body = {"behavior_features": ["v_nei"], "attention_features": ["v_nei"], "n_boot": 20}
+    fit = client.post("/api/v1/fits", json=body, headers=admin_headers).json()
+    assert fit["n_participants"] == 4 and fit["n_responses"] == 32
+    assert fit["notes"]["n_excluded_participants"] == 1
