@@ -129,9 +129,9 @@ def render_episode_clip(
     gv = (np.arange(gh) + 0.5) * grid_px - 0.5
     uu, vv = np.meshgrid(gu, gv)
     on_road_rows = None
-    # The largest cost any neighbour can add is ρ·max(B) ≤ 1; a fixed scale keeps colours
-    # comparable across frames and clips.
-    scale = 1.0
+    # The largest cost one neighbour can add is ρ·max(B) ≤ 1; a fixed scale keeps colours
+    # comparable across frames and clips (0.5: typical risky neighbours reach the top colours).
+    scale = 0.5
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     image = np.empty((height, width, 3), np.uint8)
@@ -154,19 +154,24 @@ def render_episode_clip(
             heat = np.clip(field / scale, 0.0, 1.0).astype(np.float32) * on_road_rows
             heat_full = cv2.resize(heat, (width, height), interpolation=cv2.INTER_LINEAR)
             colour = cv2.applyColorMap((heat_full * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
-            alpha = (0.75 * np.sqrt(heat_full))[..., None]
+            alpha = (0.85 * np.sqrt(heat_full))[..., None]
 
             def underlay(img: np.ndarray, cam: Camera, vx: float, vy: float) -> None:
                 img[:] = (img * (1 - alpha) + colour * alpha).astype(np.uint8)  # noqa: B023
 
             def overlay(img: np.ndarray, cam: Camera, vx: float, vy: float) -> None:
-                for policy, col in (("autonovi", AUTONOVI_ROUTE), ("tdbm", TDBM_ROUTE)):
+                # white drawn wider under red: where both policies agree the red line has a
+                # white rim, where they differ both lines show
+                for policy, col, thick in (
+                    ("autonovi", AUTONOVI_ROUTE, 6),
+                    ("tdbm", TDBM_ROUTE, 2),
+                ):
                     if policy not in f.routes:  # noqa: B023
                         continue
                     rx, ry = f.routes[policy]  # noqa: B023
                     u, v = cam.to_pixels(rx, ry, np.asarray(vx), np.asarray(vy))
                     pts = np.round(np.stack([u, v], -1) * 16).astype(np.int32)
-                    cv2.polylines(img, [pts], False, col, 2, cv2.LINE_AA, shift=4)
+                    cv2.polylines(img, [pts], False, col, thick, cv2.LINE_AA, shift=4)
                 text = (
                     f"situation {result.config.situation}  t = {f.t:4.1f} s  "  # noqa: B023
                     f"ego {espeed:4.1f} m/s   red: TDBM route   white: AutonoVi route   "  # noqa: B023
