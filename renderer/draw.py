@@ -164,6 +164,7 @@ class FramePainter:
         starts = np.arange(0, cols + self._period_px, self._period_px)
         ends = starts + st.dash_m * ppm
         polys = []
+        # Built once per painter (a few dozen dashes), not per frame.
         for y in road.lane_lines:
             r0 = self._band_row(float(y)) - line_px / 2
             r1 = r0 + line_px
