@@ -88,9 +88,10 @@ def test_episode_clip_is_h264_with_one_frame_per_step(tailgater_episodes, tmp_pa
         frames = [f.to_ndarray(format="bgr24") for f in c.decode(video=0)]
     assert len(frames) == 80
     first = frames[0].astype(int)
-    # the ego is drawn red at the camera anchor (35 % of the width, mid-height)
+    # the ego is drawn red at the camera anchor (35 % of the width, mid-height); its rear half
+    # (the routes start at its centre and run forward)
     h, w, _ = first.shape
-    patch = first[h // 2 - 3 : h // 2 + 3, int(w * 0.35) - 3 : int(w * 0.35) + 3]
+    patch = first[h // 2 - 3 : h // 2 + 3, int(w * 0.35) - 20 : int(w * 0.35) - 14]
     assert (patch[..., 2] > 150).all() and (patch[..., 1] < 90).all()
     # the cost map lights the road behind the ego, where the tailgater is
     behind = first[h // 2 - 10 : h // 2 + 10, int(w * 0.35) - 200 : int(w * 0.35) - 120]
