@@ -156,7 +156,8 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
     rated = dict(
         session.execute(select(Response.clip_id, func.count()).group_by(Response.clip_id)).all()
     )
-    listed: set[str] = set()
+    # Resolve and check every file first, so a bad entry stops the import before any write.
+    planned: list[tuple[str, str, dict[str, Any]]] = []
     for i, entry in enumerate(manifest.clips):
         where = f"{manifest_path}: clips[{i}] ({entry.clip_id!r})"
         values: dict[str, Any] = {
@@ -181,10 +182,12 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
             "renderer": manifest.renderer,
             "active": True,
         }
-        listed.add(entry.clip_id)
-        clip = session.get(Clip, entry.clip_id)
+        planned.append((entry.clip_id, where, values))
+    listed = {clip_id for clip_id, _, _ in planned}
+    for clip_id, where, values in planned:
+        clip = session.get(Clip, clip_id)
         if clip is None:
-            session.add(Clip(clip_id=entry.clip_id, **values))
+            session.add(Clip(clip_id=clip_id, **values))
             added += 1
             continue
         changed = {k for k, v in values.items() if getattr(clip, k) != v}
@@ -192,9 +195,10 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
             unchanged += 1
             continue
         identity = changed & {"vehicle_id", "source", "start_frame", "end_frame", "features"}
-        if identity and rated.get(entry.clip_id):
+        if identity and rated.get(clip_id):
+            session.rollback()
             raise ManifestError(
-                f"{where}: this clip already has {rated[entry.clip_id]} responses and the "
+                f"{where}: this clip already has {rated[clip_id]} responses and the "
                 f"manifest changes its {sorted(identity)}; render it under a new clip_id"
             )
         for key in changed:

@@ -1,5 +1,376 @@
-"""Work in progress."""
+"""Participant pages: consent, start (platform ids), instructions with a practice clip, clip
+pages, completion. Server-rendered; the video gate needs JavaScript and the page says so.
 
-from fastapi import APIRouter
+A participant is identified by an HttpOnly cookie holding their token. Reloading any page, or
+coming back with the same Prolific/MTurk link, resumes at the first unrated clip.
+"""
 
-router = APIRouter()
+from __future__ import annotations
+
+from typing import Any
+from urllib.parse import quote, urlencode, urlsplit, urlunsplit
+
+from fastapi import APIRouter, Request
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from pydantic import ValidationError
+from sqlalchemy import select
+
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
+from app.api.deps import SessionDep, SettingsDep
+from app.models import Clip, Participant, utcnow
+from app.schemas import PlaybackEventIn, ResponseIn
+from app.security import hash_token
+from app.services import survey
+from app.services.questions import (
+    AGREEMENT_SCALE,
+    ATTENTION_PROMPTS,
+    ATTENTION_SCALE,
+    BEHAVIOR_PROMPTS,
+    attention_check_prompt,
+)
+from app.settings import Settings
+from app.web.render import render_plain_text, templates
+
+router = APIRouter(include_in_schema=False)
+
+PARTICIPANT_COOKIE = "tdbm_participant"
+COOKIE_MAX_AGE_S = 14 * 24 * 3600
+
+#: Query parameters Prolific and MTurk append to the study link → participant columns.
+PLATFORM_PARAMS = {
+    "PROLIFIC_PID": "external_id",
+    "STUDY_ID": "study_id",
+    "SESSION_ID": "session_id",
+    "workerId": "worker_id",
+    "assignmentId": "assignment_id",
+    "hitId": "hit_id",
+}
+MTURK_PREVIEW = "ASSIGNMENT_ID_NOT_AVAILABLE"
+
+
+def _redirect(url: str) -> RedirectResponse:
+    return RedirectResponse(url, status_code=303)
+
+
+def _page(request: Request, name: str, status_code: int = 200, **context: Any) -> HTMLResponse:
+    settings: Settings = request.app.state.settings
+    context.setdefault("study_title", settings.study_title)
+    return templates.TemplateResponse(request, name, context, status_code=status_code)
+
+
+def _set_participant_cookie(request: Request, response: Response, token: str) -> None:
+    response.set_cookie(
+        PARTICIPANT_COOKIE,
+        token,
+        max_age=COOKIE_MAX_AGE_S,
+        httponly=True,
+        samesite="lax",
+        secure=request.url.scheme == "https",
+        path="/",
+    )
+
+
+def current_participant(request: Request, session: SessionDep) -> Participant | None:
+    token = request.cookies.get(PARTICIPANT_COOKIE)
+    if not token:
+        return None
+    participant = session.get(Participant, token.partition(".")[0])
+    if participant is None or participant.token_hash != hash_token(token):
+        return None
+    return participant
+
+
+def _questions(values: dict[str, Any] | None = None) -> dict[str, Any]:
+    values = values or {}
+    return {
+        "behavior_questions": [(k, BEHAVIOR_PROMPTS[k]) for k in BEHAVIOR_KEYS],
+        "attention_questions": [(k, ATTENTION_PROMPTS[k]) for k in ATTENTION_KEYS],
+        "agreement_scale": AGREEMENT_SCALE,
+        "attention_scale": ATTENTION_SCALE,
+        "values": {k: str(v) for k, v in values.items()},
+    }
+
+
+def _clip_media(clip: Clip) -> dict[str, Any]:
+    return {
+        "clip_id": clip.clip_id,
+        "video_url": f"/media/clips/{clip.clip_id}/video.mp4",
+        "poster_url": f"/media/clips/{clip.clip_id}/poster.png" if clip.poster_path else None,
+        "duration_s": clip.duration_s,
+    }
+
+
+@router.get("/", response_class=HTMLResponse)
+def landing(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
+    if current_participant(request, session) is not None:
+        return _redirect("/survey/next")
+    return _consent_page(request, settings, {})
+
+
+def _consent_page(
+    request: Request, settings: Settings, ids: dict[str, str], status_code: int = 200
+) -> HTMLResponse:
+    try:
+        consent_text = settings.consent_file.read_text(encoding="utf-8")
+    except OSError as exc:
+        consent_text = f"(The consent text could not be read: {exc}. Please tell the researcher.)"
+    return _page(
+        request,
+        "consent.html",
+        status_code,
+        consent_html=render_plain_text(consent_text),
+        ids=ids,
+        preview=ids.get("assignmentId") == MTURK_PREVIEW,
+        n_clips=settings.clips_per_participant,
+    )
+
+
+@router.get("/survey/start", response_class=HTMLResponse)
+def start(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
+    ids = {k: v for k, v in request.query_params.items() if k in PLATFORM_PARAMS and v}
+    participant = current_participant(request, session)
+    if participant is not None and (
+        not ids.get("PROLIFIC_PID") or ids.get("PROLIFIC_PID") == participant.external_id
+    ):
+        return _redirect("/survey/next")
+    resumed = survey.find_resumable(
+        session,
+        external_id=ids.get("PROLIFIC_PID"),
+        study_id=ids.get("STUDY_ID"),
+        worker_id=ids.get("workerId"),
+    )
+    if resumed is not None:
+        response = _redirect("/survey/next")
+        _set_participant_cookie(request, response, survey.reissue_token(session, resumed))
+        return response
+    return _consent_page(request, settings, ids)
+
+
+@router.post("/survey/consent", response_class=HTMLResponse)
+async def consent(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
+    form = await request.form()
+    ids = {k: str(form[k])[:200] for k in PLATFORM_PARAMS if form.get(k)}
+    if form.get("consent") != "yes":
+        return _page(request, "declined.html")
+    if ids.get("assignmentId") == MTURK_PREVIEW:
+        return _consent_page(request, settings, ids, status_code=400)
+    existing = survey.find_resumable(
+        session,
+        external_id=ids.get("PROLIFIC_PID"),
+        study_id=ids.get("STUDY_ID"),
+        worker_id=ids.get("workerId"),
+    )
+    if existing is not None:  # a double click or a second tab: one participant, not two
+        token = survey.reissue_token(session, existing)
+    else:
+        platform = (
+            "prolific" if "PROLIFIC_PID" in ids else "mturk" if "workerId" in ids else "direct"
+        )
+        try:
+            _, token = survey.create_participant(
+                session,
+                settings,
+                platform=platform,
+                user_agent=request.headers.get("user-agent"),
+                **{PLATFORM_PARAMS[k]: v for k, v in ids.items()},
+            )
+        except survey.NoClipsError:
+            return _page(
+                request,
+                "message.html",
+                503,
+                title="The study is not open yet",
+                message="There are no clips to show yet. Please try again later.",
+            )
+    response = _redirect("/survey/instructions")
+    _set_participant_cookie(request, response, token)
+    return response
+
+
+def _practice_clip(session: SessionDep, settings: Settings) -> Clip | None:
+    if settings.practice_clip_id:
+        clip = session.get(Clip, settings.practice_clip_id)
+        if clip is not None:
+            return clip
+    return session.scalars(select(Clip).where(Clip.active).order_by(Clip.clip_id).limit(1)).first()
+
+
+@router.get("/survey/instructions", response_class=HTMLResponse)
+def instructions(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
+    participant = current_participant(request, session)
+    if participant is None:
+        return _redirect("/")
+    rated, total = survey.participant_progress(session, participant)
+    clip = _practice_clip(session, settings)
+    return _page(
+        request,
+        "instructions.html",
+        clip=_clip_media(clip) if clip else None,
+        total=total,
+        started=rated > 0,
+        check=None,
+        **_questions(),
+    )
+
+
+@router.post("/survey/practice")
+def practice_done(request: Request, session: SessionDep) -> Response:
+    # Practice answers are not stored: the practice clip only teaches the page.
+    if current_participant(request, session) is None:
+        return _redirect("/")
+    return _redirect("/survey/clip")
+
+
+@router.get("/survey/next")
+def resume(request: Request, session: SessionDep) -> Response:
+    participant = current_participant(request, session)
+    if participant is None:
+        return _redirect("/")
+    rated, total = survey.participant_progress(session, participant)
+    if rated >= total:
+        return _redirect("/survey/complete")
+    return _redirect("/survey/clip" if rated > 0 else "/survey/instructions")
+
+
+def _clip_page(
+    request: Request,
+    found: survey.NextClip,
+    *,
+    values: dict[str, Any] | None = None,
+    error: str | None = None,
+    status_code: int = 200,
+) -> HTMLResponse:
+    check = found.assignment.check_value
+    return _page(
+        request,
+        "clip.html",
+        status_code,
+        clip=_clip_media(found.clip),
+        index=found.index,
+        total=found.total,
+        check=None if check is None else attention_check_prompt(check),
+        error=error,
+        **_questions(values),
+    )
+
+
+@router.get("/survey/clip", response_class=HTMLResponse)
+def clip_page(request: Request, session: SessionDep) -> Response:
+    participant = current_participant(request, session)
+    if participant is None:
+        return _redirect("/")
+    found = survey.next_clip(session, participant)
+    if found is None:
+        return _redirect("/survey/complete")
+    return _clip_page(request, found)
+
+
+def _int_or_raw(value: Any) -> Any:
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return value
+
+
+@router.post("/survey/clip", response_class=HTMLResponse)
+async def submit_clip(request: Request, session: SessionDep) -> Response:
+    participant = current_participant(request, session)
+    if participant is None:
+        return _redirect("/")
+    form = await request.form()
+    values = {k: form.get(k) for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS, "attention_check")}
+    body_values = {
+        "participant_id": participant.id,
+        "clip_id": str(form.get("clip_id", "")),
+        "behavior": {k: _int_or_raw(values[k]) for k in BEHAVIOR_KEYS},
+        "attention": {k: _int_or_raw(values[k]) for k in ATTENTION_KEYS},
+        "watched_s": _float_or_zero(form.get("watched_s")),
+        "attention_check": _int_or_raw(values["attention_check"]),
+    }
+    try:
+        body = ResponseIn.model_validate(body_values)
+        survey.submit_response(session, participant, body)
+    except (ValidationError, survey.InvalidResponseError) as exc:
+        found = survey.next_clip(session, participant)
+        if found is None:
+            return _redirect("/survey/complete")
+        return _clip_page(
+            request,
+            found,
+            values={k: v for k, v in values.items() if v is not None},
+            error=_form_error(exc),
+            status_code=422,
+        )
+    except (survey.NotAssignedError, survey.ResponseConflictError):
+        # A stale tab or a double submit: the stored answer stands; carry on from the server's
+        # view of where this participant is.
+        pass
+    return _redirect("/survey/clip")
+
+
+def _float_or_zero(value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return 0.0
+
+
+def _form_error(exc: Exception) -> str:
+    if isinstance(exc, survey.InvalidResponseError):
+        if exc.field == "watched_s":
+            return "Please watch the whole clip before answering."
+        return "Please answer the check question."
+    assert isinstance(exc, ValidationError)
+    missing = []
+    for error in exc.errors():
+        loc = [str(p) for p in error["loc"]]
+        missing.append(loc[-1] if loc else "?")
+    names = ", ".join(dict.fromkeys(missing))
+    return f"Please answer every question (missing or invalid: {names})."
+
+
+@router.post("/survey/events", status_code=204)
+async def playback_event(request: Request, session: SessionDep) -> Response:
+    participant = current_participant(request, session)
+    if participant is None:
+        return Response(status_code=401)
+    try:
+        body = PlaybackEventIn.model_validate_json(await request.body())
+    except ValidationError:
+        return Response(status_code=422)
+    survey.log_playback_event(
+        session, participant, clip_id=body.clip_id, kind=body.kind, detail=body.detail
+    )
+    return Response(status_code=204)
+
+
+def completion_link(url: str, code: str) -> str:
+    """``url`` with the code: '{code}' replaced, else ``cc=CODE`` appended (Prolific's form)."""
+    if "{code}" in url:
+        return url.replace("{code}", quote(code))
+    parts = urlsplit(url)
+    query = f"{parts.query}&" if parts.query else ""
+    return urlunsplit(parts._replace(query=query + urlencode({"cc": code})))
+
+
+@router.get("/survey/complete", response_class=HTMLResponse)
+def complete(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
+    participant = current_participant(request, session)
+    if participant is None:
+        return _redirect("/")
+    rated, total = survey.participant_progress(session, participant)
+    if rated < total:
+        return _redirect("/survey/clip")
+    if participant.completed_at is None:
+        participant.completed_at = utcnow()
+        session.commit()
+    code = participant.completion_code
+    return _page(
+        request,
+        "complete.html",
+        code=code,
+        rated=rated,
+        redirect_url=completion_link(settings.completion_url, code)
+        if settings.completion_url
+        else None,
+    )

@@ -14,7 +14,9 @@ Fixtures (function scope unless said otherwise):
 
 ``db_url``        (session, per backend) URL of the migrated database
 ``engine``        an Engine on ``db_url``; every table is emptied before the test
-``db_session``    a Session on ``engine`` (closed after the test)
+``db_session``    a Session for checking rows; on SQLite it runs in autocommit so it always
+                  sees the app's latest commits and never blocks the app's writers (so do not
+                  use it to test transactional behaviour; use ``Session(engine)`` for that)
 ``make_settings`` ``make_settings(**overrides) -> Settings`` for ``db_url``, admin token
                   :data:`ADMIN_TOKEN`, 3 clips per participant, no clips dir
 ``settings``      ``make_settings()``
@@ -148,10 +150,33 @@ def engine(db_url: str, _engines: dict[str, Engine]) -> Engine:
     return engine
 
 
+def _inspection_engine(db_url: str) -> Engine:
+    """On SQLite, an engine whose sessions run in autocommit: every statement sees the latest
+    commits and no lock is held between statements, so a test can keep a session open while
+    the app (whose engine opens every transaction with BEGIN IMMEDIATE) writes."""
+    if not db_url.startswith("sqlite"):
+        return make_engine(db_url)
+    from sqlalchemy import create_engine, event
+
+    plain = create_engine(db_url, connect_args={"check_same_thread": False, "timeout": 30})
+
+    @event.listens_for(plain, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        dbapi_connection.isolation_level = None
+        dbapi_connection.execute("PRAGMA foreign_keys=ON")
+        dbapi_connection.execute("PRAGMA busy_timeout=30000")
+
+    return plain
+
+
 @pytest.fixture
-def db_session(engine: Engine) -> Iterator[Session]:
-    with Session(engine, expire_on_commit=False) as session:
-        yield session
+def db_session(engine: Engine, db_url: str) -> Iterator[Session]:
+    inspection = _inspection_engine(db_url)
+    try:
+        with Session(inspection, expire_on_commit=False) as session:
+            yield session
+    finally:
+        inspection.dispose()
 
 
 @pytest.fixture

@@ -64,10 +64,11 @@ def test_import_keeps_null_features(
     ],
 )
 def test_import_refuses_bad_manifest_and_stores_nothing(
-    tmp_path: Path, db_session: Session, write_manifest: Any, change: Any, message: str
+    tmp_path: Path, engine: Any, write_manifest: Any, change: Any, message: str
 ) -> None:
     manifest = write_manifest(tmp_path / "m", 3)
     _edit(manifest, change)
+    db_session = Session(engine)  # the app's transactional engine, not the autocommit one
     with pytest.raises(
         ManifestError,
         match=message.replace("[", r"\[")
@@ -79,6 +80,7 @@ def test_import_refuses_bad_manifest_and_stores_nothing(
         import_manifest(db_session, manifest)
     db_session.rollback()
     assert db_session.scalars(select(Clip)).all() == []
+    db_session.close()
 
 
 def test_import_refuses_not_json(tmp_path: Path, db_session: Session) -> None:
@@ -112,3 +114,52 @@ def test_clips_dir_is_imported_at_startup(
     with TestClient(app, base_url="https://testserver") as client:
         rows = client.get("/api/v1/clips", headers=admin_headers).json()
     assert [r["clip_id"] for r in rows] == ["clip-000", "clip-001"]
+
+
+def test_import_refuses_to_change_a_rated_clip(
+    tmp_path: Path, engine: Any, write_manifest: Any
+) -> None:
+    from app.models import Participant, Response, utcnow
+
+    manifest = write_manifest(tmp_path / "m", 2)
+    with Session(engine) as session:
+        import_manifest(session, manifest)
+        session.add(
+            Participant(
+                id="p1",
+                token_hash="x",
+                completion_code="C",
+                platform="api",
+                seed=1,
+                created_at=utcnow(),
+            )
+        )
+        session.add(
+            Response(
+                participant_id="p1",
+                clip_id="clip-000",
+                watched_s=2.0,
+                created_at=utcnow(),
+                **dict.fromkeys(
+                    (
+                        "aggressive",
+                        "reckless",
+                        "threatening",
+                        "careful",
+                        "cautious",
+                        "timid",
+                        "following",
+                        "preceding",
+                        "adjacent",
+                        "far",
+                    ),
+                    0,
+                ),
+            )
+        )
+        session.commit()
+    _edit(manifest, lambda d: d["clips"][0]["features"].update(v_avg=99.0))
+    with Session(engine) as session:
+        with pytest.raises(ManifestError, match="already has 1 responses"):
+            import_manifest(session, manifest)
+        assert session.get(Clip, "clip-000").features["v_avg"] != 99.0
