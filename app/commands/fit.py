@@ -60,6 +60,20 @@ def manifest_features(path: Path) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["clip_id", *FEATURE_KEYS])
 
 
+def _drop_failed_checks(responses: pd.DataFrame) -> tuple[pd.DataFrame, int]:
+    """Leave out participants who failed an attention check, as the service does.
+
+    The export's ``attention_check_passed`` is ``True``/``False`` or empty (no check on that
+    page); a CSV without the column is taken as it is.
+    """
+    if "attention_check_passed" not in responses.columns:
+        return responses, 0
+    failed_rows = responses["attention_check_passed"].astype(str).str.lower().isin(["false", "0"])
+    failed = set(responses.loc[failed_rows, "participant_id"])
+    kept = responses[~responses["participant_id"].isin(failed)].reset_index(drop=True)
+    return kept, len(failed)
+
+
 def fit_from_files(
     responses_csv: Path, manifest: Path, params: FitParams
 ) -> tuple[dict[str, Any], dict[str, bytes]]:
@@ -70,8 +84,10 @@ def fit_from_files(
         raise ValueError(f"{responses_csv}: no such file") from None
     except pd.errors.ParserError as exc:
         raise ValueError(f"{responses_csv}: not a CSV file ({exc})") from None
+    responses, excluded = _drop_failed_checks(responses)
     fit = fit_tdbm(responses, manifest_features(manifest), params)
     fit.notes["source"] = {"responses": str(responses_csv), "manifest": str(manifest)}
+    fit.notes["n_excluded_participants"] = excluded
     pngs = render_figures(
         fit,
         responses[list(BEHAVIOR_KEYS)].to_numpy(float),

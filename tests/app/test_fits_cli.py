@@ -60,9 +60,13 @@ def _run(*args: str) -> Any:
 def test_fit_from_exported_files(tmp_path, write_manifest):
     manifest = write_manifest(tmp_path / "clips", 10)
     feats = manifest_features(manifest)
-    responses = _responses(feats.clip_id.tolist(), feats, 8)
+    responses = _responses(feats.clip_id.tolist(), feats, 9)
+    # As GET /responses?format=csv writes it: p008 failed an attention check, so is left out.
+    passed = np.where(responses.participant_id == "p008", "False", "")
+    passed[0] = "True"
     csv = tmp_path / "responses.csv"
-    responses.to_csv(csv, index=False)
+    responses.assign(attention_check_passed=passed).to_csv(csv, index=False)
+    responses = responses[responses.participant_id != "p008"]
     out, figs = tmp_path / "fit.json", tmp_path / "figs"
     result = _run(
         "--responses",
@@ -97,6 +101,7 @@ def test_fit_from_exported_files(tmp_path, write_manifest):
         "pca_labels.png",
     ]
     assert "leave-1-out" in result.output
+    assert payload["n_participants"] == 8 and payload["notes"]["n_excluded_participants"] == 1
 
 
 def _insert(engine: Any, responses: pd.DataFrame) -> None:
