@@ -2,16 +2,10 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
-
-# The suite runs with --import-mode=importlib and pythonpath = ["tests"]; the renderer's own
-# builders (clipfactory.py) live beside its tests, so this folder joins the path too.
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from clipfactory import traffic  # noqa: E402
+from clipfactory import traffic  # tests/helpers, on pytest's pythonpath
 
 from analysis.readers import read_tracks
 from analysis.readers.ngsim import write_ngsim_txt
