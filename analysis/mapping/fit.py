@@ -187,7 +187,13 @@ def fit_tdbm(
     # Every matrix here is n x (at most 11): BLAS threads cannot speed that up, and on a busy
     # machine their spin-waiting made a 2,000-response fit 100x slower. One thread, always.
     with threadpool_limits(limits=1, user_api="blas"):
-        return _fit_tdbm(responses, clip_features, params or FitParams())
+        try:
+            return _fit_tdbm(responses, clip_features, params or FitParams())
+        except np.linalg.LinAlgError as exc:
+            # The rank checks catch every singular design we know of; this is the backstop.
+            raise MappingError(
+                f"the responses give a numerically singular problem: {exc}"
+            ) from None
 
 
 def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitParams) -> Fit:

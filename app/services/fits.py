@@ -107,7 +107,10 @@ def load_snapshot(session: Session) -> SurveySnapshot:
         [
             {
                 "clip_id": clip_id,
-                **{k: _feature_value((feats or {}).get(k)) for k in FEATURE_KEYS},
+                **{
+                    k: _feature_value((feats or {}).get(k), clip_id=clip_id, key=k)
+                    for k in FEATURE_KEYS
+                },
             }
             for clip_id, feats in clip_rows
         ],
@@ -116,9 +119,17 @@ def load_snapshot(session: Session) -> SurveySnapshot:
     return SurveySnapshot(responses, features, len(failed))
 
 
-def _feature_value(value: float | None) -> float:
+def _feature_value(value: float | None, *, clip_id: str, key: str) -> float:
     """A clip feature from the JSON column: null (undefined) becomes NaN."""
-    return np.nan if value is None else float(value)
+    if value is None:
+        return np.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise MappingError(
+            f"clip {clip_id!r}: feature {key} = {value!r} is not a number (fix its manifest "
+            "and re-import it)"
+        ) from None
 
 
 def _fetch_plain(session: Session, statement: Any) -> list[tuple[Any, ...]]:

@@ -19,8 +19,8 @@ import analysis.mapping as mapping
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping import FitParams
 from app.main import create_app
+from app.models import Clip, FitFigure, Participant, Response
 from app.models import Fit as FitRow
-from app.models import FitFigure, Participant, Response
 from app.services import fits as service
 
 SCHEMA = json.loads((Path(mapping.__file__).with_name("fit.schema.json")).read_text())
@@ -290,3 +290,16 @@ def test_participants_failing_an_attention_check_are_left_out(
     fit = client.post("/api/v1/fits", json=body, headers=admin_headers).json()
     assert fit["n_participants"] == 4 and fit["n_responses"] == 32
     assert fit["notes"]["n_excluded_participants"] == 1
+
+
+def test_a_clip_with_a_non_numeric_feature_is_422_naming_it(
+    client, admin_headers, engine, tmp_path, import_clips, write_manifest
+):
+    import_clips(write_manifest(tmp_path / "c", 8, features=_clip_features(8, seed=6)))
+    _insert(engine, _rows([f"clip-{i:03d}" for i in range(8)], 3))
+    with Session(engine) as session, session.begin():
+        clip = session.get(Clip, "clip-004")
+        clip.features = {**clip.features, "v_nei": "fast"}
+    r = client.post("/api/v1/fits", headers=admin_headers)
+    assert r.status_code == 422
+    assert "clip 'clip-004': feature v_nei = 'fast' is not a number" in r.json()["detail"]
