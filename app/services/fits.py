@@ -71,8 +71,15 @@ class SurveySnapshot:
 
 
 def load_snapshot(session: Session) -> SurveySnapshot:
-    """Read every response usable for a fit and the features of the clips they rate."""
+    """Read every response usable for a fit and the features of the clips they rate.
+
+    The three queries see one snapshot: SQLite's transactions are serializable (and this
+    project opens them with BEGIN IMMEDIATE); on PostgreSQL the transaction is REPEATABLE READ,
+    so responses arriving meanwhile are either wholly in or wholly out.
+    """
     with session.begin():
+        if session.get_bind().dialect.name == "postgresql":
+            session.connection(execution_options={"isolation_level": "REPEATABLE READ"})
         failed = set(
             session.scalars(
                 select(Response.participant_id)
