@@ -43,8 +43,6 @@
     status.textContent = "The questions are now open. The clip keeps playing if you want to look again.";
     video.loop = true;
     tryPlay();
-    var first = answers.querySelector("input[type=radio]");
-    if (first && document.activeElement === document.body) first.focus({ preventScroll: true });
   }
 
   function tryPlay() {
@@ -60,13 +58,20 @@
 
   video.addEventListener("ended", unlock);
   video.addEventListener("playing", function () { playButton.hidden = true; });
+  // With <source> children a bad file fires "error" on the <source>, not on the <video>.
+  function failed(detail) {
+    status.textContent = "The clip could not be played. Please reload the page; if it keeps failing, tell the researcher.";
+    playButton.hidden = true;
+    report("error", detail);
+  }
   video.addEventListener("error", function () {
     var e = video.error;
-    status.textContent = "The clip could not be played. Please reload the page; if it keeps failing, tell the researcher.";
-    report("error", e ? "code " + e.code + ": " + (e.message || "") : "unknown");
+    failed(e ? "video code " + e.code + ": " + (e.message || "") : "video error");
   });
   var source = video.querySelector("source");
-  if (source) source.addEventListener("error", function () { report("error", "source failed to load"); });
+  if (source) source.addEventListener("error", function () {
+    failed("source failed (networkState " + video.networkState + ")");
+  });
   video.addEventListener("stalled", function () { report("stalled", "at " + video.currentTime.toFixed(2) + " s"); });
   playButton.addEventListener("click", function () { playButton.hidden = true; tryPlay(); });
 

@@ -30,6 +30,9 @@ Fixtures (function scope unless said otherwise):
 ``import_clips``  ``import_clips(manifest_path) -> ImportReport`` into the test database
 ``imported_clips`` four clips (placeholder videos, 2 s) imported; their ids, sorted
 ``h264_mp4``      (session) a real 2 s 160×90 H.264 MP4 (yuv420p, +faststart) made with PyAV
+``live_server``   ``live_server(**settings_overrides) -> LiveServer`` (``.url``, ``.settings``,
+                  ``.admin_token``): the app under a real uvicorn in a thread, stopped after
+                  the test; Secure cookies off (plain http on 127.0.0.1)
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ import secrets
 import shutil
 import warnings
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -293,6 +297,52 @@ def import_clips(engine: Engine) -> Callable[[Path], ImportReport]:
 def imported_clips(tmp_path: Path, import_clips: Callable[[Path], ImportReport]) -> list[str]:
     import_clips(write_manifest(tmp_path / "clips", 4))
     return [f"clip-{i:03d}" for i in range(4)]
+
+
+@dataclass(frozen=True)
+class LiveServer:
+    url: str
+    settings: Settings
+
+    @property
+    def admin_token(self) -> str:
+        assert self.settings.admin_token is not None
+        return self.settings.admin_token.get_secret_value()
+
+
+@pytest.fixture
+def live_server(make_settings: Callable[..., Settings]) -> Iterator[Callable[..., LiveServer]]:
+    import socket
+    import threading
+    import time
+
+    import uvicorn
+
+    servers: list[tuple[uvicorn.Server, threading.Thread]] = []
+
+    def start(**overrides: Any) -> LiveServer:
+        settings = make_settings(**({"secure_cookies": False} | overrides))
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        config = uvicorn.Config(
+            create_app(settings), host="127.0.0.1", port=port, log_level="warning"
+        )
+        server = uvicorn.Server(config)
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        servers.append((server, thread))
+        deadline = time.monotonic() + 30
+        while not server.started:
+            if time.monotonic() > deadline or not thread.is_alive():
+                raise RuntimeError("uvicorn did not start")
+            time.sleep(0.05)
+        return LiveServer(f"http://127.0.0.1:{port}", settings)
+
+    yield start
+    for server, thread in servers:
+        server.should_exit = True
+        thread.join(15)
 
 
 @pytest.fixture(scope="session")
