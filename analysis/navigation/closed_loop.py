@@ -100,6 +100,10 @@ class EpisodeConfig:
         Controlled time after the scene is placed [s].
     warmup_s : float
         Ambient traffic before the scene is placed [s].
+    preroll_s : float
+        After placing the scene, SUMO itself drives the ego (in its lane) for this long before
+        the planner takes over [s], so every neighbour has a track history to be scored from
+        and the situation has settled (the tailgater has closed in, the queue has formed).
     lanes : int
     demand_vphpl : float
         Ambient demand [veh/h/lane].
@@ -127,6 +131,7 @@ class EpisodeConfig:
     seed: int
     duration_s: float = 30.0
     warmup_s: float = 40.0
+    preroll_s: float = 10.0
     lanes: int = 3
     demand_vphpl: float = 800.0
     ego_x_m: float = 300.0
@@ -346,7 +351,7 @@ def run_episode(
     planner = replace(
         planner, bicycle=replace(planner.bicycle, max_speed=1.05 * layout.speed_limit)
     )
-    end_s = cfg.warmup_s + cfg.duration_s + 5.0
+    end_s = cfg.warmup_s + cfg.preroll_s + cfg.duration_s + 5.0
     files = write_scenario(
         Path(workdir) / f"seed{cfg.seed}",
         layout=layout,
@@ -424,24 +429,20 @@ def run_episode(
         else:
             rear = min(x - sizes[v][0] for v, x in front.items())
             ego_x = rear - rng.uniform(50.0, 70.0) - el / 2  # 12 m/s faster: room to slow
-        ego = Ego(
-            x=float(ego_x),
-            y=float(lane_centre(cfg.ego_lane, lw)),
-            speed=speed0,
-            lane=cfg.ego_lane,
-            desired_speed=v_des,
-            length=el,
-            width=ew,
+        # one-off move of the (still SUMO-driven) ego to its place in the scene
+        ls.vehicle.moveToXY(
+            "ego",
+            "",
+            -1,
+            float(ego_x + el / 2),
+            -float(lane_centre(cfg.ego_lane, lw)),
+            angle=90.0,
+            keepRoute=1,
         )
-        ego_lane = cfg.ego_lane
-        # The lane the ego is committed to: candidates are sampled around it and pay the
-        # lane-change cost only for leaving it, so a started change is continued rather than
-        # re-decided every 0.1 s (without this the ego dithers between two lanes).
-        target_lane = cfg.ego_lane
-        t0 = step * dt
-        n_steps = int(round(cfg.duration_s / dt))
-        for k in range(n_steps):  # one planner decision per SUMO step: inherently sequential
-            t = step * dt
+        ls.vehicle.setLaneChangeMode("ego", 0)
+
+        def observe(t: float, ego_state: tuple[float, float, float] | None) -> tuple[Any, ...]:
+            """Every other vehicle's centre, heading, speed, size; appends all histories."""
             ids = [v for v in ls.vehicle.getIDList() if v != "ego"]
             pos = np.array([ls.vehicle.getPosition(v) for v in ids]).reshape(-1, 2)
             ang = np.array([ls.vehicle.getAngle(v) for v in ids])
@@ -451,12 +452,48 @@ def run_episode(
             psi = np.radians(ang - 90.0)  # SUMO 90° = +x; clockwise = toward +y (right)
             cx = pos[:, 0] - ln / 2 * np.cos(psi)
             cy = -pos[:, 1] + ln / 2 * np.sin(psi)
-            fx = pos[:, 0]
             for i, v in enumerate(ids):  # per-vehicle ring buffers of [t, x_front, y, v]
-                hist.setdefault(v, deque(maxlen=window)).append((t, fx[i], cy[i], spd[i]))
-            hist.setdefault("ego", deque(maxlen=window)).append(
-                (t, ego.x + el / 2, ego.y, ego.speed)
-            )
+                hist.setdefault(v, deque(maxlen=window)).append((t, pos[i, 0], cy[i], spd[i]))
+            if ego_state is None:  # SUMO drives the ego (pre-roll): read it back
+                (fx, fy), a = ls.vehicle.getPosition("ego"), ls.vehicle.getAngle("ego")
+                h = math.radians(a - 90.0)
+                ego_state = (
+                    fx - el / 2 * math.cos(h),
+                    -fy + el / 2 * math.sin(h),
+                    ls.vehicle.getSpeed("ego"),
+                )
+            ex_, ey_, ev_ = ego_state
+            hist.setdefault("ego", deque(maxlen=window)).append((t, ex_ + el / 2, ey_, ev_))
+            return ids, cx, cy, psi, spd, ln, wd
+
+        for _ in range(int(round(cfg.preroll_s / dt))):  # SUMO drives the ego meanwhile
+            observe(step * dt, None)
+            advance()
+        (fx, fy), a = ls.vehicle.getPosition("ego"), ls.vehicle.getAngle("ego")
+        h = math.radians(a - 90.0)
+        ls.vehicle.setSpeedMode("ego", 0)
+        ego_y = -fy + el / 2 * math.sin(h)
+        lane_now = int(lane_of(ego_y, lw, cfg.lanes))
+        ego = Ego(
+            x=float(fx - el / 2 * math.cos(h)),
+            y=float(ego_y),
+            speed=float(ls.vehicle.getSpeed("ego")),
+            heading=float(h),
+            lane=lane_now,
+            desired_speed=v_des,
+            length=el,
+            width=ew,
+        )
+        ego_lane = lane_now
+        # The lane the ego is committed to: candidates are sampled around it and pay the
+        # lane-change cost only for leaving it, so a started change is continued rather than
+        # re-decided every 0.1 s (without this the ego dithers between two lanes).
+        target_lane = lane_now
+        t0 = step * dt
+        n_steps = int(round(cfg.duration_s / dt))
+        for k in range(n_steps):  # one planner decision per SUMO step: inherently sequential
+            t = step * dt
+            ids, cx, cy, psi, spd, ln, wd = observe(t, (ego.x, ego.y, ego.speed))
             near = np.flatnonzero(np.abs(cx - ego.x) <= cfg.sensing_range_m)
             near = near[np.argsort(np.hypot(cx[near] - ego.x, cy[near] - ego.y))][
                 : cfg.max_neighbors
