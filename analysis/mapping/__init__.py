@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from analysis.mapping.errors import MappingError
 from analysis.mapping.fit import fit_tdbm
-from analysis.mapping.model import Prediction, paper_2018, predict
+from analysis.mapping.model import Prediction, paper_2018, predict, rebase
 from analysis.mapping.record import Fit, FitParams, LinearMap
 
 __all__ = [
@@ -27,4 +27,5 @@ __all__ = [
     "fit_tdbm",
     "paper_2018",
     "predict",
+    "rebase",
 ]

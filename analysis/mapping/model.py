@@ -29,9 +29,9 @@ from analysis.mapping.record import (
     Fit,
     LinearMap,
 )
-from analysis.mapping.scaling import FeatureScaling, apply_scaling
+from analysis.mapping.scaling import FeatureScaling, apply_scaling, percentile_scaling
 
-__all__ = ["PAPER_SCALING_PATH", "Prediction", "paper_2018", "predict"]
+__all__ = ["PAPER_SCALING_PATH", "Prediction", "paper_2018", "predict", "rebase"]
 
 PAPER_SCALING_PATH = Path(__file__).with_name("data") / "paper_2018_scaling.json"
 
@@ -131,6 +131,43 @@ def paper_2018() -> Fit:
         ``model == "paper-2018"``; a fresh object each call (safe to modify).
     """
     return Fit.from_dict(_paper_payload())
+
+
+def rebase(fit: Fit, clip_features: pd.DataFrame, *, source: str) -> Fit:
+    """The same coefficients with the scaling re-computed from another set of clips.
+
+    DESIGN §6: the paper's p5/p95 are unknown, so a researcher may put the built-in model on
+    the scale of their own clips (each clip once, same NaN treatment as a fit).
+
+    Parameters
+    ----------
+    fit : Fit
+        Usually ``paper_2018()``.
+    clip_features : DataFrame
+        One row per clip with (at least) the features the fit uses [feature units].
+    source : str
+        What the clips are, recorded in ``notes.scaling_reference``.
+
+    Raises
+    ------
+    MappingError
+        If a used feature is missing, or constant or undefined over the clips.
+    """
+    used = fit.used_features
+    missing = [k for k in used if k not in clip_features.columns]
+    if missing:
+        raise MappingError(f"clip features lack column(s) {missing} that the model uses")
+    values = clip_features.loc[:, list(used)].to_numpy(float)
+    scaling = percentile_scaling(values, used)
+    apply_scaling(values, used, scaling)  # refuses constant or undefined features
+    out = Fit.from_dict(fit.to_dict())
+    out.scaling = scaling
+    out.notes["scaling_reference"] = {
+        "status": "rebased",
+        "source": source,
+        "n_clips": int(values.shape[0]),
+    }
+    return out
 
 
 def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Prediction:

@@ -8,9 +8,9 @@ unknown feature name ...) becomes a 422 whose ``detail`` is the reason.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Query, status
 from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -119,9 +119,17 @@ def get_figure(fit_id: int, name: str, _admin: AdminDep, session: SessionDep) ->
 
 
 @router.get("/models/paper-2018")
-def paper_model(_admin: AdminDep) -> dict[str, Any]:
+def paper_model(
+    _admin: AdminDep,
+    session: SessionDep,
+    scaling: Literal["reference", "clips"] = Query(
+        "reference",
+        description="'reference': p5/p95 of the sample traffic (committed); 'clips': "
+        "re-based on the clips imported into this database",
+    ),
+) -> dict[str, Any]:
     """The built-in model of the paper's eqs. 6-8 (same shape as a fit)."""
     try:
-        return service.paper_model_payload()
+        return service.paper_model_payload(session, scaling=scaling)
     except MappingError as exc:
         raise _unprocessable(exc) from None

@@ -27,7 +27,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
-from analysis.mapping import Fit, FitParams, MappingError, fit_tdbm, paper_2018
+from analysis.mapping import Fit, FitParams, MappingError, fit_tdbm, paper_2018, rebase
 from analysis.mapping.figures import FIGURE_NAMES, render_figures
 from app.models import Clip, FitFigure, Response, utcnow
 from app.models import Fit as FitRow
@@ -293,6 +293,28 @@ def figure_png(session: Session, *, fit_id: int, name: str) -> bytes:
     return png
 
 
-def paper_model_payload() -> dict[str, Any]:
-    """The built-in ``paper-2018`` model's payload (same shape as a fit)."""
-    return paper_2018().to_dict()
+def paper_model_payload(
+    session: Session | None = None, *, scaling: str = "reference"
+) -> dict[str, Any]:
+    """The built-in ``paper-2018`` model's payload (same shape as a fit).
+
+    ``scaling="reference"`` keeps the committed reference scaling (the sample traffic);
+    ``"clips"`` re-bases it on every clip imported into the database (DESIGN §6).
+    """
+    if scaling == "reference":
+        return paper_2018().to_dict()
+    if scaling != "clips":
+        raise MappingError(f"scaling must be 'reference' or 'clips'; got {scaling!r}")
+    assert session is not None, "scaling='clips' reads the clips table"
+    with session.begin():
+        rows = session.execute(select(Clip.clip_id, Clip.features)).all()
+    if not rows:
+        raise MappingError("no clips are imported, so there is nothing to re-base the scale on")
+    features = pd.DataFrame(
+        [
+            {k: _feature_value((f or {}).get(k), clip_id=c, key=k) for k in FEATURE_KEYS}
+            for c, f in rows
+        ],
+        columns=list(FEATURE_KEYS),
+    )
+    return rebase(paper_2018(), features, source=f"the {len(rows)} imported clips").to_dict()

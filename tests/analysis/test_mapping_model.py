@@ -136,3 +136,24 @@ def test_paper_model_ranks_the_sample_traffic_driver_types_by_safety():
     # High S_TDBM = safe: timid above careful above the weaving and the aggressive drivers.
     assert mean["timid"] > mean["careful"] > max(mean["weaving"], mean["aggressive"])
     assert mean["aggressive"] < 0 < mean["careful"]
+
+
+def test_rebase_puts_the_paper_model_on_the_scale_of_given_clips():
+    from analysis.mapping import rebase
+
+    clips = pd.DataFrame({k: np.arange(101.0) for k in paper_2018().used_features})
+    clips.loc[0, "s_front"] = np.nan
+    fit = rebase(paper_2018(), clips, source="101 test clips")
+    assert fit.scaling["v_nei"].p5 == 5.0 and fit.scaling["v_nei"].p95 == 95.0
+    assert fit.scaling["s_front"].p5 == pytest.approx(5.95)  # the NaN clip has no gap
+    assert fit.notes["scaling_reference"] == {
+        "status": "rebased",
+        "source": "101 test clips",
+        "n_clips": 101,
+    }
+    assert fit.behavior.matrix.tolist() == paper_2018().behavior.matrix.tolist()
+    # At p5 of the new scale the prediction is the intercepts again.
+    at_p5 = {k: fit.scaling[k].p5 for k in fit.used_features}
+    np.testing.assert_allclose(predict(fit, at_p5).s_tdbm, [4.69])
+    with pytest.raises(MappingError, match="constant"):
+        rebase(paper_2018(), clips.assign(v_avg=3.0), source="x")

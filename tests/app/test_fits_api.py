@@ -303,3 +303,24 @@ def test_a_clip_with_a_non_numeric_feature_is_422_naming_it(
     r = client.post("/api/v1/fits", headers=admin_headers)
     assert r.status_code == 422
     assert "clip 'clip-004': feature v_nei = 'fast' is not a number" in r.json()["detail"]
+
+
+def test_paper_model_rebased_on_the_imported_clips(
+    client, admin_headers, tmp_path, import_clips, write_manifest
+):
+    r = client.get("/api/v1/models/paper-2018?scaling=clips", headers=admin_headers)
+    assert r.status_code == 422 and "no clips are imported" in r.json()["detail"]
+    feats = _clip_features(21)
+    for i, f in enumerate(feats):
+        f["v_nei"] = float(i)  # 0..20: p5 = 1, p95 = 19
+    import_clips(write_manifest(tmp_path / "c", 21, features=feats))
+    r = client.get("/api/v1/models/paper-2018?scaling=clips", headers=admin_headers)
+    assert r.status_code == 200
+    payload = r.json()
+    jsonschema.validate(payload, SCHEMA)
+    assert payload["scaling"]["v_nei"]["p5"] == pytest.approx(1.0)
+    assert payload["scaling"]["v_nei"]["p95"] == pytest.approx(19.0)
+    assert payload["notes"]["scaling_reference"]["source"] == "the 21 imported clips"
+    assert payload["behavior"]["coefficients"]["aggressive"][1] == 4.04
+    bad = client.get("/api/v1/models/paper-2018?scaling=mine", headers=admin_headers)
+    assert bad.status_code == 422
