@@ -12,11 +12,13 @@ One *episode* = one situation × one policy × one seed on the freeway of
    (b) ``tailgater`` an aggressive car 8–12 m behind in the ego's lane that does not change
                     lanes (``laneChangeMode 0``): it stays on the ego's bumper until the ego
                     gives way;
-   (c) ``dense``    a slow car (15 m/s) 25–40 m ahead in *every* lane; one of them, in a lane
+   (c) ``dense``    a slow car (15 m/s) 50–70 m ahead in *every* lane; one of them, in a lane
                     drawn by seed, is weaving, the others careful: every lane is slow, the
                     choice is whom to follow.
 
    Ambient traffic, gaps, the risky car's type/lane and SUMO's driver randomness vary per seed.
+   SUMO then drives the ego itself for ``preroll_s`` (so neighbours have histories and the
+   situation settles) before the planner takes over.
 3. The planner drives the ego every step (0.1 s): it reads every vehicle within the sensing
    range, predicts them at constant velocity, evaluates the candidates and moves the ego to
    the best candidate's next state with ``vehicle.moveToXY`` (``keepRoute=2``) and
