@@ -213,7 +213,16 @@ def replicate_estimates(
 
 
 def percentile_interval(samples: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
-    """Percentile interval over axis 0, ignoring NaN replicates: (low, high)."""
+    """Percentile interval over axis 0, ignoring NaN replicates: (low, high).
+
+    Where every replicate failed the bounds are NaN (``null`` in the payload, with
+    ``n_failed == n_boot`` saying why) rather than a warning.
+    """
     tail = 50.0 * (1.0 - level)
-    low, high = np.nanpercentile(samples, [tail, 100.0 - tail], axis=0)
+    ok = ~np.isnan(samples).all(axis=0)
+    low = np.full(samples.shape[1:], np.nan)
+    high = np.full(samples.shape[1:], np.nan)
+    if ok.any():
+        bounds = np.nanpercentile(samples[:, ok], [tail, 100.0 - tail], axis=0)
+        low[ok], high[ok] = bounds[0], bounds[1]
     return low, high

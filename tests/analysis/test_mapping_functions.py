@@ -318,3 +318,15 @@ def test_bootstrap_chunks_do_not_change_the_draws():
     np.testing.assert_allclose(chunked.evr, whole.evr, rtol=1e-12, atol=1e-14)
     weights = resample_weights(stats.count.size, 50, 9)
     assert (weights.sum(axis=1) == stats.count.size).all()
+
+
+def test_percentile_interval_of_failed_replicates_is_nan_without_warning():
+    from analysis.mapping.bootstrap import percentile_interval
+
+    samples = np.stack([np.arange(101.0), np.full(101, np.nan)], axis=1)
+    samples[::10, 0] = np.nan  # dropped replicates are ignored
+    low, high = percentile_interval(samples, 0.9)
+    kept = np.delete(np.arange(101.0), np.arange(0, 101, 10))
+    assert low[0] == pytest.approx(np.percentile(kept, 5))
+    assert high[0] == pytest.approx(np.percentile(kept, 95))
+    assert np.isnan(low[1]) and np.isnan(high[1])
