@@ -223,6 +223,10 @@ def percentile_interval(samples: np.ndarray, level: float) -> tuple[np.ndarray, 
     low = np.full(samples.shape[1:], np.nan)
     high = np.full(samples.shape[1:], np.nan)
     if ok.any():
-        bounds = np.nanpercentile(samples[:, ok], [tail, 100.0 - tail], axis=0)
+        kept = samples[:, ok]
+        # nanpercentile works column by column; plain percentile is vectorised (no NaN: the
+        # usual case, no replicate failed).
+        pct = np.nanpercentile if np.isnan(kept).any() else np.percentile
+        bounds = pct(kept, [tail, 100.0 - tail], axis=0)
         low[ok], high[ok] = bounds[0], bounds[1]
     return low, high

@@ -19,6 +19,7 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
+from sklearn import config_context
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.linear_model import lars_path_gram
 
@@ -92,9 +93,11 @@ def lasso_convergence_grouped(
             # Duplicate rows (every response of a clip shares its features) can make LARS
             # report a degenerate active set at the tail of the path; knots stay exact.
             warnings.simplefilter("ignore", ConvergenceWarning)
-            alphas, _, coefs = lars_path_gram(
-                xy[:, i], gram, n_samples=int(round(n)), method="lasso"
-            )
+            # Arguments are built here, so sklearn's per-call validation is skipped.
+            with config_context(skip_parameter_validation=True):
+                alphas, _, coefs = lars_path_gram(
+                    xy[:, i], gram, n_samples=int(round(n)), method="lasso"
+                )
         nonzero = coefs != 0.0  # (p_live, n_knots); column k is beta at knot alphas[k]
         entered = nonzero.any(axis=1)
         first = np.argmax(nonzero, axis=1)  # first knot with a non-zero coefficient
