@@ -99,15 +99,32 @@ def fit_from_files(
 
 def fit_from_database(params: FitParams, *, store: bool) -> tuple[dict[str, Any], dict[str, bytes]]:
     """Fit every stored response; store it (like ``POST /fits``) unless ``store`` is False."""
+    from sqlalchemy.engine import make_url
     from sqlalchemy.orm import Session
 
-    from app.db import check_migrated, make_engine
+    from app.db import DatabaseNotMigratedError, check_migrated, make_engine, redact_url
     from app.services import fits as service
     from app.settings import get_settings
 
-    engine = make_engine(get_settings().database_url)
+    url = get_settings().database_url
+    parsed = make_url(url)
+    file_db = parsed.drivername.startswith("sqlite") and parsed.database not in (
+        None,
+        "",
+        ":memory:",
+    )
+    if file_db and not Path(str(parsed.database)).is_file():
+        # Opening would create an empty file; say what to do instead.
+        raise ValueError(
+            f"no database at {parsed.database} (TDBM_DATABASE_URL={redact_url(url)}); run "
+            "`tdbm db upgrade` and collect responses, or fit files with --responses/--manifest"
+        )
+    engine = make_engine(url)
     try:
-        check_migrated(engine)
+        try:
+            check_migrated(engine)
+        except DatabaseNotMigratedError as exc:
+            raise ValueError(str(exc)) from None
         with Session(engine, expire_on_commit=False) as session:
             if store:
                 payload = service.refit(session, params=params)

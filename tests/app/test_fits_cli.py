@@ -165,3 +165,16 @@ def test_fit_errors_are_one_line(engine, database_env, tmp_path):
     assert result.exit_code == 2 and "unknown feature" in result.output
     result = _run()
     assert result.exit_code == 2 and "error: no responses are stored yet" in result.output
+
+
+def test_fit_without_a_database_says_what_to_do(tmp_path, monkeypatch):
+    missing = tmp_path / "none.db"
+    monkeypatch.setenv("TDBM_DATABASE_URL", f"sqlite:///{missing}")
+    get_settings.cache_clear()
+    try:
+        result = _run()
+    finally:
+        get_settings.cache_clear()
+    assert result.exit_code == 2
+    assert f"no database at {missing}" in result.output and "tdbm db upgrade" in result.output
+    assert not missing.exists()
