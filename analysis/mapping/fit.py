@@ -286,7 +286,8 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
         pca_components=pca.components,
         lasso_log10_alpha={
             t: {
-                f: (None if np.isnan(log10_alpha[i, j]) else float(log10_alpha[i, j]))
+                # A knot at α = 0 (enters only at the OLS end of the path) is -inf: null too.
+                f: (None if not np.isfinite(log10_alpha[i, j]) else float(log10_alpha[i, j]))
                 for j, f in enumerate(FEATURE_KEYS)
             }
             for i, t in enumerate(TARGET_KEYS)
