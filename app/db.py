@@ -1,10 +1,12 @@
 """Database engines, sessions and the migration check.
 
 SQLite (the embedded default) is tuned for a survey served by several threads: WAL so readers
-never block the writer, a busy timeout so writers queue instead of failing, foreign keys on, and
-every transaction opened with ``BEGIN IMMEDIATE`` so a read-then-write transaction can never hit
-SQLite's "database is locked" upgrade deadlock (it waits for the write lock up front instead).
-PostgreSQL (production) goes through psycopg 3.
+never block the writer and hold no lock, a busy timeout so writers queue instead of failing,
+foreign keys on. Read transactions begin deferred (plain ``BEGIN``). A function that writes
+calls :func:`begin_write` first, which opens its transaction with ``BEGIN IMMEDIATE``: the write
+lock is taken up front, so a read-then-write transaction cannot fail with "database is locked"
+when another writer commits between its read and its write. PostgreSQL (production) goes
+through psycopg 3; :func:`begin_write` is a plain transaction there.
 
 Only Alembic migrations create the schema (``tdbm db upgrade``); :func:`check_migrated` is what
 makes the app refuse to start on an un-migrated database.
@@ -27,6 +29,7 @@ __all__ = [
     "MIGRATIONS_DIR",
     "DatabaseNotMigratedError",
     "alembic_config",
+    "begin_write",
     "check_migrated",
     "downgrade",
     "make_engine",
@@ -37,6 +40,9 @@ __all__ = [
 
 REPO_DIR = Path(__file__).resolve().parents[1]
 MIGRATIONS_DIR = REPO_DIR / "migrations"
+
+#: Execution option marking a connection's next transaction as a writer (see begin_write).
+WRITE_OPTION = "tdbm_write"
 
 #: How long a SQLite writer waits for the lock before giving up [ms].
 SQLITE_BUSY_TIMEOUT_MS = 30_000
@@ -81,13 +87,28 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
 
         @event.listens_for(engine, "begin")
         def _sqlite_on_begin(connection: Any) -> None:
-            connection.exec_driver_sql("BEGIN IMMEDIATE")
+            mode = connection.get_execution_options().get(WRITE_OPTION)
+            connection.exec_driver_sql("BEGIN IMMEDIATE" if mode else "BEGIN")
 
         return engine
     kwargs.setdefault("pool_pre_ping", True)
     kwargs.setdefault("pool_size", 10)
     kwargs.setdefault("max_overflow", 20)
     return create_engine(url, **kwargs)
+
+
+def begin_write(session: Session) -> None:
+    """Start ``session``'s next transaction as a write transaction.
+
+    On SQLite this is ``BEGIN IMMEDIATE``: the write lock is taken (waiting up to the busy
+    timeout) before the first read, so a read-then-write transaction can never fail with
+    "database is locked" because another writer committed after its read. On PostgreSQL it
+    is an ordinary transaction. Call it first in every function that writes; any transaction
+    the session still has open (a read) is committed first.
+    """
+    if session.in_transaction():
+        session.commit()
+    session.connection(execution_options={WRITE_OPTION: True})
 
 
 def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:

@@ -1,7 +1,10 @@
 """FastAPI dependencies shared by every router: settings, a database session, who is calling.
 
 ``SessionDep``      a SQLAlchemy :class:`~sqlalchemy.orm.Session` per request, closed afterwards;
-                    services commit their own single transaction
+                    services commit their own single transaction. Rule: a route or dependency
+                    that reads must not leave its transaction open across a thread-pool hop
+                    (commit/rollback before returning from a dependency; never touch the
+                    session from an ``async def`` route)
 ``SettingsDep``     the :class:`~app.settings.Settings` the app was created with
 ``AdminDep``        401 unless the researcher's ``Authorization: Bearer <TDBM_ADMIN_TOKEN>``
                     header or dashboard cookie is present
@@ -11,7 +14,7 @@
 from __future__ import annotations
 
 import hmac
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
@@ -29,6 +32,7 @@ __all__ = [
     "SettingsDep",
     "admin_cookie_value",
     "bearer_token",
+    "form_data",
     "get_session",
     "hash_token",
     "is_admin",
@@ -42,12 +46,23 @@ def get_app_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_session(request: Request) -> Iterator[Session]:
+async def get_session(request: Request) -> AsyncIterator[Session]:
+    # An *async* generator on purpose: creating and closing a Session does no waiting I/O
+    # (close only rolls back what is left), and running the teardown on the event loop means
+    # it never queues behind a full thread pool. A sync generator's teardown does queue, and
+    # on SQLite, where every transaction holds the write lock (app.db), a read transaction
+    # left open until teardown could then stall every other request.
     session = request.app.state.sessionmaker()
     try:
         yield session
     finally:
         session.close()
+
+
+async def form_data(request: Request) -> dict[str, str]:
+    """The submitted form as a dict (read on the event loop, so the route itself can be sync)."""
+    form = await request.form()
+    return {k: v for k, v in form.items() if isinstance(v, str)}
 
 
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
@@ -100,6 +115,9 @@ def require_participant(request: Request, session: SessionDep) -> Participant:
             detail="unknown or revoked participant token",
             headers={"WWW-Authenticate": "Bearer"},
         )
+    # End the read transaction here: the route runs in another thread-pool hop, and a
+    # transaction must never stay open across one (see get_session).
+    session.commit()
     return participant
 
 

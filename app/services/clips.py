@@ -17,6 +17,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from analysis.keys import FEATURE_KEYS
+from app.db import begin_write
 from app.models import Clip, Response
 
 __all__ = ["ImportReport", "ManifestError", "import_manifest", "load_manifest"]
@@ -153,6 +154,7 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
     manifest_path = manifest_path.resolve()
     folder = manifest_path.parent
     added = updated = unchanged = 0
+    begin_write(session)
     rated = dict(
         session.execute(select(Response.clip_id, func.count()).group_by(Response.clip_id)).all()
     )

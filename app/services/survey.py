@@ -23,11 +23,12 @@ from dataclasses import dataclass
 from datetime import timedelta
 
 import numpy as np
-from sqlalchemy import and_, func, select, text
+from sqlalchemy import and_, func, select, text, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
+from app.db import begin_write
 from app.models import Assignment, Clip, Participant, PlaybackEvent, Response, utcnow
 from app.schemas import ResponseIn
 from app.security import hash_token
@@ -45,6 +46,7 @@ __all__ = [
     "create_participant",
     "find_resumable",
     "log_playback_event",
+    "mark_completed",
     "next_clip",
     "participant_progress",
     "reissue_token",
@@ -162,7 +164,8 @@ def create_participant(
 
     The token (``"<participant_id>.<secret>"``) is returned once; only its hash is stored.
     """
-    if session.bind is not None and session.bind.dialect.name == "postgresql":
+    begin_write(session)
+    if session.get_bind().dialect.name == "postgresql":
         session.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": ASSIGNMENT_LOCK_KEY})
     loads = clip_loads(session, settings)
     if not loads:
@@ -212,8 +215,14 @@ def create_participant(
 def reissue_token(session: Session, participant: Participant) -> str:
     """A fresh token for a participant resuming from a new browser (the old one stops working)."""
     token = f"{participant.id}.{secrets.token_urlsafe(24)}"
-    participant.token_hash = hash_token(token)
+    begin_write(session)
+    session.execute(
+        update(Participant)
+        .where(Participant.id == participant.id)
+        .values(token_hash=hash_token(token))
+    )
     session.commit()
+    participant.token_hash = hash_token(token)
     return token
 
 
@@ -312,6 +321,12 @@ def submit_response(
             f"participant_id {body.participant_id!r} does not match the bearer token's "
             f"participant {participant.id!r}"
         )
+    begin_write(session)
+    # One participant's submissions queue on their row (PostgreSQL; SQLite's write lock already
+    # serialises), so the count that decides completion sees every earlier response.
+    session.execute(
+        select(Participant.id).where(Participant.id == participant.id).with_for_update()
+    )
     row = session.execute(
         select(Assignment, Clip)
         .join(Clip, Clip.clip_id == Assignment.clip_id)
@@ -357,8 +372,8 @@ def submit_response(
     try:
         session.flush()
         rated, total = participant_progress(session, participant)
-        if rated >= total and participant.completed_at is None:
-            participant.completed_at = utcnow()
+        if rated >= total:
+            mark_completed(session, participant)
         session.commit()
     except IntegrityError:
         # Lost a race with an identical (or conflicting) submission: the winner's row decides.
@@ -371,6 +386,18 @@ def submit_response(
     return response, True
 
 
+def mark_completed(session: Session, participant: Participant) -> None:
+    """Set ``completed_at`` once (inside the caller's write transaction; it commits)."""
+    if participant.completed_at is None:
+        now = utcnow()
+        session.execute(
+            update(Participant)
+            .where(Participant.id == participant.id, Participant.completed_at.is_(None))
+            .values(completed_at=now)
+        )
+        participant.completed_at = now
+
+
 def log_playback_event(
     session: Session,
     participant: Participant,
@@ -380,6 +407,7 @@ def log_playback_event(
     detail: str | None,
 ) -> PlaybackEvent:
     """Record a video problem the page reported (unknown clip ids are kept as null)."""
+    begin_write(session)
     if clip_id is not None and session.get(Clip, clip_id) is None:
         detail = f"[unknown clip {clip_id[:200]!r}] {detail or ''}"
         clip_id = None

@@ -23,6 +23,9 @@ router = APIRouter(tags=["media"])
 def _file(session: SessionDep, clip_id: str, attr: str) -> Path:
     clip = session.get(Clip, clip_id)
     path = getattr(clip, attr) if clip is not None else None
+    # End the read transaction before the (possibly long) file stream starts: on SQLite an
+    # open transaction holds the write lock (app.db).
+    session.rollback()
     if path is None or not Path(path).is_file():
         raise HTTPException(404, detail=f"no {attr.split('_')[0]} for clip {clip_id!r}")
     return Path(path)

@@ -7,17 +7,18 @@ coming back with the same Prolific/MTurk link, resumes at the first unrated clip
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 from urllib.parse import quote, urlencode, urlsplit, urlunsplit
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
 from sqlalchemy import select
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.api.deps import SessionDep, SettingsDep
-from app.models import Clip, Participant, utcnow
+from app.api.deps import SessionDep, SettingsDep, form_data
+from app.db import begin_write
+from app.models import Clip, Participant
 from app.schemas import PlaybackEventIn, ResponseIn
 from app.security import hash_token
 from app.services import survey
@@ -146,9 +147,13 @@ def start(request: Request, session: SessionDep, settings: SettingsDep) -> Respo
     return _consent_page(request, settings, ids)
 
 
+FormDep = Annotated[dict[str, str], Depends(form_data)]
+
+
 @router.post("/survey/consent", response_class=HTMLResponse)
-async def consent(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
-    form = await request.form()
+def consent(
+    request: Request, session: SessionDep, settings: SettingsDep, form: FormDep
+) -> Response:
     ids = {k: str(form[k])[:200] for k in PLATFORM_PARAMS if form.get(k)}
     if form.get("consent") != "yes":
         return _page(request, "declined.html")
@@ -273,11 +278,10 @@ def _int_or_raw(value: Any) -> Any:
 
 
 @router.post("/survey/clip", response_class=HTMLResponse)
-async def submit_clip(request: Request, session: SessionDep) -> Response:
+def submit_clip(request: Request, session: SessionDep, form: FormDep) -> Response:
     participant = current_participant(request, session)
     if participant is None:
         return _redirect("/")
-    form = await request.form()
     values = {k: form.get(k) for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS, "attention_check")}
     body_values = {
         "participant_id": participant.id,
@@ -329,13 +333,19 @@ def _form_error(exc: Exception) -> str:
     return f"Please answer every question (missing or invalid: {names})."
 
 
+async def _raw_body(request: Request) -> bytes:
+    return await request.body()
+
+
 @router.post("/survey/events", status_code=204)
-async def playback_event(request: Request, session: SessionDep) -> Response:
+def playback_event(
+    request: Request, session: SessionDep, raw: Annotated[bytes, Depends(_raw_body)]
+) -> Response:
     participant = current_participant(request, session)
     if participant is None:
         return Response(status_code=401)
     try:
-        body = PlaybackEventIn.model_validate_json(await request.body())
+        body = PlaybackEventIn.model_validate_json(raw)
     except ValidationError:
         return Response(status_code=422)
     survey.log_playback_event(
@@ -362,7 +372,8 @@ def complete(request: Request, session: SessionDep, settings: SettingsDep) -> Re
     if rated < total:
         return _redirect("/survey/clip")
     if participant.completed_at is None:
-        participant.completed_at = utcnow()
+        begin_write(session)
+        survey.mark_completed(session, participant)
         session.commit()
     code = participant.completion_code
     return _page(

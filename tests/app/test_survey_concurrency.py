@@ -1,0 +1,90 @@
+"""50 participants at once against a real uvicorn server: nothing lost, nothing duplicated.
+
+Every response is sent twice at the same moment (a double click, a platform retry), so the
+unique constraint race is exercised too; both copies must get the same response_id.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import httpx
+import pytest
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.models import Assignment, Participant, Response
+from tests.app.test_survey_api import answer
+
+N_PARTICIPANTS = 50
+CLIPS_EACH = 3
+
+pytestmark = pytest.mark.slow
+
+
+def test_fifty_participants_submitting_at_once_lose_nothing(
+    live_server: Any, imported_clips: list[str], db_session: Session
+) -> None:
+    server = live_server(clips_per_participant=CLIPS_EACH)
+    limits = httpx.Limits(max_connections=2 * N_PARTICIPANTS)
+    with httpx.Client(base_url=server.url, timeout=120.0, limits=limits) as client:
+        start = threading.Barrier(N_PARTICIPANTS)
+
+        def create(i: int) -> dict[str, Any]:
+            start.wait()
+            r = client.post("/api/v1/participants", json={"external_id": f"load-{i}"})
+            assert r.status_code == 201, r.text
+            return r.json()
+
+        with ThreadPoolExecutor(N_PARTICIPANTS) as pool:
+            people = list(pool.map(create, range(N_PARTICIPANTS)))
+
+        # Every participant's clips, read from their own /next sequence is not possible
+        # without answering, so take the assignment from the database.
+        jobs = []
+        for person in people:
+            pid = person["participant_id"]
+            auth = {"Authorization": f"Bearer {person['token']}"}
+            clips = db_session.scalars(
+                select(Assignment.clip_id).where(Assignment.participant_id == pid)
+            ).all()
+            for clip in clips:
+                body = answer(pid, clip)
+                jobs += [(body, auth), (body, auth)]  # the same body twice, back to back
+        go = threading.Barrier(2 * N_PARTICIPANTS)
+
+        def submit(job: tuple[dict[str, Any], dict[str, str]]) -> tuple[str, str, int, int]:
+            body, auth = job
+            try:
+                go.wait(timeout=30)
+            except threading.BrokenBarrierError:
+                pass  # the last, smaller batch: fire anyway
+            r = client.post("/api/v1/responses", json=body, headers=auth)
+            assert r.status_code in (200, 201), r.text
+            return body["participant_id"], body["clip_id"], r.status_code, r.json()["response_id"]
+
+        with ThreadPoolExecutor(2 * N_PARTICIPANTS) as pool:
+            results = list(pool.map(submit, jobs))
+
+    assert len(results) == 2 * N_PARTICIPANTS * CLIPS_EACH
+    by_pair: dict[tuple[str, str], list[tuple[int, int]]] = {}
+    for pid, clip, code, rid in results:
+        by_pair.setdefault((pid, clip), []).append((code, rid))
+    for pair, answers in by_pair.items():
+        codes = sorted(code for code, _ in answers)
+        assert codes == [200, 201], (pair, answers)  # exactly one insert, one replay
+        assert len({rid for _, rid in answers}) == 1, (pair, answers)
+
+    rows = db_session.execute(select(Response.participant_id, Response.clip_id)).all()
+    assert len(rows) == N_PARTICIPANTS * CLIPS_EACH
+    assert set(map(tuple, rows)) == set(by_pair)
+    completed = db_session.scalar(
+        select(func.count()).select_from(Participant).where(Participant.completed_at.is_not(None))
+    )
+    assert completed == N_PARTICIPANTS
+    # Assignment stayed balanced although the participants started at the same instant.
+    loads = Counter(clip for _, clip in rows)
+    assert max(loads.values()) - min(loads.values()) <= 1, loads
