@@ -169,6 +169,7 @@ class Frame:
     x: np.ndarray
     y: np.ndarray
     heading: np.ndarray
+    speed: np.ndarray
     length: np.ndarray
     width: np.ndarray
     vtype: list[str]
@@ -604,6 +605,7 @@ def run_episode(
                         x=cx[near],
                         y=cy[near],
                         heading=psi[near],
+                        speed=spd[near],
                         length=ln[near],
                         width=wd[near],
                         vtype=[types.get(v, "") for v in near_ids],

@@ -349,6 +349,21 @@ def evaluate(
     terms = {"route": route, "smoothness": smooth, "lane_change": lane_change, "speed": speed}
     base = route + smooth + lane_change + speed
     ok = cands.feasible & (collision_step < 0)
+    choose_ok, choose_step = ok, collision_step
+    if not ok.any() and n:
+        # Every candidate violates a margin (e.g. a car already within the 0.3 m lateral margin
+        # beside the ego): choosing "the latest violation" would then ignore real collisions,
+        # so fall back to the bare rectangles — the cheapest candidate that truly never
+        # overlaps anyone, and only failing that the latest true overlap.
+        bare = CollisionParams(margin_long=0.0, margin_lat=0.0, headway_s=0.0)
+        choose_step = np.concatenate([
+            first_collision(
+                st.x[lo : lo + block], st.y[lo : lo + block], epsi[lo : lo + block],
+                ego.length, ego.width, pred, params=bare, dt=dt,
+            )
+            for lo in range(0, k, block)
+        ])  # fmt: skip
+        choose_ok = cands.feasible & (choose_step < 0)
     total: dict[str, np.ndarray] = {}
     best: dict[str, int] = {}
     for p in POLICIES:
@@ -356,7 +371,7 @@ def evaluate(
             continue
         terms[f"proximity_{p}"] = prox_tdbm if p == "tdbm" else prox_auto
         total[p] = base + terms[f"proximity_{p}"]
-        best[p] = _choose(total[p], ok, collision_step, cands.feasible)
+        best[p] = _choose(total[p], choose_ok, choose_step, cands.feasible)
     return Evaluation(
         neighbor_ids=[b.id for b in nbrs],
         s_tdbm=s_tdbm,

@@ -181,3 +181,18 @@ def test_best_candidate_never_collides(nbrs, ego_speed) -> None:  # type: ignore
                     4.8,
                     1.9,
                 ), (policy, ev.best_id(policy), nb, t)
+
+
+def test_car_inside_the_lateral_margin_does_not_switch_off_collision_checks() -> None:
+    """A car beside, 0.2 m inside the lateral margin, makes every candidate violate a margin;
+    the planner must still avoid the slow car ahead (bare-rectangle fallback), i.e. brake."""
+    beside = Neighbor(id="b", x=0.0, y=5.55 + 2.1, speed=25.0, scores=CAREFUL)
+    slow = Neighbor(id="s", x=16.0, y=5.55, speed=15.0, scores=CAREFUL)
+    ev = evaluate(three_lane_scene(beside, slow))
+    assert not ev.collision_free.any()
+    best = ev.best_id("tdbm")
+    assert best.startswith("keep/") and float(best.split("a=")[1]) <= -4.0
+    st_ = ev.candidates.states
+    b = ev.best["tdbm"]
+    gap = (16.0 + 15.0 * np.arange(31) * 0.1) - st_.x[b] - 4.8
+    assert gap.min() > 0  # never reaches the slow car
