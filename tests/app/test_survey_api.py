@@ -299,3 +299,30 @@ def test_assignment_order_is_reproducible_from_the_seed(
         )
     assert orders[0] == orders[1]
     assert sorted(orders[2]) == sorted(orders[0]) == imported_clips
+
+
+def test_insert_race_on_the_unique_constraint_returns_the_winners_id(
+    client: TestClient, imported_clips: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Make the pre-insert check miss the stored row, as when two identical submissions pass
+    # it at the same instant: the loser's INSERT hits uq_responses_participant_id_clip_id.
+    from app.services import survey
+
+    pid, auth, _ = start(client)
+    clip = client.get(f"/api/v1/participants/{pid}/next", headers=auth).json()["clip_id"]
+    first = client.post("/api/v1/responses", json=answer(pid, clip), headers=auth)
+    real = survey._existing
+    calls = {"n": 0}
+
+    def miss_once(*args: Any) -> Any:
+        calls["n"] += 1
+        return None if calls["n"] == 1 else real(*args)
+
+    monkeypatch.setattr(survey, "_existing", miss_once)
+    again = client.post("/api/v1/responses", json=answer(pid, clip), headers=auth)
+    assert (again.status_code, again.json()) == (200, first.json())
+    calls["n"] = 0
+    changed = answer(pid, clip)
+    changed["attention"]["far"] = 2
+    conflict = client.post("/api/v1/responses", json=changed, headers=auth)
+    assert conflict.status_code == 409

@@ -6,6 +6,7 @@ unique constraint race is exercised too; both copies must get the same response_
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
@@ -58,10 +59,8 @@ def test_fifty_participants_submitting_at_once_lose_nothing(
 
         def submit(job: tuple[dict[str, Any], dict[str, str]]) -> tuple[str, str, int, int]:
             body, auth = job
-            try:
-                go.wait(timeout=30)
-            except threading.BrokenBarrierError:
-                pass  # the last, smaller batch: fire anyway
+            with contextlib.suppress(threading.BrokenBarrierError):
+                go.wait(timeout=30)  # a broken barrier (a slow batch) just fires at once
             r = client.post("/api/v1/responses", json=body, headers=auth)
             assert r.status_code in (200, 201), r.text
             return body["participant_id"], body["clip_id"], r.status_code, r.json()["response_id"]
