@@ -32,14 +32,27 @@ def _build_app(settings: Settings):  # type: ignore[no-untyped-def]
         _fail(str(exc))
 
 
-def _run(settings: Settings, host: str, port: int) -> None:
+def _run(settings: Settings, host: str, port: int, workers: int = 1) -> None:
     import uvicorn
 
     from app.services.clips import ManifestError
 
-    app = _build_app(settings)
+    app = _build_app(settings)  # also checks the set-up once, with a clear message
     try:
-        uvicorn.run(app, host=host, port=port, proxy_headers=True, log_level="info")
+        if workers > 1:
+            # Each worker process builds its own app from the TDBM_* environment; the app is
+            # stateless behind the database, so they share nothing else (DESIGN §9).
+            uvicorn.run(
+                "app.main:create_app",
+                factory=True,
+                host=host,
+                port=port,
+                workers=workers,
+                proxy_headers=True,
+                log_level="info",
+            )
+        else:
+            uvicorn.run(app, host=host, port=port, proxy_headers=True, log_level="info")
     except ManifestError as exc:  # raised from the start-up import of TDBM_CLIPS_DIR
         _fail(str(exc))
 
@@ -91,9 +104,12 @@ def register(cli: typer.Typer) -> None:
     def serve(
         host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
         port: int = typer.Option(8000, help="TCP port."),
+        workers: int = typer.Option(
+            1, min=1, help="uvicorn worker processes (needs PostgreSQL to scale writes)."
+        ),
     ) -> None:
         """Serve the survey, dashboard and REST API (settings from TDBM_* variables)."""
-        _run(get_settings(), host, port)
+        _run(get_settings(), host, port, workers)
 
     @db.command("upgrade")
     def db_upgrade(

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
-from sqlalchemy import func, select
+from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
 from analysis.keys import FEATURE_KEYS
@@ -21,6 +21,8 @@ from app.db import begin_write
 from app.models import Clip, Response
 
 __all__ = ["ImportReport", "ManifestError", "import_manifest", "load_manifest"]
+
+IMPORT_LOCK_KEY = 0x7D_B0_C1_1B
 
 #: Clip ids become URL segments and file names: keep them to a safe alphabet.
 CLIP_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$"
@@ -155,6 +157,10 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
     folder = manifest_path.parent
     added = updated = unchanged = 0
     begin_write(session)
+    if session.get_bind().dialect.name == "postgresql":
+        # Several uvicorn workers import TDBM_CLIPS_DIR at start-up at the same time: queue
+        # them, so the second finds the clips present instead of failing on their keys.
+        session.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": IMPORT_LOCK_KEY})
     rated = dict(
         session.execute(select(Response.clip_id, func.count()).group_by(Response.clip_id)).all()
     )

@@ -163,3 +163,25 @@ def test_import_refuses_to_change_a_rated_clip(
         with pytest.raises(ManifestError, match="already has 1 responses"):
             import_manifest(session, manifest)
         assert session.get(Clip, "clip-000").features["v_avg"] != 99.0
+
+
+def test_concurrent_imports_of_one_manifest_both_succeed(
+    tmp_path: Path, engine: Any, write_manifest: Any
+) -> None:
+    # What several uvicorn workers do at start-up with TDBM_CLIPS_DIR.
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    manifest = write_manifest(tmp_path / "m", 5)
+    barrier = threading.Barrier(4)
+
+    def run(_: int) -> int:
+        barrier.wait()
+        with Session(engine) as session:
+            return import_manifest(session, manifest).added
+
+    with ThreadPoolExecutor(4) as pool:
+        added = list(pool.map(run, range(4)))
+    assert sorted(added) == [0, 0, 0, 5]
+    with Session(engine) as session:
+        assert len(session.scalars(select(Clip)).all()) == 5
