@@ -28,45 +28,47 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="TDBM_", extra="ignore", frozen=True)
 
     database_url: str = Field(
-        DEFAULT_DATABASE_URL,
+        default=DEFAULT_DATABASE_URL,
         description="SQLAlchemy URL; sqlite:///FILE (default) or postgresql+psycopg://...",
     )
     admin_token: SecretStr | None = Field(
-        None, description="Researcher bearer token; required unless demo mode is on."
+        default=None, description="Researcher bearer token; required unless demo mode is on."
     )
-    demo: bool = Field(False, description="Demo mode: generate and print an admin token.")
+    demo: bool = Field(default=False, description="Demo mode: generate and print an admin token.")
     clips_dir: Path | None = Field(
-        None, description="Folder holding a renderer manifest.json, imported at start-up."
+        default=None, description="Folder holding a renderer manifest.json, imported at start-up."
     )
-    clips_per_participant: int = Field(10, ge=1, le=1000)
+    clips_per_participant: int = Field(default=10, ge=1, le=1000)
     completion_url: str | None = Field(
-        None,
+        default=None,
         description="Where to send participants at the end; '{code}' is replaced by the "
         "completion code, otherwise '?cc=CODE' is appended (Prolific's form).",
     )
     completion_code: str | None = Field(
-        None,
+        default=None,
         description="One study-wide completion code (Prolific style); by default each "
         "participant gets their own random code (MTurk style, verifiable per worker).",
     )
     attention_checks: int = Field(
-        0, ge=0, description="Instructed-response items per participant (0 = none)."
+        default=0, ge=0, description="Instructed-response items per participant (0 = none)."
     )
-    consent_file: Path = Field(DEFAULT_CONSENT_FILE)
+    consent_file: Path = Field(default=DEFAULT_CONSENT_FILE)
     study_title: str = "How do people judge drivers?"
     practice_clip_id: str | None = Field(
-        None, description="Clip shown on the instructions page; default the first clip by id."
+        default=None,
+        description="Clip shown on the instructions page; default the first clip by id.",
     )
     assignment_hold_hours: float = Field(
-        2.0,
+        default=2.0,
         gt=0,
         description="An unrated assignment counts towards a clip's load for this long after "
         "its participant started [h]; abandoned sessions stop blocking clips after that.",
     )
     secure_cookies: bool = Field(
-        True, description="Mark the researcher cookie Secure (participant cookies follow https)."
+        default=True,
+        description="Mark the researcher cookie Secure (participant cookies follow https).",
     )
-    video_cache_seconds: int = Field(3600, ge=0)
+    video_cache_seconds: int = Field(default=3600, ge=0)
 
     @field_validator("admin_token", mode="before")
     @classmethod

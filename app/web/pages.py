@@ -177,7 +177,12 @@ def consent(
                 settings,
                 platform=platform,
                 user_agent=request.headers.get("user-agent"),
-                **{PLATFORM_PARAMS[k]: v for k, v in ids.items()},
+                external_id=ids.get("PROLIFIC_PID"),
+                study_id=ids.get("STUDY_ID"),
+                session_id=ids.get("SESSION_ID"),
+                worker_id=ids.get("workerId"),
+                assignment_id=ids.get("assignmentId"),
+                hit_id=ids.get("hitId"),
             )
         except survey.NoClipsError:
             return _page(
