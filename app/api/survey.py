@@ -52,8 +52,12 @@ def _own(participant_id: str, participant: survey.Participant) -> None:
 
 @router.post("/participants", status_code=201, response_model=ParticipantCreated)
 def create_participant(
-    body: ParticipantIn, request: Request, session: SessionDep, settings: SettingsDep
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+    body: ParticipantIn | None = None,
 ) -> ParticipantCreated:
+    body = body or ParticipantIn()
     participant, token = survey.create_participant(
         session,
         settings,

@@ -219,6 +219,11 @@ def test_participant_body_unknown_key_is_422(client: TestClient, imported_clips:
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "prolific"
 
 
+def test_participant_body_is_optional(client: TestClient, imported_clips: list[str]) -> None:
+    r = client.post("/api/v1/participants")
+    assert r.status_code == 201 and r.json()["clips_total"] == 3
+
+
 def test_no_clips_is_503_with_hint(client: TestClient) -> None:
     r = client.post("/api/v1/participants", json={})
     assert r.status_code == 503 and "tdbm clips import" in r.json()["detail"]
