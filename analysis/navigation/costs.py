@@ -46,8 +46,6 @@ __all__ = [
 #: ego *precedes* it) or beside.
 PLACE_AHEAD, PLACE_BEHIND, PLACE_BESIDE = 0, 1, 2
 
-#: [m] beyond this distance exp(-d) is dropped from the AutonoVi sum (see the kernel).
-_AUTONOVI_CUTOFF = 40.0
 
 
 @dataclass(frozen=True)
@@ -248,11 +246,11 @@ def proximity_integrals(
     k, n, t = d.shape
     tdbm = autonovi = None
     if f_vehicle is not None:
-        # exp(-d) < 5e-18 beyond 40 m: summing only the nearer elements changes the total by
-        # less than F·1e-17 per element and skips the costly exp on the rest.
-        flat = np.flatnonzero(d < _AUTONOVI_CUTOFF)
-        w = np.exp(-d.ravel()[flat].astype(np.float64))
-        autonovi = f_vehicle * dt * np.bincount(flat // (n * t), weights=w, minlength=k)
+        # float32 exp over the whole block: SIMD, ~1 ns per element; per-candidate sums of
+        # n·t ≤ 6000 terms keep float32's relative error near 1e-6
+        e = np.negative(d)
+        np.exp(e, out=e)
+        autonovi = f_vehicle * dt * e.reshape(k, -1).sum(axis=1).astype(np.float64)
     if place_weights is None or far_weight is None:
         return tdbm, autonovi
     # Far ramp on every element, the near ramp only where d < d_t: few elements in real
