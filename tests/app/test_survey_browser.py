@@ -34,15 +34,31 @@ def server(
     return live_server(clips_per_participant=3, attention_checks=1)
 
 
-def _gate_is_closed(page: Any) -> None:
-    state = page.evaluate(
-        """() => ({next: document.getElementById('next-button').disabled,
-                   answers: document.getElementById('answers').disabled,
-                   ended: document.getElementById('clip-video').ended})"""
-    )
-    if state["ended"]:  # the machine was too slow to look before the 2 s clip ended
-        pytest.skip("the clip ended before the gate could be inspected")
-    assert state["next"] and state["answers"], state
+#: Records, in the page, the gate's state when the DOM is ready and at the moment the Next
+#: button changes, with how far the video had played then: proof that the button opened only
+#: once the clip had played to its end, whatever the speed of the machine.
+GATE_RECORDER = """
+window.__gate = [];
+document.addEventListener("DOMContentLoaded", () => {
+  const next = document.getElementById("next-button");
+  const video = document.getElementById("clip-video");
+  if (!next || !video) return;
+  const played = () => (video.played.length ? video.played.end(video.played.length - 1) : 0);
+  window.__gate.push({at: "load", next: next.disabled,
+                      answers: document.getElementById("answers").disabled, played: played()});
+  new MutationObserver(() => window.__gate.push(
+    {at: "change", next: next.disabled, played: played(), duration: video.duration}
+  )).observe(next, {attributes: true, attributeFilter: ["disabled"]});
+});
+"""
+
+
+def _gate_was_closed_until_the_end(page: Any) -> None:
+    log = page.evaluate("() => window.__gate")
+    assert log[0]["at"] == "load" and log[0]["next"] and log[0]["answers"], log
+    opened = [e for e in log if e["at"] == "change" and not e["next"]]
+    assert opened, log
+    assert opened[0]["played"] >= opened[0]["duration"] - 0.05, log
 
 
 def _wait_for_gate(page: Any) -> None:
@@ -74,14 +90,15 @@ def test_one_participant_completes_the_survey_by_clicking(
     server: Any, browser: Any, db_session: Session
 ) -> None:
     context = browser.new_context(viewport={"width": 1280, "height": 900})
+    context.add_init_script(GATE_RECORDER)
     page = context.new_page()
     page.goto(f"{server.url}/survey/start?PROLIFIC_PID=pw-1&STUDY_ID=st-1&SESSION_ID=se-1")
     assert page.get_by_role("heading", name="Information and consent").is_visible()
     page.get_by_role("button", name="I agree, start the study").click()
 
     page.wait_for_url("**/survey/instructions")
-    _gate_is_closed(page)
     _wait_for_gate(page)
+    _gate_was_closed_until_the_end(page)
     _answer_by_clicking(page, 0, 0)
     page.get_by_role("button", name="Start the survey").click()
 
@@ -89,10 +106,8 @@ def test_one_participant_completes_the_survey_by_clicking(
     for index in (1, 2, 3):
         page.wait_for_url("**/survey/clip")
         assert page.locator("#progress-text").inner_text() == f"Clip {index} of 3"
-        _gate_is_closed(page)
-        radio = page.locator("#q-aggressive input[type=radio]").first
-        assert radio.is_disabled()
         _wait_for_gate(page)
+        _gate_was_closed_until_the_end(page)
         _answer_by_clicking(page, *chosen[index])
         page.locator("#next-button").click()
 
