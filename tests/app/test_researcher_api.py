@@ -85,3 +85,17 @@ def test_exports_flag_attention_checks(
 def test_unknown_export_format_is_422(client: TestClient, admin_headers: dict[str, str]) -> None:
     r = client.get("/api/v1/responses?format=xml", headers=admin_headers)
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "format"
+
+
+def test_openapi_lists_the_design_routes(client: TestClient) -> None:
+    paths = client.get("/openapi.json").json()["paths"]
+    for path, method in [
+        ("/api/v1/participants", "post"),
+        ("/api/v1/participants/{participant_id}", "get"),
+        ("/api/v1/participants/{participant_id}/next", "get"),
+        ("/api/v1/responses", "post"),
+        ("/api/v1/responses", "get"),
+        ("/api/v1/clips", "get"),
+    ]:
+        assert method in paths[path], (path, method)
+    assert client.get("/docs").status_code == 200
