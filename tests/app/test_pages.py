@@ -204,3 +204,23 @@ def test_dashboard_counts_and_histogram(
     assert re.search(r'id="stat-completed">0<', page)
     # one clip has n=1 with its single count under +3
     assert re.search(r"<td>1</td><td>3\.00</td>", page)
+
+
+def test_dashboard_counts_attention_check_failures(
+    make_settings: Any, imported_clips: list[str], admin_headers: dict[str, str]
+) -> None:
+    from tests.app.test_survey_api import answer, start
+
+    settings = make_settings(attention_checks=3, clips_per_participant=3)
+    with TestClient(create_app(settings), base_url="https://testserver") as c:
+        for wrong in (0, 2):  # the second participant fails two of their three checks
+            pid, auth, _ = start(c)
+            for i in range(3):
+                nxt = c.get(f"/api/v1/participants/{pid}/next", headers=auth).json()
+                value = nxt["attention_check"]["instructed_value"]
+                body = answer(pid, nxt["clip_id"], attention_check=-value if i < wrong else value)
+                assert c.post("/api/v1/responses", json=body, headers=auth).status_code == 201
+        page = c.get("/dashboard", headers=admin_headers).text
+    assert re.search(r'id="stat-checks-failed">2 / 6<', page)
+    assert re.search(r'id="stat-participants-failing">1<', page)
+    assert re.search(r'id="stat-completed">2<', page)
