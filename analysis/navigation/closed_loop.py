@@ -443,6 +443,14 @@ def run_episode(
             keepRoute=1,
         )
         ls.vehicle.setLaneChangeMode("ego", 0)
+        # SUMO derives a moved vehicle's speed from the distance moved in the step (tens of m):
+        # pin the speed for that step, then hand it back to SUMO's car following.
+        ls.vehicle.setSpeed("ego", speed0)
+        advance()
+        ls.vehicle.setSpeed("ego", -1)
+        # after a moveToXY SUMO no longer applies the lane's speed limit to the ego's own
+        # driving (it accelerated past 50 m/s): cap it at the desired speed for the pre-roll
+        ls.vehicle.setMaxSpeed("ego", v_des)
 
         def observe(t: float, ego_state: tuple[float, float, float] | None) -> tuple[Any, ...]:
             """Every other vehicle's centre, heading, speed, size; appends all histories."""
@@ -475,6 +483,7 @@ def run_episode(
         (fx, fy), a = ls.vehicle.getPosition("ego"), ls.vehicle.getAngle("ego")
         h = math.radians(a - 90.0)
         ls.vehicle.setSpeedMode("ego", 0)
+        ls.vehicle.setMaxSpeed("ego", 1.5 * v_des)  # the planner's own cap applies from now
         ego_y = -fy + el / 2 * math.sin(h)
         lane_now = int(lane_of(ego_y, lw, cfg.lanes))
         ego = Ego(
