@@ -120,9 +120,9 @@ def post_response(
 @router.post("/participants/{participant_id}/events", status_code=201)
 def post_playback_event(
     participant_id: str, body: PlaybackEventIn, participant: ParticipantDep, session: SessionDep
-) -> dict[str, int]:
+) -> dict[str, int | None]:
     _own(participant_id, participant)
     event = survey.log_playback_event(
         session, participant, clip_id=body.clip_id, kind=body.kind, detail=body.detail
     )
-    return {"event_id": event.id}
+    return {"event_id": event.id if event is not None else None}

@@ -57,6 +57,9 @@ __all__ = [
 #: inattentive rater picks by default).
 CHECK_VALUES = (-3, -2, -1, 1, 2, 3)
 
+#: Playback events kept per participant (see log_playback_event).
+MAX_EVENTS_PER_PARTICIPANT = 200
+
 #: Key of PostgreSQL's transaction-scoped advisory lock that serialises assignment, so two
 #: participants starting at the same instant see each other's assignments (SQLite's
 #: BEGIN IMMEDIATE already serialises writers).
@@ -405,9 +408,21 @@ def log_playback_event(
     clip_id: str | None,
     kind: str,
     detail: str | None,
-) -> PlaybackEvent:
-    """Record a video problem the page reported (unknown clip ids are kept as null)."""
+) -> PlaybackEvent | None:
+    """Record a video problem the page reported (unknown clip ids are kept as null).
+
+    At most :data:`MAX_EVENTS_PER_PARTICIPANT` are kept per participant, so a page stuck in a
+    stall loop cannot flood the table; returns None for the ones dropped.
+    """
     begin_write(session)
+    stored = session.scalar(
+        select(func.count())
+        .select_from(PlaybackEvent)
+        .where(PlaybackEvent.participant_id == participant.id)
+    )
+    if (stored or 0) >= MAX_EVENTS_PER_PARTICIPANT:
+        session.rollback()
+        return None
     if clip_id is not None and session.get(Clip, clip_id) is None:
         detail = f"[unknown clip {clip_id[:200]!r}] {detail or ''}"
         clip_id = None

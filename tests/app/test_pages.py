@@ -224,3 +224,15 @@ def test_dashboard_counts_attention_check_failures(
     assert re.search(r'id="stat-checks-failed">2 / 6<', page)
     assert re.search(r'id="stat-participants-failing">1<', page)
     assert re.search(r'id="stat-completed">2<', page)
+
+
+def test_playback_events_are_capped_per_participant(
+    client: TestClient, imported_clips: list[str], db_session: Session, monkeypatch: Any
+) -> None:
+    from app.services import survey
+
+    monkeypatch.setattr(survey, "MAX_EVENTS_PER_PARTICIPANT", 3)
+    consent(client)
+    for _ in range(5):
+        assert client.post("/survey/events", json={"kind": "stalled"}).status_code == 204
+    assert len(db_session.scalars(select(PlaybackEvent)).all()) == 3
