@@ -38,6 +38,19 @@ def _run(settings: Settings, host: str, port: int, workers: int = 1) -> None:
     from app.services.clips import ManifestError
 
     app = _build_app(settings)  # also checks the set-up once, with a clear message
+    if settings.clips_dir is not None:
+        # Import here first so a bad manifest is a one-line error, not a start-up traceback
+        # from uvicorn; the app's own start-up import then finds every clip unchanged.
+        from app.services.clips import import_manifest
+
+        try:
+            with app.state.sessionmaker() as session:
+                report = import_manifest(session, settings.clips_dir / "manifest.json")
+        except ManifestError as exc:
+            _fail(str(exc))
+        finally:
+            app.state.engine.dispose()
+        typer.echo(f"{report.manifest}: {report.total} clips ({report.added} new)")
     try:
         if workers > 1:
             # Each worker process builds its own app from the TDBM_* environment; the app is

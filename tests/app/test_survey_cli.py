@@ -79,3 +79,17 @@ def test_serve_refuses_without_admin_token(env: str, monkeypatch: pytest.MonkeyP
     get_settings.cache_clear()
     result = CliRunner().invoke(cli, ["serve", "--port", "1"])
     assert result.exit_code == 1 and "TDBM_ADMIN_TOKEN is not set" in result.output
+
+
+def test_serve_refuses_a_bad_clips_dir_in_one_line(
+    env: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    CliRunner().invoke(cli, ["db", "upgrade"])
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "manifest.json").write_text('{"schema_version": 1, "clips": [{}]}')
+    monkeypatch.setenv("TDBM_CLIPS_DIR", str(tmp_path / "bad"))
+    get_settings.cache_clear()
+    result = CliRunner().invoke(cli, ["serve", "--port", "1"])
+    assert result.exit_code == 1
+    assert "clips[0] (None).clip_id: Field required" in result.output
+    assert "Traceback" not in result.output
