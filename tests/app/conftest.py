@@ -33,6 +33,10 @@ Fixtures (function scope unless said otherwise):
 ``live_server``   ``live_server(**settings_overrides) -> LiveServer`` (``.url``, ``.settings``,
                   ``.admin_token``): the app under a real uvicorn in a thread, stopped after
                   the test; Secure cookies off (plain http on 127.0.0.1)
+
+One backend only: ``@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)``.
+App code that writes should open its transaction with ``app.db.begin_write(session)``
+(BEGIN IMMEDIATE on SQLite; see app/db.py).
 """
 
 from __future__ import annotations
