@@ -127,8 +127,13 @@ def derivatives(
         Tracks shorter than ``window`` use the longest odd window that fits them.
     """
     dt = 1.0 / fps
-    out = np.full(values.shape, np.nan)
     lengths = ends - starts
+    # Work relative to each track's first sample: a derivative does not change, and smaller
+    # magnitudes keep digits that the filter's cancelling terms would lose (positions of
+    # hundreds of metres against jerks of a few mm/s³).
+    origin = np.repeat(values[starts], lengths)
+    values = values - origin
+    out = np.full(values.shape, np.nan)
     coeffs = savgol_coeffs(window, POLYORDER, deriv=deriv, delta=dt)
     out[:] = np.convolve(values, coeffs, mode="same")
     half = window // 2
@@ -149,7 +154,7 @@ def derivatives(
             out[s:e] = np.nan
             continue
         out[s:e] = savgol_filter(values[s:e], w, POLYORDER, deriv=deriv, delta=dt, mode="interp")
-    return out
+    return out + origin if deriv == 0 else out
 
 
 @dataclass(frozen=True)

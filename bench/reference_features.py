@@ -53,8 +53,9 @@ def reference_features(tracks: Tracks, params: FeatureParams | None = None) -> p
         w = _window_length(p.smooth_window_s, fps, len(idx))
         if w is None:
             continue
-        xs = np.array([rows[i]["x"] for i in idx])
-        ys = np.array([rows[i]["y"] for i in idx])
+        # Positions relative to the track's first sample keep the filter's digits.
+        xs = np.array([rows[i]["x"] - rows[idx[0]]["x"] for i in idx])
+        ys = np.array([rows[i]["y"] - rows[idx[0]]["y"] for i in idx])
         for out, values, k in ((vx, xs, 1), (vy, ys, 1), (jx, xs, 3), (jy, ys, 3)):
             out[idx] = savgol_filter(values, w, 3, deriv=k, delta=dt, mode="interp")
     speed = []

@@ -114,7 +114,9 @@ def test_committed_reference_scaling_is_what_the_sample_traffic_gives():
         got = committed["scaling"][key]
         assert got["fill_rule"] == want["fill_rule"]
         for field in ("p5", "p95", "fill"):
-            assert got[field] == pytest.approx(want[field], rel=1e-12, abs=1e-12), (key, field)
+            # 1e-9: a real change of the sample or of a definition moves these by far more,
+            # while a harmless reordering of floating-point sums moves their last digits.
+            assert got[field] == pytest.approx(want[field], rel=1e-9, abs=1e-12), (key, field)
     assert paper_2018().scaling["s_front"].p95 == committed["scaling"]["s_front"]["p95"]
 
 
