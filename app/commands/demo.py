@@ -3,18 +3,27 @@
 1. the ten features of every vehicle of the committed SUMO sample traffic
    (``analysis/data/sample_traffic.txt.gz``), summarised per driver type;
 2. a dozen clips of diverse drivers rendered from it (finished clips are skipped on a rerun);
-3. the survey: the SQLite database migrated, the clips imported, the server started on
-   127.0.0.1:8000 with the admin token and survey link printed.
+3. the survey: the demo's own SQLite database (``demo_out/demo.db``, so simulated answers never
+   mix with a real study's) migrated, the clips imported, the server started on 127.0.0.1:8000
+   with the admin token and survey link printed;
+4. once the server answers, ``--raters`` simulated participants (default 20) take the survey
+   over HTTP as a participant's page would, and the model is refitted (``POST /api/v1/fits``),
+   so the dashboard opens with ratings and a fit. ``--raters 0`` leaves the study empty.
 
 ``--no-serve`` stops after step 2 and the database migration (for scripted checks).
 """
 
 from __future__ import annotations
 
+import os
+import secrets
+import threading
+import time
 import warnings
 from pathlib import Path
 from typing import Annotated
 
+import httpx
 import pandas as pd
 import typer
 
@@ -54,6 +63,44 @@ def _render(out_dir: Path, n: int, workers: int | None) -> Path:
     return clips_dir
 
 
+def _wait_until_up(url: str, timeout_s: float = 120.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{url}/docs", timeout=2.0).status_code == 200:
+                return True
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.5)
+    return False
+
+
+def _rate_and_fit(url: str, token: str, raters: int) -> None:
+    """Simulated participants take the survey, then the model is refitted (runs in a thread)."""
+    from app.services.simulate import SimulationError, simulate_raters
+
+    if not _wait_until_up(url):
+        typer.echo("demo: the server did not come up; no simulated raters", err=True)
+        return
+    try:
+        report = simulate_raters(url, raters, admin_token=token, noise=0.7, seed=0)
+    except SimulationError as exc:
+        typer.echo(f"demo: simulated raters refused: {exc}", err=True)
+        return
+    reply = httpx.post(f"{url}/api/v1/fits", headers={"Authorization": f"Bearer {token}"},
+                       timeout=120.0)
+    if reply.status_code != 201:
+        typer.echo(f"demo: refit refused ({reply.status_code}): {reply.text}", err=True)
+        return
+    fit = reply.json()
+    pc1 = fit["pca"]["explained_variance_ratio"][0]
+    typer.echo(
+        f"demo: {report.participants} simulated participants stored {report.responses} "
+        f"responses; fit {fit['id']} on {fit['n_responses']} responses, PC1 explains "
+        f"{pc1:.0%} (see the dashboard)"
+    )
+
+
 def register(cli: typer.Typer) -> None:
     @cli.command("demo")
     def demo(
@@ -65,19 +112,29 @@ def register(cli: typer.Typer) -> None:
         serve: Annotated[bool, typer.Option(help="Start the survey server at the end.")] = True,
         host: Annotated[str, typer.Option(help="Server address.")] = "127.0.0.1",
         port: Annotated[int, typer.Option(help="Server port.")] = 8000,
+        raters: Annotated[int, typer.Option(
+            min=0, help="Simulated participants who take the survey once it is up.")] = 20,
     ) -> None:
         """Run everything on the embedded sample traffic: features, clips, survey server."""
         from app.commands.survey import serve_demo
+        from app.db import upgrade
+        from app.settings import get_settings
 
         with cli_errors():
             out.mkdir(parents=True, exist_ok=True)
             _features(out)
             clips_dir = _render(out, clips, workers)
-        if serve:
-            serve_demo(clips_dir, host=host, port=port)
-        else:
-            from app.db import upgrade
-            from app.settings import get_settings
-
+        # The demo's own database and token, unless the environment names them.
+        os.environ.setdefault("TDBM_DATABASE_URL", f"sqlite:///{(out / 'demo.db').resolve()}")
+        os.environ.setdefault("TDBM_ADMIN_TOKEN", secrets.token_urlsafe(24))
+        get_settings.cache_clear()
+        if not serve:
             upgrade(get_settings().database_url)
             typer.echo("database migrated; not serving (--no-serve)")
+            return
+        if raters:
+            url = f"http://{host}:{port}"
+            token = os.environ["TDBM_ADMIN_TOKEN"]
+            threading.Thread(target=_rate_and_fit, args=(url, token, raters),
+                             daemon=True).start()
+        serve_demo(clips_dir, host=host, port=port)
