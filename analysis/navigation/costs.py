@@ -47,7 +47,6 @@ __all__ = [
 PLACE_AHEAD, PLACE_BEHIND, PLACE_BESIDE = 0, 1, 2
 
 
-
 @dataclass(frozen=True)
 class CostWeights:
     """Weights of the AutonoVi cost terms; the total is their weighted sum.

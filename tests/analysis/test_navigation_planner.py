@@ -98,6 +98,7 @@ def test_blocked_lane_change_is_eliminated() -> None:
         )
     )
     ids = ev.candidates.ids
+
     def accel(cid: str) -> float:
         return float(cid.split("a=")[1])
 
