@@ -135,7 +135,8 @@ def derivatives(
     values = values - origin
     out = np.full(values.shape, np.nan)
     coeffs = savgol_coeffs(window, POLYORDER, deriv=deriv, delta=dt)
-    out[:] = np.convolve(values, coeffs, mode="same")
+    if len(values) >= window:  # else every track is short and takes the loop below
+        out[:] = np.convolve(values, coeffs, mode="same")
     half = window // 2
     full = lengths >= window
     if full.any():

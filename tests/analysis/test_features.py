@@ -263,3 +263,19 @@ def test_features_bad_window_names_vehicle():
     windows = pd.DataFrame({"vehicle_id": [9], "start_frame": [0], "end_frame": [4]})
     with pytest.raises(ValueError, match="vehicle 9 is not in"):
         compute_features(tr, windows=windows)
+
+
+@pytest.mark.parametrize("n_frames", [2, 4, 6])
+def test_features_of_a_site_shorter_than_the_filter_window(n_frames):
+    # Four samples at 2 Hz (a planner history): the 1.5 s window needs 5, the site has fewer.
+    fps = 2.0
+    f = np.arange(n_frames)
+    tr = make_tracks(vehicle(1, f, x=26.0 * f / fps, y=np.full(n_frames, lane_centre(2)),
+                             speed=np.full(n_frames, 26.0), fps=fps), fps=fps)
+    row = only(compute_features(tr, params=PARAMS), 1)
+    assert row["n_frames"] == n_frames
+    if n_frames < 5:  # too short for a cubic fit: no jerks, speed as recorded
+        assert np.isnan(row["j_p"]) and row["v_avg"] == pytest.approx(26.0)
+    else:
+        assert row["j_p"] == pytest.approx(0.0, abs=1e-9)
+        assert row["v_avg"] == pytest.approx(26.0)
