@@ -201,9 +201,7 @@ def _leader_follower(
     return leader, rel_front, gap, rel_back
 
 
-def _adjacent(
-    index: _LaneIndex, speed: np.ndarray, r_adj: float
-) -> tuple[np.ndarray, np.ndarray]:
+def _adjacent(index: _LaneIndex, speed: np.ndarray, r_adj: float) -> tuple[np.ndarray, np.ndarray]:
     """Mean ``v - v_n`` over vehicles in lane - 1 (left) and lane + 1 (right) within ±r_adj.
 
     Prefix sums of the sorted speeds give each range's speed sum. The speeds are centred on
@@ -417,8 +415,9 @@ def frame_quantities(tracks: Tracks, params: FeatureParams | None = None) -> Fra
         y_dist = (lane - 0.5) * params.nominal_lane_width_m
     # Centre to centre: x is the front bumper, the centre is half a length behind it.
     x_centre = x - length / 2
-    nei_rate, has_nei = _nei_rates(frame, x_centre, y_dist, speed, r_nei=params.r_nei_m,
-                                   d_min=params.d_min_m)
+    nei_rate, has_nei = _nei_rates(
+        frame, x_centre, y_dist, speed, r_nei=params.r_nei_m, d_min=params.d_min_m
+    )
     min_frames = int(np.ceil(params.k_s * tracks.fps - 1e-9))
     change = lane_change_rows(vid, frame, lane, min_frames=min_frames)
     if tracks.has_lateral:
@@ -452,8 +451,9 @@ def tumbling_windows(tracks: Tracks, window_s: float) -> pd.DataFrame:
     """
     n = int(round(window_s * tracks.fps))
     if n < 1:
-        raise ValueError(f"`window_s` must be at least one frame (1/{tracks.fps} s); "
-                         f"got {window_s}")
+        raise ValueError(
+            f"`window_s` must be at least one frame (1/{tracks.fps} s); got {window_s}"
+        )
     g = tracks.data.groupby("vehicle_id", sort=True)["frame"]
     first = g.min()
     last = g.max()
@@ -479,8 +479,9 @@ def default_windows(tracks: Tracks, window_s: float | None) -> pd.DataFrame:
     vid = tracks.data["vehicle_id"].to_numpy()
     frame = tracks.data["frame"].to_numpy()
     starts, ends = track_bounds(vid)
-    return pd.DataFrame({"vehicle_id": vid[starts], "start_frame": frame[starts],
-                         "end_frame": frame[ends - 1]})
+    return pd.DataFrame(
+        {"vehicle_id": vid[starts], "start_frame": frame[starts], "end_frame": frame[ends - 1]}
+    )
 
 
 def compute_features(
@@ -600,8 +601,10 @@ def _window_rows(tracks: Tracks, windows: pd.DataFrame) -> tuple[np.ndarray, np.
     """Row range [lo, hi) of each window in ``tracks.data``; errors name the bad window."""
     missing = {"vehicle_id", "start_frame", "end_frame"} - set(windows.columns)
     if missing:
-        raise ValueError(f"`windows` lacks column(s) {sorted(missing)}; expected vehicle_id, "
-                         "start_frame, end_frame")
+        raise ValueError(
+            f"`windows` lacks column(s) {sorted(missing)}; expected vehicle_id, "
+            "start_frame, end_frame"
+        )
     d = tracks.data
     vid = d["vehicle_id"].to_numpy()
     frame = d["frame"].to_numpy()
@@ -627,6 +630,7 @@ def _window_rows(tracks: Tracks, windows: pd.DataFrame) -> tuple[np.ndarray, np.
     empty = hi <= lo
     if empty.any():
         i = int(np.flatnonzero(empty)[0])
-        raise ValueError(f"window {i}: vehicle {w_vid[i]} has no frames in "
-                         f"[{w_start[i]}, {w_end[i]}]")
+        raise ValueError(
+            f"window {i}: vehicle {w_vid[i]} has no frames in [{w_start[i]}, {w_end[i]}]"
+        )
     return lo, hi

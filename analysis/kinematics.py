@@ -90,10 +90,9 @@ def track_bounds(vehicle_id: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _edge_operators(window: int, deriv: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Matrices giving scipy's ``mode="interp"`` edge values from a track's first/last window."""
     eye = np.eye(window)
-    response = savgol_filter(eye, window, POLYORDER, deriv=deriv, delta=dt, axis=0,
-                             mode="interp")
+    response = savgol_filter(eye, window, POLYORDER, deriv=deriv, delta=dt, axis=0, mode="interp")
     half = window // 2
-    return response[:half].copy(), response[window - half:].copy()
+    return response[:half].copy(), response[window - half :].copy()
 
 
 def derivatives(

@@ -54,16 +54,19 @@ def halo_seconds(params: FeatureParams) -> float:
     return 3 * params.k_s + 2 * params.smooth_window_s + params.tau_s
 
 
-def time_partitions(frames: np.ndarray, *, fps: float, partition_s: float,
-                    halo_s: float) -> list[tuple[int, int, int, int]]:
+def time_partitions(
+    frames: np.ndarray, *, fps: float, partition_s: float, halo_s: float
+) -> list[tuple[int, int, int, int]]:
     """``(core_lo, core_hi, halo_lo, halo_hi)`` frame ranges (half-open) covering ``frames``."""
     if not partition_s > 0:
         raise ValueError(f"`partition_s` must be > 0; got {partition_s}")
     step = max(1, int(round(partition_s * fps)))
     halo = int(np.ceil(halo_s * fps))
     first, last = int(frames.min()), int(frames.max()) + 1
-    return [(lo, min(lo + step, last), lo - halo, min(lo + step, last) + halo)
-            for lo in range(first, last, step)]
+    return [
+        (lo, min(lo + step, last), lo - halo, min(lo + step, last) + halo)
+        for lo in range(first, last, step)
+    ]
 
 
 def _read(path: str, fmt: str) -> list[Tracks]:
@@ -80,12 +83,14 @@ def _site_params(site: Tracks, params: FeatureParams) -> FeatureParams:
         return params
     centres = site.data.groupby("lane")["y"].median()
     return dataclasses.replace(
-        params, lane_centres_m=tuple((int(k), float(v)) for k, v in centres.items()))
+        params, lane_centres_m=tuple((int(k), float(v)) for k, v in centres.items())
+    )
 
 
 def _partitions(site: Tracks, partition_s: float, halo_s: float) -> list[tuple[int, int, int, int]]:
-    return time_partitions(site.data["frame"].to_numpy(), fps=site.fps, partition_s=partition_s,
-                           halo_s=halo_s)
+    return time_partitions(
+        site.data["frame"].to_numpy(), fps=site.fps, partition_s=partition_s, halo_s=halo_s
+    )
 
 
 def _partition_quantities(
@@ -104,8 +109,9 @@ def _partition_quantities(
     return rows[core], values
 
 
-def _assemble(site: Tracks, window_s: float | None,
-              parts: list[tuple[np.ndarray, dict[str, np.ndarray]]]) -> SiteResult:
+def _assemble(
+    site: Tracks, window_s: float | None, parts: list[tuple[np.ndarray, dict[str, np.ndarray]]]
+) -> SiteResult:
     n = len(site)
     arrays: dict[str, np.ndarray] = {}
     for rows, values in parts:
@@ -120,8 +126,9 @@ def _assemble(site: Tracks, window_s: float | None,
         raise RuntimeError(f"{site.source}: partitions left {int((~covered).sum())} rows out")
     q = FrameQuantities(**arrays)
     table = aggregate(site, q, default_windows(site, window_s))
-    return SiteResult(source=site.source, location=site.location,
-                      has_lateral=site.has_lateral, table=table)
+    return SiteResult(
+        source=site.source, location=site.location, has_lateral=site.has_lateral, table=table
+    )
 
 
 def features_on_cluster(

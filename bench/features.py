@@ -59,12 +59,23 @@ def synthetic_traffic(n_rows: int, per_frame: int, seed: int = 0) -> Tracks:
             y = y + side * LANE_WIDTH * (1 - np.cos(np.pi * s)) / 2
         y += rng.normal(0, 0.02, steps)  # measurement noise
         keep = frame < n_frames
-        parts.append(pd.DataFrame({
-            "vehicle_id": vid, "frame": frame[keep], "x": x[keep], "y": y[keep],
-            "speed": v, "accel": 0.0,
-            "lane": np.clip(np.floor(y[keep] / LANE_WIDTH).astype(int) + 1, 1, LANES),
-            "length": 4.5, "width": 1.8, "preceding": 0, "following": 0,
-        }))
+        parts.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": vid,
+                    "frame": frame[keep],
+                    "x": x[keep],
+                    "y": y[keep],
+                    "speed": v,
+                    "accel": 0.0,
+                    "lane": np.clip(np.floor(y[keep] / LANE_WIDTH).astype(int) + 1, 1, LANES),
+                    "length": 4.5,
+                    "width": 1.8,
+                    "preceding": 0,
+                    "following": 0,
+                }
+            )
+        )
     data = pd.concat(parts, ignore_index=True)
     return from_frame(data, fps=FPS, source="synthetic")
 
@@ -72,8 +83,7 @@ def synthetic_traffic(n_rows: int, per_frame: int, seed: int = 0) -> Tracks:
 def _relative_difference(a: pd.DataFrame, b: pd.DataFrame) -> float:
     """Largest |a - b| / max(|a|, |b|) over every feature and count; NaNs must match."""
     worst = 0.0
-    for key in (*FEATURE_KEYS, "lane_changes", "n_front", "n_back", "n_left", "n_right",
-                "n_nei"):
+    for key in (*FEATURE_KEYS, "lane_changes", "n_front", "n_back", "n_left", "n_right", "n_nei"):
         x, y = a[key].to_numpy(float), b[key].to_numpy(float)
         if not (np.isnan(x) == np.isnan(y)).all():
             return float("inf")
@@ -100,8 +110,10 @@ def main() -> None:
         src = tmp_path / "synthetic.txt"
         write_ngsim_txt(tracks, src)
         per_frame = tracks.data.groupby("frame").size()
-        print(f"input: {len(tracks):,} rows, {tracks.n_vehicles:,} vehicles, "
-              f"{per_frame.median():.0f} per frame (median), {src.stat().st_size / 1e6:.0f} MB")
+        print(
+            f"input: {len(tracks):,} rows, {tracks.n_vehicles:,} vehicles, "
+            f"{per_frame.median():.0f} per frame (median), {src.stat().st_size / 1e6:.0f} MB"
+        )
 
         best = float("inf")
         for _ in range(args.repeat):
@@ -110,8 +122,10 @@ def main() -> None:
             _write(table, tmp_path / "features.parquet")
             best = min(best, time.perf_counter() - t0)
         fast_rate = len(tracks) / best
-        print(f"tdbm features end to end (read + features + parquet): {best:.2f} s, "
-              f"{fast_rate:,.0f} rows/s (best of {args.repeat})")
+        print(
+            f"tdbm features end to end (read + features + parquet): {best:.2f} s, "
+            f"{fast_rate:,.0f} rows/s (best of {args.repeat})"
+        )
 
         # Both implementations on the same slice of frames.
         frames = np.sort(tracks.data["frame"].unique())
@@ -124,8 +138,9 @@ def main() -> None:
         ref_time = time.perf_counter() - t0
         ours = compute_features(sliced).sort_values("vehicle_id").reset_index(drop=True)
         ref_rate = len(sliced) / ref_time
-        print(f"reference (loops) on {len(sliced):,} rows: {ref_time:.2f} s, "
-              f"{ref_rate:,.0f} rows/s")
+        print(
+            f"reference (loops) on {len(sliced):,} rows: {ref_time:.2f} s, {ref_rate:,.0f} rows/s"
+        )
         print(f"speed-up: {fast_rate / ref_rate:,.0f}x")
         print(f"largest relative difference: {_relative_difference(ours, ref):.2e}")
 

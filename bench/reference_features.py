@@ -130,18 +130,25 @@ def reference_features(tracks: Tracks, params: FeatureParams | None = None) -> p
                 runs[-1].append(i)
             else:
                 runs.append([i])
-        stable = [run for n, run in enumerate(runs)
-                  if rows[run[-1]]["frame"] - rows[run[0]]["frame"] + 1 >= min_frames
-                  or n == 0 or n == len(runs) - 1]
-        change_frames = [rows[b[0]]["frame"] for a, b in zip(stable, stable[1:], strict=False)
-                         if rows[a[0]]["lane"] != rows[b[0]]["lane"]]
+        stable = [
+            run
+            for n, run in enumerate(runs)
+            if rows[run[-1]]["frame"] - rows[run[0]]["frame"] + 1 >= min_frames
+            or n == 0
+            or n == len(runs) - 1
+        ]
+        change_frames = [
+            rows[b[0]]["frame"]
+            for a, b in zip(stable, stable[1:], strict=False)
+            if rows[a[0]]["lane"] != rows[b[0]]["lane"]
+        ]
         center = 0.0
         for pos, i in enumerate(idx):
             f = rows[i]["frame"]
             masked = any(abs(f - c) <= k_frames for c in change_frames)
             s_c = 0.0 if masked else rows[i]["y"] - centre[rows[i]["lane"]]
             moved = 0.0
-            for q in idx[max(0, pos - m + 1): pos + 1]:
+            for q in idx[max(0, pos - m + 1) : pos + 1]:
                 if rows[q]["frame"] > f - m:
                     moved += abs(vy[q]) * dt
             center += abs(s_c) * (p.mu_m + moved) * dt
@@ -152,26 +159,28 @@ def reference_features(tracks: Tracks, params: FeatureParams | None = None) -> p
         v_right, n_right = _mean_of(rel_right, idx)
         s_front, _ = _mean_of(gap_front, idx)
         n = len(idx)
-        out.append({
-            "vehicle_id": vid,
-            "start_frame": rows[idx[0]]["frame"],
-            "end_frame": rows[idx[-1]]["frame"],
-            "n_frames": n,
-            "v_front": v_front,
-            "v_back": v_back,
-            "v_left": v_left,
-            "v_right": v_right,
-            "v_nei": sum(nei_rate[i] for i in idx) * dt,
-            "v_avg": sum(speed[i] for i in idx) / n,
-            "s_front": s_front,
-            "j_l": (sum(abs(jy[i]) for i in idx) / n) if tracks.has_lateral else math.nan,
-            "j_p": sum(abs(jx[i]) for i in idx) / n,
-            "s_center": center if tracks.has_lateral else math.nan,
-            "lane_changes": len(change_frames),
-            "n_front": n_front,
-            "n_back": n_back,
-            "n_left": n_left,
-            "n_right": n_right,
-            "n_nei": sum(has_nei[i] for i in idx),
-        })
+        out.append(
+            {
+                "vehicle_id": vid,
+                "start_frame": rows[idx[0]]["frame"],
+                "end_frame": rows[idx[-1]]["frame"],
+                "n_frames": n,
+                "v_front": v_front,
+                "v_back": v_back,
+                "v_left": v_left,
+                "v_right": v_right,
+                "v_nei": sum(nei_rate[i] for i in idx) * dt,
+                "v_avg": sum(speed[i] for i in idx) / n,
+                "s_front": s_front,
+                "j_l": (sum(abs(jy[i]) for i in idx) / n) if tracks.has_lateral else math.nan,
+                "j_p": sum(abs(jx[i]) for i in idx) / n,
+                "s_center": center if tracks.has_lateral else math.nan,
+                "lane_changes": len(change_frames),
+                "n_front": n_front,
+                "n_back": n_back,
+                "n_left": n_left,
+                "n_right": n_right,
+                "n_nei": sum(has_nei[i] for i in idx),
+            }
+        )
     return pd.DataFrame(out).sort_values("vehicle_id").reset_index(drop=True)

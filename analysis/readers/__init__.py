@@ -60,8 +60,7 @@ def read_tracks(path: str | Path, *, format: str = "auto") -> list[Tracks]:  # n
     """
     path = Path(path)
     if format not in FORMATS:
-        raise TrackDataError(f"`format` must be one of {FORMATS}; got {format!r}",
-                             source=str(path))
+        raise TrackDataError(f"`format` must be one of {FORMATS}; got {format!r}", source=str(path))
     if not path.exists():
         raise TrackDataError("no such file", source=str(path))
     if not path.is_file():

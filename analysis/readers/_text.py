@@ -170,6 +170,7 @@ def parse_numeric(
         if len(df) and np.isfinite(df.to_numpy()).all():
             return df
         if len(df) == 0:
-            raise TrackDataError("the file has no data rows; expected trajectory rows",
-                                 source=str(path))
+            raise TrackDataError(
+                "the file has no data rows; expected trajectory rows", source=str(path)
+            )
     raise diagnose_numeric(path, columns=columns, sep=sep, first_data_line=first_data_line)

@@ -35,34 +35,52 @@ __all__ = ["HIGHD_FPS", "TRACKS_COLUMNS", "read_highd"]
 HIGHD_FPS = 25.0
 
 TRACKS_COLUMNS = (
-    "frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity",
-    "xAcceleration", "yAcceleration", "precedingId", "followingId", "laneId",
+    "frame",
+    "id",
+    "x",
+    "y",
+    "width",
+    "height",
+    "xVelocity",
+    "yVelocity",
+    "xAcceleration",
+    "yAcceleration",
+    "precedingId",
+    "followingId",
+    "laneId",
 )
 META_COLUMNS = ("id", "drivingDirection")
 
 
 def _read_csv(path: Path, needed: tuple[str, ...], what: str) -> pd.DataFrame:
     if not path.is_file():
-        raise TrackDataError(f"{what} not found; expected it beside the tracks file",
-                             source=str(path))
+        raise TrackDataError(
+            f"{what} not found; expected it beside the tracks file", source=str(path)
+        )
     with open_text(path) as fh:
         header = [c.strip() for c in fh.readline().rstrip("\r\n").split(",")]
     missing = [c for c in needed if c not in header]
     if missing:
-        raise TrackDataError(f"missing column(s) {missing}; expected the highD {what} columns",
-                             source=str(path), line=1)
+        raise TrackDataError(
+            f"missing column(s) {missing}; expected the highD {what} columns",
+            source=str(path),
+            line=1,
+        )
     try:
         with open_text(path) as fh:
-            df = pd.read_csv(fh, usecols=list(needed), dtype=dict.fromkeys(needed, np.float64),
-                             engine="c")
+            df = pd.read_csv(
+                fh, usecols=list(needed), dtype=dict.fromkeys(needed, np.float64), engine="c"
+            )
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError, OSError):
-        raise diagnose_numeric(path, columns=header, sep=",", first_data_line=2,
-                               numeric=frozenset(needed)) from None
+        raise diagnose_numeric(
+            path, columns=header, sep=",", first_data_line=2, numeric=frozenset(needed)
+        ) from None
     if len(df) == 0:
         raise TrackDataError(f"the {what} has no data rows", source=str(path))
     if not np.isfinite(df.to_numpy()).all():
-        raise diagnose_numeric(path, columns=header, sep=",", first_data_line=2,
-                               numeric=frozenset(needed))
+        raise diagnose_numeric(
+            path, columns=header, sep=",", first_data_line=2, numeric=frozenset(needed)
+        )
     return df
 
 
@@ -83,14 +101,19 @@ def _recording_meta(path: Path) -> tuple[float, list[float] | None, list[float] 
         try:
             return sorted(float(v) for v in text.split(";"))
         except ValueError:
-            raise TrackDataError(f"{text!r} is not a ';'-separated list of numbers",
-                                 source=str(path), line=2, column=name) from None
+            raise TrackDataError(
+                f"{text!r} is not a ';'-separated list of numbers",
+                source=str(path),
+                line=2,
+                column=name,
+            ) from None
 
     try:
         fps = float(row.get("frameRate", HIGHD_FPS))
     except ValueError:
-        raise TrackDataError("frameRate is not a number", source=str(path), line=2,
-                             column="frameRate") from None
+        raise TrackDataError(
+            "frameRate is not a number", source=str(path), line=2, column="frameRate"
+        ) from None
     return fps, markings("upperLaneMarkings"), markings("lowerLaneMarkings")
 
 
@@ -105,18 +128,21 @@ def read_highd(path: str | Path) -> list[Tracks]:
     meta = _read_csv(path.with_name(f"{prefix}_tracksMeta.csv"), META_COLUMNS, "tracksMeta")
     fps, upper, lower = _recording_meta(path.with_name(f"{prefix}_recordingMeta.csv"))
 
-    direction_of = dict(zip(meta["id"].astype(np.int64), meta["drivingDirection"].astype(int),
-                            strict=True))
+    direction_of = dict(
+        zip(meta["id"].astype(np.int64), meta["drivingDirection"].astype(int), strict=True)
+    )
     vid = tracks["id"].to_numpy(np.int64)
     unknown = np.setdiff1d(np.unique(vid), np.fromiter(direction_of, np.int64))
     if unknown.size:
         raise TrackDataError(
             f"vehicle {unknown[0]} has no row in tracksMeta; expected every id there",
-            source=str(path), column="id")
+            source=str(path),
+            column="id",
+        )
     direction = np.array([direction_of[v] for v in np.unique(vid)])[
-        np.searchsorted(np.unique(vid), vid)]
-    check_frame_order(vid, tracks["frame"].to_numpy(np.int64), source=str(path),
-                      first_data_line=2)
+        np.searchsorted(np.unique(vid), vid)
+    ]
+    check_frame_order(vid, tracks["frame"].to_numpy(np.int64), source=str(path), first_data_line=2)
 
     x_img = tracks["x"].to_numpy()
     length = tracks["width"].to_numpy()
@@ -143,18 +169,20 @@ def read_highd(path: str | Path) -> list[Tracks]:
             sign = -1.0
         vx = tracks["xVelocity"].to_numpy()[rows]
         vy = tracks["yVelocity"].to_numpy()[rows]
-        canon = pd.DataFrame({
-            "vehicle_id": vid[rows],
-            "frame": tracks["frame"].to_numpy(np.int64)[rows],
-            "x": x,
-            "y": y,
-            "speed": np.hypot(vx, vy),
-            "accel": sign * tracks["xAcceleration"].to_numpy()[rows],
-            "lane": lane,
-            "length": length[rows],
-            "width": width[rows],
-            "preceding": tracks["precedingId"].to_numpy(np.int64)[rows],
-            "following": tracks["followingId"].to_numpy(np.int64)[rows],
-        })
+        canon = pd.DataFrame(
+            {
+                "vehicle_id": vid[rows],
+                "frame": tracks["frame"].to_numpy(np.int64)[rows],
+                "x": x,
+                "y": y,
+                "speed": np.hypot(vx, vy),
+                "accel": sign * tracks["xAcceleration"].to_numpy()[rows],
+                "lane": lane,
+                "length": length[rows],
+                "width": width[rows],
+                "preceding": tracks["precedingId"].to_numpy(np.int64)[rows],
+                "following": tracks["followingId"].to_numpy(np.int64)[rows],
+            }
+        )
         out.append(from_frame(canon, fps=fps, source=str(path), location=f"highd-{prefix}-dir{d}"))
     return out

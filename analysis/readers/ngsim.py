@@ -95,8 +95,9 @@ def _to_canonical(df: pd.DataFrame) -> pd.DataFrame:
     )
 
 
-def _check_integers(df: pd.DataFrame, columns: tuple[str, ...], *, source: str,
-                    first_data_line: int) -> None:
+def _check_integers(
+    df: pd.DataFrame, columns: tuple[str, ...], *, source: str, first_data_line: int
+) -> None:
     for name in columns:
         values = df[name].to_numpy()
         bad = np.flatnonzero(values != np.round(values))
@@ -119,11 +120,19 @@ def read_ngsim_txt(path: str | Path) -> list[Tracks]:
     """
     path = Path(path)
     df = parse_numeric(path, columns=NGSIM_COLUMNS, sep=None, header=False)
-    _check_integers(df, ("Vehicle_ID", "Frame_ID", "Lane_ID", "Preceding", "Following"),
-                    source=str(path), first_data_line=1)
+    _check_integers(
+        df,
+        ("Vehicle_ID", "Frame_ID", "Lane_ID", "Preceding", "Following"),
+        source=str(path),
+        first_data_line=1,
+    )
     canon = _to_canonical(df)
-    check_frame_order(canon["vehicle_id"].to_numpy(), canon["frame"].to_numpy(),
-                      source=str(path), first_data_line=1)
+    check_frame_order(
+        canon["vehicle_id"].to_numpy(),
+        canon["frame"].to_numpy(),
+        source=str(path),
+        first_data_line=1,
+    )
     return [from_frame(canon, fps=NGSIM_FPS, source=str(path))]
 
 
@@ -168,21 +177,29 @@ def read_ngsim_csv(path: str | Path) -> list[Tracks]:
             raw = pd.read_csv(
                 fh,
                 usecols=usecols + ([location_col] if location_col else []),
-                dtype={**{c: np.float64 for c in usecols},
-                       **({location_col: str} if location_col else {})},
+                dtype={
+                    **{c: np.float64 for c in usecols},
+                    **({location_col: str} if location_col else {}),
+                },
                 engine="c",
             )
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError, EOFError, OSError):
-        raise diagnose_numeric(path, columns=header, sep=",", first_data_line=2,
-                               numeric=numeric) from None
+        raise diagnose_numeric(
+            path, columns=header, sep=",", first_data_line=2, numeric=numeric
+        ) from None
     if len(raw) == 0:
-        raise TrackDataError("the file has no data rows; expected trajectory rows",
-                             source=str(path))
+        raise TrackDataError(
+            "the file has no data rows; expected trajectory rows", source=str(path)
+        )
     if not np.isfinite(raw[usecols].to_numpy()).all():
         raise diagnose_numeric(path, columns=header, sep=",", first_data_line=2, numeric=numeric)
     raw = raw.rename(columns={by_lower[c.lower()]: c for c in _NEEDED})
-    _check_integers(raw, ("Vehicle_ID", "Frame_ID", "Lane_ID", "Preceding", "Following"),
-                    source=str(path), first_data_line=2)
+    _check_integers(
+        raw,
+        ("Vehicle_ID", "Frame_ID", "Lane_ID", "Preceding", "Following"),
+        source=str(path),
+        first_data_line=2,
+    )
     canon = _to_canonical(raw)
     sites: list[tuple[str | None, np.ndarray]]
     if location_col:
@@ -193,9 +210,12 @@ def read_ngsim_csv(path: str | Path) -> list[Tracks]:
     out = []
     for name, rows in sites:
         part = canon.iloc[rows].reset_index(drop=True)
-        check_frame_order(part["vehicle_id"].to_numpy(), part["frame"].to_numpy(),
-                          source=str(path) if name is None else f"{path} (Location {name})",
-                          first_data_line=2)
+        check_frame_order(
+            part["vehicle_id"].to_numpy(),
+            part["frame"].to_numpy(),
+            source=str(path) if name is None else f"{path} (Location {name})",
+            first_data_line=2,
+        )
         out.append(from_frame(part, fps=NGSIM_FPS, source=str(path), location=name))
     return out
 
@@ -248,8 +268,9 @@ def write_ngsim_txt(tracks: Tracks, path: str | Path) -> None:
         },
         columns=list(NGSIM_COLUMNS),
     )
-    text = table.to_csv(sep=" ", header=False, index=False, float_format="%.3f",
-                        lineterminator="\n")
+    text = table.to_csv(
+        sep=" ", header=False, index=False, float_format="%.3f", lineterminator="\n"
+    )
     tmp = path.with_name(path.name + ".tmp")
     data = text.encode("ascii")
     if path.suffix == ".gz":

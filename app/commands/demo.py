@@ -87,8 +87,9 @@ def _rate_and_fit(url: str, token: str, raters: int) -> None:
     except SimulationError as exc:
         typer.echo(f"demo: simulated raters refused: {exc}", err=True)
         return
-    reply = httpx.post(f"{url}/api/v1/fits", headers={"Authorization": f"Bearer {token}"},
-                       timeout=120.0)
+    reply = httpx.post(
+        f"{url}/api/v1/fits", headers={"Authorization": f"Bearer {token}"}, timeout=120.0
+    )
     if reply.status_code != 201:
         typer.echo(f"demo: refit refused ({reply.status_code}): {reply.text}", err=True)
         return
@@ -112,8 +113,10 @@ def register(cli: typer.Typer) -> None:
         serve: Annotated[bool, typer.Option(help="Start the survey server at the end.")] = True,
         host: Annotated[str, typer.Option(help="Server address.")] = "127.0.0.1",
         port: Annotated[int, typer.Option(help="Server port.")] = 8000,
-        raters: Annotated[int, typer.Option(
-            min=0, help="Simulated participants who take the survey once it is up.")] = 20,
+        raters: Annotated[
+            int,
+            typer.Option(min=0, help="Simulated participants who take the survey once it is up."),
+        ] = 20,
     ) -> None:
         """Run everything on the embedded sample traffic: features, clips, survey server."""
         from app.commands.survey import serve_demo
@@ -135,6 +138,5 @@ def register(cli: typer.Typer) -> None:
         if raters:
             url = f"http://{host}:{port}"
             token = os.environ["TDBM_ADMIN_TOKEN"]
-            threading.Thread(target=_rate_and_fit, args=(url, token, raters),
-                             daemon=True).start()
+            threading.Thread(target=_rate_and_fit, args=(url, token, raters), daemon=True).start()
         serve_demo(clips_dir, host=host, port=port)

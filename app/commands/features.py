@@ -46,8 +46,11 @@ def _combine(results: list[tuple[Path, pd.DataFrame]], n_paths: int) -> pd.DataF
 
 
 def _lateral_warning(source: str) -> None:
-    typer.echo(f"warning: {source}: the lateral position is constant (not recorded), so j_l "
-               "and s_center are NaN", err=True)
+    typer.echo(
+        f"warning: {source}: the lateral position is constant (not recorded), so j_l "
+        "and s_center are NaN",
+        err=True,
+    )
 
 
 def features_table(
@@ -90,8 +93,14 @@ def features_table_on_cluster(
     else:
         cluster, client = None, Client(scheduler, timeout="10s")
     try:
-        sites = features_on_cluster([str(p) for p in paths], client=client, format=format,
-                                    params=params, window_s=window_s, partition_s=partition_s)
+        sites = features_on_cluster(
+            [str(p) for p in paths],
+            client=client,
+            format=format,
+            params=params,
+            window_s=window_s,
+            partition_s=partition_s,
+        )
     finally:
         client.close()
         if cluster is not None:
@@ -124,40 +133,63 @@ def register(cli: typer.Typer) -> None:
         tracks: Annotated[list[Path], typer.Argument(help="Track files (NGSIM, highD, SUMO FCD).")],
         out: Annotated[Path, typer.Option("--out", help="Output table: .parquet or .csv.")],
         format: Annotated[str, typer.Option(help="auto | ngsim | highd | sumo")] = "auto",  # noqa: A002
-        window: Annotated[float | None, typer.Option(
-            help="Tumbling windows of this many seconds (complete windows only) "
-                 "instead of whole tracks.")] = None,
+        window: Annotated[
+            float | None,
+            typer.Option(
+                help="Tumbling windows of this many seconds (complete windows only) "
+                "instead of whole tracks."
+            ),
+        ] = None,
         k_s: Annotated[float, typer.Option(help="Lane-change persistence k [s].")] = 2.0,
         tau_s: Annotated[float, typer.Option(help="Look-back τ of s_center [s].")] = 1.0,
         mu_m: Annotated[float, typer.Option(help="Off-centre weight μ of s_center [m].")] = 0.1,
         r_adj_m: Annotated[float, typer.Option(help="Reach of v_left/v_right [m].")] = 50.0,
         r_nei_m: Annotated[float, typer.Option(help="Radius of v_nei [m].")] = 1609.0,
         d_min_m: Annotated[float, typer.Option(help="Distance floor of v_nei [m].")] = 1.0,
-        smooth_window_s: Annotated[float, typer.Option(
-            help="Savitzky–Golay window for derivatives [s].")] = 1.5,
-        lane_centres: Annotated[str | None, typer.Option(
-            help="Lane-centre geometry LANE:METRES,... (default: median y per lane).")] = None,
-        scheduler: Annotated[str | None, typer.Option(
-            help="Run as Dask tasks: 'local' (a LocalCluster) or a scheduler address "
-                 "(tcp://host:8786); the workers must see the files.")] = None,
-        partition_s: Annotated[float, typer.Option(
-            help="With --scheduler: seconds of each time partition.")] = 60.0,
+        smooth_window_s: Annotated[
+            float, typer.Option(help="Savitzky–Golay window for derivatives [s].")
+        ] = 1.5,
+        lane_centres: Annotated[
+            str | None,
+            typer.Option(help="Lane-centre geometry LANE:METRES,... (default: median y per lane)."),
+        ] = None,
+        scheduler: Annotated[
+            str | None,
+            typer.Option(
+                help="Run as Dask tasks: 'local' (a LocalCluster) or a scheduler address "
+                "(tcp://host:8786); the workers must see the files."
+            ),
+        ] = None,
+        partition_s: Annotated[
+            float, typer.Option(help="With --scheduler: seconds of each time partition.")
+        ] = 60.0,
     ) -> None:
         """Compute the ten TDBM features per vehicle (or per window) and write a table."""
         if out.suffix not in (".parquet", ".csv"):
             fail(f"--out {out}: expected a .parquet or .csv file name")
         with cli_errors():
-            params = FeatureParams(k_s=k_s, tau_s=tau_s, mu_m=mu_m, r_adj_m=r_adj_m,
-                                   r_nei_m=r_nei_m, d_min_m=d_min_m,
-                                   smooth_window_s=smooth_window_s,
-                                   lane_centres_m=parse_lane_centres(lane_centres))
+            params = FeatureParams(
+                k_s=k_s,
+                tau_s=tau_s,
+                mu_m=mu_m,
+                r_adj_m=r_adj_m,
+                r_nei_m=r_nei_m,
+                d_min_m=d_min_m,
+                smooth_window_s=smooth_window_s,
+                lane_centres_m=parse_lane_centres(lane_centres),
+            )
             if window is not None and not window > 0:
                 raise ValueError(f"--window must be > 0 seconds; got {window}")
             if scheduler is None:
                 table = features_table(tracks, format=format, window_s=window, params=params)
             else:
-                table = features_table_on_cluster(tracks, scheduler=scheduler, format=format,
-                                                  window_s=window, params=params,
-                                                  partition_s=partition_s)
+                table = features_table_on_cluster(
+                    tracks,
+                    scheduler=scheduler,
+                    format=format,
+                    window_s=window,
+                    params=params,
+                    partition_s=partition_s,
+                )
             _write(table, out)
         typer.echo(f"wrote {len(table)} rows to {out}", err=True)

@@ -59,8 +59,7 @@ def test_features_lateral_weave_jerk_matches_closed_form():
     omega = 2 * np.pi / period
     f = frames(60)
     t = f * DT
-    tr = make_tracks(vehicle(1, f, x=20.0 * t, y=lane_centre(2) + amp * np.sin(omega * t),
-                             lane=2))
+    tr = make_tracks(vehicle(1, f, x=20.0 * t, y=lane_centre(2) + amp * np.sin(omega * t), lane=2))
     first, last = 100, 100 + 10 * 40 - 1  # ten whole periods of 40 frames
     row = only(compute_features(tr, params=PARAMS, windows=_interior(tr, 1, first, last)), 1)
     gain = savgol_gain(omega, window=savgol_window(1.5, FPS), fps=FPS, deriv=3)
@@ -79,8 +78,9 @@ def test_features_sinusoidal_speed_jerk_matches_closed_form():
     omega = 2 * np.pi / period
     f = frames(60)
     t = f * DT
-    tr = make_tracks(vehicle(1, f, x=22.0 * t + b * np.sin(omega * t),
-                             y=np.full(f.size, lane_centre(3))))
+    tr = make_tracks(
+        vehicle(1, f, x=22.0 * t + b * np.sin(omega * t), y=np.full(f.size, lane_centre(3)))
+    )
     first, last = 100, 100 + 8 * 50 - 1  # eight whole periods of 50 frames
     row = only(compute_features(tr, params=PARAMS, windows=_interior(tr, 1, first, last)), 1)
     gain = savgol_gain(omega, window=savgol_window(1.5, FPS), fps=FPS, deriv=3)
@@ -109,8 +109,9 @@ def test_features_lane_centre_estimated_as_median_of_lane():
     # Three centred cars define lane 2's centre; the fourth drives 0.5 m off it.
     f = frames(20)
     t = f * DT
-    cars = [vehicle(i, f, x=30.0 * i + 25.0 * t, y=np.full(f.size, lane_centre(2)))
-            for i in (1, 2, 3)]
+    cars = [
+        vehicle(i, f, x=30.0 * i + 25.0 * t, y=np.full(f.size, lane_centre(2))) for i in (1, 2, 3)
+    ]
     cars.append(vehicle(4, f, x=200.0 + 25.0 * t, y=np.full(f.size, lane_centre(2) + 0.5)))
     table = compute_features(make_tracks(*cars))
     assert only(table, 4)["s_center"] == pytest.approx(0.1 * 0.5 * 20.0, rel=1e-9)
@@ -133,8 +134,9 @@ def test_features_clean_lane_change_scores_about_zero():
     assert row["s_center"] == pytest.approx(0.0, abs=1e-9)
     # The same lateral motion drifting back and forth inside one lane scores far more.
     weave = lane_centre(2) + 0.8 * np.sin(2 * np.pi * t / 4.0)
-    weaving = only(compute_features(make_tracks(vehicle(2, f, x=25.0 * t, y=weave, lane=2)),
-                                    params=PARAMS), 2)
+    weaving = only(
+        compute_features(make_tracks(vehicle(2, f, x=25.0 * t, y=weave, lane=2)), params=PARAMS), 2
+    )
     off_centre = 0.1 * 0.8 * 30.0  # μ·|offset|·T of a car parked 0.8 m off centre
     assert weaving["s_center"] > 5 * off_centre
     assert weaving["lane_changes"] == 0
@@ -197,8 +199,9 @@ def test_features_follower_closing_on_leader():
     t = f * DT
     v_lead, v_follow, gap0, length = 20.0, 23.0, 45.0, 4.5
     tr = make_tracks(
-        vehicle(1, f, x=gap0 + length + v_lead * t, y=np.full(f.size, lane_centre(2)),
-                length=length),
+        vehicle(
+            1, f, x=gap0 + length + v_lead * t, y=np.full(f.size, lane_centre(2)), length=length
+        ),
         vehicle(2, f, x=v_follow * t, y=np.full(f.size, lane_centre(2)), length=length),
     )
     table = compute_features(tr, params=PARAMS)
@@ -249,8 +252,13 @@ def test_features_columns_follow_design_keys():
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("k_s", 0.0), ("tau_s", -1.0), ("mu_m", -0.1), ("d_min_m", float("nan")),
-     ("smooth_window_s", 0.0)],
+    [
+        ("k_s", 0.0),
+        ("tau_s", -1.0),
+        ("mu_m", -0.1),
+        ("d_min_m", float("nan")),
+        ("smooth_window_s", 0.0),
+    ],
 )
 def test_feature_params_reject_bad_values(field, value):
     with pytest.raises(ValueError, match=f"`{field}` must be"):
@@ -270,8 +278,17 @@ def test_features_of_a_site_shorter_than_the_filter_window(n_frames):
     # Four samples at 2 Hz (a planner history): the 1.5 s window needs 5, the site has fewer.
     fps = 2.0
     f = np.arange(n_frames)
-    tr = make_tracks(vehicle(1, f, x=26.0 * f / fps, y=np.full(n_frames, lane_centre(2)),
-                             speed=np.full(n_frames, 26.0), fps=fps), fps=fps)
+    tr = make_tracks(
+        vehicle(
+            1,
+            f,
+            x=26.0 * f / fps,
+            y=np.full(n_frames, lane_centre(2)),
+            speed=np.full(n_frames, 26.0),
+            fps=fps,
+        ),
+        fps=fps,
+    )
     row = only(compute_features(tr, params=PARAMS), 1)
     assert row["n_frames"] == n_frames
     if n_frames < 5:  # too short for a cubic fit: no jerks, speed as recorded

@@ -88,8 +88,9 @@ def test_ngsim_smoothed_jerk_is_plausible_where_raw_is_not(i80, i80_features):
     assert i80_features["j_p"].max() <= 5.0
     x = i80.data["x"].to_numpy()
     starts, ends = track_bounds(i80.data["vehicle_id"].to_numpy())
-    raw_jerk = np.concatenate([np.diff(x[s:e], 3) * i80.fps**3 for s, e in zip(starts, ends,
-                                                                              strict=True)])
+    raw_jerk = np.concatenate(
+        [np.diff(x[s:e], 3) * i80.fps**3 for s, e in zip(starts, ends, strict=True)]
+    )
     assert np.percentile(np.abs(raw_jerk), 99) > 10.0
 
 
@@ -103,10 +104,23 @@ def test_ngsim_golden_vehicles(i80_features, raw):
     """
     golden = pd.read_csv(GOLDEN).set_index("vehicle_id")
     ours = i80_features.loc[golden.index]
-    for key in (*FEATURE_KEYS, "lane_changes", "n_frames", "n_front", "n_back", "n_left",
-                "n_right", "n_nei"):
-        np.testing.assert_allclose(ours[key].to_numpy(float), golden[key].to_numpy(float),
-                                   rtol=1e-9, atol=1e-12, err_msg=key)
+    for key in (
+        *FEATURE_KEYS,
+        "lane_changes",
+        "n_frames",
+        "n_front",
+        "n_back",
+        "n_left",
+        "n_right",
+        "n_nei",
+    ):
+        np.testing.assert_allclose(
+            ours[key].to_numpy(float),
+            golden[key].to_numpy(float),
+            rtol=1e-9,
+            atol=1e-12,
+            err_msg=key,
+        )
     assert ours.loc[13, "lane_changes"] == 1
     assert set(raw.loc[raw["Vehicle_ID"] == 13, "Lane_ID"]) == {4, 5}
     assert np.isnan(ours.loc[64, "v_front"]) and ours.loc[64, "n_front"] == 0
@@ -114,7 +128,9 @@ def test_ngsim_golden_vehicles(i80_features, raw):
     # vehicle (lengths are zero in this file, so gap = spacing), over the frames it has one.
     r = raw[raw["Vehicle_ID"] == 60]
     lead = raw.set_index(["Vehicle_ID", "Frame_ID"])["Local_Y"]
-    spacing = (lead.reindex(list(zip(r["Preceding"], r["Frame_ID"], strict=True))).to_numpy()
-               - r["Local_Y"].to_numpy()) * FT
+    spacing = (
+        lead.reindex(list(zip(r["Preceding"], r["Frame_ID"], strict=True))).to_numpy()
+        - r["Local_Y"].to_numpy()
+    ) * FT
     assert ours.loc[60, "n_front"] == np.isfinite(spacing).sum()
     assert ours.loc[60, "s_front"] == pytest.approx(np.nanmean(spacing), rel=1e-12)

@@ -23,10 +23,24 @@ def sample_tracks():
     f = np.arange(50)
     t = f / FPS
     return make_tracks(
-        vehicle(3, f, x=10.0 + 25.0 * t, y=lane_centre(2) + 0.3 * np.sin(t), lane=2,
-                length=4.8, width=1.9),
-        vehicle(8, f + 5, x=60.0 + 22.0 * t, y=np.full(f.size, lane_centre(2)), lane=2,
-                length=12.0, width=2.5),
+        vehicle(
+            3,
+            f,
+            x=10.0 + 25.0 * t,
+            y=lane_centre(2) + 0.3 * np.sin(t),
+            lane=2,
+            length=4.8,
+            width=1.9,
+        ),
+        vehicle(
+            8,
+            f + 5,
+            x=60.0 + 22.0 * t,
+            y=np.full(f.size, lane_centre(2)),
+            lane=2,
+            length=12.0,
+            width=2.5,
+        ),
         vehicle(9, f, x=30.0 + 27.0 * t, y=np.full(f.size, lane_centre(1)), lane=1),
     )
 
@@ -54,8 +68,17 @@ def test_ngsim_writer_is_byte_identical_for_equal_tracks(tmp_path):
 
 def test_ngsim_txt_converts_feet_to_metres(tmp_path):
     row = dict.fromkeys(NGSIM_COLUMNS, 0)
-    row.update(Vehicle_ID=1, Frame_ID=1, Local_X=6.0, Local_Y=100.0, v_Length=15.0, v_Width=6.0,
-               v_Vel=50.0, v_Acc=-2.0, Lane_ID=1)
+    row.update(
+        Vehicle_ID=1,
+        Frame_ID=1,
+        Local_X=6.0,
+        Local_Y=100.0,
+        v_Length=15.0,
+        v_Width=6.0,
+        v_Vel=50.0,
+        v_Acc=-2.0,
+        Lane_ID=1,
+    )
     path = tmp_path / "one.txt"
     path.write_text(" ".join(str(row[c]) for c in NGSIM_COLUMNS) + "\n")
     (tr,) = read_tracks(path)
@@ -70,10 +93,33 @@ def test_ngsim_txt_converts_feet_to_metres(tmp_path):
 
 def _csv_export(tmp_path: Path, rows: list[dict]) -> Path:
     """An NGSIM CSV export: lower-case ``v_length``, zone columns and a Location column."""
-    header = ["Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y",
-              "Global_X", "Global_Y", "v_length", "v_Width", "v_Class", "v_Vel", "v_Acc",
-              "Lane_ID", "O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement",
-              "Preceding", "Following", "Space_Headway", "Time_Headway", "Location"]
+    header = [
+        "Vehicle_ID",
+        "Frame_ID",
+        "Total_Frames",
+        "Global_Time",
+        "Local_X",
+        "Local_Y",
+        "Global_X",
+        "Global_Y",
+        "v_length",
+        "v_Width",
+        "v_Class",
+        "v_Vel",
+        "v_Acc",
+        "Lane_ID",
+        "O_Zone",
+        "D_Zone",
+        "Int_ID",
+        "Section_ID",
+        "Direction",
+        "Movement",
+        "Preceding",
+        "Following",
+        "Space_Headway",
+        "Time_Headway",
+        "Location",
+    ]
     table = pd.DataFrame([{**dict.fromkeys(header, 0), **r} for r in rows], columns=header)
     table["O_Zone"] = ""  # empty on freeways
     path = tmp_path / "export.csv"
@@ -86,8 +132,19 @@ def test_ngsim_csv_keeps_locations_apart(tmp_path):
     for loc, speed in (("i-80", 40.0), ("us-101", 60.0)):
         for frame in range(1, 21):
             # The same vehicle id at both sites: they must never be merged.
-            rows.append(dict(Vehicle_ID=5, Frame_ID=frame, Local_X=6.0, Local_Y=speed * frame / 10,
-                             v_length=15.0, v_Width=6.0, v_Vel=speed, Lane_ID=1, Location=loc))
+            rows.append(
+                dict(
+                    Vehicle_ID=5,
+                    Frame_ID=frame,
+                    Local_X=6.0,
+                    Local_Y=speed * frame / 10,
+                    v_length=15.0,
+                    v_Width=6.0,
+                    v_Vel=speed,
+                    Lane_ID=1,
+                    Location=loc,
+                )
+            )
     sites = read_tracks(_csv_export(tmp_path, rows))
     assert sorted(s.location for s in sites) == ["i-80", "us-101"]
     for s in sites:
@@ -107,20 +164,45 @@ def _highd(tmp_path: Path) -> Path:
     """Two cars per direction on a highD-like recording (image x right, y down)."""
     upper, lower = [1.0, 4.75, 8.5], [12.0, 15.75, 19.5]  # lane markings [m]
     rows, meta = [], []
-    for vid, direction, lane_id, y_top in ((1, 1, 2, 5.5), (2, 1, 3, 1.9),
-                                           (3, 2, 5, 12.9), (4, 2, 6, 16.6)):
+    for vid, direction, lane_id, y_top in (
+        (1, 1, 2, 5.5),
+        (2, 1, 3, 1.9),
+        (3, 2, 5, 12.9),
+        (4, 2, 6, 16.6),
+    ):
         sign = -1 if direction == 1 else 1
         for frame in range(1, 51):
             x = (300.0 if direction == 1 else 10.0) + sign * 1.2 * frame
-            rows.append(dict(frame=frame, id=vid, x=x, y=y_top, width=4.5, height=1.8,
-                             xVelocity=sign * 30.0, yVelocity=0.0, xAcceleration=sign * 0.5,
-                             yAcceleration=0.0, precedingId=0, followingId=0, laneId=lane_id))
+            rows.append(
+                dict(
+                    frame=frame,
+                    id=vid,
+                    x=x,
+                    y=y_top,
+                    width=4.5,
+                    height=1.8,
+                    xVelocity=sign * 30.0,
+                    yVelocity=0.0,
+                    xAcceleration=sign * 0.5,
+                    yAcceleration=0.0,
+                    precedingId=0,
+                    followingId=0,
+                    laneId=lane_id,
+                )
+            )
         meta.append(dict(id=vid, drivingDirection=direction, numFrames=50))
     pd.DataFrame(rows).to_csv(tmp_path / "01_tracks.csv", index=False)
     pd.DataFrame(meta).to_csv(tmp_path / "01_tracksMeta.csv", index=False)
-    pd.DataFrame([dict(id=1, frameRate=25, upperLaneMarkings=";".join(map(str, upper)),
-                       lowerLaneMarkings=";".join(map(str, lower)))]).to_csv(
-        tmp_path / "01_recordingMeta.csv", index=False)
+    pd.DataFrame(
+        [
+            dict(
+                id=1,
+                frameRate=25,
+                upperLaneMarkings=";".join(map(str, upper)),
+                lowerLaneMarkings=";".join(map(str, lower)),
+            )
+        ]
+    ).to_csv(tmp_path / "01_recordingMeta.csv", index=False)
     return tmp_path / "01_tracks.csv"
 
 
@@ -155,22 +237,35 @@ def _ngsim_lines(n: int = 5) -> list[str]:
     lines = []
     for i in range(n):
         row = dict.fromkeys(NGSIM_COLUMNS, 0)
-        row.update(Vehicle_ID=1, Frame_ID=i + 1, Local_X=6.0, Local_Y=10.0 * i, v_Vel=40.0,
-                   Lane_ID=1)
+        row.update(
+            Vehicle_ID=1, Frame_ID=i + 1, Local_X=6.0, Local_Y=10.0 * i, v_Vel=40.0, Lane_ID=1
+        )
         lines.append(" ".join(str(row[c]) for c in NGSIM_COLUMNS))
     return lines
 
 
 BAD_INPUTS = {
     "extra column": (lambda ls: ls[:2] + [ls[2] + " 7"] + ls[3:], "line 3", "extra columns"),
-    "missing column": (lambda ls: ls[:3] + [ls[3].rsplit(" ", 1)[0]] + ls[4:], "line 4",
-                       "missing columns"),
-    "non-numeric cell": (lambda ls: ls[:1] + [ls[1].replace(" 40.0 ", " fast ")] + ls[2:],
-                         "line 2, column 'v_Vel'", "not a finite number"),
-    "duplicated frame": (lambda ls: ls[:3] + [ls[2]] + ls[3:], "line 4, column 'frame'",
-                         "duplicated (vehicle_id, frame)"),
-    "frame backwards": (lambda ls: [ls[0], ls[2], ls[1]] + ls[3:], "line 3, column 'frame'",
-                        "goes backwards"),
+    "missing column": (
+        lambda ls: ls[:3] + [ls[3].rsplit(" ", 1)[0]] + ls[4:],
+        "line 4",
+        "missing columns",
+    ),
+    "non-numeric cell": (
+        lambda ls: ls[:1] + [ls[1].replace(" 40.0 ", " fast ")] + ls[2:],
+        "line 2, column 'v_Vel'",
+        "not a finite number",
+    ),
+    "duplicated frame": (
+        lambda ls: ls[:3] + [ls[2]] + ls[3:],
+        "line 4, column 'frame'",
+        "duplicated (vehicle_id, frame)",
+    ),
+    "frame backwards": (
+        lambda ls: [ls[0], ls[2], ls[1]] + ls[3:],
+        "line 3, column 'frame'",
+        "goes backwards",
+    ),
 }
 
 

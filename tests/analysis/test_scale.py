@@ -22,9 +22,12 @@ COLUMNS = (*FEATURE_KEYS, "lane_changes", "n_front", "n_back", "n_left", "n_righ
 
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as c:
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as c,
+    ):
         yield c
 
 
@@ -32,8 +35,9 @@ def assert_same(a: pd.DataFrame, b: pd.DataFrame) -> None:
     assert list(a["vehicle_id"]) == list(b["vehicle_id"])
     assert list(a["start_frame"]) == list(b["start_frame"])
     for key in COLUMNS:
-        np.testing.assert_allclose(a[key].to_numpy(float), b[key].to_numpy(float),
-                                   rtol=1e-9, atol=1e-12, err_msg=key)
+        np.testing.assert_allclose(
+            a[key].to_numpy(float), b[key].to_numpy(float), rtol=1e-9, atol=1e-12, err_msg=key
+        )
 
 
 def test_time_partitions_cover_every_frame_once():
@@ -48,8 +52,9 @@ def test_time_partitions_cover_every_frame_once():
 @pytest.mark.parametrize("window_s", [None, 10.0])
 def test_features_on_cluster_equal_one_process(client, window_s):
     # 30 s partitions cut the 8-minute sample into 17, so many tracks cross partitions.
-    (site,) = features_on_cluster([SAMPLE_TRAFFIC], client=client, partition_s=30.0,
-                                  window_s=window_s)
+    (site,) = features_on_cluster(
+        [SAMPLE_TRAFFIC], client=client, partition_s=30.0, window_s=window_s
+    )
     (tracks,) = read_tracks(SAMPLE_TRAFFIC)
     assert site.has_lateral and site.source == str(SAMPLE_TRAFFIC)
     assert_same(site.table, compute_features(tracks, window_s=window_s))
@@ -61,9 +66,19 @@ def test_cli_features_with_scheduler_address(client, tmp_path):
     runner = CliRunner()
     result = runner.invoke(cli, ["features", str(SAMPLE_TRAFFIC), "--out", str(out_local)])
     assert result.exit_code == 0, result.stderr
-    result = runner.invoke(cli, ["features", str(SAMPLE_TRAFFIC), "--out", str(out_dask),
-                                 "--scheduler", client.scheduler.address,
-                                 "--partition-s", "45"])
+    result = runner.invoke(
+        cli,
+        [
+            "features",
+            str(SAMPLE_TRAFFIC),
+            "--out",
+            str(out_dask),
+            "--scheduler",
+            client.scheduler.address,
+            "--partition-s",
+            "45",
+        ],
+    )
     assert result.exit_code == 0, result.stderr
     assert_same(pd.read_csv(out_dask), pd.read_csv(out_local))
 
