@@ -10,6 +10,7 @@ import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.models import Clip
 from app.services.clips import ManifestError, import_manifest
 
@@ -140,21 +141,7 @@ def test_import_refuses_to_change_a_rated_clip(
                 clip_id="clip-000",
                 watched_s=2.0,
                 created_at=utcnow(),
-                **dict.fromkeys(
-                    (
-                        "aggressive",
-                        "reckless",
-                        "threatening",
-                        "careful",
-                        "cautious",
-                        "timid",
-                        "following",
-                        "preceding",
-                        "adjacent",
-                        "far",
-                    ),
-                    0,
-                ),
+                **dict.fromkeys((*BEHAVIOR_KEYS, *ATTENTION_KEYS), 0),
             )
         )
         session.commit()
