@@ -19,7 +19,6 @@ import typer
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping import FitParams, MappingError, fit_tdbm
-from analysis.mapping.figures import render_figures
 from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
 from app.commands.common import cli_errors, fail
 
@@ -88,6 +87,8 @@ def fit_from_files(
     fit = fit_tdbm(responses, manifest_features(manifest), params)
     fit.notes["source"] = {"responses": str(responses_csv), "manifest": str(manifest)}
     fit.notes["n_excluded_participants"] = excluded
+    from analysis.mapping.figures import render_figures  # matplotlib: only when fitting
+
     pngs = render_figures(
         fit,
         responses[list(BEHAVIOR_KEYS)].to_numpy(float),
@@ -137,6 +138,8 @@ def fit_from_database(params: FitParams, *, store: bool) -> tuple[dict[str, Any]
         if snapshot.responses.empty:
             raise MappingError("no responses are stored yet")
         fit = fit_tdbm(snapshot.responses, snapshot.clip_features, params)
+        from analysis.mapping.figures import render_figures  # matplotlib: only when fitting
+
         pngs = render_figures(
             fit,
             snapshot.responses[list(BEHAVIOR_KEYS)].to_numpy(float),

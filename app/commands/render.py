@@ -6,7 +6,7 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -14,7 +14,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from analysis.readers import read_tracks
 from analysis.tracks import TrackDataError, Tracks
 from app.commands.common import cli_errors, fail
-from renderer.clips import ClipPlan, render_clips
+
+if TYPE_CHECKING:
+    from renderer.clips import ClipPlan
 
 __all__ = ["format_spread", "parse_size", "register"]
 
@@ -141,6 +143,9 @@ def register(cli: typer.Typer) -> None:
                 raise ValueError(f"--workers must be >= 1; got {workers}")
             if n is not None and n < 1:
                 raise ValueError(f"--n must be >= 1; got {n}")
+            # OpenCV and PyAV load here, not when any other command starts.
+            from renderer.clips import render_clips
+
             sites: list[Tracks] = []
             for path in tracks:
                 sites.extend(read_tracks(path, format=format))

@@ -12,14 +12,10 @@ from pathlib import Path
 
 import typer
 
+from app.commands.common import fail
 from app.settings import Settings, get_settings
 
 __all__ = ["register", "serve_demo"]
-
-
-def _fail(message: str) -> None:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(code=1)
 
 
 def _build_app(settings: Settings):  # type: ignore[no-untyped-def]
@@ -29,7 +25,7 @@ def _build_app(settings: Settings):  # type: ignore[no-untyped-def]
     try:
         return create_app(settings)
     except (DatabaseNotMigratedError, ConfigurationError) as exc:
-        _fail(str(exc))
+        fail(str(exc), code=1)
 
 
 def _run(settings: Settings, host: str, port: int, workers: int = 1) -> None:
@@ -47,7 +43,7 @@ def _run(settings: Settings, host: str, port: int, workers: int = 1) -> None:
             with app.state.sessionmaker() as session:
                 report = import_manifest(session, settings.clips_dir / "manifest.json")
         except ManifestError as exc:
-            _fail(str(exc))
+            fail(str(exc), code=1)
         finally:
             app.state.engine.dispose()
         typer.echo(f"{report.manifest}: {report.total} clips ({report.added} new)")
@@ -67,7 +63,7 @@ def _run(settings: Settings, host: str, port: int, workers: int = 1) -> None:
         else:
             uvicorn.run(app, host=host, port=port, proxy_headers=True, log_level="info")
     except ManifestError as exc:  # raised from the start-up import of TDBM_CLIPS_DIR
-        _fail(str(exc))
+        fail(str(exc), code=1)
 
 
 def serve_demo(clips_dir: Path | None, host: str = "127.0.0.1", port: int = 8000) -> None:
@@ -147,7 +143,10 @@ def register(cli: typer.Typer) -> None:
 
         url = get_settings().database_url
         if revision == "base" and not yes:
-            _fail(f"downgrading {redact_url(url)} to base deletes all data; add --yes to confirm")
+            fail(
+                f"downgrading {redact_url(url)} to base deletes all data; add --yes to confirm",
+                code=1,
+            )
         downgrade(url, revision)
         typer.echo(f"{redact_url(url)} is at revision {revision}")
 
@@ -167,7 +166,7 @@ def register(cli: typer.Typer) -> None:
             with Session(engine) as session:
                 report = import_manifest(session, manifest)
         except (ManifestError, DatabaseNotMigratedError) as exc:
-            _fail(str(exc))
+            fail(str(exc), code=1)
         finally:
             engine.dispose()
         typer.echo(
@@ -193,7 +192,10 @@ def register(cli: typer.Typer) -> None:
         from app.services.simulate import SimulationError, simulate_raters
 
         if not admin_token:
-            _fail("--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips' features")
+            fail(
+                "--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips' features",
+                code=1,
+            )
         try:
             report = simulate_raters(
                 url,
@@ -205,7 +207,7 @@ def register(cli: typer.Typer) -> None:
                 workers=workers,
             )
         except SimulationError as exc:
-            _fail(str(exc))
+            fail(str(exc), code=1)
         typer.echo(
             f"{report.participants} participants, {report.responses} responses stored, "
             f"{report.completed} completed"

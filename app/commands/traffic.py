@@ -18,6 +18,7 @@ from analysis.simulation import (
     write_traffic,
 )
 from analysis.tracks import TrackDataError
+from app.commands.common import fail
 
 _DEFAULT_MIX = ",".join(f"{k}={v:g}" for k, v in DEFAULT_MIX.items())
 
@@ -65,8 +66,7 @@ def simulate_traffic_command(
                 warmup_s=warmup_s, lateral_resolution_m=lateral_resolution, workdir=sumo_dir,
             )  # fmt: skip
     except (SimulationError, ValueError) as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(1) from None
+        fail(str(err), code=1)
     tracks_file, types_file = write_traffic(result.tracks, result.vehicles, out)
     counts = result.vehicles["driver_type"].value_counts().sort_index()
     typer.echo(
@@ -89,8 +89,7 @@ def traffic_figure_command(
     try:
         table = feature_table(tracks, types_path(tracks), window_s=window_s)
     except (TrackDataError, ValueError) as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(1) from None
+        fail(str(err), code=1)
     plot_feature_boxes(table, out)
     typer.echo(f"wrote {out} ({len(table)} vehicles)")
 
