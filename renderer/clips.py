@@ -252,7 +252,11 @@ def plan_clips(
         selection = select_diverse(
             with_features, n_pick, seed=seed, vehicle_key=("site", "vehicle_id")
         )
-        chosen = selection.chosen[["site", "vehicle_id", "start_frame", "end_frame"]]
+        # The chosen windows' features were computed with every candidate's: reuse them.
+        keys = ["site", "vehicle_id", "start_frame", "end_frame"]
+        chosen = selection.chosen[keys].merge(
+            with_features, on=keys, how="left", validate="one_to_one"
+        )
         spread = selection.spread
     elif kind == "all":
         chosen = candidates if n is None else candidates.iloc[:n]
@@ -274,8 +278,9 @@ def plan_clips(
     jobs = []
     for s, g in chosen.groupby("site", sort=False):
         t = tracks_list[int(s)]
-        # The manifest's features: compute_features over exactly the clip windows.
-        feats = _features(t, g.drop(columns="site"))
+        # The manifest's features: compute_features over exactly the clip windows (for
+        # 'diverse' already done above, over every candidate window).
+        feats = g if kind == "diverse" else _features(t, g.drop(columns="site"))
         for row in feats.to_dict("records"):
             vid, a, b = int(row["vehicle_id"]), int(row["start_frame"]), int(row["end_frame"])
             jobs.append(
