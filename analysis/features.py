@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 import warnings
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 import pandas as pd
@@ -41,6 +41,7 @@ __all__ = [
     "default_windows",
     "frame_quantities",
     "lane_change_rows",
+    "missing_lateral_message",
     "tumbling_windows",
 ]
 
@@ -50,6 +51,14 @@ COUNT_COLUMNS: tuple[str, ...] = ("n_front", "n_back", "n_left", "n_right", "n_n
 
 class MissingLateralWarning(UserWarning):
     """Issued when a source has no lateral positions, so ``j_l`` and ``s_center`` are NaN."""
+
+
+def missing_lateral_message(source: str) -> str:
+    """What :class:`MissingLateralWarning` says about ``source`` (the CLI prints the same)."""
+    return (
+        f"{source}: the lateral position is constant (not recorded), so j_l and s_center are "
+        "NaN; distances place cars on nominal lane centres"
+    )
 
 
 @dataclass(frozen=True)
@@ -102,12 +111,6 @@ class FeatureParams:
             if not (isinstance(value, int | float) and np.isfinite(value) and lower_ok):
                 bound = "≥ 0" if f.name == "mu_m" else "> 0"
                 raise ValueError(f"`{f.name}` must be a finite number {bound}; got {value!r}")
-
-    def to_dict(self) -> dict[str, object]:
-        d = asdict(self)
-        if self.lane_centres_m is not None:
-            d["lane_centres_m"] = [list(p) for p in self.lane_centres_m]
-        return d
 
 
 @dataclass(frozen=True)
@@ -520,12 +523,7 @@ def compute_features(
     """
     params = params or FeatureParams()
     if not tracks.has_lateral:
-        warnings.warn(
-            f"{tracks.source}: the lateral position is constant (not recorded), so j_l and "
-            "s_center are NaN; distances place cars on nominal lane centres",
-            MissingLateralWarning,
-            stacklevel=2,
-        )
+        warnings.warn(missing_lateral_message(tracks.source), MissingLateralWarning, stacklevel=2)
     if windows is None:
         windows = default_windows(tracks, window_s)
     return aggregate(tracks, frame_quantities(tracks, params), windows)

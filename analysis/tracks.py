@@ -106,11 +106,6 @@ class Tracks:
     meta: dict[str, object] = field(default_factory=dict)
 
     @property
-    def t(self) -> np.ndarray:
-        """Time of every row [s]."""
-        return self.data["frame"].to_numpy() / self.fps
-
-    @property
     def n_vehicles(self) -> int:
         return int(self.data["vehicle_id"].nunique())
 

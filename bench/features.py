@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from reference_features import reference_features  # noqa: E402
 
-from analysis.features import compute_features  # noqa: E402
+from analysis.features import COUNT_COLUMNS, compute_features  # noqa: E402
 from analysis.keys import FEATURE_KEYS  # noqa: E402
 from analysis.readers.ngsim import write_ngsim_txt  # noqa: E402
 from analysis.tracks import Tracks, from_frame  # noqa: E402
@@ -83,7 +83,7 @@ def synthetic_traffic(n_rows: int, per_frame: int, seed: int = 0) -> Tracks:
 def _relative_difference(a: pd.DataFrame, b: pd.DataFrame) -> float:
     """Largest |a - b| / max(|a|, |b|) over every feature and count; NaNs must match."""
     worst = 0.0
-    for key in (*FEATURE_KEYS, "lane_changes", "n_front", "n_back", "n_left", "n_right", "n_nei"):
+    for key in (*FEATURE_KEYS, "lane_changes", *COUNT_COLUMNS):
         x, y = a[key].to_numpy(float), b[key].to_numpy(float)
         if not (np.isnan(x) == np.isnan(y)).all():
             return float("inf")

@@ -9,7 +9,12 @@ from typing import Annotated
 import pandas as pd
 import typer
 
-from analysis.features import FeatureParams, MissingLateralWarning, compute_features
+from analysis.features import (
+    FeatureParams,
+    MissingLateralWarning,
+    compute_features,
+    missing_lateral_message,
+)
 from analysis.readers import read_tracks
 from app.commands.common import cli_errors, fail, progress
 
@@ -46,11 +51,7 @@ def _combine(results: list[tuple[Path, pd.DataFrame]], n_paths: int) -> pd.DataF
 
 
 def _lateral_warning(source: str) -> None:
-    typer.echo(
-        f"warning: {source}: the lateral position is constant (not recorded), so j_l "
-        "and s_center are NaN",
-        err=True,
-    )
+    typer.echo(f"warning: {missing_lateral_message(source)}", err=True)
 
 
 def features_table(

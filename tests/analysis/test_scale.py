@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from analysis.features import FeatureParams, compute_features
+from analysis.features import COUNT_COLUMNS, FeatureParams, compute_features
 from analysis.keys import FEATURE_KEYS
 from analysis.readers import read_tracks
 from analysis.scale import features_on_cluster, halo_seconds, time_partitions
@@ -17,7 +17,7 @@ from app.cli import cli
 
 distributed = pytest.importorskip("distributed")
 
-COLUMNS = (*FEATURE_KEYS, "lane_changes", "n_front", "n_back", "n_left", "n_right", "n_nei")
+COLUMNS = (*FEATURE_KEYS, "lane_changes", *COUNT_COLUMNS)
 
 
 @pytest.fixture(scope="module")
