@@ -19,7 +19,6 @@ import os
 import secrets
 import threading
 import time
-import warnings
 from pathlib import Path
 from typing import Annotated
 
@@ -30,6 +29,7 @@ import typer
 from analysis.features import compute_features
 from analysis.readers import read_tracks
 from analysis.simulation import SAMPLE_TRAFFIC, SAMPLE_TRAFFIC_TYPES, read_driver_types
+from analysis.tracks import Tracks
 from app.commands.common import cli_errors
 
 __all__ = ["register"]
@@ -37,11 +37,8 @@ __all__ = ["register"]
 SUMMARY_KEYS = ("v_avg", "v_nei", "s_front", "j_l", "s_center")
 
 
-def _features(out_dir: Path) -> pd.DataFrame:
-    (tracks,) = read_tracks(SAMPLE_TRAFFIC)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # the sample has lateral positions: no warning expected
-        table = compute_features(tracks, window_s=10.0)
+def _features(tracks: Tracks, out_dir: Path) -> pd.DataFrame:
+    table = compute_features(tracks, window_s=10.0)
     path = out_dir / "features.csv"
     table.to_csv(path, index=False)
     types = read_driver_types(SAMPLE_TRAFFIC_TYPES)[["vehicle_id", "driver_type"]]
@@ -53,12 +50,11 @@ def _features(out_dir: Path) -> pd.DataFrame:
     return table
 
 
-def _render(out_dir: Path, n: int, workers: int | None) -> Path:
+def _render(tracks: Tracks, out_dir: Path, n: int, workers: int | None) -> Path:
     from renderer.clips import render_clips
 
     clips_dir = out_dir / "clips"
-    tracks = read_tracks(SAMPLE_TRAFFIC)
-    manifest = render_clips(tracks, clips_dir, n=n, seconds=15.0, workers=workers, seed=0)
+    manifest = render_clips([tracks], clips_dir, n=n, seconds=15.0, workers=workers, seed=0)
     typer.echo(f"{n} clips -> {clips_dir} (manifest {manifest.name})")
     return clips_dir
 
@@ -125,8 +121,9 @@ def register(cli: typer.Typer) -> None:
 
         with cli_errors():
             out.mkdir(parents=True, exist_ok=True)
-            _features(out)
-            clips_dir = _render(out, clips, workers)
+            (tracks,) = read_tracks(SAMPLE_TRAFFIC)
+            _features(tracks, out)
+            clips_dir = _render(tracks, out, clips, workers)
         # The demo's own database and token, unless the environment names them.
         os.environ.setdefault("TDBM_DATABASE_URL", f"sqlite:///{(out / 'demo.db').resolve()}")
         os.environ.setdefault("TDBM_ADMIN_TOKEN", secrets.token_urlsafe(24))
