@@ -20,21 +20,9 @@ def run(*args: str) -> tuple[int, str]:
 
 def test_render_writes_clips_and_prints_the_spread(traffic_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "clips"
-    code, text = run(
-        str(traffic_file),
-        "--out",
-        str(out),
-        "--n",
-        "2",
-        "--seconds",
-        "2",
-        "--size",
-        "160x96",
-        "--workers",
-        "1",
-        "--seed",
-        "3",
-    )
+    args = [str(traffic_file), "--out", str(out), "--n", "2", "--seconds", "2"]
+    args += ["--size", "160x96", "--workers", "1", "--seed", "3"]
+    code, text = run(*args)
     assert code == 0, text
     assert "2 clip(s) chosen from" in text
     assert "v_avg:" in text and "bins" in text
@@ -42,21 +30,7 @@ def test_render_writes_clips_and_prints_the_spread(traffic_file: Path, tmp_path:
     manifest = json.loads((out / "manifest.json").read_text())
     assert len(manifest["clips"]) == 2
     assert manifest["renderer"]["settings"]["seed"] == 3
-    code, text = run(
-        str(traffic_file),
-        "--out",
-        str(out),
-        "--n",
-        "2",
-        "--seconds",
-        "2",
-        "--size",
-        "160x96",
-        "--workers",
-        "1",
-        "--seed",
-        "3",
-    )
+    code, text = run(*args)
     assert code == 0 and "0 rendered, 2 already present" in text
 
 

@@ -119,17 +119,21 @@ def test_rerun_skips_finished_clips_and_redoes_missing_ones(
     out = rendered.parent
     before = {p.name: p.stat().st_mtime_ns for p in out.glob("*.mp4")}
     events: list[tuple[str, bool]] = []
-    render_clips(
-        [traffic_tracks],
-        out,
-        n=4,
-        seconds=SECONDS,
-        fps=FPS,
-        size=SIZE,
-        workers=1,
-        seed=0,
-        on_progress=lambda done, total, cid, skipped: events.append((cid, skipped)),
-    )
+
+    def rerender() -> None:
+        render_clips(
+            [traffic_tracks],
+            out,
+            n=4,
+            seconds=SECONDS,
+            fps=FPS,
+            size=SIZE,
+            workers=1,
+            seed=0,
+            on_progress=lambda done, total, cid, skipped: events.append((cid, skipped)),
+        )
+
+    rerender()
     assert len(events) == 4 and all(skipped for _, skipped in events)
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.mp4")} == before
 
@@ -138,17 +142,7 @@ def test_rerun_skips_finished_clips_and_redoes_missing_ones(
     (out / victim["video"]).unlink()
     (out / f".{victim['video']}.12345.part").write_bytes(b"half a file")
     events.clear()
-    render_clips(
-        [traffic_tracks],
-        out,
-        n=4,
-        seconds=SECONDS,
-        fps=FPS,
-        size=SIZE,
-        workers=1,
-        seed=0,
-        on_progress=lambda done, total, cid, skipped: events.append((cid, skipped)),
-    )
+    rerender()
     redone = [cid for cid, skipped in events if not skipped]
     assert redone == [victim["clip_id"]]
     assert len(decode(out / victim["video"])["frames"]) == SECONDS * FPS
