@@ -40,6 +40,7 @@ __all__ = [
     "compute_features",
     "default_windows",
     "frame_quantities",
+    "lane_centres",
     "lane_change_rows",
     "missing_lateral_message",
     "tumbling_windows",
@@ -343,11 +344,12 @@ def lane_change_rows(
     return out
 
 
-def _lane_centres(tracks: Tracks, params: FeatureParams) -> pd.Series:
-    if params.lane_centres_m is not None:
+def lane_centres(tracks: Tracks, params: FeatureParams | None = None) -> pd.Series:
+    """Centre ``y`` of each lane [m], indexed by lane: the configured geometry, or by default
+    the median ``y`` of every row of the site in that lane (DESIGN §4)."""
+    if params is not None and params.lane_centres_m is not None:
         return pd.Series(dict(params.lane_centres_m), dtype=np.float64)
-    d = tracks.data
-    return d.groupby("lane")["y"].median()
+    return tracks.data.groupby("lane")["y"].median()
 
 
 def _center_integrand(
@@ -362,7 +364,7 @@ def _center_integrand(
     dt = 1.0 / tracks.fps
     key, _ = _vehicle_frame_key(vid, frame)
 
-    centres = _lane_centres(tracks, params)
+    centres = lane_centres(tracks, params)
     y_l = centres.reindex(lane).to_numpy()
     if np.isnan(y_l).any():
         missing = sorted(set(lane[np.isnan(y_l)].tolist()))

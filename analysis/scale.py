@@ -32,6 +32,7 @@ from analysis.features import (
     aggregate,
     default_windows,
     frame_quantities,
+    lane_centres,
 )
 from analysis.readers import read_tracks
 from analysis.tracks import Tracks
@@ -81,7 +82,7 @@ def _site_params(site: Tracks, params: FeatureParams) -> FeatureParams:
     """The site's lane centres fixed once, so every partition uses the same ones."""
     if params.lane_centres_m is not None:
         return params
-    centres = site.data.groupby("lane")["y"].median()
+    centres = lane_centres(site)
     return dataclasses.replace(
         params, lane_centres_m=tuple((int(k), float(v)) for k, v in centres.items())
     )

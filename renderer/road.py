@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from analysis.features import lane_centres as observed_lane_centres
 from analysis.tracks import Tracks
 
 __all__ = [
@@ -162,7 +163,7 @@ def road_from_tracks(
     n_lanes = int(main.index.max()) if len(main) else 1
     lane_width = default_lane_width
     if tracks.has_lateral:
-        centre = tracks.data.groupby("lane")["y"].median()
+        centre = observed_lane_centres(tracks)
         centre = centre[(centre.index >= 1) & (centre.index <= n_lanes)]
         if len(centre) >= 2:
             spacing = np.diff(centre.to_numpy()) / np.diff(centre.index.to_numpy())
