@@ -29,7 +29,7 @@ import pandas as pd
 
 from analysis.keys import FEATURE_KEYS
 from analysis.kinematics import _kinematics, track_bounds
-from analysis.tracks import Tracks
+from analysis.tracks import Tracks, lane_centre
 
 __all__ = [
     "COUNT_COLUMNS",
@@ -417,7 +417,7 @@ def frame_quantities(tracks: Tracks, params: FeatureParams | None = None) -> Fra
         y_dist = d["y"].to_numpy()
     else:
         # No lateral position: put every car on its lane's nominal centre for distances only.
-        y_dist = (lane - 0.5) * params.nominal_lane_width_m
+        y_dist = lane_centre(lane, params.nominal_lane_width_m)
     # Centre to centre: x is the front bumper, the centre is half a length behind it.
     x_centre = x - length / 2
     nei_rate, has_nei = _nei_rates(

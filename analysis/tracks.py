@@ -31,6 +31,8 @@ __all__ = [
     "TrackDataError",
     "Tracks",
     "from_frame",
+    "lane_centre",
+    "lane_of",
 ]
 
 CANONICAL_COLUMNS: tuple[str, ...] = (
@@ -111,6 +113,16 @@ class Tracks:
 
     def __len__(self) -> int:
         return len(self.data)
+
+
+def lane_centre(lane: np.ndarray | int, lane_width: float) -> np.ndarray:
+    """Lateral position [m] of the centre of ``lane`` (1 = leftmost) from the left edge."""
+    return (np.asarray(lane, dtype=np.float64) - 0.5) * lane_width
+
+
+def lane_of(y: np.ndarray | float, lane_width: float, lanes: int) -> np.ndarray:
+    """Lane number (1 = leftmost) holding lateral position ``y`` [m], clipped to ``1..lanes``."""
+    return np.clip(np.floor(np.asarray(y) / lane_width).astype(np.int64) + 1, 1, lanes)
 
 
 def from_frame(

@@ -22,12 +22,11 @@ from analysis.navigation.bicycle import (
     saturated_speed,
     steering_for_path,
 )
+from analysis.tracks import lane_centre, lane_of
 
 __all__ = [
     "CandidateParams",
     "Candidates",
-    "lane_centre",
-    "lane_of",
     "sample_candidates",
     "candidates_from_controls",
 ]
@@ -83,16 +82,6 @@ class Candidates:
 
     def __len__(self) -> int:
         return len(self.ids)
-
-
-def lane_centre(lane: np.ndarray | int, lane_width: float) -> np.ndarray:
-    """Lateral position [m] of the centre of ``lane`` (1 = leftmost) from the left edge."""
-    return (np.asarray(lane, dtype=np.float64) - 0.5) * lane_width
-
-
-def lane_of(y: np.ndarray | float, lane_width: float, lanes: int) -> np.ndarray:
-    """Lane number (1 = leftmost) containing lateral position ``y`` [m], clipped to the road."""
-    return np.clip(np.floor(np.asarray(y) / lane_width).astype(np.int64) + 1, 1, lanes)
 
 
 def _quintic(delta: np.ndarray, vy0: float, duration: np.ndarray, t: np.ndarray) -> np.ndarray:

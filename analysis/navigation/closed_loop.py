@@ -49,7 +49,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.navigation.candidates import lane_centre, lane_of
 from analysis.navigation.costs import effective_distance
 from analysis.navigation.planner import (
     POLICIES,
@@ -61,6 +60,7 @@ from analysis.navigation.planner import (
     evaluate,
 )
 from analysis.navigation.scores import NeighborScores, ScoreError, scores_from_history
+from analysis.tracks import lane_centre, lane_of
 
 __all__ = [
     "HIGH_RISK_TYPES",

@@ -17,8 +17,6 @@ from analysis.navigation.candidates import (
     CandidateParams,
     Candidates,
     candidates_from_controls,
-    lane_centre,
-    lane_of,
     sample_candidates,
 )
 from analysis.navigation.collision import (
@@ -35,6 +33,7 @@ from analysis.navigation.costs import (
     smoothness_route_speed,
 )
 from analysis.navigation.scores import NeighborScores
+from analysis.tracks import lane_centre, lane_of
 
 __all__ = [
     "POLICIES",

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.keys import ATTENTION_KEYS, FEATURE_KEYS
-from analysis.navigation.candidates import lane_of
+from analysis.tracks import lane_of
 
 __all__ = [
     "NeighborScores",

@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from analysis.tracks import lane_of
+
 __all__ = ["RoadGeometry", "road_to_sumo", "same_lane_neighbours", "sumo_to_road"]
 
 
@@ -144,7 +146,7 @@ def sumo_to_road(
     cx, cy = px - half * np.sin(a), py - half * np.cos(a)
     x_road = px * u[0] + py * u[1]
     y_road = -(cx * n[0] + cy * n[1])
-    lane = np.clip(np.floor(y_road / geometry.lane_width).astype(np.int64) + 1, 1, geometry.lanes)
+    lane = lane_of(y_road, geometry.lane_width, geometry.lanes)
     return x_road, y_road, lane
 
 

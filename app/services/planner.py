@@ -33,7 +33,7 @@ from analysis.navigation import (
     scores_from_features,
     scores_from_history,
 )
-from analysis.navigation.candidates import lane_centre
+from analysis.tracks import lane_centre
 
 __all__ = [
     "LIMITS",

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from analysis.navigation.bicycle import BicycleParams, rollout, saturated_speed
-from analysis.navigation.candidates import lane_centre, sample_candidates
+from analysis.navigation.candidates import sample_candidates
+from analysis.tracks import lane_centre
 
 
 def test_straight_constant_acceleration_matches_closed_form() -> None:

@@ -17,7 +17,7 @@ from analysis.navigation import (
     Scene,
     evaluate,
 )
-from analysis.navigation.candidates import lane_centre
+from analysis.tracks import lane_centre
 
 #: An aggressive driver: low safety score, high attention from every place.
 AGGRESSIVE = NeighborScores(s_tdbm=-5.0, attention=(1.5, 1.5, 1.5, 0.5))
