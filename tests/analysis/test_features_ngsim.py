@@ -100,7 +100,7 @@ def test_ngsim_golden_vehicles(i80_features, raw):
     13: a lane change (4 → 5); 60: typical, lane 2; 64: no leader in the window, fast HOV lane;
     2369: the longest track (330 frames); 5507: the shortest (6 frames, the filter's smallest
     window). Values were also checked against the loop reference in ``bench/`` on the whole
-    file (largest relative difference 9e-11).
+    file (largest relative difference 1.9e-10).
     """
     golden = pd.read_csv(GOLDEN).set_index("vehicle_id")
     ours = i80_features.loc[golden.index]
