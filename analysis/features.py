@@ -1,4 +1,9 @@
-"""The ten trajectory features of the TDBM paper (Table I), exactly as DESIGN §4 defines them.
+"""Trajectory features: the paper's ten (Table I, DESIGN §4) and the extended set.
+
+Two named sets (:data:`analysis.keys.FEATURE_SETS`): ``paper``, the ten of the paper, and
+``extended``, the ten plus headway, time-to-collision, acceleration, rate and closest-approach
+features (definitions with units in ``docs/trajectory_core.md``). The extended quantities are
+computed only when that set is asked for, so the paper path does no extra work.
 
 Work is split in two passes, both over whole arrays:
 
@@ -21,21 +26,29 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 
 import numpy as np
 import pandas as pd
 
-from analysis.keys import FEATURE_KEYS
-from analysis.kinematics import _kinematics, track_bounds
+from analysis.keys import DEFAULT_FEATURE_SET, EXTENDED_KEYS, feature_keys
+from analysis.kinematics import DEFAULT_MAX_GAP_S, _kinematics, track_bounds
 from analysis.tracks import Tracks, lane_centre
 
 __all__ = [
     "COUNT_COLUMNS",
+    "HARD_BRAKE_MPS2",
+    "THW_CAP_S",
+    "THW_MIN_SPEED_MPS",
+    "THW_SHORT_S",
+    "TTC_CAP_S",
+    "TTC_CRITICAL_S",
     "FeatureParams",
-    "MissingLateralWarning",
     "FrameQuantities",
+    "MissingLateralWarning",
+    "MissingLengthWarning",
     "aggregate",
     "compute_features",
     "default_windows",
@@ -43,15 +56,50 @@ __all__ = [
     "lane_centres",
     "lane_change_rows",
     "missing_lateral_message",
+    "missing_length_message",
     "tumbling_windows",
+    "vehicles_without_length",
+    "warn_missing_lengths",
 ]
 
 #: Frames each neighbour-dependent feature used, reported beside the features.
 COUNT_COLUMNS: tuple[str, ...] = ("n_front", "n_back", "n_left", "n_right", "n_nei")
 
+#: Threshold of ``thw_lt1`` [s] (the key names it).
+THW_SHORT_S = 1.0
+#: Threshold of ``tet3``, the time exposed to a time to collision below it [s] (the key names it).
+TTC_CRITICAL_S = 3.0
+#: ``hard_brake_rate`` counts braking harder than this, ``a_x < -HARD_BRAKE_MPS2`` [m/s²].
+HARD_BRAKE_MPS2 = 3.0
+#: Time headway is capped here [s]: beyond it a leader no longer constrains the follower, and
+#: one far leader at a crawl (100 m at 2 m/s = 50 s) would otherwise dominate ``thw_mean``.
+THW_CAP_S = 10.0
+#: Time to collision is capped here [s], and is this value when not closing (issue #10).
+TTC_CAP_S = 20.0
+#: Below this speed [m/s] a car has no time headway (gap / speed grows without bound).
+THW_MIN_SPEED_MPS = 1.0
+
 
 class MissingLateralWarning(UserWarning):
     """Issued when a source has no lateral positions, so ``j_l`` and ``s_center`` are NaN."""
+
+
+class MissingLengthWarning(UserWarning):
+    """Issued when vehicles have no recorded length (0): their gaps are front to front.
+
+    ``s_front`` (and the headway and time to collision built on it) is then the distance from
+    the follower's front bumper to the leader's *front* bumper, not to its rear bumper. The
+    rows concerned carry ``lengths_missing = True`` in the feature table.
+    """
+
+
+def missing_length_message(source: str, n_missing: int, n_vehicles: int) -> str:
+    """What :class:`MissingLengthWarning` says about ``source`` (the CLI prints the same)."""
+    return (
+        f"{source}: {n_missing} of {n_vehicles} vehicles have no length (0), so gaps to them "
+        "(s_front, and the headway and TTC built on it) are front bumper to front bumper, not "
+        "bumper to bumper; the rows concerned have lengths_missing = True"
+    )
 
 
 def missing_lateral_message(source: str) -> str:
@@ -91,6 +139,9 @@ class FeatureParams:
     lane_centres_m : tuple of (lane, y) pairs, optional
         Configured lane-centre geometry [m from the left edge]; by default each lane's centre
         is the median ``y`` of all cars in it.
+    max_gap_s : float, default 0.5
+        Gaps in a track of up to this many seconds of missing frames are interpolated for the
+        derivative filter only; longer gaps split the track (:mod:`analysis.kinematics`) [s].
     """
 
     k_s: float = 2.0
@@ -102,15 +153,17 @@ class FeatureParams:
     smooth_window_s: float = 1.5
     nominal_lane_width_m: float = 3.7
     lane_centres_m: tuple[tuple[int, float], ...] | None = None
+    max_gap_s: float = DEFAULT_MAX_GAP_S
 
     def __post_init__(self) -> None:
         for f in fields(self):
             if f.name == "lane_centres_m":
                 continue
             value = getattr(self, f.name)
-            lower_ok = value >= 0 if f.name == "mu_m" else value > 0
+            may_be_zero = f.name in ("mu_m", "max_gap_s")
+            lower_ok = value >= 0 if may_be_zero else value > 0
             if not (isinstance(value, int | float) and np.isfinite(value) and lower_ok):
-                bound = "≥ 0" if f.name == "mu_m" else "> 0"
+                bound = "≥ 0" if may_be_zero else "> 0"
                 raise ValueError(f"`{f.name}` must be a finite number {bound}; got {value!r}")
 
 
@@ -131,6 +184,17 @@ class FrameQuantities:
     has_nei: np.ndarray  # bool: some other vehicle within R_nei
     center_integrand: np.ndarray  # |s_C| (μ + lateral motion over the last τ) [m²]
     change: np.ndarray  # bool: a lane change happens at this row
+    no_length: np.ndarray  # bool: own or leader's length unknown (0): gaps are front to front
+    # Frames each row stands for (1, or up to the next row across a filled gap); None when no
+    # track has a gap, which keeps the common path exactly as before.
+    span: np.ndarray | None = None
+    # Extended set only (None for the paper set):
+    ax: np.ndarray | None = None  # acceleration along the lane [m/s²]
+    ay: np.ndarray | None = None  # lateral acceleration [m/s²], NaN without lateral data
+    thw: np.ndarray | None = None  # time headway min(max(gap, 0)/v, cap) [s], NaN if undefined
+    ttc: np.ndarray | None = None  # time to collision with the leader, capped [s], NaN no leader
+    brake_onset: np.ndarray | None = None  # bool: a hard-braking run starts at this row
+    d_nei: np.ndarray | None = None  # gap between outlines to the nearest vehicle [m], NaN alone
 
 
 def _speed(tracks: Tracks, vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
@@ -232,10 +296,15 @@ def _nei_rates(
     *,
     r_nei: float,
     d_min: float,
+    sizes: tuple[np.ndarray, np.ndarray] | None = None,
     budget: int = 1 << 19,
     workers: int | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``Σ_n max(0, (v - v_n) / max(dist, d_min))`` over vehicles within ``r_nei``, per row.
+
+    With ``sizes`` = (lengths, widths) [m] it also returns, per row, the gap between the
+    outlines (axis-aligned rectangles of the road frame centred on ``x, y``) to the nearest
+    other vehicle of the frame [m], NaN when alone (the extended feature ``d_nei_min``).
 
     Frames are laid out as padded (frames × vehicles) blocks and the pairwise terms computed a
     chunk of consecutive frames at a time, each chunk padded only to its own busiest frame.
@@ -252,6 +321,7 @@ def _nei_rates(
     everyone_in_reach = float(np.ptp(x)) ** 2 + float(np.ptp(y)) ** 2 <= r_nei**2
     rate_sorted = np.empty(n)
     has_sorted = np.empty(n, dtype=bool)
+    gap_sorted = np.empty(n) if sizes is not None else None
 
     chunks = []
     b = 0
@@ -290,6 +360,19 @@ def _nei_rates(
             has = ((within & valid[:, None, :]).sum(axis=2) - 1)[fi, si] > 0
         rate_sorted[rows] = rate[fi, si]
         has_sorted[rows] = has
+        if gap_sorted is not None:
+            assert sizes is not None
+            half_l = np.zeros(shape)
+            half_w = np.zeros(shape)
+            half_l[fi, si] = sizes[0][src] / 2
+            half_w[fi, si] = sizes[1][src] / 2
+            gx = np.maximum(np.abs(dx) - (half_l[:, :, None] + half_l[:, None, :]), 0.0)
+            gy = np.maximum(np.abs(dy) - (half_w[:, :, None] + half_w[:, None, :]), 0.0)
+            present = np.zeros(shape, dtype=bool)
+            present[fi, si] = True
+            partner = present[:, None, :] & ~np.eye(width, dtype=bool)[None, :, :]
+            nearest = np.where(partner, np.hypot(gx, gy), np.inf).min(axis=2)
+            gap_sorted[rows] = np.where(np.isfinite(nearest), nearest, np.nan)[fi, si]
 
     workers = workers or min(2, os.cpu_count() or 1)
     if workers > 1 and len(chunks) > 1:
@@ -302,7 +385,11 @@ def _nei_rates(
     has_out = np.empty(n, dtype=bool)
     rate_out[order] = rate_sorted
     has_out[order] = has_sorted
-    return rate_out, has_out
+    gap_out = None
+    if gap_sorted is not None:
+        gap_out = np.empty(n)
+        gap_out[order] = gap_sorted
+    return rate_out, has_out, gap_out
 
 
 def _vehicle_frame_key(vehicle_id: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, int]:
@@ -353,7 +440,11 @@ def lane_centres(tracks: Tracks, params: FeatureParams | None = None) -> pd.Seri
 
 
 def _center_integrand(
-    tracks: Tracks, vy: np.ndarray, change: np.ndarray, params: FeatureParams
+    tracks: Tracks,
+    vy: np.ndarray,
+    change: np.ndarray,
+    params: FeatureParams,
+    span: np.ndarray | None = None,
 ) -> np.ndarray:
     """``|s_C(t)| · (μ + ∫_{t-τ}^{t} |y'(u)| du)`` per row [m²]; its sum × dt is s_center."""
     d = tracks.data
@@ -388,6 +479,8 @@ def _center_integrand(
     # jump at a change is not motion of the car.
     m = max(1, int(round(params.tau_s * tracks.fps)))
     moved = np.abs(vy) * dt
+    if span is not None:  # a row across a filled gap moved for all the frames it stands for
+        moved = moved * span
     finite = np.isfinite(moved)
     cs = np.concatenate(([0.0], np.cumsum(np.where(finite, moved, 0.0))))
     bad = np.concatenate(([0], np.cumsum(~finite)))
@@ -399,15 +492,21 @@ def _center_integrand(
     return np.abs(s_c) * (params.mu_m + recent)
 
 
-def frame_quantities(tracks: Tracks, params: FeatureParams | None = None) -> FrameQuantities:
-    """Every per-row quantity the features aggregate (see :class:`FrameQuantities`)."""
+def frame_quantities(
+    tracks: Tracks,
+    params: FeatureParams | None = None,
+    *,
+    feature_set: str = DEFAULT_FEATURE_SET,
+) -> FrameQuantities:
+    """Every per-row quantity that the features of ``feature_set`` aggregate."""
     params = params or FeatureParams()
+    extended = _is_extended(feature_set)
     d = tracks.data
     vid = d["vehicle_id"].to_numpy()
     frame = d["frame"].to_numpy()
     lane = d["lane"].to_numpy()
     x = d["x"].to_numpy()
-    kin = _kinematics(tracks, params.smooth_window_s)
+    kin = _kinematics(tracks, params.smooth_window_s, params.max_gap_s)
     speed = _speed(tracks, kin.vx, kin.vy)
     length = d["length"].to_numpy()
     index = _LaneIndex.build(frame, lane, x, params.r_adj_m)
@@ -420,17 +519,38 @@ def frame_quantities(tracks: Tracks, params: FeatureParams | None = None) -> Fra
         y_dist = lane_centre(lane, params.nominal_lane_width_m)
     # Centre to centre: x is the front bumper, the centre is half a length behind it.
     x_centre = x - length / 2
-    nei_rate, has_nei = _nei_rates(
-        frame, x_centre, y_dist, speed, r_nei=params.r_nei_m, d_min=params.d_min_m
+    nei_rate, has_nei, d_nei = _nei_rates(
+        frame,
+        x_centre,
+        y_dist,
+        speed,
+        r_nei=params.r_nei_m,
+        d_min=params.d_min_m,
+        sizes=(length, d["width"].to_numpy()) if extended else None,
     )
     min_frames = int(np.ceil(params.k_s * tracks.fps - 1e-9))
     change = lane_change_rows(vid, frame, lane, min_frames=min_frames)
     if tracks.has_lateral:
         abs_jy = np.abs(kin.jy)
-        integrand = _center_integrand(tracks, kin.vy, change, params)
+        integrand = _center_integrand(tracks, kin.vy, change, params, kin.span)
     else:
         abs_jy = np.full(len(x), np.nan)
         integrand = np.full(len(x), np.nan)
+    no_length = length <= 0
+    if no_length.any():
+        has_leader = leader >= 0
+        no_length[has_leader] |= length[leader[has_leader]] <= 0
+    extra: dict[str, np.ndarray | None] = {}
+    if extended:
+        extra = _extended_quantities(
+            vid=vid,
+            speed=speed,
+            gap=gap,
+            rel_front=rel_front,
+            ax=kin.ax,
+            ay=kin.ay if tracks.has_lateral else np.full(len(x), np.nan),
+        )
+        extra["d_nei"] = d_nei
     return FrameQuantities(
         speed=speed,
         leader=leader,
@@ -445,7 +565,42 @@ def frame_quantities(tracks: Tracks, params: FeatureParams | None = None) -> Fra
         has_nei=has_nei,
         center_integrand=integrand,
         change=change,
+        no_length=no_length,
+        span=kin.span,
+        **extra,
     )
+
+
+def _is_extended(feature_set: str) -> bool:
+    feature_keys(feature_set)  # a clear error for an unknown name
+    return feature_set == "extended"
+
+
+def _extended_quantities(
+    *,
+    vid: np.ndarray,
+    speed: np.ndarray,
+    gap: np.ndarray,
+    rel_front: np.ndarray,
+    ax: np.ndarray,
+    ay: np.ndarray,
+) -> dict[str, np.ndarray | None]:
+    """Per-row headway, time to collision and hard-braking onsets (extended set).
+
+    A negative gap (the car ahead in the same lane overlapping ours, e.g. alongside in SUMO's
+    sublane model) counts as zero: the headway is 0 and, when closing, so is the TTC.
+    """
+    has_leader = np.isfinite(gap)
+    bumper_gap = np.maximum(gap, 0.0)  # NaN stays NaN
+    moving = speed >= THW_MIN_SPEED_MPS
+    with np.errstate(invalid="ignore", divide="ignore"):
+        thw = np.where(has_leader & moving, np.minimum(bumper_gap / speed, THW_CAP_S), np.nan)
+        closing = has_leader & (rel_front > 0)
+        ttc = np.where(closing, np.minimum(bumper_gap / rel_front, TTC_CAP_S), TTC_CAP_S)
+    ttc = np.where(has_leader, ttc, np.nan)
+    braking = np.nan_to_num(ax, nan=0.0) < -HARD_BRAKE_MPS2
+    continued = np.r_[False, braking[:-1] & (vid[1:] == vid[:-1])]
+    return {"ax": ax, "ay": ay, "thw": thw, "ttc": ttc, "brake_onset": braking & ~continued}
 
 
 def tumbling_windows(tracks: Tracks, window_s: float) -> pd.DataFrame:
@@ -495,8 +650,9 @@ def compute_features(
     params: FeatureParams | None = None,
     window_s: float | None = None,
     windows: pd.DataFrame | None = None,
+    feature_set: str = DEFAULT_FEATURE_SET,
 ) -> pd.DataFrame:
-    """The ten features per vehicle, per tumbling window, or per given window.
+    """The features of ``feature_set`` per vehicle, per tumbling window, or per given window.
 
     Parameters
     ----------
@@ -509,29 +665,65 @@ def compute_features(
     windows : DataFrame, optional
         Explicit windows: columns ``vehicle_id``, ``start_frame``, ``end_frame`` (inclusive).
         Takes precedence over ``window_s``. Without either, each whole track is one window.
+    feature_set : {"paper", "extended"}, default "paper"
+        Which named set (:data:`analysis.keys.FEATURE_SETS`) to compute.
 
     Returns
     -------
     DataFrame
         ``location, vehicle_id, start_frame, end_frame, t_start, t_end`` [s], ``n_frames``, the
-        ten :data:`~analysis.keys.FEATURE_KEYS` (NaN where undefined), ``lane_changes`` and
-        :data:`COUNT_COLUMNS`. Units: speeds [m/s], ``v_nei`` [m/s · s / m = dimensionless
-        integral of 1/s over time], ``s_front`` [m], jerks [m/s³], ``s_center`` [m²·s].
+        keys of the set (the ten :data:`~analysis.keys.FEATURE_KEYS` first; NaN where
+        undefined), ``lane_changes``, :data:`COUNT_COLUMNS` and ``lengths_missing``. Units:
+        speeds [m/s], ``v_nei`` [m/s · s / m = dimensionless integral of 1/s over time],
+        ``s_front`` [m], jerks [m/s³], ``s_center`` [m²·s]; the extended keys' units are in
+        ``docs/trajectory_core.md``.
 
     Warns
     -----
     MissingLateralWarning
         When the source has no lateral positions (``j_l`` and ``s_center`` are then NaN).
+    MissingLengthWarning
+        When some vehicles have no length, so gaps to them are front to front.
     """
     params = params or FeatureParams()
+    feature_keys(feature_set)
     if not tracks.has_lateral:
         warnings.warn(missing_lateral_message(tracks.source), MissingLateralWarning, stacklevel=2)
+    warn_missing_lengths(tracks, stacklevel=3)
     if windows is None:
         windows = default_windows(tracks, window_s)
-    return aggregate(tracks, frame_quantities(tracks, params), windows)
+    q = frame_quantities(tracks, params, feature_set=feature_set)
+    return aggregate(tracks, q, windows, feature_set=feature_set)
 
 
-def aggregate(tracks: Tracks, q: FrameQuantities, windows: pd.DataFrame) -> pd.DataFrame:
+def vehicles_without_length(tracks: Tracks) -> tuple[int, int]:
+    """(vehicles with no recorded length, all vehicles) of a site."""
+    d = tracks.data
+    length = d["length"].to_numpy()
+    if (length > 0).all():
+        return 0, tracks.n_vehicles
+    missing = d.loc[length <= 0, "vehicle_id"].nunique()
+    return int(missing), tracks.n_vehicles
+
+
+def warn_missing_lengths(tracks: Tracks, *, stacklevel: int = 2) -> None:
+    """Issue :class:`MissingLengthWarning` when some vehicles of ``tracks`` have no length."""
+    n_missing, n_all = vehicles_without_length(tracks)
+    if n_missing:
+        warnings.warn(
+            missing_length_message(tracks.source, n_missing, n_all),
+            MissingLengthWarning,
+            stacklevel=stacklevel,
+        )
+
+
+def aggregate(
+    tracks: Tracks,
+    q: FrameQuantities,
+    windows: pd.DataFrame,
+    *,
+    feature_set: str = DEFAULT_FEATURE_SET,
+) -> pd.DataFrame:
     """The feature table of ``windows`` from per-frame quantities (second pass, see module doc).
 
     Parameters
@@ -539,13 +731,27 @@ def aggregate(tracks: Tracks, q: FrameQuantities, windows: pd.DataFrame) -> pd.D
     tracks : Tracks
         The site the quantities belong to (row for row).
     q : FrameQuantities
-        From :func:`frame_quantities` (or assembled from partitions by :mod:`analysis.scale`).
+        From :func:`frame_quantities` (or assembled from partitions by :mod:`analysis.scale`),
+        computed for ``feature_set`` (or a larger set).
     windows : DataFrame
         ``vehicle_id``, ``start_frame``, ``end_frame`` (inclusive).
+    feature_set : {"paper", "extended"}, default "paper"
     """
+    extended = _is_extended(feature_set)
+    if extended and q.thw is None:
+        raise ValueError("the frame quantities were computed for the paper set, not 'extended'")
     lo, hi = _window_rows(tracks, windows)
     dt = 1.0 / tracks.fps
     n_frames = hi - lo
+    frame = tracks.data["frame"].to_numpy()
+    w_start = windows["start_frame"].to_numpy(np.int64)
+    w_end = windows["end_frame"].to_numpy(np.int64)
+
+    def time_sum(values: np.ndarray) -> np.ndarray:
+        """Σ value × frames it stands for, inside the window (× dt gives the integral)."""
+        if q.span is None:
+            return _segment_sum(values, lo, hi)
+        return _span_sum(values, q.span, frame, lo, hi, w_start, w_end, tracks)
 
     def mean_where(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ok = np.isfinite(values)
@@ -564,8 +770,11 @@ def aggregate(tracks: Tracks, q: FrameQuantities, windows: pd.DataFrame) -> pd.D
     v_left, n_left = mean_where(q.rel_left)
     v_right, n_right = mean_where(q.rel_right)
     s_front, _ = mean_where(q.gap_front)
-    center = _segment_sum(np.nan_to_num(q.center_integrand, nan=0.0), lo, hi) * dt
+    center = time_sum(np.nan_to_num(q.center_integrand, nan=0.0)) * dt
     center_ok = _segment_sum(np.isfinite(q.center_integrand).astype(np.float64), lo, hi)
+    v_nei = time_sum(q.nei_rate) * dt
+    s_center = np.where(center_ok == n_frames, center, np.nan)
+    lane_changes = _segment_sum(q.change.astype(np.float64), lo, hi).astype(np.int64)
     out = pd.DataFrame(
         {
             "location": tracks.location,
@@ -579,22 +788,112 @@ def aggregate(tracks: Tracks, q: FrameQuantities, windows: pd.DataFrame) -> pd.D
             "v_back": v_back,
             "v_left": v_left,
             "v_right": v_right,
-            "v_nei": _segment_sum(q.nei_rate, lo, hi) * dt,
+            "v_nei": v_nei,
             "v_avg": mean_all(q.speed),
             "s_front": s_front,
             "j_l": mean_all(q.abs_jy),
             "j_p": mean_all(q.abs_jx),
-            "s_center": np.where(center_ok == n_frames, center, np.nan),
-            "lane_changes": _segment_sum(q.change.astype(np.float64), lo, hi).astype(np.int64),
-            "n_front": n_front,
-            "n_back": n_back,
-            "n_left": n_left,
-            "n_right": n_right,
-            "n_nei": _segment_sum(q.has_nei.astype(np.float64), lo, hi).astype(np.int64),
+            "s_center": s_center,
         }
     )
-    assert tuple(out.columns[7:17]) == FEATURE_KEYS
+    if extended:
+        duration = time_sum(np.ones(len(frame))) * dt  # [s] the time the window's rows cover
+        extra = _aggregate_extended(
+            q,
+            lo=lo,
+            hi=hi,
+            duration=duration,
+            time_share=lambda mask: time_sum(mask.astype(np.float64)) * dt / duration,
+            mean_where=mean_where,
+            mean_all=mean_all,
+            lane_changes=lane_changes,
+            v_nei=v_nei,
+            s_center=s_center,
+        )
+        for key in EXTENDED_KEYS:
+            out[key] = extra[key]
+    out["lane_changes"] = lane_changes
+    out["n_front"] = n_front
+    out["n_back"] = n_back
+    out["n_left"] = n_left
+    out["n_right"] = n_right
+    out["n_nei"] = _segment_sum(q.has_nei.astype(np.float64), lo, hi).astype(np.int64)
+    out["lengths_missing"] = _segment_sum(q.no_length.astype(np.float64), lo, hi) > 0
+    assert tuple(out.columns[7 : 7 + len(feature_keys(feature_set))]) == feature_keys(feature_set)
     return out
+
+
+def _aggregate_extended(
+    q: FrameQuantities,
+    *,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    duration: np.ndarray,
+    time_share: Callable[[np.ndarray], np.ndarray],
+    mean_where: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    mean_all: Callable[[np.ndarray], np.ndarray],
+    lane_changes: np.ndarray,
+    v_nei: np.ndarray,
+    s_center: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The extended keys of each window (definitions in ``docs/trajectory_core.md``)."""
+    assert q.thw is not None and q.ttc is not None and q.ax is not None and q.ay is not None
+    assert q.brake_onset is not None and q.d_nei is not None
+    minutes = duration / 60.0
+    thw_mean, _ = mean_where(q.thw)
+    mean_ax = mean_all(q.ax)
+    spread = mean_all(q.ax * q.ax) - mean_ax * mean_ax
+    onsets = _segment_sum(q.brake_onset.astype(np.float64), lo, hi)
+    return {
+        "thw_mean": thw_mean,
+        "thw_min": _segment_min(q.thw, lo, hi),
+        "thw_lt1": time_share(np.nan_to_num(q.thw, nan=np.inf) < THW_SHORT_S),
+        "ttc_min": _segment_min(q.ttc, lo, hi),
+        "tet3": time_share(np.nan_to_num(q.ttc, nan=np.inf) < TTC_CRITICAL_S),
+        "acc_long_std": np.sqrt(np.maximum(spread, 0.0)),
+        "hard_brake_rate": onsets / minutes,
+        "lane_change_rate": lane_changes / minutes,
+        "acc_lat_rms": np.sqrt(mean_all(q.ay * q.ay)),
+        "v_nei_rate": v_nei / duration,
+        "s_center_rate": s_center / duration,
+        "s_front_min": _segment_min(q.gap_front, lo, hi),
+        "d_nei_min": _segment_min(q.d_nei, lo, hi),
+    }
+
+
+def _segment_min(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Smallest finite ``values[lo:hi]`` of every window; NaN where none is finite."""
+    padded = np.append(np.where(np.isfinite(values), values, np.inf), np.inf)
+    idx = np.column_stack((lo, hi)).ravel()
+    mins = np.minimum.reduceat(padded, idx)[::2]
+    return np.where((hi > lo) & np.isfinite(mins), mins, np.nan)
+
+
+def _span_sum(
+    values: np.ndarray,
+    span: np.ndarray,
+    frame: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    w_start: np.ndarray,
+    w_end: np.ndarray,
+    tracks: Tracks,
+) -> np.ndarray:
+    """Σ over the frames ``[w_start, w_end]`` of a piecewise-constant ``values``.
+
+    Row i holds its value over frames ``[frame_i, frame_i + span_i)``; the sum counts only the
+    part of each row's frames inside the window, including a row just before the window whose
+    filled gap reaches into it.
+    """
+    total = _segment_sum(values * span, lo, hi)
+    last = hi - 1
+    overshoot = np.maximum(frame[last] + span[last] - (w_end + 1), 0)
+    total = total - values[last] * overshoot
+    vid = tracks.data["vehicle_id"].to_numpy()
+    prev = np.maximum(lo - 1, 0)
+    same = (lo > 0) & (vid[prev] == vid[lo])
+    spill = np.minimum(frame[prev] + span[prev], w_end + 1) - w_start
+    return total + np.where(same, values[prev] * np.maximum(spill, 0), 0.0)
 
 
 def _window_rows(tracks: Tracks, windows: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:

@@ -5,7 +5,16 @@ Code, database columns, API payloads and docs all use exactly these keys, in thi
 
 from __future__ import annotations
 
-__all__ = ["ATTENTION_KEYS", "BEHAVIOR_KEYS", "FEATURE_KEYS", "NEGATIVE_BEHAVIORS"]
+__all__ = [
+    "ATTENTION_KEYS",
+    "BEHAVIOR_KEYS",
+    "DEFAULT_FEATURE_SET",
+    "EXTENDED_KEYS",
+    "FEATURE_KEYS",
+    "FEATURE_SETS",
+    "NEGATIVE_BEHAVIORS",
+    "feature_keys",
+]
 
 #: Trajectory features f0..f9 (paper Table I).
 FEATURE_KEYS: tuple[str, ...] = (
@@ -20,6 +29,46 @@ FEATURE_KEYS: tuple[str, ...] = (
     "j_p",
     "s_center",
 )
+
+#: Features beyond the paper (docs/trajectory_core.md, "Extended features"): headway and
+#: conflict measures the paper's ten lack, acceleration spread, rates per unit time of the
+#: paper's count and integral features (so windows of different lengths compare), and two
+#: closest-approach distances that the on-ramp merges of the RISEE data call for.
+EXTENDED_KEYS: tuple[str, ...] = (
+    "thw_mean",
+    "thw_min",
+    "thw_lt1",
+    "ttc_min",
+    "tet3",
+    "acc_long_std",
+    "hard_brake_rate",
+    "lane_change_rate",
+    "acc_lat_rms",
+    "v_nei_rate",
+    "s_center_rate",
+    "s_front_min",
+    "d_nei_min",
+)
+
+#: Named feature sets: ``paper`` (the default everywhere, and the set of ``paper-2018``) and
+#: ``extended`` (the paper's ten first, in the same order, then :data:`EXTENDED_KEYS`).
+FEATURE_SETS: dict[str, tuple[str, ...]] = {
+    "paper": FEATURE_KEYS,
+    "extended": FEATURE_KEYS + EXTENDED_KEYS,
+}
+
+DEFAULT_FEATURE_SET = "paper"
+
+
+def feature_keys(feature_set: str) -> tuple[str, ...]:
+    """The keys of a named feature set; a clear ``ValueError`` for an unknown name."""
+    try:
+        return FEATURE_SETS[feature_set]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"`feature_set` must be one of {sorted(FEATURE_SETS)}; got {feature_set!r}"
+        ) from None
+
 
 #: Behaviours b0..b5, rated on a 7-point scale encoded -3..3.
 BEHAVIOR_KEYS: tuple[str, ...] = (

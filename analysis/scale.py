@@ -9,7 +9,10 @@ Why the halo makes a partition exact: every per-frame quantity depends on its ow
 adjacent lanes, ``v_nei``), on ±half the smoothing window of the same track (derivatives), on the
 last τ seconds (``s_center``'s look-back), and on lane-id runs within about 2k of the frame (the
 k-second rule and the ±k mask). A halo of ``3k + 2·smoothing + τ`` seconds covers all of these,
-and each site's lane centres are computed once and handed to every partition. The one case it
+and each site's lane centres are computed once and handed to every partition. A gap in a track
+(filled up to ``max_gap_s`` for the filter, split beyond it) is seen the same way from inside a
+partition: a core row's derivative reaches half a smoothing window plus one filled gap, well
+inside the halo. The one case it
 cannot see is a lane-id flicker lasting longer than the halo, which the k-second rule would not
 call a flicker anyway. ``tests/analysis/test_scale.py`` checks equality with the one-process
 result on the sample traffic.
@@ -33,7 +36,9 @@ from analysis.features import (
     default_windows,
     frame_quantities,
     lane_centres,
+    vehicles_without_length,
 )
+from analysis.keys import DEFAULT_FEATURE_SET, feature_keys
 from analysis.readers import read_tracks
 from analysis.tracks import Tracks
 
@@ -48,11 +53,17 @@ class SiteResult:
     location: str | None
     has_lateral: bool
     table: pd.DataFrame
+    #: Vehicles without a recorded length, and all vehicles (for the missing-length warning).
+    n_without_length: int = 0
+    n_vehicles: int = 0
 
 
 def halo_seconds(params: FeatureParams) -> float:
     """Frames each side of a partition that make its core rows exact [s] (module docstring)."""
-    return 3 * params.k_s + 2 * params.smooth_window_s + params.tau_s
+    # A derivative reaches half a smoothing window into the filled layout, plus the gap being
+    # filled: within the 2·smoothing term unless the gap rule is set wider than the filter.
+    extra_gap = max(0.0, params.max_gap_s - params.smooth_window_s)
+    return 3 * params.k_s + 2 * params.smooth_window_s + params.tau_s + extra_gap
 
 
 def time_partitions(
@@ -95,26 +106,39 @@ def _partitions(site: Tracks, partition_s: float, halo_s: float) -> list[tuple[i
 
 
 def _partition_quantities(
-    site: Tracks, params: FeatureParams, bounds: tuple[int, int, int, int]
+    site: Tracks, params: FeatureParams, bounds: tuple[int, int, int, int], feature_set: str
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Per-frame quantities of the core rows of one partition, by row of the whole site."""
+    """Per-frame quantities of the core rows of one partition, by row of the whole site.
+
+    Quantities a set does not use (None) are left out; a partition without gaps has no
+    ``span``, which :func:`_assemble` fills with ones when another partition has gaps.
+    """
     core_lo, core_hi, halo_lo, halo_hi = bounds
     frame = site.data["frame"].to_numpy()
     rows = np.flatnonzero((frame >= halo_lo) & (frame < halo_hi))
     part = dataclasses.replace(site, data=site.data.iloc[rows].reset_index(drop=True))
-    q = frame_quantities(part, params)
+    q = frame_quantities(part, params, feature_set=feature_set)
     core = (part.data["frame"].to_numpy() >= core_lo) & (part.data["frame"].to_numpy() < core_hi)
-    values = {f.name: getattr(q, f.name)[core] for f in dataclasses.fields(FrameQuantities)}
+    values = {
+        f.name: getattr(q, f.name)[core]
+        for f in dataclasses.fields(FrameQuantities)
+        if getattr(q, f.name) is not None
+    }
     leader = values["leader"]
     values["leader"] = np.where(leader >= 0, rows[np.maximum(leader, 0)], -1)
     return rows[core], values
 
 
 def _assemble(
-    site: Tracks, window_s: float | None, parts: list[tuple[np.ndarray, dict[str, np.ndarray]]]
+    site: Tracks,
+    window_s: float | None,
+    feature_set: str,
+    parts: list[tuple[np.ndarray, dict[str, np.ndarray]]],
 ) -> SiteResult:
     n = len(site)
     arrays: dict[str, np.ndarray] = {}
+    if any("span" in values for _, values in parts):
+        arrays["span"] = np.ones(n, dtype=np.int64)
     for rows, values in parts:
         for name, v in values.items():
             if name not in arrays:
@@ -126,9 +150,15 @@ def _assemble(
     if not covered.all():
         raise RuntimeError(f"{site.source}: partitions left {int((~covered).sum())} rows out")
     q = FrameQuantities(**arrays)
-    table = aggregate(site, q, default_windows(site, window_s))
+    table = aggregate(site, q, default_windows(site, window_s), feature_set=feature_set)
+    n_without_length, n_vehicles = vehicles_without_length(site)
     return SiteResult(
-        source=site.source, location=site.location, has_lateral=site.has_lateral, table=table
+        source=site.source,
+        location=site.location,
+        has_lateral=site.has_lateral,
+        table=table,
+        n_without_length=n_without_length,
+        n_vehicles=n_vehicles,
     )
 
 
@@ -140,6 +170,7 @@ def features_on_cluster(
     params: FeatureParams | None = None,
     window_s: float | None = None,
     partition_s: float = 60.0,
+    feature_set: str = DEFAULT_FEATURE_SET,
 ) -> list[SiteResult]:
     """Features of every site of every file, computed as Dask tasks on ``client``.
 
@@ -149,7 +180,7 @@ def features_on_cluster(
         Track files, readable by the workers.
     client : distributed.Client
         A client of any scheduler (a ``LocalCluster`` on one machine).
-    format, params, window_s
+    format, params, window_s, feature_set
         As :func:`analysis.readers.read_tracks` and :func:`analysis.features.compute_features`.
     partition_s : float, default 60
         Length of a time partition [s].
@@ -161,6 +192,7 @@ def features_on_cluster(
         ``compute_features`` of that site.
     """
     params = params or FeatureParams()
+    feature_keys(feature_set)  # an unknown name fails here, not on a worker
     halo_s = halo_seconds(params)
     submit, gather = client.submit, client.gather  # type: ignore[attr-defined]
     read = [submit(_read, str(p), format, pure=False) for p in paths]
@@ -171,6 +203,8 @@ def features_on_cluster(
             site = submit(_site, r, i)
             site_params = submit(_site_params, site, params)
             bounds = gather(submit(_partitions, site, partition_s, halo_s))
-            parts = [submit(_partition_quantities, site, site_params, b) for b in bounds]
-            results.append(submit(_assemble, site, window_s, parts))
+            parts = [
+                submit(_partition_quantities, site, site_params, b, feature_set) for b in bounds
+            ]
+            results.append(submit(_assemble, site, window_s, feature_set, parts))
     return list(gather(results))

@@ -1,4 +1,4 @@
-"""``tdbm features``: the ten TDBM features of every vehicle (or window) of track files."""
+"""``tdbm features``: the TDBM features of every vehicle (or window) of track files."""
 
 from __future__ import annotations
 
@@ -12,9 +12,13 @@ import typer
 from analysis.features import (
     FeatureParams,
     MissingLateralWarning,
+    MissingLengthWarning,
     compute_features,
     missing_lateral_message,
+    missing_length_message,
+    vehicles_without_length,
 )
+from analysis.keys import DEFAULT_FEATURE_SET, FEATURE_SETS
 from analysis.readers import read_tracks
 from app.commands.common import cli_errors, fail, progress
 
@@ -54,12 +58,18 @@ def _lateral_warning(source: str) -> None:
     typer.echo(f"warning: {missing_lateral_message(source)}", err=True)
 
 
+def _length_warning(source: str, n_missing: int, n_vehicles: int) -> None:
+    if n_missing:
+        typer.echo(f"warning: {missing_length_message(source, n_missing, n_vehicles)}", err=True)
+
+
 def features_table(
     paths: list[Path],
     *,
     format: str = "auto",  # noqa: A002
     window_s: float | None = None,
     params: FeatureParams | None = None,
+    feature_set: str = DEFAULT_FEATURE_SET,
 ) -> pd.DataFrame:
     """Features of every site of every file, in this process."""
     results = []
@@ -67,9 +77,13 @@ def features_table(
         for tracks in read_tracks(path, format=format):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", MissingLateralWarning)
-                table = compute_features(tracks, params=params, window_s=window_s)
+                warnings.simplefilter("ignore", MissingLengthWarning)
+                table = compute_features(
+                    tracks, params=params, window_s=window_s, feature_set=feature_set
+                )
             if not tracks.has_lateral:
                 _lateral_warning(tracks.source)
+            _length_warning(tracks.source, *vehicles_without_length(tracks))
             results.append((path, table))
     return _combine(results, len(paths))
 
@@ -82,6 +96,7 @@ def features_table_on_cluster(
     window_s: float | None = None,
     params: FeatureParams | None = None,
     partition_s: float = 60.0,
+    feature_set: str = DEFAULT_FEATURE_SET,
 ) -> pd.DataFrame:
     """The same table, computed as Dask tasks (``scheduler``: ``local`` or an address)."""
     from distributed import Client, LocalCluster
@@ -101,6 +116,7 @@ def features_table_on_cluster(
             params=params,
             window_s=window_s,
             partition_s=partition_s,
+            feature_set=feature_set,
         )
     finally:
         client.close()
@@ -111,6 +127,7 @@ def features_table_on_cluster(
     for site in sites:
         if not site.has_lateral:
             _lateral_warning(site.source)
+        _length_warning(site.source, site.n_without_length, site.n_vehicles)
         results.append((by_name[site.source], site.table))
     return _combine(results, len(paths))
 
@@ -133,7 +150,14 @@ def register(cli: typer.Typer) -> None:
     def features(
         tracks: Annotated[list[Path], typer.Argument(help="Track files (NGSIM, highD, SUMO FCD).")],
         out: Annotated[Path, typer.Option("--out", help="Output table: .parquet or .csv.")],
-        format: Annotated[str, typer.Option(help="auto | ngsim | highd | sumo")] = "auto",  # noqa: A002
+        format: Annotated[str, typer.Option(help="auto | ngsim | highd | sumo | risee")] = "auto",  # noqa: A002
+        feature_set: Annotated[
+            str,
+            typer.Option(
+                help=f"Named feature set: {' | '.join(FEATURE_SETS)} (the paper's ten, or the "
+                "ten plus headway, TTC, acceleration, rate and closest-approach features)."
+            ),
+        ] = DEFAULT_FEATURE_SET,
         window: Annotated[
             float | None,
             typer.Option(
@@ -150,6 +174,13 @@ def register(cli: typer.Typer) -> None:
         smooth_window_s: Annotated[
             float, typer.Option(help="Savitzky–Golay window for derivatives [s].")
         ] = 1.5,
+        max_gap_s: Annotated[
+            float,
+            typer.Option(
+                help="Gaps in a track up to this many seconds are interpolated for the "
+                "derivative filter only; longer gaps split the track [s]."
+            ),
+        ] = 0.5,
         lane_centres: Annotated[
             str | None,
             typer.Option(help="Lane-centre geometry LANE:METRES,... (default: median y per lane)."),
@@ -165,7 +196,7 @@ def register(cli: typer.Typer) -> None:
             float, typer.Option(help="With --scheduler: seconds of each time partition.")
         ] = 60.0,
     ) -> None:
-        """Compute the ten TDBM features per vehicle (or per window) and write a table."""
+        """Compute the TDBM features (paper or extended set) per vehicle or window."""
         if out.suffix not in (".parquet", ".csv"):
             fail(f"--out {out}: expected a .parquet or .csv file name")
         with cli_errors():
@@ -177,12 +208,19 @@ def register(cli: typer.Typer) -> None:
                 r_nei_m=r_nei_m,
                 d_min_m=d_min_m,
                 smooth_window_s=smooth_window_s,
+                max_gap_s=max_gap_s,
                 lane_centres_m=parse_lane_centres(lane_centres),
             )
             if window is not None and not window > 0:
                 raise ValueError(f"--window must be > 0 seconds; got {window}")
+            if feature_set not in FEATURE_SETS:
+                raise ValueError(
+                    f"--feature-set must be one of {' | '.join(FEATURE_SETS)}; got {feature_set!r}"
+                )
             if scheduler is None:
-                table = features_table(tracks, format=format, window_s=window, params=params)
+                table = features_table(
+                    tracks, format=format, window_s=window, params=params, feature_set=feature_set
+                )
             else:
                 table = features_table_on_cluster(
                     tracks,
@@ -191,6 +229,7 @@ def register(cli: typer.Typer) -> None:
                     window_s=window,
                     params=params,
                     partition_s=partition_s,
+                    feature_set=feature_set,
                 )
             _write(table, out)
         typer.echo(f"wrote {len(table)} rows to {out}", err=True)

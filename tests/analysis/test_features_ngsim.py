@@ -13,7 +13,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.features import MissingLateralWarning, compute_features, frame_quantities
+from analysis.features import (
+    MissingLateralWarning,
+    MissingLengthWarning,
+    compute_features,
+    frame_quantities,
+)
 from analysis.keys import FEATURE_KEYS
 from analysis.kinematics import smoothed_kinematics, track_bounds
 from analysis.readers import read_tracks
@@ -32,6 +37,7 @@ def i80(ngsim_csv):
 def i80_features(i80):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MissingLateralWarning)
+        warnings.simplefilter("ignore", MissingLengthWarning)
         return compute_features(i80).set_index("vehicle_id")
 
 
@@ -49,9 +55,24 @@ def test_ngsim_every_vehicle_gets_features(i80, i80_features):
 
 def test_ngsim_zero_lateral_column_gives_nan_with_warning(i80):
     assert not i80.has_lateral
-    with pytest.warns(MissingLateralWarning, match="lateral position is constant"):
+    with (
+        pytest.warns(MissingLateralWarning, match="lateral position is constant"),
+        pytest.warns(MissingLengthWarning),
+    ):
         table = compute_features(i80)
     assert table["j_l"].isna().all() and table["s_center"].isna().all()
+
+
+def test_ngsim_zero_lengths_warn_and_flag_every_row(i80):
+    """The file's lengths are 0: gaps are front to front, and the output says so."""
+    assert not i80.has_size
+    with (
+        pytest.warns(MissingLengthWarning, match="2283 of 2283 vehicles have no length"),
+        warnings.catch_warnings(),
+    ):
+        warnings.simplefilter("ignore", MissingLateralWarning)
+        table = compute_features(i80)
+    assert table["lengths_missing"].all()
 
 
 def test_ngsim_leader_from_positions_matches_preceding(i80):
