@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from analysis.features import MissingLateralWarning, compute_features
+from analysis.features import MissingLateralWarning, MissingLengthWarning, compute_features
 from analysis.tracks import Tracks
 from renderer._version import __version__
 from renderer.camera import Camera
@@ -188,8 +188,13 @@ def _features(tracks: Tracks, windows: pd.DataFrame) -> pd.DataFrame:
         # No lateral data: j_l and s_center are NaN, which the manifest states as null and
         # plan_clips reports in its notes; the warning itself would repeat per call.
         warnings.simplefilter("ignore", MissingLateralWarning)
+        warnings.simplefilter("ignore", MissingLengthWarning)  # also in the notes
+        # The extended set, so a study can be fitted on either set (its first ten are the
+        # paper's, computed exactly as the paper set computes them).
         feats = compute_features(
-            tracks, windows=windows[["vehicle_id", "start_frame", "end_frame"]]
+            tracks,
+            windows=windows[["vehicle_id", "start_frame", "end_frame"]],
+            feature_set="extended",
         )
     keys = ["vehicle_id", "start_frame", "end_frame"]
     return windows[keys].merge(feats, on=keys, how="left", validate="one_to_one")
@@ -306,7 +311,8 @@ def plan_clips(
         for t in tracks_list
         if not t.has_lateral
     ] + [
-        f"{t.source}: no vehicle sizes; drawn as 4.5 m x 1.8 m"
+        f"{t.source}: no vehicle sizes; drawn as 4.5 m x 1.8 m, and gaps (s_front) are front "
+        "to front"
         for t in tracks_list
         if not t.has_size
     ]

@@ -17,7 +17,7 @@ from typing import Any
 
 import jsonschema
 
-from analysis.keys import FEATURE_KEYS
+from analysis.keys import FEATURE_KEYS, FEATURE_SETS
 
 __all__ = [
     "MANIFEST_NAME",
@@ -58,9 +58,15 @@ def validate_manifest(manifest: Mapping[str, Any]) -> None:
 
 
 def features_json(row: Mapping[str, Any]) -> dict[str, float | None]:
-    """The ten features of one row as JSON values: float, or null where NaN."""
+    """The features of one row as JSON values: float, or null where NaN.
+
+    The paper's ten are required; the extended set's keys are written when the row has them
+    (the renderer computes the extended set, so a study can be fitted on either set).
+    """
     out: dict[str, float | None] = {}
-    for k in FEATURE_KEYS:
+    for k in FEATURE_SETS["extended"]:
+        if k not in row and k not in FEATURE_KEYS:
+            continue
         v = row[k]
         out[k] = None if v is None or not math.isfinite(float(v)) else float(v)
     return out

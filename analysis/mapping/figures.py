@@ -19,7 +19,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 
-from analysis.keys import BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.keys import BEHAVIOR_KEYS
 from analysis.mapping.errors import MappingError
 from analysis.mapping.labels import UNDEFINED, pca_labels
 from analysis.mapping.record import TARGET_KEYS
@@ -54,20 +54,21 @@ def lasso_figure(fit: FitRecord) -> bytes:
     """Heat map of log10 α, targets (rows) x features (columns); blank where never non-zero."""
     if fit.lasso_log10_alpha is None:
         raise MappingError(f"model {fit.model!r} has no Lasso convergence values to draw")
+    keys = fit.feature_keys
     values = np.array(
         [
             [
-                np.nan if fit.lasso_log10_alpha[t][f] is None else fit.lasso_log10_alpha[t][f]
-                for f in FEATURE_KEYS
+                np.nan if fit.lasso_log10_alpha[t].get(f) is None else fit.lasso_log10_alpha[t][f]
+                for f in keys
             ]
             for t in TARGET_KEYS
         ],
         dtype=float,
     )
-    fig = Figure(figsize=(8.0, 5.5))
+    fig = Figure(figsize=(8.0 if len(keys) <= 10 else 13.0, 5.5))
     ax = fig.add_subplot()
     image = ax.imshow(np.ma.masked_invalid(values), cmap="viridis", aspect="auto")
-    ax.set_xticks(range(len(FEATURE_KEYS)), FEATURE_KEYS, rotation=45, ha="right")
+    ax.set_xticks(range(len(keys)), keys, rotation=45, ha="right")
     ax.set_yticks(range(len(TARGET_KEYS)), [f"b{i} {t}" for i, t in enumerate(TARGET_KEYS)])
     for i in range(values.shape[0]):
         for j in range(values.shape[1]):

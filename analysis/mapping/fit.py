@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, DEFAULT_FEATURE_SET
 from analysis.mapping.bootstrap import (
     bootstrap_estimates,
     participant_stats,
@@ -23,7 +23,14 @@ from analysis.mapping.bootstrap import (
 from analysis.mapping.errors import MappingError
 from analysis.mapping.lasso import lasso_convergence_grouped, select_features
 from analysis.mapping.pca import behavior_pca, pca_scores
-from analysis.mapping.record import TARGET_KEYS, BootstrapSummary, Fit, FitParams, LinearMap
+from analysis.mapping.record import (
+    TARGET_KEYS,
+    BootstrapSummary,
+    Fit,
+    FitParams,
+    LinearMap,
+    check_feature_set,
+)
 from analysis.mapping.regression import add_intercept, grouped_cv_residuals, loocv_residuals, ols
 from analysis.mapping.reliability import krippendorff_alpha_interval
 from analysis.mapping.scaling import apply_scaling, percentile_scaling
@@ -38,13 +45,17 @@ RATING_RANGES: dict[str, tuple[int, int]] = {
 
 NAN_TREATMENT = (
     "s_front NaN (no leader) -> p95 of the rated clips (scaled 1.0: 'no leader' = "
-    "'far'); any other NaN feature -> median of the rated clips; identical in fit "
-    "and predict (stored as scaling.fill)"
+    "'far'; the same for thw_mean, thw_min, ttc_min, s_front_min and d_nei_min); any other "
+    "NaN feature -> median of the rated clips; identical in fit and predict (stored as "
+    "scaling.fill); predictions name the features they imputed"
 )
 
 
 def validate_inputs(
-    responses: pd.DataFrame, clip_features: pd.DataFrame
+    responses: pd.DataFrame,
+    clip_features: pd.DataFrame,
+    *,
+    feature_set: str = DEFAULT_FEATURE_SET,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Check and normalise the two input tables.
 
@@ -54,8 +65,9 @@ def validate_inputs(
         One row per response: ``participant_id``, ``clip_id``, the ten rating keys (integers in
         their ranges), optionally ``response_id``.
     clip_features : DataFrame
-        One row per clip: ``clip_id`` (column or index) and the ten ``FEATURE_KEYS`` (raw
+        One row per clip: ``clip_id`` (column or index) and the keys of ``feature_set`` (raw
         units, NaN where undefined).
+    feature_set : {"paper", "extended"}
 
     Returns
     -------
@@ -87,12 +99,21 @@ def validate_inputs(
                 f"in {lo}..{hi}"
             )
 
+    keys = check_feature_set(feature_set)
     feats = clip_features
     if "clip_id" in feats.columns:
         feats = feats.set_index("clip_id")
-    missing = [k for k in FEATURE_KEYS if k not in feats.columns]
+    missing = [k for k in keys if k not in feats.columns]
     if missing:
-        raise MappingError(f"clip_features lack feature column(s) {missing}")
+        raise MappingError(
+            f"clip_features lack feature column(s) {missing} of feature_set {feature_set!r}"
+            + (
+                " (clips rendered before the extended set existed carry only the paper's ten; "
+                "re-render them, or fit on feature_set 'paper')"
+                if feature_set == "extended"
+                else ""
+            )
+        )
     if feats.index.has_duplicates:
         dup = feats.index[feats.index.duplicated()].unique().tolist()[:5]
         raise MappingError(f"clip_features list clip(s) {dup} more than once")
@@ -103,7 +124,7 @@ def validate_inputs(
             f"responses rate clip(s) {unknown[:5]} that have no features ({len(unknown)} in all)"
         )
     try:
-        feats = feats.loc[rated, list(FEATURE_KEYS)].astype(float)
+        feats = feats.loc[rated, list(keys)].astype(float)
     except (TypeError, ValueError) as exc:
         raise MappingError(f"clip_features must be numeric: {exc}") from None
     return responses, feats
@@ -143,13 +164,12 @@ def _features_for(
     log10_alpha: np.ndarray,
     rows: list[int],
     aggregate: str,
+    keys: tuple[str, ...],
 ) -> tuple[str, ...]:
     if given is not None:
         return given
     assert threshold is not None  # FitParams guarantees it
-    chosen = select_features(
-        log10_alpha[rows], FEATURE_KEYS, threshold=threshold, aggregate=aggregate
-    )
+    chosen = select_features(log10_alpha[rows], keys, threshold=threshold, aggregate=aggregate)
     if not chosen:
         raise MappingError(
             f"no feature reaches {group}_threshold = {threshold} (log10 α); lower it or give "
@@ -169,9 +189,11 @@ def fit_tdbm(
         ``participant_id``, ``clip_id``, ``aggressive`` ... ``timid`` (-3..3), ``following``
         ... ``far`` (-2..2), optionally ``response_id``.
     clip_features : DataFrame
-        ``clip_id`` and the ten raw features per clip (NaN where undefined).
+        ``clip_id`` and the raw features of ``params.feature_set`` per clip (NaN where
+        undefined).
     params : FitParams, optional
-        Feature sets or thresholds, bootstrap settings. Default: the paper's feature sets.
+        Feature set, the maps' features or thresholds, bootstrap settings. Default: the paper's
+        set and the paper's feature lists.
 
     Returns
     -------
@@ -197,21 +219,22 @@ def fit_tdbm(
 
 
 def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitParams) -> Fit:
-    responses, feats = validate_inputs(responses, clip_features)
+    keys = check_feature_set(params.feature_set)
+    responses, feats = validate_inputs(responses, clip_features, feature_set=params.feature_set)
     clip_ids = feats.index.to_numpy()
     clip_code = pd.Index(clip_ids).get_indexer(responses["clip_id"])
-    raw_clip = feats.to_numpy(float)  # (n_clips, 10)
+    raw_clip = feats.to_numpy(float)  # (n_clips, p) in the order of the set
     y = responses.loc[:, list(TARGET_KEYS)].to_numpy(float)  # (n, 10)
     n, n_clips = y.shape[0], raw_clip.shape[0]
     _check_targets(y)
 
-    scaling = percentile_scaling(raw_clip, FEATURE_KEYS)
+    scaling = percentile_scaling(raw_clip, keys)
 
     # Lasso on every feature that can be scaled; the rest never enter (null in the payload).
-    usable = [k for k in FEATURE_KEYS if np.isfinite(scaling[k].span) and scaling[k].span > 0]
-    log10_alpha = np.full((len(TARGET_KEYS), len(FEATURE_KEYS)), np.nan)
+    usable = [k for k in keys if np.isfinite(scaling[k].span) and scaling[k].span > 0]
+    log10_alpha = np.full((len(TARGET_KEYS), len(keys)), np.nan)
     if usable:
-        cols = [FEATURE_KEYS.index(k) for k in usable]
+        cols = [keys.index(k) for k in usable]
         x_clip = apply_scaling(raw_clip[:, cols], usable, scaling)
         counts = np.bincount(clip_code, minlength=n_clips).astype(float)
         y_sums = np.zeros((n_clips, y.shape[1]))
@@ -227,6 +250,7 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
         log10_alpha,
         list(range(nb)),
         params.selection_aggregate,
+        keys,
     )
     a_feats = _features_for(
         "attention",
@@ -235,13 +259,14 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
         log10_alpha,
         list(range(nb, len(TARGET_KEYS))),
         params.selection_aggregate,
+        keys,
     )
     _check_size("behavior", len(b_feats), n, n_clips)
     _check_size("attention", len(a_feats), n, n_clips)
 
-    def scaled(keys: tuple[str, ...]) -> np.ndarray:
-        cols = [FEATURE_KEYS.index(k) for k in keys]
-        return apply_scaling(raw_clip[:, cols], keys, scaling)[clip_code]
+    def scaled(chosen: tuple[str, ...]) -> np.ndarray:
+        cols = [keys.index(k) for k in chosen]
+        return apply_scaling(raw_clip[:, cols], chosen, scaling)[clip_code]
 
     xb, xa = scaled(b_feats), scaled(a_feats)
     yb, ya = y[:, :nb], y[:, nb:]
@@ -276,7 +301,8 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
 
     return Fit(
         model="fit",
-        scaling={k: scaling[k] for k in FEATURE_KEYS},
+        feature_set=params.feature_set,
+        scaling={k: scaling[k] for k in keys},
         behavior=LinearMap(b_feats, BEHAVIOR_KEYS, coef_b),
         attention=LinearMap(a_feats, ATTENTION_KEYS, fit_a.coef),
         s_tdbm=LinearMap(b_feats, ("s_tdbm",), coef_s),
@@ -288,7 +314,7 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
             t: {
                 # A knot at α = 0 (enters only at the OLS end of the path) is -inf: null too.
                 f: (None if not np.isfinite(log10_alpha[i, j]) else float(log10_alpha[i, j]))
-                for j, f in enumerate(FEATURE_KEYS)
+                for j, f in enumerate(keys)
             }
             for i, t in enumerate(TARGET_KEYS)
         },

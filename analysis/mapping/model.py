@@ -72,11 +72,17 @@ class Prediction:
         Columns ``ATTENTION_KEYS``, on the -2..2 attention scale (not clipped).
     s_tdbm : ndarray of shape (n,)
         Safety score (PC1 of the behaviour ratings); high = safe.
+    imputed : tuple of tuple of str, length n
+        Per driver, the features the model uses that were undefined (NaN) and so were replaced
+        by the fit's fill value (``scaling.<f>.fill``: p95 or the median), in set order. Empty
+        when every used feature was measured. A score made from imputed features carries
+        less evidence than it appears to; callers report these names with the score.
     """
 
     behavior: pd.DataFrame
     attention: pd.DataFrame
     s_tdbm: np.ndarray
+    imputed: tuple[tuple[str, ...], ...] = ()
 
 
 def load_reference_scaling(
@@ -101,6 +107,7 @@ def _paper_payload() -> dict[str, object]:
     scaling, reference = load_reference_scaling()
     fit = Fit(
         model="paper-2018",
+        feature_set="paper",  # the paper's ten; eqs. 6-8 use five of them
         scaling=scaling,
         behavior=LinearMap(PAPER_BEHAVIOR_FEATURES, BEHAVIOR_KEYS, np.array(_PAPER_B_BEHAVIOR)),
         attention=LinearMap(PAPER_ATTENTION_FEATURES, ATTENTION_KEYS, np.array(_PAPER_B_ATTENTION)),
@@ -178,8 +185,8 @@ def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Pr
     fit : Fit
         Any fit or the built-in model; its scaling and NaN treatment are applied first.
     features : DataFrame of shape (n, >= p) or mapping of str to float
-        Raw features named by ``FEATURE_KEYS`` [feature units]; NaN/None where undefined.
-        Only the features the fit uses are read. A mapping is one driver (n = 1).
+        Raw features named by the keys of the fit's feature set [feature units]; NaN/None
+        where undefined. Only the features the fit uses are read. A mapping is one driver.
 
     Returns
     -------
@@ -209,6 +216,10 @@ def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Pr
     except (TypeError, ValueError) as exc:
         raise MappingError(f"features must be numeric: {exc}") from None
     scaled = pd.DataFrame(apply_scaling(raw, used, fit.scaling), columns=list(used))
+    missing = np.isnan(raw)
+    imputed = tuple(
+        tuple(k for k, gone in zip(used, row, strict=True) if gone) for row in missing.tolist()
+    )
 
     def run(linear: LinearMap) -> np.ndarray:
         return linear.apply(scaled.loc[:, list(linear.features)].to_numpy())
@@ -218,4 +229,5 @@ def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Pr
         behavior=pd.DataFrame(run(fit.behavior), columns=list(BEHAVIOR_KEYS), index=index),
         attention=pd.DataFrame(run(fit.attention), columns=list(ATTENTION_KEYS), index=index),
         s_tdbm=run(fit.s_tdbm)[:, 0],
+        imputed=imputed,
     )

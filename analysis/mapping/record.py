@@ -16,12 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, DEFAULT_FEATURE_SET, FEATURE_SETS
 from analysis.mapping.errors import MappingError
 from analysis.mapping.scaling import FeatureScaling
 
 __all__ = [
     "PAPER_ATTENTION_FEATURES",
+    "check_feature_set",
     "PAPER_BEHAVIOR_FEATURES",
     "SCHEMA_VERSION",
     "TARGET_KEYS",
@@ -42,13 +43,33 @@ PAPER_BEHAVIOR_FEATURES: tuple[str, ...] = ("s_center", "v_nei", "s_front", "v_a
 PAPER_ATTENTION_FEATURES: tuple[str, ...] = ("s_center", "v_nei", "v_avg")
 
 
-def _check_feature_list(name: str, features: Sequence[str] | None) -> tuple[str, ...] | None:
+def check_feature_set(feature_set: object) -> tuple[str, ...]:
+    """The keys of a named feature set; :class:`MappingError` naming the choices otherwise."""
+    if not isinstance(feature_set, str) or feature_set not in FEATURE_SETS:
+        raise MappingError(
+            f"feature_set must be one of {sorted(FEATURE_SETS)}; got {feature_set!r}"
+        )
+    return FEATURE_SETS[feature_set]
+
+
+def _check_feature_list(
+    name: str, features: Sequence[str] | None, feature_set: str = DEFAULT_FEATURE_SET
+) -> tuple[str, ...] | None:
     if features is None:
         return None
+    keys = check_feature_set(feature_set)
     feats = tuple(features)
-    unknown = [f for f in feats if f not in FEATURE_KEYS]
+    unknown = [f for f in feats if f not in keys]
     if unknown:
-        raise MappingError(f"{name}: unknown feature(s) {unknown}; expected keys of {FEATURE_KEYS}")
+        hint = (
+            " (extended features need feature_set 'extended')"
+            if set(unknown) <= set(FEATURE_SETS["extended"])
+            else ""
+        )
+        raise MappingError(
+            f"{name}: unknown feature(s) {unknown} for feature_set {feature_set!r}{hint}; "
+            f"expected keys of {keys}"
+        )
     if len(set(feats)) != len(feats):
         raise MappingError(f"{name}: features repeat: {list(feats)}")
     if not feats:
@@ -62,6 +83,9 @@ class FitParams:
 
     Attributes
     ----------
+    feature_set : {"paper", "extended"}
+        The named feature set (:data:`analysis.keys.FEATURE_SETS`): the features that are
+        scaled, whose Lasso convergence is reported, and from which the maps may be chosen.
     behavior_features, attention_features : tuple of str or None
         Feature sets of the behaviour (and ``S_TDBM``) and attention maps. ``None`` selects them
         from the Lasso convergence values with the matching threshold. Default: the paper's sets.
@@ -87,17 +111,19 @@ class FitParams:
     n_boot: int = 200
     seed: int = 0
     level: float = 0.95
+    feature_set: str = DEFAULT_FEATURE_SET
 
     def __post_init__(self) -> None:
+        check_feature_set(self.feature_set)
         object.__setattr__(
             self,
             "behavior_features",
-            _check_feature_list("behavior_features", self.behavior_features),
+            _check_feature_list("behavior_features", self.behavior_features, self.feature_set),
         )
         object.__setattr__(
             self,
             "attention_features",
-            _check_feature_list("attention_features", self.attention_features),
+            _check_feature_list("attention_features", self.attention_features, self.feature_set),
         )
         if self.behavior_features is None and self.behavior_threshold is None:
             raise MappingError("behavior_features is null, so behavior_threshold must be given")
@@ -123,6 +149,7 @@ class FitParams:
             "n_boot": self.n_boot,
             "seed": self.seed,
             "level": self.level,
+            "feature_set": self.feature_set,
         }
 
     @classmethod
@@ -297,6 +324,7 @@ class Fit:
     Every coefficient applies to features scaled with ``scaling``; see :mod:`.scaling` for the
     scaling and the NaN treatment. Optional parts are ``None`` where the source does not give
     them (the paper publishes no Lasso values, PC1 loadings, bootstrap or reliability).
+    ``feature_set`` names the set the fit was made on (``paper-2018`` is on ``paper``).
     """
 
     model: str
@@ -324,20 +352,37 @@ class Fit:
     response_id_max: int | None = None
     figures: list[str] = field(default_factory=list)
     notes: dict[str, Any] = field(default_factory=dict)
+    feature_set: str = DEFAULT_FEATURE_SET
+
+    def __post_init__(self) -> None:
+        keys = check_feature_set(self.feature_set)
+        for linear in (self.behavior, self.attention, self.s_tdbm):
+            outside = [f for f in linear.features if f not in keys]
+            if outside:
+                raise MappingError(
+                    f"model {self.model!r}: feature(s) {outside} are not in its feature_set "
+                    f"{self.feature_set!r}"
+                )
+
+    @property
+    def feature_keys(self) -> tuple[str, ...]:
+        """The keys of the fit's feature set, in set order."""
+        return FEATURE_SETS[self.feature_set]
 
     @property
     def used_features(self) -> tuple[str, ...]:
-        """Features any of the three maps needs, in ``FEATURE_KEYS`` order."""
+        """Features any of the three maps needs, in the order of the fit's feature set."""
         used = (
             set(self.behavior.features) | set(self.attention.features) | set(self.s_tdbm.features)
         )
-        return tuple(k for k in FEATURE_KEYS if k in used)
+        return tuple(k for k in self.feature_keys if k in used)
 
     def to_dict(self) -> dict[str, Any]:
         """The DESIGN §10 fit payload (JSON-ready: floats, lists, ``None`` for NaN)."""
         return {
             "schema_version": SCHEMA_VERSION,
             "model": self.model,
+            "feature_set": self.feature_set,
             "id": self.id,
             "created_at": self.created_at,
             "n_responses": self.n_responses,
@@ -413,6 +458,7 @@ class Fit:
         params = data.get("params")
         return cls(
             model=str(data.get("model", "fit")),
+            feature_set=data.get("feature_set", DEFAULT_FEATURE_SET),
             scaling=scaling,
             behavior=behavior,
             attention=attention,

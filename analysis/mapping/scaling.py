@@ -11,7 +11,9 @@ left/right: ``v_left``/``v_right``). The treatment, applied identically when fit
 predicting, is:
 
 * ``s_front`` NaN means "no leader in sight", i.e. the gap is as large as gaps get: it is
-  imputed with the 95th percentile (scaled value 1.0).
+  imputed with the 95th percentile (scaled value 1.0). The extended set's gap-like features
+  follow the same rule: ``thw_mean``, ``thw_min``, ``ttc_min``, ``s_front_min`` (no leader) and
+  ``d_nei_min`` (no other vehicle at all) are "far" when undefined.
 * every other NaN is imputed with the median of the rated clips (an uninformative value: the
   relative speed to a neighbour who is not there carries no evidence either way).
 
@@ -36,7 +38,9 @@ __all__ = [
 ]
 
 #: Features whose NaN means "as large as it gets" and is imputed with p95 (scaled 1.0).
-FILL_P95_FEATURES: frozenset[str] = frozenset({"s_front"})
+FILL_P95_FEATURES: frozenset[str] = frozenset(
+    {"s_front", "thw_mean", "thw_min", "ttc_min", "s_front_min", "d_nei_min"}
+)
 
 
 @dataclass(frozen=True)

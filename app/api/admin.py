@@ -30,5 +30,13 @@ def get_responses(
 
 
 @router.get("/clips")
-def get_clips(_admin: AdminDep, session: SessionDep) -> list[dict[str, Any]]:
-    return clip_rows(session)
+def get_clips(
+    _admin: AdminDep,
+    session: SessionDep,
+    feature_set: Literal["paper", "extended"] = Query(
+        "paper",
+        description="'paper': the ten features; 'extended': also the extended set's keys "
+        "(null where a clip's manifest did not carry them)",
+    ),
+) -> list[dict[str, Any]]:
+    return clip_rows(session, feature_set=feature_set)

@@ -27,6 +27,12 @@ class FitRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
+    feature_set: Literal["paper", "extended"] = Field(
+        "paper",
+        description="Named feature set: the paper's ten, or the ten plus the extended "
+        "features (docs/trajectory_core.md). Lasso values are reported for every feature of "
+        "the set; the maps use the given lists, the paper's lists, or threshold selection.",
+    )
     behavior_features: list[str] | None = Field(
         None,
         description="Features of the behaviour and S_TDBM maps; default the paper's "
@@ -60,6 +66,7 @@ class FitRequest(BaseModel):
             attention_threshold=self.attention_threshold,
             n_boot=self.n_boot,
             seed=self.seed,
+            feature_set=self.feature_set,
         )
 
 

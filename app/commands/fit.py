@@ -17,7 +17,13 @@ import numpy as np
 import pandas as pd
 import typer
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.keys import (
+    ATTENTION_KEYS,
+    BEHAVIOR_KEYS,
+    DEFAULT_FEATURE_SET,
+    FEATURE_SETS,
+    feature_keys,
+)
 from analysis.mapping import FitParams, MappingError, fit_tdbm
 from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
 from app.commands.common import cli_errors, fail
@@ -25,18 +31,23 @@ from app.commands.common import cli_errors, fail
 __all__ = ["fit_from_files", "manifest_features", "register", "summary"]
 
 
-def _features(option: str, text: str | None) -> tuple[str, ...] | None:
+def _features(option: str, text: str | None, feature_set: str) -> tuple[str, ...] | None:
     if text is None:
         return None
+    keys = feature_keys(feature_set)
     names = tuple(t.strip() for t in text.split(",") if t.strip())
-    unknown = [n for n in names if n not in FEATURE_KEYS]
+    unknown = [n for n in names if n not in keys]
     if unknown or not names:
-        raise ValueError(f"{option}: unknown feature(s) {unknown}; expected some of {FEATURE_KEYS}")
+        raise ValueError(
+            f"{option}: unknown feature(s) {unknown} for --feature-set {feature_set}; expected "
+            f"some of {keys}"
+        )
     return names
 
 
-def manifest_features(path: Path) -> pd.DataFrame:
-    """``clip_id`` and the ten features (NaN for null) of every clip of a renderer manifest."""
+def manifest_features(path: Path, feature_set: str = DEFAULT_FEATURE_SET) -> pd.DataFrame:
+    """``clip_id`` and the features of ``feature_set`` (NaN for null) of a manifest's clips."""
+    keys = feature_keys(feature_set)
     try:
         manifest = json.loads(path.read_text())
         clips = manifest["clips"]
@@ -47,16 +58,19 @@ def manifest_features(path: Path) -> pd.DataFrame:
     rows = []
     for i, clip in enumerate(clips):
         feats = clip.get("features") or {}
-        missing = [k for k in FEATURE_KEYS if k not in feats]
+        missing = [k for k in keys if k not in feats]
         if "clip_id" not in clip or missing:
-            raise ValueError(f"{path}: clips[{i}] lacks clip_id or feature(s) {missing}")
+            raise ValueError(
+                f"{path}: clips[{i}] lacks clip_id or feature(s) {missing} of --feature-set "
+                f"{feature_set}"
+            )
         rows.append(
             {
                 "clip_id": clip["clip_id"],
-                **{k: np.nan if feats[k] is None else float(feats[k]) for k in FEATURE_KEYS},
+                **{k: np.nan if feats[k] is None else float(feats[k]) for k in keys},
             }
         )
-    return pd.DataFrame(rows, columns=["clip_id", *FEATURE_KEYS])
+    return pd.DataFrame(rows, columns=["clip_id", *keys])
 
 
 def _drop_failed_checks(responses: pd.DataFrame) -> tuple[pd.DataFrame, int]:
@@ -84,7 +98,7 @@ def fit_from_files(
     except pd.errors.ParserError as exc:
         raise ValueError(f"{responses_csv}: not a CSV file ({exc})") from None
     responses, excluded = _drop_failed_checks(responses)
-    fit = fit_tdbm(responses, manifest_features(manifest), params)
+    fit = fit_tdbm(responses, manifest_features(manifest, params.feature_set), params)
     fit.notes["source"] = {"responses": str(responses_csv), "manifest": str(manifest)}
     fit.notes["n_excluded_participants"] = excluded
     from analysis.mapping.figures import render_figures  # matplotlib: only when fitting
@@ -134,7 +148,7 @@ def fit_from_database(params: FitParams, *, store: bool) -> tuple[dict[str, Any]
                     for n in payload["figures"]
                 }
                 return payload, pngs
-            snapshot = service.load_snapshot(session)
+            snapshot = service.load_snapshot(session, feature_set=params.feature_set)
         if snapshot.responses.empty:
             raise MappingError("no responses are stored yet")
         fit = fit_tdbm(snapshot.responses, snapshot.clip_features, params)
@@ -161,7 +175,8 @@ def summary(payload: dict[str, Any]) -> str:
 
     lines = [
         f"fit {payload.get('id') or '(not stored)'}: {payload['n_responses']} responses, "
-        f"{payload['n_participants']} participants, {payload['n_clips']} clips"
+        f"{payload['n_participants']} participants, {payload['n_clips']} clips, feature set "
+        f"{payload.get('feature_set', DEFAULT_FEATURE_SET)}"
     ]
     for part in ("behavior", "attention"):
         feats = payload[part]["features"]
@@ -202,6 +217,10 @@ def register(cli: typer.Typer) -> None:
             Path | None,
             typer.Option(help="Folder to write the figures to (lasso.png, pca_labels.png, ...)."),
         ] = None,
+        feature_set: Annotated[
+            str,
+            typer.Option(help=f"Named feature set: {' | '.join(FEATURE_SETS)}."),
+        ] = DEFAULT_FEATURE_SET,
         behavior_features: Annotated[
             str | None,
             typer.Option(help=f"Comma-separated; default {','.join(PAPER_BEHAVIOR_FEATURES)}."),
@@ -220,13 +239,20 @@ def register(cli: typer.Typer) -> None:
         if (responses is None) != (manifest is None):
             fail("--responses and --manifest go together (or neither: fit from the database)")
         with cli_errors():
+            if feature_set not in FEATURE_SETS:
+                raise ValueError(
+                    f"--feature-set must be one of {' | '.join(FEATURE_SETS)}; got {feature_set!r}"
+                )
             params = FitParams(
-                behavior_features=_features("--behavior-features", behavior_features)
+                behavior_features=_features("--behavior-features", behavior_features, feature_set)
                 or PAPER_BEHAVIOR_FEATURES,
-                attention_features=_features("--attention-features", attention_features)
+                attention_features=_features(
+                    "--attention-features", attention_features, feature_set
+                )
                 or PAPER_ATTENTION_FEATURES,
                 n_boot=n_boot,
                 seed=seed,
+                feature_set=feature_set,
             )
             if responses is not None and manifest is not None:
                 payload, pngs = fit_from_files(responses, manifest, params)

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
-from analysis.keys import FEATURE_KEYS
+from analysis.keys import FEATURE_KEYS, FEATURE_SETS
 from app.db import begin_write
 from app.models import Clip, Response
 
@@ -53,16 +53,19 @@ class ManifestClip(BaseModel):
     @field_validator("features")
     @classmethod
     def _ten_keys(cls, value: dict[str, float | None]) -> dict[str, float | None]:
+        # The paper's ten are required; the extended set's keys are kept when present.
+        extended = FEATURE_SETS["extended"]
         missing = [k for k in FEATURE_KEYS if k not in value]
-        unknown = [k for k in value if k not in FEATURE_KEYS]
+        unknown = [k for k in value if k not in extended]
         if missing or unknown:
             raise ValueError(
-                f"needs exactly the ten feature keys; missing {missing}, unknown {unknown}"
+                f"needs the ten feature keys (and optionally the extended set's); missing "
+                f"{missing}, unknown {unknown}"
             )
         bad = [k for k, v in value.items() if v is not None and not math.isfinite(v)]
         if bad:
             raise ValueError(f"non-finite values for {bad} (write null where undefined)")
-        return {k: value[k] for k in FEATURE_KEYS}
+        return {k: value[k] for k in extended if k in value}
 
 
 class Manifest(BaseModel):

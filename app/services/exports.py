@@ -9,7 +9,7 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_SETS
 from app.models import Clip, Participant, Response
 
 __all__ = ["RESPONSE_COLUMNS", "clip_rows", "response_rows", "responses_csv"]
@@ -77,8 +77,13 @@ def responses_csv(rows: list[dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
-def clip_rows(session: Session) -> list[dict[str, Any]]:
-    """Every clip (active or not) with its response count; URLs are relative to the app root."""
+def clip_rows(session: Session, *, feature_set: str = "paper") -> list[dict[str, Any]]:
+    """Every clip (active or not) with its response count; URLs are relative to the app root.
+
+    ``features`` holds the keys of ``feature_set`` (null where undefined, or where the clip's
+    manifest predates the extended set).
+    """
+    keys = FEATURE_SETS[feature_set]
     counts = dict(
         session.execute(select(Response.clip_id, func.count()).group_by(Response.clip_id)).all()
     )
@@ -95,7 +100,7 @@ def clip_rows(session: Session) -> list[dict[str, Any]]:
             "duration_s": c.duration_s,
             "video_url": f"/media/clips/{c.clip_id}/video.mp4",
             "poster_url": f"/media/clips/{c.clip_id}/poster.png" if c.poster_path else None,
-            "features": {k: c.features.get(k) for k in FEATURE_KEYS},
+            "features": {k: c.features.get(k) for k in keys},
             "n_responses": int(counts.get(c.clip_id, 0)),
             "active": c.active,
         }

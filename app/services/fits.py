@@ -26,9 +26,10 @@ import pandas as pd
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, DEFAULT_FEATURE_SET, FEATURE_KEYS
 from analysis.mapping import Fit, FitParams, MappingError, fit_tdbm, paper_2018, rebase
 from analysis.mapping.figures import FIGURE_NAMES, render_figures
+from analysis.mapping.record import check_feature_set
 from app.models import Clip, FitFigure, Response, utcnow
 from app.models import Fit as FitRow
 
@@ -60,7 +61,8 @@ class SurveySnapshot:
     responses : DataFrame
         ``response_id``, ``participant_id``, ``clip_id`` and the ten rating keys, in id order.
     clip_features : DataFrame
-        ``clip_id`` and the ten raw features (NaN where the manifest had null) of rated clips.
+        ``clip_id`` and the raw features of the fit's feature set (NaN where the manifest had
+        null) of rated clips.
     n_excluded_participants : int
         Participants left out for failing an attention check.
     """
@@ -70,8 +72,8 @@ class SurveySnapshot:
     n_excluded_participants: int
 
 
-def load_snapshot(session: Session) -> SurveySnapshot:
-    """Read every response usable for a fit and the features of the clips they rate.
+def load_snapshot(session: Session, *, feature_set: str = DEFAULT_FEATURE_SET) -> SurveySnapshot:
+    """Read every response usable for a fit and the features (of ``feature_set``) of its clips.
 
     The three queries see one snapshot: SQLite's transactions are serializable (and this
     project opens them with BEGIN IMMEDIATE); on PostgreSQL the transaction is REPEATABLE READ,
@@ -110,18 +112,25 @@ def load_snapshot(session: Session) -> SurveySnapshot:
     )
     if failed:
         responses = responses[~responses["participant_id"].isin(failed)].reset_index(drop=True)
+    keys = check_feature_set(feature_set)
+    # A clip imported from a manifest without the extended keys lacks them: refuse to fit
+    # the extended set on it rather than treat the keys as undefined.
+    lacking = [c for c, feats in clip_rows if any(k not in (feats or {}) for k in keys)]
+    if lacking:
+        raise MappingError(
+            f"{len(lacking)} rated clip(s), e.g. {lacking[:3]}, have no {feature_set!r} features "
+            "in their manifest (re-render them with this version, re-import the manifest, or "
+            "fit on feature_set 'paper')"
+        )
     features = pd.DataFrame(
         [
             {
                 "clip_id": clip_id,
-                **{
-                    k: _feature_value((feats or {}).get(k), clip_id=clip_id, key=k)
-                    for k in FEATURE_KEYS
-                },
+                **{k: _feature_value(feats[k], clip_id=clip_id, key=k) for k in keys},
             }
             for clip_id, feats in clip_rows
         ],
-        columns=["clip_id", *FEATURE_KEYS],
+        columns=["clip_id", *keys],
     )
     return SurveySnapshot(responses, features, len(failed))
 
@@ -176,7 +185,8 @@ def refit(
         When the stored responses cannot give a fit (too few, constant ratings, undefined
         features ...); nothing is stored then.
     """
-    snapshot = load_snapshot(session)
+    params = params or FitParams()
+    snapshot = load_snapshot(session, feature_set=params.feature_set)
     if snapshot.responses.empty:
         raise MappingError(
             "no responses are stored yet"
@@ -187,7 +197,7 @@ def refit(
                 else ""
             )
         )
-    fit = fit_tdbm(snapshot.responses, snapshot.clip_features, params or FitParams())
+    fit = fit_tdbm(snapshot.responses, snapshot.clip_features, params)
     fit.notes["n_excluded_participants"] = snapshot.n_excluded_participants
     pngs: dict[str, bytes] = {}
     if figures:
@@ -252,6 +262,7 @@ def fit_summaries(session: Session) -> list[dict[str, Any]]:
             "response_id_min": r.response_id_min,
             "response_id_max": r.response_id_max,
             "params": r.params,
+            "feature_set": (r.params or {}).get("feature_set", DEFAULT_FEATURE_SET),
             "figures": [n for n in FIGURE_NAMES if n in names.get(r.id, [])],
             "url": f"/api/v1/fits/{r.id}",
         }

@@ -16,7 +16,7 @@ import pytest
 from clipfactory import centroid, decode, red_mask, top_level_boxes
 
 from analysis.features import compute_features
-from analysis.keys import FEATURE_KEYS
+from analysis.keys import FEATURE_SETS
 from analysis.tracks import Tracks
 from renderer.clips import plan_clips, render_clips
 from renderer.manifest import SCHEMA_PATH
@@ -103,9 +103,10 @@ def test_manifest_features_equal_compute_features_on_the_same_window(
                 "end_frame": [clip["end_frame"]],
             }
         )
-        expected = compute_features(traffic_tracks, windows=window).iloc[0]
-        assert set(clip["features"]) == set(FEATURE_KEYS)
-        for key in FEATURE_KEYS:
+        # The extended set, so a study can be fitted on either set (its first ten are the paper's).
+        expected = compute_features(traffic_tracks, windows=window, feature_set="extended").iloc[0]
+        assert set(clip["features"]) == set(FEATURE_SETS["extended"])
+        for key in FEATURE_SETS["extended"]:
             got = clip["features"][key]
             if math.isnan(expected[key]):
                 assert got is None, key
