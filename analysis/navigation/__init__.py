@@ -27,7 +27,7 @@ from analysis.navigation.scores import (
     NeighborScores,
     ScoreError,
     scores_from_features,
-    scores_from_history,
+    scores_from_histories,
 )
 
 __all__ = [
@@ -54,6 +54,6 @@ __all__ = [
     "rollout",
     "sample_candidates",
     "scores_from_features",
-    "scores_from_history",
+    "scores_from_histories",
     "tdbm_proximity",
 ]

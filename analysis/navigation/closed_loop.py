@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -59,7 +59,7 @@ from analysis.navigation.planner import (
     Scene,
     evaluate,
 )
-from analysis.navigation.scores import NeighborScores, ScoreError, scores_from_history
+from analysis.navigation.scores import NeighborScores, ScoreError, scores_from_histories
 from analysis.tracks import lane_centre, lane_of
 
 __all__ = [
@@ -189,6 +189,38 @@ class EpisodeResult:
 
 
 _TYPE_SCORES: dict[int, dict[str, NeighborScores]] = {}
+
+
+def online_scores(
+    fit: Any,
+    hist: Mapping[str, Sequence[tuple[float, float, float, float]]],
+    sizes: Mapping[str, tuple[float, float]],
+    scored: Sequence[str],
+    *,
+    lane_width: float,
+    lanes: int,
+    window_s: float,
+) -> dict[str, NeighborScores]:
+    """Scores of the sensed vehicles ``scored`` from their histories and the ego's.
+
+    ``hist`` maps every vehicle id (and ``"ego"``) to rows ``[t, x_front, y, v]``, ``sizes`` to
+    (length, width) [m]. The planner endpoint scores through the same function
+    (:func:`analysis.navigation.scores.scores_from_histories`), so equal histories give
+    equal scores.
+    """
+    got = scores_from_histories(
+        fit,
+        [np.array(hist[v]) for v in scored],
+        ego=np.array(hist["ego"]),
+        lane_width=lane_width,
+        lanes=lanes,
+        lengths=[sizes[v][0] for v in scored],
+        widths=[sizes[v][1] for v in scored],
+        ego_length=sizes["ego"][0],
+        ego_width=sizes["ego"][1],
+        reference_window_s=window_s,
+    )
+    return dict(zip(scored, got, strict=True))
 
 
 def type_scores(fit: Any) -> dict[str, NeighborScores]:
@@ -524,16 +556,16 @@ def run_episode(
                 scored = [v for v in near_ids if len(hist[v]) * dt >= cfg.min_history_s]
                 if scored:
                     try:
-                        got = scores_from_history(
+                        got = online_scores(
                             fit,
-                            [np.array(hist[v]) for v in [*scored, "ego"]],
+                            hist,
+                            sizes,
+                            scored,
                             lane_width=lw,
                             lanes=cfg.lanes,
-                            lengths=[sizes[v][0] for v in [*scored, "ego"]],
-                            widths=[sizes[v][1] for v in [*scored, "ego"]],
-                            reference_window_s=cfg.score_window_s,
+                            window_s=cfg.score_window_s,
                         )
-                        scores.update(zip(scored, got[:-1], strict=True))
+                        scores.update(got)
                     except ScoreError:
                         pass  # keep the previous scores; new vehicles stay neutral
             nbrs = [

@@ -1,5 +1,12 @@
-"""Neighbour scores (S_TDBM and the four attentions) given directly, from features, or from a
-recent history run through the trajectory core and a mapping fit (DESIGN §7).
+"""Neighbour scores (S_TDBM and the four attentions) given directly, from features, or from
+recent histories run through the trajectory core and a mapping fit (DESIGN §7).
+
+:func:`scores_from_histories` is the one scoring path from histories: the planner endpoint
+and the closed loop both call it, so the same histories give the same scores by both. It puts
+the neighbours' and the ego's histories on one clock (a neighbour following the ego has the
+ego as its leader), computes the features of the fit's feature set, rescales the integral
+features to the model's reference window, and applies the fit; each score names the features
+it had to impute.
 
 The fit is an :class:`analysis.mapping.Fit` passed in by the caller (the built-in
 ``paper_2018()``, or a stored fit the app loaded); this module never reads the database.
@@ -16,20 +23,31 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.keys import ATTENTION_KEYS, FEATURE_KEYS
+from analysis.keys import ATTENTION_KEYS, FEATURE_SETS
 from analysis.tracks import lane_of
 
 __all__ = [
+    "INTEGRAL_FEATURES",
+    "REFERENCE_WINDOW_S",
     "NeighborScores",
     "ScoreError",
     "histories_to_tracks",
     "scores_from_features",
-    "scores_from_history",
+    "scores_from_histories",
 ]
 
 
 #: Features defined as time integrals over the window (DESIGN §4): they scale with its length.
+#: (The extended set's rates and shares do not, which is why it has them.)
 INTEGRAL_FEATURES: tuple[str, ...] = ("v_nei", "s_center")
+
+#: The window the models' scaling describes [s]: ``paper-2018`` is scaled on 15-s windows of
+#: the sample traffic (the clip length), and fits on clips of that length. Integral features
+#: of a history of another length are rescaled to it.
+REFERENCE_WINDOW_S = 15.0
+
+#: Size assumed for a vehicle whose history comes without one [m] (a mid-size car).
+DEFAULT_LENGTH_M, DEFAULT_WIDTH_M = 4.8, 1.9
 
 
 class ScoreError(ValueError):
@@ -48,11 +66,15 @@ class NeighborScores:
         ``following, preceding, adjacent, far`` on the −2…2 scale (paper eq. 7).
     source : str
         ``"scores"``, ``"features"`` or ``"history"``.
+    imputed : tuple of str
+        Features the model needed but the neighbour's features or history left undefined,
+        replaced by the fit's fill values (empty when none, and for given scores).
     """
 
     s_tdbm: float
     attention: tuple[float, float, float, float]
     source: str = "scores"
+    imputed: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         values = (self.s_tdbm, *self.attention)
@@ -75,15 +97,16 @@ class NeighborScores:
         )
 
 
-def _predict(fit: Any, features: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    # Imported here: the mapping package is a sibling being built in parallel, and only the
-    # features/history paths need it.
+def _predict(
+    fit: Any, features: pd.DataFrame
+) -> tuple[np.ndarray, np.ndarray, tuple[tuple[str, ...], ...]]:
+    # Imported here: only the features/history paths need the mapping package.
     from analysis.mapping import predict
 
     pred = predict(fit, features)
     s = np.asarray(pred.s_tdbm, dtype=np.float64).reshape(-1)
     att = pred.attention.loc[:, list(ATTENTION_KEYS)].to_numpy(dtype=np.float64)
-    return s, att
+    return s, att, pred.imputed
 
 
 def scores_from_features(
@@ -96,8 +119,9 @@ def scores_from_features(
     fit : analysis.mapping.Fit
         The model (``paper_2018()`` or a stored fit).
     features : sequence of mapping
-        One mapping per neighbour with (some of) :data:`FEATURE_KEYS`; None = unknown (NaN,
-        which the mapping's own missing-value rule handles).
+        One mapping per neighbour with (some of) the keys of the fit's feature set (keys of
+        the extended set a paper-set model does not use are ignored); None = unknown (NaN,
+        which the mapping's own missing-value rule handles, and the score names).
 
     Raises
     ------
@@ -106,15 +130,17 @@ def scores_from_features(
     """
     if not features:
         return []
+    known = FEATURE_SETS["extended"]
+    keys = getattr(fit, "feature_keys", FEATURE_SETS["paper"])
     for i, f in enumerate(features):
-        unknown = sorted(set(f) - set(FEATURE_KEYS))
+        unknown = sorted(set(f) - set(known))
         if unknown:
-            raise ScoreError(f"features[{i}] has unknown key(s) {unknown}; expected {FEATURE_KEYS}")
+            raise ScoreError(f"features[{i}] has unknown key(s) {unknown}; expected {known}")
     table = pd.DataFrame(
-        [{k: (np.nan if f.get(k) is None else float(f[k])) for k in FEATURE_KEYS} for f in features]  # type: ignore[arg-type]
+        [{k: (np.nan if f.get(k) is None else float(f[k])) for k in keys} for f in features]  # type: ignore[arg-type]
     )
     try:
-        s, att = _predict(fit, table)
+        s, att, imputed = _predict(fit, table)
     except ValueError as exc:  # MappingError: a fit that cannot be applied to these features
         raise ScoreError(f"the model cannot score these features: {exc}") from None
     bad = ~(np.isfinite(s) & np.isfinite(att).all(axis=1))
@@ -129,6 +155,7 @@ def scores_from_features(
             s_tdbm=float(s[i]),
             attention=tuple(float(a) for a in att[i]),  # type: ignore[arg-type]
             source=source,
+            imputed=imputed[i],
         )
         for i in range(len(s))
     ]
@@ -177,8 +204,8 @@ def histories_to_tracks(
                     "speed": h[:, 3],
                     "accel": 0.0,
                     "lane": lane_of(h[:, 2], lane_width, lanes),
-                    "length": 4.8 if lengths is None else float(lengths[i]),
-                    "width": 1.9 if widths is None else float(widths[i]),
+                    "length": DEFAULT_LENGTH_M if lengths is None else float(lengths[i]),
+                    "width": DEFAULT_WIDTH_M if widths is None else float(widths[i]),
                     "preceding": 0,
                     "following": 0,
                 }
@@ -190,50 +217,96 @@ def histories_to_tracks(
         raise ScoreError(f"histories are not valid tracks: {exc}") from None
 
 
-def scores_from_history(
+def scores_from_histories(
     fit: Any,
-    histories: Sequence[np.ndarray],
+    neighbors: Sequence[np.ndarray],
     *,
+    ego: np.ndarray | None = None,
     lane_width: float,
     lanes: int,
     lengths: Sequence[float] | None = None,
     widths: Sequence[float] | None = None,
+    ego_length: float = DEFAULT_LENGTH_M,
+    ego_width: float = DEFAULT_WIDTH_M,
+    reference_window_s: float | None = REFERENCE_WINDOW_S,
     feature_params: Any = None,
-    reference_window_s: float | None = None,
 ) -> list[NeighborScores]:
-    """Scores of each neighbour from its recent ``[t, x, y, speed]`` history.
+    """Scores of each neighbour from its recent history, seen with the ego's own track.
 
-    The histories go through :func:`analysis.features.compute_features` (each neighbour's whole
-    history is its window) and then :func:`analysis.mapping.predict`. Histories too short for a
-    feature leave it NaN, which the mapping treats by its own rule.
+    The one path from histories to scores (the planner endpoint and the closed loop call it).
 
-    ``reference_window_s`` [s]: the two integral features (``v_nei``, ``s_center``, DESIGN §4)
-    grow with the window, and the mapping was fitted on clips of one length; when given, each
-    neighbour's integrals are rescaled by ``reference_window_s / its history length`` so a
-    vehicle seen for 5 s is judged like one seen for a whole clip (None: no rescaling).
+    Parameters
+    ----------
+    fit : analysis.mapping.Fit
+        The model; its ``feature_set`` decides which features are computed.
+    neighbors : sequence of ndarray of shape (n_i, 4)
+        Each neighbour's rows ``[t s, x m, y m, speed m/s]``: ``x`` the front bumper along the
+        road (as in the canonical table), ``y`` the centre from the left road edge; all on one
+        clock.
+    ego : ndarray of shape (n, 4), optional
+        The ego's own history in the same layout. It joins the neighbours' tracks, so a
+        neighbour following the ego has the ego as its leader (and the ego counts in every
+        neighbour's ``v_nei``); it is not scored itself.
+    lane_width, lanes
+        Road geometry [m], [-] (lane ids from ``y``).
+    lengths, widths : sequence of float, optional
+        The neighbours' sizes [m] (default 4.8 × 1.9).
+    ego_length, ego_width : float
+        The ego's size [m].
+    reference_window_s : float or None, default 15
+        The window the model's scaling describes [s]: each neighbour's integral features
+        (``v_nei``, ``s_center``, DESIGN §4), which grow with the window, are rescaled by
+        ``reference_window_s / (its history's duration)``, so a car seen for 5 s is judged
+        like one seen for a whole clip. None: no rescaling.
+    feature_params : analysis.features.FeatureParams, optional
+
+    Returns
+    -------
+    list of NeighborScores
+        One per neighbour, in order, ``source="history"``, naming the features it imputed.
     """
-    from analysis.features import FeatureParams, MissingLateralWarning, compute_features
+    from analysis.features import (
+        FeatureParams,
+        MissingLateralWarning,
+        MissingLengthWarning,
+        compute_features,
+    )
 
+    histories = [np.asarray(h, dtype=np.float64) for h in neighbors]
+    if not histories:
+        return []
+    sizes_l = list(lengths) if lengths is not None else [DEFAULT_LENGTH_M] * len(histories)
+    sizes_w = list(widths) if widths is not None else [DEFAULT_WIDTH_M] * len(histories)
+    if ego is not None:
+        histories.append(np.asarray(ego, dtype=np.float64))
+        sizes_l.append(ego_length)
+        sizes_w.append(ego_width)
     tracks = histories_to_tracks(
-        histories, lane_width=lane_width, lanes=lanes, lengths=lengths, widths=widths
+        histories, lane_width=lane_width, lanes=lanes, lengths=sizes_l, widths=sizes_w
     )
     with warnings.catch_warnings():
-        # Histories that never move sideways (e.g. one neighbour keeping its lane perfectly)
-        # give NaN lateral features by design; the mapping's missing-value rule handles them.
+        # Histories that never move sideways give NaN lateral features by design; the
+        # mapping's missing-value rule handles them and the scores name them as imputed.
         warnings.simplefilter("ignore", MissingLateralWarning)
+        warnings.simplefilter("ignore", MissingLengthWarning)
         try:
-            feats = compute_features(tracks, params=feature_params or FeatureParams())
+            feats = compute_features(
+                tracks,
+                params=feature_params or FeatureParams(),
+                feature_set=getattr(fit, "feature_set", "paper"),
+            )
         except ValueError as exc:  # TrackDataError and parameter errors of the trajectory core
             raise ScoreError(f"features of the histories failed: {exc}") from None
-    feats = feats.sort_values("vehicle_id").reset_index(drop=True)
-    if len(feats) != len(histories):
-        raise ScoreError(f"features came back for {len(feats)} of {len(histories)} histories")
+    feats = feats.sort_values("vehicle_id").reset_index(drop=True).iloc[: len(neighbors)]
+    if len(feats) != len(neighbors):
+        raise ScoreError(f"features came back for {len(feats)} of {len(neighbors)} histories")
     if reference_window_s is not None:
-        span = np.array([max(h[-1, 0] - h[0, 0], 1e-3) for h in map(np.asarray, histories)])
+        duration = (feats["t_end"] - feats["t_start"]).to_numpy()
         for key in INTEGRAL_FEATURES:
-            feats[key] = feats[key].to_numpy() * (reference_window_s / span)
+            feats[key] = feats[key].to_numpy() * (reference_window_s / duration)
+    keys = [k for k in getattr(fit, "feature_keys", FEATURE_SETS["paper"]) if k in feats]
     rows = [
         {k: (None if pd.isna(v) else float(v)) for k, v in row.items()}
-        for row in feats.loc[:, list(FEATURE_KEYS)].to_dict("records")
+        for row in feats.loc[:, keys].to_dict("records")
     ]
     return scores_from_features(fit, rows, source="history")

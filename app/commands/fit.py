@@ -28,7 +28,7 @@ from analysis.mapping import FitParams, MappingError, fit_tdbm
 from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
 from app.commands.common import cli_errors, fail
 
-__all__ = ["fit_from_files", "manifest_features", "register", "summary"]
+__all__ = ["fit_from_files", "manifest_features", "register", "score_table", "summary"]
 
 
 def _features(option: str, text: str | None, feature_set: str) -> tuple[str, ...] | None:
@@ -197,7 +197,100 @@ def summary(payload: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+#: Columns of a feature table that identify a row, copied into ``tdbm score``'s output.
+ID_COLUMNS = ("source", "location", "vehicle_id", "start_frame", "end_frame", "t_start", "t_end")
+
+
+def _load_model(model: str) -> Any:
+    from analysis.mapping import Fit, paper_2018
+
+    if model == "paper-2018":
+        return paper_2018()
+    path = Path(model)
+    try:
+        return Fit.from_dict(json.loads(path.read_text()))
+    except FileNotFoundError:
+        raise ValueError(f"--model {model}: not 'paper-2018' and no such fit file") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--model {model}: not a fit JSON file ({exc})") from None
+
+
+def score_table(features: pd.DataFrame, fit: Any) -> pd.DataFrame:
+    """S_TDBM, the six behaviours and four attentions of every row of a feature table.
+
+    ``imputed_features`` names, per row, the features the model needed that were undefined
+    (NaN) and so took the fit's fill value (``;``-separated, empty when none).
+    """
+    from analysis.mapping import predict
+
+    missing = [k for k in fit.used_features if k not in features.columns]
+    if missing:
+        raise ValueError(
+            f"the feature table lacks {missing}, which model {fit.model!r} (feature set "
+            f"{fit.feature_set!r}) uses; compute them with tdbm features --feature-set "
+            f"{fit.feature_set}"
+        )
+    pred = predict(fit, features.reset_index(drop=True))
+    ids = [c for c in ID_COLUMNS if c in features.columns]
+    out = features.loc[:, ids].reset_index(drop=True)
+    out["s_tdbm"] = pred.s_tdbm
+    for frame in (pred.behavior, pred.attention):
+        for key in frame.columns:
+            out[key] = frame[key].to_numpy()
+    out["imputed_features"] = [";".join(names) for names in pred.imputed]
+    return out
+
+
+def _imputation_note(scores: pd.DataFrame) -> str | None:
+    names = [n for cell in scores["imputed_features"] if cell for n in cell.split(";")]
+    if not names:
+        return None
+    counts = pd.Series(names).value_counts()
+    rows = int((scores["imputed_features"] != "").sum())
+    listed = ", ".join(f"{k} ({v})" for k, v in counts.items())
+    return (
+        f"note: {rows} of {len(scores)} rows were scored with imputed features (the fit's "
+        f"fill values): {listed}; see the imputed_features column"
+    )
+
+
 def register(cli: typer.Typer) -> None:
+    @cli.command("score")
+    def score(
+        features: Annotated[
+            Path, typer.Argument(help="Feature table from `tdbm features` (.parquet or .csv).")
+        ],
+        out: Annotated[Path, typer.Option("--out", help="Scores table: .csv or .parquet.")],
+        model: Annotated[
+            str, typer.Option(help="'paper-2018' or a fit JSON file (tdbm fit --out).")
+        ] = "paper-2018",
+    ) -> None:
+        """Score every row of a feature table with a TDBM model (S_TDBM, behaviours, attention)."""
+        if out.suffix not in (".parquet", ".csv"):
+            fail(f"--out {out}: expected a .parquet or .csv file name")
+        with cli_errors():
+            if not features.is_file():
+                raise ValueError(f"{features}: no such feature table")
+            try:
+                table = (
+                    pd.read_parquet(features)
+                    if features.suffix == ".parquet"
+                    else pd.read_csv(features)
+                )
+            except (ValueError, OSError, pd.errors.ParserError) as exc:
+                raise ValueError(f"{features}: not a feature table ({exc})") from None
+            scores = score_table(table, _load_model(model))
+            tmp = out.with_name(f".{out.name}.tmp")
+            if out.suffix == ".parquet":
+                scores.to_parquet(tmp, index=False)
+            else:
+                scores.to_csv(tmp, index=False)
+            tmp.replace(out)
+        note = _imputation_note(scores)
+        if note:
+            typer.echo(note, err=True)
+        typer.echo(f"wrote {len(scores)} rows to {out}", err=True)
+
     @cli.command("fit")
     def fit(
         out: Annotated[Path | None, typer.Option("--out", help="Write the fit JSON here.")] = None,

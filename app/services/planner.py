@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from analysis.keys import ATTENTION_KEYS, FEATURE_KEYS
+from analysis.keys import ATTENTION_KEYS, FEATURE_SETS
 from analysis.navigation import (
     POLICIES,
     Ego,
@@ -31,7 +31,7 @@ from analysis.navigation import (
     ScoreError,
     evaluate,
     scores_from_features,
-    scores_from_history,
+    scores_from_histories,
 )
 from analysis.tracks import lane_centre
 
@@ -95,6 +95,27 @@ class EgoIn(_Model):
     desired_speed: float | None = Field(None, gt=0, le=100)
     length: float = Field(4.8, gt=0, le=30)
     width: float = Field(1.9, gt=0, le=5)
+    history: list[tuple[float, float, float, float]] | None = Field(
+        None,
+        max_length=LIMITS.history_points,
+        description="the ego's own recent rows [t s, x m (front bumper), y m, speed m/s], on the "
+        "neighbours' clock: with it, a neighbour following the ego has the ego as its leader",
+    )
+
+    @field_validator("history")
+    @classmethod
+    def _history_increasing(cls, v: list[tuple[float, ...]] | None) -> Any:
+        return _check_history(v)
+
+
+def _check_history(v: list[tuple[float, ...]] | None) -> Any:
+    if v is not None:
+        if len(v) < 2:
+            raise ValueError("history needs at least 2 rows [t, x, y, speed]")
+        t = np.array([r[0] for r in v])
+        if not (np.diff(t) > 1e-3).all():
+            raise ValueError("history times must increase (by more than 1 ms)")
+    return v
 
 
 class ScoresIn(_Model):
@@ -117,7 +138,9 @@ class NeighborIn(_Model):
     scores: ScoresIn | None = None
     features: dict[str, float | None] | None = None
     history: list[tuple[float, float, float, float]] | None = Field(
-        None, max_length=LIMITS.history_points, description="rows [t s, x m, y m, speed m/s]"
+        None,
+        max_length=LIMITS.history_points,
+        description="rows [t s, x m (front bumper), y m, speed m/s]",
     )
 
     @field_validator("id")
@@ -131,21 +154,16 @@ class NeighborIn(_Model):
     @classmethod
     def _known_features(cls, v: dict[str, float | None] | None) -> dict[str, float | None] | None:
         if v is not None:
-            unknown = sorted(set(v) - set(FEATURE_KEYS))
+            known = FEATURE_SETS["extended"]
+            unknown = sorted(set(v) - set(known))
             if unknown:
-                raise ValueError(f"unknown feature key(s) {unknown}; expected {list(FEATURE_KEYS)}")
+                raise ValueError(f"unknown feature key(s) {unknown}; expected {list(known)}")
         return v
 
     @field_validator("history")
     @classmethod
     def _history_increasing(cls, v: list[tuple[float, ...]] | None) -> Any:
-        if v is not None:
-            if len(v) < 2:
-                raise ValueError("history needs at least 2 rows [t, x, y, speed]")
-            t = np.array([r[0] for r in v])
-            if not (np.diff(t) > 1e-3).all():
-                raise ValueError("history times must increase (by more than 1 ms)")
-        return v
+        return _check_history(v)
 
 
 class CandidateIn(_Model):
@@ -284,13 +302,18 @@ def _neighbour_scores(
             for i, sc in zip(by_features, got, strict=True):
                 out[i] = sc
         if by_history:
-            got = scores_from_history(
+            # The one scoring path (the closed loop's too): same reference window, and the
+            # ego's own history on the same clock when the scene gives it.
+            got = scores_from_histories(
                 fit_loader(),
                 [np.asarray(s.neighbors[i].history, dtype=np.float64) for i in by_history],
+                ego=None if s.ego.history is None else np.asarray(s.ego.history, dtype=float),
                 lane_width=s.road.lane_width,
                 lanes=s.road.lanes,
                 lengths=[s.neighbors[i].length for i in by_history],
                 widths=[s.neighbors[i].width for i in by_history],
+                ego_length=s.ego.length,
+                ego_width=s.ego.width,
             )
             for i, sc in zip(by_history, got, strict=True):
                 out[i] = sc
@@ -378,14 +401,17 @@ def evaluate_scene(
         ev = evaluate(scene, policies=policies, config=config, controls=controls)
     except ValueError as exc:  # the library's own input checks, phrased for the caller
         raise PlannerError(422, f"{where}{exc}") from None
-    return _response(ev, policies)
+    imputed = [None if sc is None else list(sc.imputed) for sc in scores]
+    return _response(ev, policies, imputed)
 
 
 def _num(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
-def _response(ev: Any, policies: Sequence[str]) -> dict[str, Any]:
+def _response(
+    ev: Any, policies: Sequence[str], imputed: Sequence[list[str] | None]
+) -> dict[str, Any]:
     both = len(policies) > 1
     neighbors = [
         {
@@ -393,6 +419,9 @@ def _response(ev: Any, policies: Sequence[str]) -> dict[str, Any]:
             "s_tdbm": _num(ev.s_tdbm[i]),
             "attention": {k: _num(ev.attention[i, j]) for j, k in enumerate(ATTENTION_KEYS)},
             "risk": _num(ev.risk[i]),
+            # features the model needed but the neighbour's features/history left undefined
+            # (filled with the fit's values); null where the neighbour has no scores
+            "imputed_features": imputed[i],
         }
         for i, nid in enumerate(ev.neighbor_ids)
     ]

@@ -71,6 +71,7 @@ def test_single_cost_gives_numbers_and_only_that_best(client) -> None:  # type: 
         "s_tdbm": None,
         "risk": None,
         "attention": dict.fromkeys(ATTENTION_KEYS),
+        "imputed_features": None,
     }
 
 
@@ -258,7 +259,7 @@ def test_deeply_nested_json_is_422_not_500(client) -> None:  # type: ignore[no-u
 
 
 def test_history_gives_the_trajectory_core_scores(client) -> None:  # type: ignore[no-untyped-def]
-    from analysis.navigation.scores import scores_from_history
+    from analysis.navigation.scores import scores_from_histories
 
     t = np.arange(0.0, 10.0, 0.1)
     weave = np.c_[t, 25 * t - 230, 5.55 + 1.2 * np.sin(2 * np.pi * t / 4), np.full_like(t, 25.0)]
@@ -267,19 +268,76 @@ def test_history_gives_the_trajectory_core_scores(client) -> None:  # type: igno
     )
     r = client.post(URL, json=body)
     assert r.status_code == 200, r.text
-    (want,) = scores_from_history(paper_2018(), [weave], lane_width=3.7, lanes=3)
+    (want,) = scores_from_histories(paper_2018(), [weave], lane_width=3.7, lanes=3)
     assert r.json()["neighbors"][0]["s_tdbm"] == pytest.approx(want.s_tdbm)
 
 
 def test_straight_single_history_is_scored_not_an_error(client) -> None:  # type: ignore[no-untyped-def]
-    """One neighbour that never moves sideways: lateral features are NaN by design and the
-    mapping's missing-value rule fills them; the answer is 200 with finite scores."""
+    """One neighbour alone that never moves sideways: the answer is 200 with finite scores,
+    and names what the mapping's missing-value rule filled (no leader: s_front)."""
     t = np.arange(0.0, 5.0, 0.1)
     hist = np.c_[t, 25 * t - 100, np.full_like(t, 5.55), np.full_like(t, 25.0)].tolist()
     body = scene(neighbors=[{"id": "s", "x": 25, "y": 5.55, "speed": 25, "history": hist}])
     r = client.post(URL, json=body)
     assert r.status_code == 200, r.text
-    assert np.isfinite(r.json()["neighbors"][0]["s_tdbm"])
+    (nb,) = r.json()["neighbors"]
+    assert np.isfinite(nb["s_tdbm"])
+    assert nb["imputed_features"] == ["s_front"]
+
+
+def test_imputed_features_are_named_per_neighbour(client) -> None:  # type: ignore[no-untyped-def]
+    measured = {"s_center": 2.0, "v_nei": 30.0, "s_front": 15.0, "v_avg": 27.0, "j_l": 0.4}
+    partial = {"v_nei": 30.0, "s_front": 15.0, "v_avg": 27.0}  # no lateral data
+    body = scene(
+        neighbors=[
+            {"id": "a", "x": 20, "y": 5.55, "speed": 25, "features": measured},
+            {"id": "b", "x": -20, "y": 5.55, "speed": 25, "features": partial},
+            {"id": "c", "x": 40, "y": 1.85, "speed": 25, "scores": CAREFUL},
+        ]
+    )
+    r = client.post(URL, json=body)
+    assert r.status_code == 200, r.text
+    got = {nb["id"]: nb["imputed_features"] for nb in r.json()["neighbors"]}
+    assert got == {"a": [], "b": ["j_l", "s_center"], "c": []}
+
+
+def test_endpoint_and_closed_loop_give_the_same_scores(client) -> None:  # type: ignore[no-untyped-def]
+    """One scoring path: the same histories through POST /planner/evaluate and through the
+    closed loop's scoring call give the same S, and the ego's history makes it the leader of
+    the car tailgating it."""
+    from analysis.navigation.closed_loop import online_scores
+
+    t = np.round(np.arange(0.0, 8.0, 0.1), 10)
+    ego = np.c_[t, 100 + 27 * t, np.full_like(t, 5.55), np.full_like(t, 27.0)]
+    tailgater = np.c_[t, 93 + 27 * t, np.full_like(t, 5.55), np.full_like(t, 27.0)]  # 2.2 m gap
+    weaver = np.c_[t, 130 + 25 * t, 1.85 + 0.8 * np.sin(2 * np.pi * t / 4), np.full_like(t, 25.0)]
+    hist = {"ego": ego.tolist(), "tail": tailgater.tolist(), "weave": weaver.tolist()}
+    sizes = {"ego": (4.8, 1.9), "tail": (4.5, 1.8), "weave": (5.0, 2.0)}
+    loop = online_scores(
+        paper_2018(), hist, sizes, ["tail", "weave"], lane_width=3.7, lanes=3, window_s=15.0
+    )
+    body = scene(
+        ego={"x": 100 + 27 * 7.9 - 2.4, "y": 5.55, "speed": 27, "lane": 2, "length": 4.8,
+             "width": 1.9, "history": hist["ego"]},
+        neighbors=[
+            {"id": v, "x": hist[v][-1][1] - sizes[v][0] / 2, "y": hist[v][-1][2], "speed": 25,
+             "length": sizes[v][0], "width": sizes[v][1], "history": hist[v]}
+            for v in ("tail", "weave")
+        ],
+    )  # fmt: skip
+    r = client.post(URL, json=body)
+    assert r.status_code == 200, r.text
+    got = {nb["id"]: nb for nb in r.json()["neighbors"]}
+    for v in ("tail", "weave"):
+        assert got[v]["s_tdbm"] == pytest.approx(loop[v].s_tdbm, rel=1e-12, abs=1e-12)
+        for j, k in enumerate(ATTENTION_KEYS):
+            assert got[v]["attention"][k] == pytest.approx(loop[v].attention[j], rel=1e-12)
+    # The ego leads the tailgater, so its gap is measured, not imputed.
+    assert "s_front" not in got["tail"]["imputed_features"]
+    without_ego = dict(body, ego={k: v for k, v in body["ego"].items() if k != "history"})
+    alone = {nb["id"]: nb for nb in client.post(URL, json=without_ego).json()["neighbors"]}
+    assert "s_front" in alone["tail"]["imputed_features"]
+    assert alone["tail"]["s_tdbm"] != pytest.approx(got["tail"]["s_tdbm"])
 
 
 num = st.one_of(st.floats(0, 30), st.floats(-1e4, 1e4, allow_nan=False), st.integers(-1000, 1000))
