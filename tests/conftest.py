@@ -42,6 +42,15 @@ def shared_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
+def risee_dir(shared_dir: Path) -> Path:
+    """``../shared/data/risee`` (RISEE, Wu et al., ITSC 2025, CC BY 4.0): ratings, map, tracks."""
+    folder = shared_dir / "data" / "risee"
+    if not (folder / "map.xodr").is_file() or not (folder / "ratings.csv").is_file():
+        _need("the shared RISEE data", f"{folder} lacks map.xodr or ratings.csv")
+    return folder
+
+
+@pytest.fixture(scope="session")
 def ngsim_csv(shared_dir: Path) -> Path:
     if not NGSIM_CSV.is_file():
         _need("the shared NGSIM file", f"{NGSIM_CSV} is absent")

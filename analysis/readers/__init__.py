@@ -6,6 +6,7 @@ format            files
 ``ngsim``         NGSIM original whitespace ``.txt`` (18 columns) or CSV export (header)
 ``highd``         highD ``XX_tracks.csv`` (+ ``XX_tracksMeta.csv``, ``XX_recordingMeta.csv``)
 ``sumo``          SUMO floating-car-data XML (``--fcd-output``)
+``risee``         RISEE ``scenario_NNN.csv`` with the site's ``map.xodr`` (OpenDRIVE)
 ================  ==========================================================================
 
 ``format="auto"`` sniffs the format from the file name and its first bytes. Every reader
@@ -22,11 +23,12 @@ from analysis.tracks import TrackDataError, Tracks
 
 __all__ = ["FORMATS", "read_tracks", "sniff_format"]
 
-FORMATS = ("auto", "ngsim", "highd", "sumo")
+FORMATS = ("auto", "ngsim", "highd", "sumo", "risee")
 
 
 def sniff_format(path: Path) -> str:
-    """Guess a file's format: ``"ngsim-txt"``, ``"ngsim-csv"``, ``"highd"`` or ``"sumo"``."""
+    """Guess a file's format: ``"ngsim-txt"``, ``"ngsim-csv"``, ``"highd"``, ``"sumo"`` or
+    ``"risee"``."""
     head = read_head(path)
     if not head.strip():
         raise TrackDataError("the file is empty; expected trajectory rows", source=str(path))
@@ -34,14 +36,18 @@ def sniff_format(path: Path) -> str:
     if first.startswith("<"):
         return "sumo"
     if "," in first:
+        from analysis.readers.risee import is_risee_header
+
+        if is_risee_header(first):
+            return "risee"
         lowered = first.lower()
         if "xvelocity" in lowered and "laneid" in lowered:
             return "highd"
         if "vehicle_id" in lowered:
             return "ngsim-csv"
         raise TrackDataError(
-            "unrecognised CSV header; expected NGSIM (Vehicle_ID, Frame_ID, ...) or highD "
-            "(frame, id, x, y, ..., laneId)",
+            "unrecognised CSV header; expected NGSIM (Vehicle_ID, Frame_ID, ...), highD "
+            "(frame, id, x, y, ..., laneId) or RISEE (Frame, Time(MS), Ego_Type, ...)",
             source=str(path),
             line=1,
         )
@@ -55,8 +61,9 @@ def read_tracks(path: str | Path, *, format: str = "auto") -> list[Tracks]:  # n
     ----------
     path : str or Path
         The file (``.gz`` accepted for NGSIM text).
-    format : {"auto", "ngsim", "highd", "sumo"}
-        The file's format; ``"auto"`` sniffs it.
+    format : {"auto", "ngsim", "highd", "sumo", "risee"}
+        The file's format; ``"auto"`` sniffs it. RISEE files find their ``map.xodr`` beside
+        them or one folder up (:func:`analysis.readers.risee.read_risee` takes another).
     """
     path = Path(path)
     if format not in FORMATS:
@@ -68,7 +75,7 @@ def read_tracks(path: str | Path, *, format: str = "auto") -> list[Tracks]:  # n
     kind = sniff_format(path)
     if format == "ngsim" and kind not in ("ngsim-txt", "ngsim-csv"):
         raise TrackDataError(f"looks like {kind}, not NGSIM", source=str(path))
-    if format in ("highd", "sumo") and kind != format:
+    if format in ("highd", "sumo", "risee") and kind != format:
         raise TrackDataError(f"looks like {kind}, not {format}", source=str(path))
     if kind == "ngsim-txt":
         from analysis.readers.ngsim import read_ngsim_txt
@@ -82,6 +89,10 @@ def read_tracks(path: str | Path, *, format: str = "auto") -> list[Tracks]:  # n
         from analysis.readers.highd import read_highd
 
         return read_highd(path)
+    if kind == "risee":
+        from analysis.readers.risee import read_risee
+
+        return read_risee(path)
     from analysis.readers.sumo_fcd import read_sumo_fcd
 
     return read_sumo_fcd(path)
