@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "fit",
     "navigate",
     "demo",
+    "validate",
 )
 
 cli = typer.Typer(

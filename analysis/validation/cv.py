@@ -1,0 +1,283 @@
+"""Grouped cross-validation of rating models: every step refitted inside every fold.
+
+The outer folds (:func:`outer_folds`) hold out whole groups (scenarios sharing a physical
+vehicle, :mod:`analysis.validation.groups`). Inside each fold, from the training scenarios
+only:
+
+1. **scaling and imputation**: the mapping's own percentile scaling ``(f - p5)/(p95 - p5)``
+   and NaN rule (:mod:`analysis.mapping.scaling`: p95 for gap-like features, else the
+   median); features undefined or constant in the training fold are dropped;
+2. **Lasso selection**: ``LassoCV`` on the scaled training features, its penalty chosen by an
+   inner grouped cross-validation of the training groups; the features with non-zero weight
+   at that penalty are selected (none: the model is the training mean);
+3. **OLS** on the selected features, weighted by each scenario's number of raters (the variance
+   of a mean rating is inversely proportional to it), then applied to the held-out fold.
+
+Single-predictor models (the baselines and the zero-shot score) are calibrated by a weighted
+OLS line per fold in the same way, so every model's out-of-fold predictions are on the rating
+scale. :func:`cluster_bootstrap` resamples whole groups for intervals of r and of paired
+differences of r.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from analysis.mapping.scaling import apply_scaling, percentile_scaling
+
+__all__ = [
+    "FoldFit",
+    "cluster_bootstrap",
+    "lasso_ols_oof",
+    "linear_oof",
+    "metrics",
+    "ols_oof",
+    "outer_folds",
+    "rule_key",
+]
+
+
+def outer_folds(groups: np.ndarray, n_splits: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train, test) row indices of a grouped K-fold: no group is on both sides."""
+    from sklearn.model_selection import GroupKFold
+
+    n_groups = len(np.unique(groups))
+    k = min(n_splits, n_groups)
+    if k < 2:
+        raise ValueError(f"cross-validation needs at least 2 groups; got {n_groups}")
+    x = np.zeros((len(groups), 1))
+    return [(tr, te) for tr, te in GroupKFold(n_splits=k).split(x, groups=groups)]
+
+
+@dataclass(frozen=True)
+class FoldFit:
+    """What one fold of :func:`lasso_ols_oof` chose."""
+
+    selected: tuple[str, ...]
+    alpha: float
+    coef: tuple[float, ...]
+    intercept: float
+
+
+def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted least squares with intercept: [slopes..., intercept]."""
+    design = np.column_stack((x, np.ones(len(y))))
+    sw = np.sqrt(w)
+    coef, *_ = np.linalg.lstsq(design * sw[:, None], y * sw, rcond=None)
+    return coef
+
+
+def lasso_ols_oof(
+    features: pd.DataFrame,
+    y: np.ndarray,
+    weights: np.ndarray,
+    groups: np.ndarray,
+    folds: Sequence[tuple[np.ndarray, np.ndarray]],
+    *,
+    inner_splits: int = 5,
+    seed: int = 0,
+) -> tuple[np.ndarray, list[FoldFit]]:
+    """Out-of-fold predictions of Lasso selection + OLS, everything refitted per fold.
+
+    Parameters
+    ----------
+    features : DataFrame of shape (n, p)
+        Raw features (NaN where undefined), named so the mapping's NaN rule applies (a column
+        ``ego_s_front`` follows the rule of ``s_front``).
+    y : ndarray of shape (n,)
+        Target.
+    weights : ndarray of shape (n,)
+        Weights of the OLS and Lasso fits.
+    groups : ndarray of shape (n,)
+        Group of each row (inner folds split by group too).
+    folds : sequence of (train, test) index arrays
+    """
+    from sklearn.linear_model import LassoCV
+
+    keys = list(features.columns)
+    raw = features.to_numpy(float)
+    pred = np.full(len(y), np.nan)
+    fits = []
+    for train, test in folds:
+        usable, x_train, x_test = _scaled(raw[train], raw[test], keys)
+        names = [keys[j] for j in usable]
+        w, yt = weights[train], y[train]
+        selected: list[int] = []
+        alpha = float("nan")
+        if x_train.shape[1]:
+            inner = outer_folds(groups[train], inner_splits)
+            model = LassoCV(cv=inner, max_iter=100_000, random_state=seed)
+            model.fit(x_train, yt, sample_weight=w)
+            alpha = float(model.alpha_)
+            selected = [k for k, c in enumerate(model.coef_) if abs(c) > 0]
+        if selected:
+            coef = _wls(x_train[:, selected], yt, w)
+            pred[test] = x_test[:, selected] @ coef[:-1] + coef[-1]
+        else:
+            coef = np.array([np.average(yt, weights=w)])
+            pred[test] = coef[0]
+        fits.append(
+            FoldFit(
+                selected=tuple(names[k] for k in selected),
+                alpha=alpha,
+                coef=tuple(float(c) for c in coef[:-1]),
+                intercept=float(coef[-1]),
+            )
+        )
+    return pred, fits
+
+
+def ols_oof(
+    features: pd.DataFrame,
+    y: np.ndarray,
+    weights: np.ndarray,
+    folds: Sequence[tuple[np.ndarray, np.ndarray]],
+) -> np.ndarray:
+    """Out-of-fold predictions of weighted OLS on given features (no selection), with the
+    scaling and imputation refitted per fold as in :func:`lasso_ols_oof`."""
+    keys = list(features.columns)
+    raw = features.to_numpy(float)
+    pred = np.full(len(y), np.nan)
+    for train, test in folds:
+        _, x_train, x_test = _scaled(raw[train], raw[test], keys)
+        coef = _wls(x_train, y[train], weights[train])
+        pred[test] = x_test @ coef[:-1] + coef[-1]
+    return pred
+
+
+def rule_key(column: str) -> str:
+    """The feature key whose NaN rule a column follows (``ego_s_front`` -> ``s_front``)."""
+    role, _, key = column.partition("_")
+    return key if role in ("ego", "mia") and key else column
+
+
+def _scaled(
+    train: np.ndarray, test: np.ndarray, columns: Sequence[str]
+) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """Columns usable in this fold and both parts scaled with the training part's scaling.
+
+    Each column is scaled on its own training percentiles and imputed by its feature's rule
+    (:mod:`analysis.mapping.scaling`); columns undefined or constant in training are dropped.
+    """
+    usable, x_train, x_test = [], [], []
+    for j, name in enumerate(columns):
+        key = [rule_key(name)]
+        scaling = percentile_scaling(train[:, [j]], key)
+        span = scaling[key[0]].span
+        if not (np.isfinite(span) and span > 0):
+            continue
+        usable.append(j)
+        x_train.append(apply_scaling(train[:, [j]], key, scaling)[:, 0])
+        x_test.append(apply_scaling(test[:, [j]], key, scaling)[:, 0])
+    if not usable:
+        return [], np.zeros((len(train), 0)), np.zeros((len(test), 0))
+    return usable, np.column_stack(x_train), np.column_stack(x_test)
+
+
+def linear_oof(
+    x: np.ndarray,
+    y: np.ndarray,
+    weights: np.ndarray,
+    folds: Sequence[tuple[np.ndarray, np.ndarray]],
+) -> np.ndarray:
+    """Out-of-fold predictions of a weighted OLS line on one predictor (NaN -> training median)."""
+    pred = np.full(len(y), np.nan)
+    for train, test in folds:
+        fill = float(np.nanmedian(x[train]))
+        xt = np.where(np.isnan(x[train]), fill, x[train])
+        xs = np.where(np.isnan(x[test]), fill, x[test])
+        coef = _wls(xt[:, None], y[train], weights[train])
+        pred[test] = xs * coef[0] + coef[1]
+    return pred
+
+
+def metrics(y: np.ndarray, pred: np.ndarray) -> dict[str, float]:
+    """Pearson r, Spearman ρ and mean absolute error of predictions."""
+    from scipy.stats import pearsonr, spearmanr
+
+    if np.ptp(pred) == 0:
+        return {
+            "pearson_r": float("nan"),
+            "spearman_rho": float("nan"),
+            "mae": float(np.mean(np.abs(y - pred))),
+        }
+    return {
+        "pearson_r": float(pearsonr(y, pred).statistic),
+        "spearman_rho": float(spearmanr(y, pred).statistic),
+        "mae": float(np.mean(np.abs(y - pred))),
+    }
+
+
+def _pearson_rows(y: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Pearson r of every row of resampled (y, p) pairs at once."""
+    yc = y - y.mean(axis=1, keepdims=True)
+    pc = p - p.mean(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (yc * pc).sum(axis=1) / np.sqrt((yc**2).sum(axis=1) * (pc**2).sum(axis=1))
+
+
+def cluster_bootstrap(
+    y: np.ndarray,
+    predictions: Mapping[str, np.ndarray],
+    groups: np.ndarray,
+    *,
+    pairs: Sequence[tuple[str, str]],
+    n_boot: int = 2000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> tuple[dict[str, tuple[float, float]], dict[str, dict[str, float]]]:
+    """Percentile intervals of r per model and of r differences per pair, resampling groups.
+
+    Every replicate draws groups with replacement and takes all their scenarios, the same
+    draw for every model (so the differences are paired).
+
+    Returns
+    -------
+    (intervals, differences)
+        ``intervals[model] = (low, high)``; ``differences["a - b"] = {"estimate", "low",
+        "high", "p_le_0"}`` (the share of replicates in which a's r is not above b's).
+    """
+    rng = np.random.default_rng(seed)
+    labels, codes = np.unique(groups, return_inverse=True)
+    members = [np.flatnonzero(codes == g) for g in range(len(labels))]
+    draws = rng.integers(0, len(labels), size=(n_boot, len(labels)))
+    # Replicates differ in size (groups do): pad each to the largest and mask the padding.
+    index_rows = [np.concatenate([members[g] for g in row]) for row in draws]
+    width = max(len(r) for r in index_rows)
+    idx = np.zeros((n_boot, width), dtype=np.int64)
+    mask = np.zeros((n_boot, width), dtype=bool)
+    for b, r in enumerate(index_rows):
+        idx[b, : len(r)] = r
+        mask[b, : len(r)] = True
+    tail = (1 - level) / 2 * 100
+
+    def r_boot(pred: np.ndarray) -> np.ndarray:
+        yy = np.where(mask, y[idx], np.nan)
+        pp = np.where(mask, pred[idx], np.nan)
+        yc = yy - np.nanmean(yy, axis=1, keepdims=True)
+        pc = pp - np.nanmean(pp, axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.nansum(yc * pc, axis=1) / np.sqrt(
+                np.nansum(yc**2, axis=1) * np.nansum(pc**2, axis=1)
+            )
+
+    boots = {name: r_boot(p) for name, p in predictions.items()}
+    intervals = {
+        name: (float(np.nanpercentile(b, tail)), float(np.nanpercentile(b, 100 - tail)))
+        for name, b in boots.items()
+    }
+    point = {name: _pearson_rows(y[None, :], p[None, :])[0] for name, p in predictions.items()}
+    differences = {}
+    for a, b in pairs:
+        diff = boots[a] - boots[b]
+        differences[f"{a} - {b}"] = {
+            "estimate": float(point[a] - point[b]),
+            "low": float(np.nanpercentile(diff, tail)),
+            "high": float(np.nanpercentile(diff, 100 - tail)),
+            "p_le_0": float(np.nanmean(diff <= 0)),
+        }
+    return intervals, differences

@@ -1,0 +1,81 @@
+"""``tdbm validate risee DIR --out OUT``: the behaviour model against real perceived-risk ratings.
+
+Writes ``OUT/report.json``, ``OUT/predictions.csv``, ``OUT/validation.png`` and, for a look
+at the groups, ``OUT/scenarios.csv`` (every scenario's features, rating and group) and
+``OUT/same_vehicle_pairs.csv``. Details: docs/validation.md.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from app.commands.common import cli_errors
+
+__all__ = ["register"]
+
+
+def _parse_scenarios(text: str | None) -> list[int] | None:
+    if not text:
+        return None
+    out = []
+    for part in text.split(","):
+        lo, sep, hi = part.partition("-")
+        try:
+            out += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+        except ValueError:
+            raise ValueError(f"--scenarios: {part!r} is not N or N-M") from None
+    return out
+
+
+def register(cli: typer.Typer) -> None:
+    validate = typer.Typer(help="External checks of the behaviour model on real ratings.")
+    cli.add_typer(validate, name="validate")
+
+    @validate.command("risee")
+    def risee(
+        data: Annotated[
+            Path, typer.Argument(help="The RISEE folder (trajectories/, map.xodr, ratings.csv).")
+        ],
+        out: Annotated[Path, typer.Option("--out", help="Folder for the report and figures.")],
+        scenarios: Annotated[
+            str | None, typer.Option(help="A subset, e.g. 1-40,55 (default: all).")
+        ] = None,
+        n_splits: Annotated[int, typer.Option(help="Outer grouped folds.")] = 10,
+        n_boot: Annotated[int, typer.Option(help="Group-bootstrap replicates.")] = 2000,
+        seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
+    ) -> None:
+        """Predict RISEE's perceived risk out of sample from trajectory features."""
+        from analysis.validation import ValidationSettings, validate_risee
+        from analysis.validation.figures import validation_figure
+
+        with cli_errors():
+            settings = ValidationSettings(n_splits=n_splits, n_boot=n_boot, seed=seed)
+            result = validate_risee(data, scenarios=_parse_scenarios(scenarios), settings=settings)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "report.json").write_text(json.dumps(result.report, indent=1) + "\n")
+            result.predictions.to_csv(out / "predictions.csv", index=False)
+            result.table.to_csv(out / "scenarios.csv")
+            result.pairs.to_csv(out / "same_vehicle_pairs.csv", index=False)
+            (out / "validation.png").write_bytes(
+                validation_figure(result.predictions, result.report)
+            )
+        rep = result.report
+        typer.echo(
+            f"{rep['data']['n_scenarios']} scenarios in {rep['data']['n_groups']} groups; "
+            "out-of-fold Pearson r [95 % CI]:",
+            err=True,
+        )
+        for name, m in rep["models"].items():
+            lo, hi = m["pearson_r_ci95"]
+            typer.echo(f"  {name:<14} {m['pearson_r']:.3f} [{lo:.3f}, {hi:.3f}]", err=True)
+        target = rep["target"]
+        verdict = "met" if target["met"] else "NOT met"
+        typer.echo(
+            f"target (extended r >= {target['pearson_r']} and above both baselines): {verdict}",
+            err=True,
+        )
+        typer.echo(f"wrote {out}/report.json, predictions.csv, validation.png", err=True)
