@@ -99,6 +99,7 @@ def test_panel_refits_and_shows_tables_and_figures(
         fit_id = session.scalar(select(func.max(FitRow.id)))
         assert session.scalar(select(func.count()).select_from(FitRow)) == 1
     assert page.get_by_text(f"Fit {fit_id}", exact=False).first.is_visible()
+    assert page.get_by_text("feature set paper", exact=False).first.is_visible()
     captions = page.locator("#tdbm-fit-body caption").all_inner_texts()
     assert any(c.startswith("Behaviour map") and "bootstrap 95 %" in c for c in captions)
     assert "Cross-validation and inter-rater reliability" in captions
@@ -118,4 +119,13 @@ def test_panel_refits_and_shows_tables_and_figures(
     alert = page.locator("#tdbm-fit-error")
     alert.wait_for(state="visible")
     assert "422" in alert.inner_text() and "unknown feature" in alert.inner_text()
+
+    # The extended set is chosen in the form; these clips' manifests carry only the ten.
+    page.fill("input[name=behavior_features]", "")
+    page.select_option("select[name=feature_set]", "extended")
+    page.click("#tdbm-fit-refit-button")
+    page.wait_for_function(
+        "() => document.querySelector('#tdbm-fit-error').textContent.includes('extended')"
+    )
+    assert "have no 'extended' features" in alert.inner_text()
     context.close()
