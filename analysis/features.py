@@ -700,10 +700,11 @@ def vehicles_without_length(tracks: Tracks) -> tuple[int, int]:
     """(vehicles with no recorded length, all vehicles) of a site."""
     d = tracks.data
     length = d["length"].to_numpy()
+    vid = d["vehicle_id"].to_numpy()
+    n_vehicles = int(np.count_nonzero(vid[1:] != vid[:-1])) + 1  # rows sorted by vehicle
     if (length > 0).all():
-        return 0, tracks.n_vehicles
-    missing = d.loc[length <= 0, "vehicle_id"].nunique()
-    return int(missing), tracks.n_vehicles
+        return 0, n_vehicles
+    return int(len(np.unique(vid[length <= 0]))), n_vehicles
 
 
 def warn_missing_lengths(tracks: Tracks, *, stacklevel: int = 2) -> None:

@@ -402,7 +402,11 @@ def evaluate_scene(
     except ValueError as exc:  # the library's own input checks, phrased for the caller
         raise PlannerError(422, f"{where}{exc}") from None
     imputed = [None if sc is None else list(sc.imputed) for sc in scores]
-    return _response(ev, policies, imputed)
+    out = _response(ev, policies, imputed)
+    # The feature set of the model that scored neighbours from features or histories (null
+    # when every neighbour came with its scores and no model was loaded).
+    out["feature_set"] = fit_cache[0].feature_set if fit_cache else None
+    return out
 
 
 def _num(v: float) -> float | None:

@@ -299,6 +299,9 @@ def test_imputed_features_are_named_per_neighbour(client) -> None:  # type: igno
     assert r.status_code == 200, r.text
     got = {nb["id"]: nb["imputed_features"] for nb in r.json()["neighbors"]}
     assert got == {"a": [], "b": ["j_l", "s_center"], "c": []}
+    assert r.json()["feature_set"] == "paper"  # paper-2018 scored a and b
+    only_scores = client.post(URL, json=scene()).json()
+    assert only_scores["feature_set"] is None  # no model was needed
 
 
 def test_endpoint_and_closed_loop_give_the_same_scores(client) -> None:  # type: ignore[no-untyped-def]
