@@ -288,6 +288,10 @@ def _adjacent(index: _LaneIndex, speed: np.ndarray, r_adj: float) -> tuple[np.nd
     return out[0], out[1]
 
 
+#: A distance no two vehicles of one site are apart [m] (padding in :func:`_nei_rates`).
+_FAR = 1e12
+
+
 def _nei_rates(
     frame: np.ndarray,
     x: np.ndarray,
@@ -362,17 +366,20 @@ def _nei_rates(
         has_sorted[rows] = has
         if gap_sorted is not None:
             assert sizes is not None
-            half_l = np.zeros(shape)
-            half_w = np.zeros(shape)
+            # Padding slots get a huge negative half-size, so their gap is never the nearest;
+            # each car's own slot is ruled out on the diagonal; the root is taken of the
+            # minimum only.
+            half_l = np.full(shape, -_FAR)
+            half_w = np.full(shape, -_FAR)
             half_l[fi, si] = sizes[0][src] / 2
             half_w[fi, si] = sizes[1][src] / 2
             gx = np.maximum(np.abs(dx) - (half_l[:, :, None] + half_l[:, None, :]), 0.0)
             gy = np.maximum(np.abs(dy) - (half_w[:, :, None] + half_w[:, None, :]), 0.0)
-            present = np.zeros(shape, dtype=bool)
-            present[fi, si] = True
-            partner = present[:, None, :] & ~np.eye(width, dtype=bool)[None, :, :]
-            nearest = np.where(partner, np.hypot(gx, gy), np.inf).min(axis=2)
-            gap_sorted[rows] = np.where(np.isfinite(nearest), nearest, np.nan)[fi, si]
+            gap2 = gx * gx + gy * gy
+            diag = np.arange(width)
+            gap2[:, diag, diag] = np.inf
+            nearest = gap2.min(axis=2)[fi, si]
+            gap_sorted[rows] = np.where(nearest < _FAR, np.sqrt(nearest), np.nan)
 
     workers = workers or min(2, os.cpu_count() or 1)
     if workers > 1 and len(chunks) > 1:
