@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -141,7 +142,7 @@ class LaneFrame:
         width = np.where(inner > outer, inner - outer, 0.0)
         left_of = np.cumsum(width, axis=0) - width  # summed widths of the lanes to the left
         y_road = left_of[k, cols] + (inner[k, cols] - t)
-        return s, k + 1, y_road, inside.any(axis=0)
+        return s, k + 1, y_road, np.asarray(inside.any(axis=0))
 
 
 def _signed_offsets(line: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -152,8 +153,12 @@ def _signed_offsets(line: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return tangent[:, 0] * d[:, 1] - tangent[:, 1] * d[:, 0]
 
 
-def _chain(roads: dict[str, object], source: str) -> list[str]:
+def _chain(roads: dict[str, Any], source: str) -> list[str]:
     """The longest chain of roads linked by unique successor and predecessor ids."""
+
+    def length(chain: list[str]) -> float:
+        return sum(float(roads[r].road_xml.attrib["length"]) for r in chain)
+
     best: list[str] = []
     for rid, road in roads.items():
         preds = [p for p in getattr(road, "predecessor_ids", set()) if p in roads]
@@ -165,11 +170,7 @@ def _chain(roads: dict[str, object], source: str) -> list[str]:
             if len(succ) != 1 or succ[0] in chain:
                 break
             chain.append(succ[0])
-        length = sum(float(roads[r].road_xml.attrib["length"]) for r in chain)  # type: ignore[attr-defined]
-        if not best or length > sum(
-            float(roads[r].road_xml.attrib["length"])  # type: ignore[attr-defined]
-            for r in best
-        ):
+        if not best or length(chain) > length(best):
             best = chain
     if not best:
         raise TrackDataError("the map has no road that starts a chain", source=source)
@@ -192,7 +193,11 @@ def _build(path: str) -> LaneFrame:
             f"cannot read the OpenDRIVE map ({exc.__class__.__name__}: {exc})", source=path
         ) from None
     chain = _chain(roads, path)
-    xy_parts, s_parts, inner_parts, outer_parts, lane_ids = [], [], [], [], []
+    xy_parts: list[np.ndarray] = []
+    s_parts: list[np.ndarray] = []
+    inner_parts: list[np.ndarray] = []
+    outer_parts: list[np.ndarray] = []
+    lane_ids: list[tuple[int, ...]] = []
     offset = 0.0
     n_lanes = None
     for rid in chain:

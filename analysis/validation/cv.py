@@ -267,15 +267,15 @@ def cluster_bootstrap(
 
     boots = {name: r_boot(p) for name, p in predictions.items()}
     intervals = {
-        name: (float(np.nanpercentile(b, tail)), float(np.nanpercentile(b, 100 - tail)))
-        for name, b in boots.items()
+        name: (float(np.nanpercentile(r, tail)), float(np.nanpercentile(r, 100 - tail)))
+        for name, r in boots.items()
     }
     point = {name: _pearson_rows(y[None, :], p[None, :])[0] for name, p in predictions.items()}
     differences = {}
-    for a, b in pairs:
-        diff = boots[a] - boots[b]
-        differences[f"{a} - {b}"] = {
-            "estimate": float(point[a] - point[b]),
+    for model, base in pairs:
+        diff = boots[model] - boots[base]
+        differences[f"{model} - {base}"] = {
+            "estimate": float(point[model] - point[base]),
             "low": float(np.nanpercentile(diff, tail)),
             "high": float(np.nanpercentile(diff, 100 - tail)),
             "p_le_0": float(np.nanmean(diff <= 0)),

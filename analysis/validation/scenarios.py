@@ -124,7 +124,8 @@ def scenario_table(scenarios: dict[int, Tracks]) -> pd.DataFrame:
     keys = FEATURE_SETS["extended"]
     rows = []
     for number, tracks in scenarios.items():
-        ego_id = int(tracks.meta["ego_id"])
+        ego_id = tracks.meta["ego_id"]
+        assert isinstance(ego_id, int), "RISEE tracks carry their ego id"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MissingLengthWarning)  # RISEE gives every size
             feats = compute_features(tracks, feature_set="extended").set_index("vehicle_id")
