@@ -27,6 +27,7 @@ from analysis.keys import (
 from analysis.mapping import FitParams, MappingError, fit_tdbm
 from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
 from app.commands.common import cli_errors, fail
+from app.commands.features import _write as write_table
 
 __all__ = ["fit_from_files", "manifest_features", "register", "score_table", "summary"]
 
@@ -280,12 +281,7 @@ def register(cli: typer.Typer) -> None:
             except (ValueError, OSError, pd.errors.ParserError) as exc:
                 raise ValueError(f"{features}: not a feature table ({exc})") from None
             scores = score_table(table, _load_model(model))
-            tmp = out.with_name(f".{out.name}.tmp")
-            if out.suffix == ".parquet":
-                scores.to_parquet(tmp, index=False)
-            else:
-                scores.to_csv(tmp, index=False)
-            tmp.replace(out)
+            write_table(scores, out)
         note = _imputation_note(scores)
         if note:
             typer.echo(note, err=True)
