@@ -32,6 +32,7 @@ from renderer._version import __version__
 from renderer.camera import Camera
 from renderer.draw import Boxes, FramePainter, Style
 from renderer.encode import EncoderSettings, H264Writer
+from renderer.framing import study_px_per_m, target_anchor
 from renderer.interpolate import interpolate_motion
 from renderer.manifest import (
     MANIFEST_NAME,
@@ -56,6 +57,7 @@ __all__ = [
     "ClipJob",
     "ClipPlan",
     "RenderSettings",
+    "clip_anchor",
     "clip_frames",
     "clip_id_for",
     "parse_select",
@@ -78,9 +80,10 @@ class RenderSettings:
     width, height : int
         Frame size [px], even.
     px_per_m : float
-        Scale of every clip [px/m]; 8 px/m shows 120 m of road across 960 px (±60 m around
-        the target, several car lengths of context each way) and a 6-lane road in a third of
-        the height.
+        Scale of every clip [px/m]. :func:`render_clips` chooses it for the study with
+        :func:`renderer.framing.study_px_per_m` unless given (20 px/m for the five-lane sample
+        traffic at 540 px high: a 4.5 m car is 90 px, 0.5 m is 10 px, 48 m of road across
+        960 px).
     lane_change_s : float
         Displayed lane-change duration for sources without lateral data [s].
     section_quantile : float
@@ -93,7 +96,7 @@ class RenderSettings:
     fps: int = 30
     width: int = 960
     height: int = 540
-    px_per_m: float = 8.0
+    px_per_m: float = 20.0
     lane_change_s: float = 3.0
     section_quantile: float = 0.95
     encoder: EncoderSettings = field(default_factory=EncoderSettings)
@@ -334,6 +337,34 @@ class _Task:
     start_frame: int
     fps_in: float
     settings: RenderSettings
+    anchor: tuple[float, float]
+
+
+def clip_anchor(
+    poses: dict[str, np.ndarray] | pd.DataFrame,
+    road: RoadGeometry,
+    *,
+    target: int,
+    start_frame: int,
+    end_frame: int,
+    settings: RenderSettings,
+) -> tuple[float, float]:
+    """Pixel ``(u, v)`` of the target in every frame of its clip (:func:`target_anchor`)."""
+    vid = np.asarray(poses["vehicle_id"])
+    frame = np.asarray(poses["frame"])
+    rows = (vid == target) & (frame >= start_frame) & (frame <= end_frame)
+    if not rows.any():
+        raise SelectionError(
+            f"target {target} is not recorded in frames {start_frame}..{end_frame}"
+        )
+    return target_anchor(
+        road,
+        np.asarray(poses["cy"], dtype=np.float64)[rows],
+        width=settings.width,
+        height=settings.height,
+        px_per_m=settings.px_per_m,
+        target_width_m=float(np.max(np.asarray(poses["width"])[rows])),
+    )
 
 
 def clip_frames(
@@ -344,6 +375,7 @@ def clip_frames(
     start_frame: int,
     fps_in: float,
     settings: RenderSettings,
+    anchor: tuple[float, float] | None = None,
 ) -> Iterator[np.ndarray]:
     """The frames of one clip, in order, as BGR images (one buffer, overwritten each time).
 
@@ -359,8 +391,21 @@ def clip_frames(
     fps_in : float
         Track rate [Hz].
     settings : RenderSettings
+    anchor : (float, float), optional
+        Pixel the target is drawn at in every frame; by default :func:`clip_anchor` over the
+        clip's track frames.
     """
     s = settings
+    if anchor is None:
+        n_track = int(round(s.seconds * fps_in))
+        anchor = clip_anchor(
+            poses,
+            road,
+            target=target,
+            start_frame=start_frame,
+            end_frame=start_frame + n_track - 1,
+            settings=s,
+        )
     motion = interpolate_motion(
         poses["vehicle_id"],
         poses["frame"],
@@ -377,7 +422,7 @@ def clip_frames(
     col = motion.index_of(target)
     if not motion.visible[:, col].all():
         raise SelectionError(f"target {target} is not recorded all along the clip")
-    painter = FramePainter(road, Camera(s.width, s.height, s.px_per_m), s.style)
+    painter = FramePainter(road, Camera(s.width, s.height, s.px_per_m, anchor=anchor), s.style)
     image = np.empty((s.height, s.width, 3), np.uint8)
     # Frames are produced in order, one at a time (the encoder consumes them sequentially);
     # each frame's drawing is vectorised over its vehicles.
@@ -404,6 +449,7 @@ def render_clip(task: _Task) -> str:
         start_frame=task.start_frame,
         fps_in=task.fps_in,
         settings=s,
+        anchor=task.anchor,
     )
     poster = None
     with H264Writer(
@@ -467,7 +513,7 @@ def render_clips(
     select: str = "diverse",
     workers: int | None = None,
     seed: int = 0,
-    px_per_m: float = 8.0,
+    px_per_m: float | None = None,
     encoder: EncoderSettings | None = None,
     on_plan: Callable[[ClipPlan], None] | None = None,
     on_progress: ProgressFn | None = None,
@@ -491,8 +537,9 @@ def render_clips(
         (width, height) [px].
     workers : int, optional
         Worker processes; the number of cores by default; 1 renders in this process.
-    px_per_m : float
-        Scale [px/m], the same for every clip.
+    px_per_m : float, optional
+        Scale [px/m], the same for every clip; by default chosen from the widest road of the
+        tracks (:func:`renderer.framing.study_px_per_m`).
     encoder : EncoderSettings, optional
     on_plan : callable, optional
         Called with the :class:`ClipPlan` before rendering (e.g. to print the spread).
@@ -514,14 +561,20 @@ def render_clips(
         fps=int(fps),
         width=int(size[0]),
         height=int(size[1]),
-        px_per_m=float(px_per_m),
         encoder=encoder or EncoderSettings(),
+        **({} if px_per_m is None else {"px_per_m": float(px_per_m)}),
     )
     # Absolute: task paths must mean the same on Dask workers started elsewhere. Created
     # first, so an unusable folder fails before the planning work.
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     plan = plan_clips(tracks_list, n=n, select=select, seed=seed, settings=settings)
+    if px_per_m is None:
+        # One scale for the whole study, from its widest road (renderer/framing.py).
+        settings = dataclasses.replace(
+            settings,
+            px_per_m=study_px_per_m(plan.roads, settings.height, verge_m=settings.style.verge_m),
+        )
     if on_plan is not None:
         on_plan(plan)
     manifest_path = out / MANIFEST_NAME
@@ -538,8 +591,17 @@ def render_clips(
     ]
     todo: list[_Task] = []
     skipped: list[str] = []
+    anchors: dict[str, tuple[float, float]] = {}
     for job in plan.jobs:
         video, poster = out / f"{job.clip_id}.mp4", out / f"{job.clip_id}.png"
+        anchors[job.clip_id] = clip_anchor(
+            poses[job.site],
+            plan.roads[job.site],
+            target=job.vehicle_id,
+            start_frame=job.start_frame,
+            end_frame=job.end_frame,
+            settings=settings,
+        )
         if same_pixels and video.is_file() and poster.is_file():
             skipped.append(job.clip_id)
             continue
@@ -558,6 +620,7 @@ def render_clips(
                 start_frame=job.start_frame,
                 fps_in=tracks_list[job.site].fps,
                 settings=settings,
+                anchor=anchors[job.clip_id],
             )
         )
 
@@ -606,6 +669,7 @@ def render_clips(
                 "width": settings.width,
                 "height": settings.height,
                 "duration_s": settings.n_out / settings.fps,
+                "target_px": list(anchors[job.clip_id]),
                 "features": job.features,
             }
         )

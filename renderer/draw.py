@@ -8,6 +8,9 @@ Why it is fast: the road (surface, solid edges, dashed lane lines) is rendered o
 one dash period wider than the frame; each frame copies a shifted slice of it, so the dashes
 move with the road at the cost of one memory copy. All rectangles of one colour are filled by
 one ``cv2.fillPoly`` call with sub-pixel vertices (``shift``) and anti-aliased edges.
+
+Every vehicle carries a dark windscreen a little behind its front bumper, so the direction it
+faces can be seen in a still frame (a plain rectangle looks the same both ways round).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import numpy as np
 from renderer.camera import Camera
 from renderer.road import RoadGeometry
 
-__all__ = ["BGR", "Boxes", "FramePainter", "Style", "box_corners"]
+__all__ = ["BGR", "Boxes", "FramePainter", "Style", "box_corners", "windscreen_corners"]
 
 BGR = tuple[int, int, int]
 
@@ -49,6 +52,7 @@ class Style:
     marking: BGR = (235, 235, 235)
     vehicle: BGR = (185, 185, 185)
     target: BGR = (30, 30, 220)
+    windscreen: BGR = (75, 45, 25)  # dark blue glass: the heading mark on every vehicle
     edge_width_m: float = 0.25  # [m]
     line_width_m: float = 0.15  # [m]
     dash_m: float = 3.0  # [m]
@@ -56,6 +60,14 @@ class Style:
     verge_m: float = 1.5  # paved shoulder drawn outside each edge [m]
     scale_bar_m: float = 10.0  # [m]
     min_line_px: int = 2  # markings never thinner than this, or they flicker after encoding
+    # Windscreen, as fractions of the vehicle's cab length min(length, cab_m) [-]: it starts
+    # `hood` behind the front bumper and is `windscreen_len` long, across `windscreen_span` of
+    # the vehicle's width. A truck gets a car-sized windscreen at the front of its cab.
+    cab_m: float = 4.5  # [m]
+    hood: float = 0.2
+    windscreen_len: float = 0.2
+    windscreen_span: float = 0.76
+    heading_marks: bool = True
 
     @property
     def dash_period_m(self) -> float:
@@ -104,6 +116,21 @@ def box_corners(boxes: Boxes) -> tuple[np.ndarray, np.ndarray]:
     hw = np.asarray(boxes.width)[:, None] * np.array([-0.5, 0.5, 0.5, -0.5])
     x = np.asarray(boxes.cx)[:, None] + hl * c[:, None] - hw * s[:, None]
     y = np.asarray(boxes.cy)[:, None] + hl * s[:, None] + hw * c[:, None]
+    return x, y
+
+
+def windscreen_corners(boxes: Boxes, style: Style) -> tuple[np.ndarray, np.ndarray]:
+    """Road coordinates of the windscreen corners of every rectangle, each (n, 4) [m]."""
+    length = np.asarray(boxes.length, dtype=np.float64)
+    cab = np.minimum(length, style.cab_m)
+    front = 0.5 * length - style.hood * cab  # along the heading, from the centre [m]
+    back = front - style.windscreen_len * cab
+    half = 0.5 * style.windscreen_span * np.asarray(boxes.width, dtype=np.float64)
+    along = np.stack([front, front, back, back], axis=1)
+    across = np.stack([-half, half, half, -half], axis=1)
+    c, s = np.cos(boxes.heading)[:, None], np.sin(boxes.heading)[:, None]
+    x = np.asarray(boxes.cx)[:, None] + along * c - across * s
+    y = np.asarray(boxes.cy)[:, None] + along * s + across * c
     return x, y
 
 
@@ -299,9 +326,7 @@ class FramePainter:
     ) -> None:
         if len(boxes) == 0:
             return
-        x, y = box_corners(boxes)
-        u, v = self.camera.to_pixels(x, y, view_x, view_y)
-        pts = np.round(np.stack([u, v], axis=-1) * (1 << _SHIFT)).astype(np.int32)
+        pts = self._fixed_point(box_corners(boxes), view_x, view_y)
         # Only rectangles that touch the frame are passed to OpenCV.
         w, h = (self.camera.width + 1) << _SHIFT, (self.camera.height + 1) << _SHIFT
         inside = (
@@ -332,8 +357,28 @@ class FramePainter:
                     lineType=cv2.LINE_AA,
                     shift=_SHIFT,
                 )
+        marks = (
+            self._fixed_point(windscreen_corners(boxes, self.style), view_x, view_y)
+            if self.style.heading_marks
+            else None
+        )
+        if marks is not None and others.any():
+            cv2.fillPoly(
+                out, list(marks[others]), self.style.windscreen, lineType=cv2.LINE_AA, shift=_SHIFT
+            )
         if target is not None and inside[target]:
             cv2.fillPoly(out, [pts[target]], self.style.target, lineType=cv2.LINE_AA, shift=_SHIFT)
+            if marks is not None:
+                cv2.fillPoly(
+                    out, [marks[target]], self.style.windscreen, lineType=cv2.LINE_AA, shift=_SHIFT
+                )
+
+    def _fixed_point(
+        self, corners: tuple[np.ndarray, np.ndarray], view_x: float, view_y: float
+    ) -> np.ndarray:
+        """Road corners (n, 4) -> OpenCV fixed-point pixel vertices (n, 4, 2)."""
+        u, v = self.camera.to_pixels(*corners, view_x, view_y)
+        return np.round(np.stack([u, v], axis=-1) * (1 << _SHIFT)).astype(np.int32)
 
 
 def _solid(camera: Camera, color: BGR) -> np.ndarray:

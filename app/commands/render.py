@@ -125,8 +125,13 @@ def register(cli: typer.Typer) -> None:
             str, typer.Option("--format", help="auto | ngsim | highd | sumo.")
         ] = "auto",
         px_per_m: Annotated[
-            float, typer.Option("--px-per-m", help="Scale of every clip in pixels per metre.")
-        ] = 8.0,
+            float | None,
+            typer.Option(
+                "--px-per-m",
+                help="Scale of every clip in pixels per metre (default: chosen from the widest "
+                "road so it fills most of the frame height, 16-24 px/m).",
+            ),
+        ] = None,
         scheduler: Annotated[
             str | None,
             typer.Option(
@@ -143,6 +148,8 @@ def register(cli: typer.Typer) -> None:
                 raise ValueError(f"--workers must be >= 1; got {workers}")
             if n is not None and n < 1:
                 raise ValueError(f"--n must be >= 1; got {n}")
+            if px_per_m is not None and not px_per_m > 0:
+                raise ValueError(f"--px-per-m must be > 0 pixels per metre; got {px_per_m:g}")
             # OpenCV and PyAV load here, not when any other command starts.
             from renderer.clips import render_clips
 

@@ -127,6 +127,18 @@ def centroid(mask: np.ndarray) -> tuple[float, float]:
     return float(cols.mean()), float(rows.mean())
 
 
+def box_centre(mask: np.ndarray) -> tuple[float, float]:
+    """(column, row) centre of a boolean mask's bounding box [px].
+
+    The target's red body surrounds its dark windscreen on every side, so the red pixels'
+    box is the car's box; their centroid is not the car's centre (the windscreen is ahead of it).
+    """
+    rows, cols = np.nonzero(mask)
+    if len(rows) == 0:
+        return float("nan"), float("nan")
+    return float(cols.min() + cols.max()) / 2, float(rows.min() + rows.max()) / 2
+
+
 def top_level_boxes(path: Path) -> list[str]:
     """Types of the top-level ISO-BMFF boxes of an MP4 file, in file order."""
     data = path.read_bytes()

@@ -3,14 +3,21 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
+from clipfactory import decode, red_mask
 from typer.testing import CliRunner
 
+from analysis.features import compute_features
 from analysis.keys import FEATURE_KEYS
+from analysis.readers import read_tracks
 from app.cli import cli
+from renderer.road import road_from_tracks
+from renderer.select import STRATIFY_KEYS, candidate_windows
 
 
 def run(*args: str) -> tuple[int, str]:
@@ -18,20 +25,75 @@ def run(*args: str) -> tuple[int, str]:
     return result.exit_code, result.output
 
 
-def test_render_writes_clips_and_prints_the_spread(traffic_file: Path, tmp_path: Path) -> None:
+SPREAD_LINE = re.compile(
+    r"^  (?P<key>\w+): (?P<covered>\d+)/(?P<bins>\d+) quantile bins; "
+    r"candidates (?P<cmin>\S+)\.\.(?P<cmax>\S+), chosen (?P<hmin>\S+)\.\.(?P<hmax>\S+)$"
+)
+
+
+def test_render_prints_the_spread_it_achieved(traffic_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "clips"
-    args = [str(traffic_file), "--out", str(out), "--n", "2", "--seconds", "2"]
+    args = [str(traffic_file), "--out", str(out), "--n", "3", "--seconds", "2"]
     args += ["--size", "160x96", "--workers", "1", "--seed", "3"]
     code, text = run(*args)
     assert code == 0, text
-    assert "2 clip(s) chosen from" in text
-    assert "v_avg:" in text and "bins" in text
-    assert "2 rendered, 0 already present" in text
+    lines = text.splitlines()
+    # The candidates, recomputed here by the documented rule (every W/3 per vehicle, whole
+    # inside the section), and the features of the chosen clips from the manifest.
+    (tracks,) = read_tracks(traffic_file)
+    candidates = candidate_windows(tracks, road_from_tracks(tracks), seconds=2.0, stride_s=2 / 3)
+    features = compute_features(tracks, windows=candidates)
     manifest = json.loads((out / "manifest.json").read_text())
-    assert len(manifest["clips"]) == 2
-    assert manifest["renderer"]["settings"]["seed"] == 3
+    chosen = pd.DataFrame([c["features"] for c in manifest["clips"]], dtype=float)
+    assert lines[0] == f"3 clip(s) chosen from {len(candidates)} candidate windows"
+    printed = {m["key"]: m for m in map(SPREAD_LINE.match, lines) if m}
+    assert set(printed) == set(STRATIFY_KEYS)
+    for key, m in printed.items():
+        # Printed to 3 significant digits.
+        assert m["cmin"] == f"{features[key].min():.3g}", key
+        assert m["cmax"] == f"{features[key].max():.3g}", key
+        assert m["hmin"] == f"{chosen[key].min():.3g}", key
+        assert m["hmax"] == f"{chosen[key].max():.3g}", key
+        # N = 3 picks: tercile bins of the candidates' values; covered = bins holding a pick.
+        values = features[key].dropna().to_numpy()
+        inner = np.quantile(values, [1 / 3, 2 / 3])
+        cand_bins = set(np.digitize(values, inner).tolist())
+        got = chosen[key].dropna().to_numpy()
+        assert int(m["bins"]) == len(cand_bins), key
+        assert int(m["covered"]) == len(set(np.digitize(got, inner).tolist()) & cand_bins), key
+    assert lines[-1].startswith("3 rendered, 0 already present -> ")
+    assert len(manifest["clips"]) == 3 and manifest["renderer"]["settings"]["seed"] == 3
     code, text = run(*args)
-    assert code == 0 and "0 rendered, 2 already present" in text
+    assert code == 0 and text.splitlines()[-1].startswith("0 rendered, 3 already present")
+
+
+def test_px_per_m_sets_the_scale_of_every_clip(traffic_file: Path, tmp_path: Path) -> None:
+    out = tmp_path / "clips"
+    code, text = run(
+        str(traffic_file),
+        "--out",
+        str(out),
+        "--select",
+        "ids:4",
+        "--seconds",
+        "2",
+        "--size",
+        "320x180",
+        "--workers",
+        "1",
+        "--px-per-m",
+        "12.5",
+    )
+    assert code == 0, text
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["renderer"]["settings"]["px_per_m"] == 12.5
+    (clip,) = manifest["clips"]
+    # Vehicle 4 is a 12 m truck: 150 px long at 12.5 px/m, measured in the decoded frame.
+    frame = decode(out / clip["video"])["frames"][0]
+    cols = np.flatnonzero(red_mask(frame).any(axis=0))
+    assert cols.max() - cols.min() + 1 == pytest.approx(12.0 * 12.5, abs=2)
+    code, text = run(str(traffic_file), "--out", str(out), "--px-per-m", "-3")
+    assert code == 2 and text.strip() == "error: --px-per-m must be > 0 pixels per metre; got -3"
 
 
 @pytest.mark.parametrize(

@@ -13,7 +13,7 @@ import jsonschema
 import numpy as np
 import pandas as pd
 import pytest
-from clipfactory import centroid, decode, red_mask, top_level_boxes
+from clipfactory import box_centre, decode, red_mask, top_level_boxes
 
 from analysis.features import compute_features
 from analysis.keys import FEATURE_SETS
@@ -51,16 +51,21 @@ def test_every_clip_is_h264_yuv420p_with_w_times_fps_frames(rendered: Path) -> N
         ).index("mdat")
 
 
-def test_red_target_stays_within_2_px_of_one_point_in_every_frame(rendered: Path) -> None:
+def test_red_target_stays_within_2_px_of_its_manifest_pixel_in_every_frame(
+    rendered: Path,
+) -> None:
+    ppm = json.loads(rendered.read_text())["renderer"]["settings"]["px_per_m"]
     for clip in clips_of(rendered):
         frames = decode(rendered.parent / clip["video"])["frames"]
-        points = np.array([centroid(red_mask(f)) for f in frames])
+        points = np.array([box_centre(red_mask(f)) for f in frames])
         assert np.isfinite(points).all()  # red in every frame
-        anchor = ((SIZE[0] - 1) / 2, (SIZE[1] - 1) / 2)
-        assert np.abs(points - anchor).max() <= 2.0
-        # And the red area is one car's worth, not a smear (4.5 m x 1.8 m at 8 px/m ~ 518 px).
+        assert np.abs(points - clip["target_px"]).max() <= 2.0
+        # A third of the way in from the left: twice as much road ahead as behind.
+        assert clip["target_px"][0] == pytest.approx((SIZE[0] - 1) / 3, abs=0.125)
+        # The red area is one car's worth, not a smear: 4.5 m x 1.8 m less the windscreen.
         areas = [int(red_mask(f).sum()) for f in frames]
-        assert 350 < min(areas) <= max(areas) < 800
+        car = 4.5 * 1.8 * ppm**2
+        assert 0.7 * car < min(areas) <= max(areas) < 1.05 * car
 
 
 def test_poster_is_the_first_frame(rendered: Path) -> None:
@@ -78,7 +83,8 @@ def test_manifest_validates_against_the_committed_schema(
     schema = json.loads(SCHEMA_PATH.read_text())
     jsonschema.Draft202012Validator(schema).validate(manifest)
     settings = manifest["renderer"]["settings"]
-    assert settings["px_per_m"] == 8.0 and settings["seconds"] == SECONDS
+    # 180 px high: fitting the 3-lane road would be 10 px/m, so the floor of 16 px/m holds.
+    assert settings["px_per_m"] == 16.0 and settings["seconds"] == SECONDS
     source = Path(traffic_tracks.source)
     sha = hashlib.sha256(source.read_bytes()).hexdigest()
     for clip in manifest["clips"]:
@@ -266,7 +272,7 @@ def test_real_ngsim_clip_without_lateral_or_size_data(ngsim_csv: Path, tmp_path:
     assert clip["features"]["j_l"] is None and clip["features"]["s_center"] is None
     frames = decode(tmp_path / clip["video"])["frames"]
     assert len(frames) == 3 * FPS
-    points = np.array([centroid(red_mask(f)) for f in frames])
-    assert np.abs(points - ((SIZE[0] - 1) / 2, (SIZE[1] - 1) / 2)).max() <= 2.0
+    points = np.array([box_centre(red_mask(f)) for f in frames])
+    assert np.abs(points - clip["target_px"]).max() <= 2.0
     settings = json.loads(path.read_text())["renderer"]["settings"]
     assert settings["roads"][0]["n_lanes"] == 6 and settings["roads"][0]["lane_width"] == 3.7

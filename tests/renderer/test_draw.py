@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from clipfactory import SECTION_END, centroid, red_mask, traffic
+from clipfactory import SECTION_END, box_centre, red_mask, traffic
 
 from renderer.camera import Camera
 from renderer.clips import RenderSettings, clip_frames
@@ -20,13 +20,27 @@ VIEW = (100.0, 5.55)  # target centre: lane 2
 
 
 def grey_blobs(image: np.ndarray, min_area: int = 30) -> list[tuple[float, float, int]]:
-    """(column, row, area) of connected regions of the vehicle grey (185, 185, 185)."""
-    grey = (np.abs(image.astype(int) - 185) <= 20).all(axis=2)
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(grey.astype(np.uint8), 8)
+    """(column, row, area) of connected regions of grey vehicles (185, 185, 185), their dark
+    windscreens included: the centre of each region's bounding box, and its area [px]."""
+    pixels = image.astype(int)
+    grey = (np.abs(pixels - 185) <= 20).all(axis=2)
+    grey |= (np.abs(pixels - np.array(Style().windscreen)) <= 20).all(axis=2)
+    # The target's own windscreen is not a grey car: drop regions touching its red.
+    near_red = cv2.dilate(red_mask(image).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(grey.astype(np.uint8), 8)
+    # The box centre, not the centroid: the windscreen's blended rim is neither colour.
+    x, y, w, h = (
+        stats[:, k]
+        for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
+    )
     return [
-        (float(cents[i, 0]), float(cents[i, 1]), int(stats[i, cv2.CC_STAT_AREA]))
+        (
+            float(x[i] + (w[i] - 1) / 2),
+            float(y[i] + (h[i] - 1) / 2),
+            int(stats[i, cv2.CC_STAT_AREA]),
+        )
         for i in range(1, n)
-        if stats[i, cv2.CC_STAT_AREA] >= min_area
+        if stats[i, cv2.CC_STAT_AREA] >= min_area and not near_red[labels == i].any()
     ]
 
 
@@ -63,9 +77,9 @@ def test_frame_shows_exactly_the_vehicles_inside_the_view() -> None:
         assert u == pytest.approx(eu, abs=0.5) and v == pytest.approx(ev, abs=0.5)
         # 4.5 m x 1.8 m at 8 px/m = 518 px (anti-aliased edges are partly grey).
         assert area == pytest.approx(4.5 * 1.8 * PPM**2, rel=0.15)
-    assert centroid(red_mask(image)) == (
-        pytest.approx(239.5, abs=0.3),
-        pytest.approx(134.5, abs=0.3),
+    assert box_centre(red_mask(image)) == (
+        pytest.approx(239.5, abs=0.5),
+        pytest.approx(134.5, abs=0.5),
     )
 
 
@@ -162,8 +176,15 @@ def test_clip_frame_of_handmade_traffic_shows_the_vehicles_recorded_in_view() ->
     }  # every vehicle but the target (see clipfactory.traffic)
     lengths = tracks.data.groupby("vehicle_id")["length"].first()
     checked = 0
+    # The target pinned at the frame centre, so the view is +-30 m around it.
     frames = clip_frames(
-        arrays, road, target=target, start_frame=start, fps_in=10.0, settings=settings
+        arrays,
+        road,
+        target=target,
+        start_frame=start,
+        fps_in=10.0,
+        settings=settings,
+        anchor=(239.5, 134.5),
     )
     for k, image in enumerate(frames):
         t = (start + k / 3) / 10.0
@@ -185,7 +206,7 @@ def test_clip_frame_of_handmade_traffic_shows_the_vehicles_recorded_in_view() ->
         checked += 1
         blobs = grey_blobs(image[:200])
         assert len(blobs) == whole, (k, whole, blobs)
-        assert centroid(red_mask(image)) == (
+        assert box_centre(red_mask(image)) == (
             pytest.approx(239.5, abs=0.5),
             pytest.approx(134.5, abs=0.5),
         )

@@ -11,7 +11,7 @@ from analysis.tracks import from_frame
 from renderer.camera import Camera
 from renderer.interpolate import interpolate_motion
 from renderer.poses import row_poses
-from renderer.road import DEFAULT_LENGTH, RoadGeometry, road_from_tracks
+from renderer.road import DEFAULT_LENGTH, RoadGeometry, lane_centres, road_from_tracks
 
 
 def test_camera_followed_point_maps_to_anchor_and_round_trips() -> None:
@@ -123,9 +123,19 @@ def test_interpolation_takes_the_short_way_round_for_heading() -> None:
 def test_road_geometry_rejects_nonsense() -> None:
     with pytest.raises(ValueError, match="n_lanes"):
         RoadGeometry(n_lanes=0, lane_width=3.7)
+    with pytest.raises(ValueError, match="lane_width"):
+        RoadGeometry(n_lanes=2, lane_width=0.0)
     with pytest.raises(ValueError, match="x_end"):
         RoadGeometry(n_lanes=2, lane_width=3.7, x_start=10.0, x_end=5.0)
-    assert isinstance(pd.DataFrame, type)
+
+
+def test_road_lines_and_lane_centres_sit_at_multiples_of_the_lane_width() -> None:
+    road = RoadGeometry(n_lanes=3, lane_width=3.5)
+    assert road.width == pytest.approx(10.5)
+    assert np.allclose(road.edges, [0.0, 10.5])
+    assert np.allclose(road.lane_lines, [3.5, 7.0])
+    # Lanes 1..3 on their centres; a ramp lane (5) one lane outside the right edge, not two.
+    assert np.allclose(lane_centres(road, np.array([1, 2, 3, 5])), [1.75, 5.25, 8.75, 12.25])
 
 
 def test_lane_change_without_lateral_data_is_drawn_as_a_ramp() -> None:
