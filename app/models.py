@@ -1,6 +1,6 @@
 """The database schema: SQLAlchemy 2 typed models on one :class:`Base` (DESIGN §10).
 
-Only the Alembic revision ``0001_initial`` creates these tables; keep the two in step.
+Only the Alembic revisions (``migrations/versions``) create these tables; keep the two in step.
 
 Tables and who relies on them:
 
@@ -10,6 +10,7 @@ Tables and who relies on them:
 ``responses``     one row per participant × clip: the six behaviour ratings (−3…3) and four
                   attention ratings (−2…2), named exactly by the keys; append-only
 ``playback_events`` video errors the participant's page reported
+``practice_views`` the practice clip of each participant: played to the end or not, and when
 ``fits``, ``fit_figures``  mapping results (written by the mapping area)
 """
 
@@ -49,6 +50,7 @@ __all__ = [
     "FitFigure",
     "Participant",
     "PlaybackEvent",
+    "PracticeView",
     "Response",
     "UTCDateTime",
     "utcnow",
@@ -219,6 +221,29 @@ class PlaybackEvent(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     kind: Mapped[str] = mapped_column(String(32))
     detail: Mapped[str | None] = mapped_column(Text)
+
+
+class PracticeView(Base):
+    """A participant's practice clip (instructions page): one row, the first time they leave it.
+
+    ``played_to_end`` is true when the page saw the clip end and reported at least its
+    duration − 1 s played (the same slack as a response). False when they went on without it
+    (the clip failed to play, or they skipped the page).
+    """
+
+    __tablename__ = "practice_views"
+    __table_args__ = (CheckConstraint("watched_s >= 0", name="watched_s_nonnegative"),)
+
+    participant_id: Mapped[str] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE"), primary_key=True
+    )
+    #: Null when the study had no clip to practise on.
+    clip_id: Mapped[str | None] = mapped_column(ForeignKey("clips.clip_id"))
+    played_to_end: Mapped[bool] = mapped_column(Boolean)
+    #: Seconds of the practice clip the page saw played [s].
+    watched_s: Mapped[float] = mapped_column(Float)
+    #: When the participant left the practice page (pressed "Start the survey").
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
 class Fit(Base):

@@ -10,12 +10,13 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_SETS
-from app.models import Clip, Participant, Response
+from app.models import Clip, Participant, PracticeView, Response
 
 __all__ = ["RESPONSE_COLUMNS", "clip_rows", "response_rows", "responses_csv"]
 
 #: Columns of ``GET /api/v1/responses``: the §10 set first, then participant ids and the
-#: attention-check flags (``attention_check_passed`` is empty when the page had no check).
+#: attention-check flags (``attention_check_passed`` is empty when the page had no check), then
+#: the participant's practice clip (empty when they never left the practice page).
 RESPONSE_COLUMNS: tuple[str, ...] = (
     "response_id",
     "participant_id",
@@ -32,18 +33,22 @@ RESPONSE_COLUMNS: tuple[str, ...] = (
     "session_id",
     "worker_id",
     "platform",
+    "practice_played_to_end",
+    "practice_watched_s",
+    "practice_at",
 )
 
 
 def response_rows(session: Session) -> list[dict[str, Any]]:
     """Every stored response in id order."""
     rows = session.execute(
-        select(Response, Participant)
+        select(Response, Participant, PracticeView)
         .join(Participant, Participant.id == Response.participant_id)
+        .outerjoin(PracticeView, PracticeView.participant_id == Response.participant_id)
         .order_by(Response.id)
     ).all()
     out = []
-    for response, participant in rows:
+    for response, participant, practice in rows:
         passed = (
             None if response.check_value is None else response.check_answer == response.check_value
         )
@@ -63,6 +68,9 @@ def response_rows(session: Session) -> list[dict[str, Any]]:
                 "session_id": participant.session_id,
                 "worker_id": participant.worker_id,
                 "platform": participant.platform,
+                "practice_played_to_end": None if practice is None else practice.played_to_end,
+                "practice_watched_s": None if practice is None else practice.watched_s,
+                "practice_at": None if practice is None else practice.created_at.isoformat(),
             }
         )
     return out

@@ -11,17 +11,17 @@ from typing import Annotated, Any
 from urllib.parse import quote, urlencode, urlsplit, urlunsplit
 
 from fastapi import APIRouter, Depends, Request
-from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
 from sqlalchemy import select
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.api.deps import SessionDep, SettingsDep, form_data
-from app.db import begin_write
+from app.db import REPO_DIR, begin_write
 from app.models import Clip, Participant
 from app.schemas import PlaybackEventIn, ResponseIn
 from app.security import hash_token
-from app.services import survey
+from app.services import practice, survey
 from app.services.questions import (
     AGREEMENT_SCALE,
     ATTENTION_PROMPTS,
@@ -99,6 +99,17 @@ def _clip_media(clip: Clip) -> dict[str, Any]:
         "poster_url": f"/media/clips/{clip.clip_id}/poster.png" if clip.poster_path else None,
         "duration_s": clip.duration_s,
     }
+
+
+#: Browsers and tools ask for /favicon.ico whatever the page links; the pages link the SVG.
+FAVICON = REPO_DIR / "static" / "favicon.ico"
+
+
+@router.get("/favicon.ico")
+def favicon() -> FileResponse:
+    return FileResponse(
+        FAVICON, media_type="image/x-icon", headers={"Cache-Control": "public, max-age=86400"}
+    )
 
 
 @router.get("/", response_class=HTMLResponse)
@@ -224,10 +235,19 @@ def instructions(request: Request, session: SessionDep, settings: SettingsDep) -
 
 
 @router.post("/survey/practice")
-def practice_done(request: Request, session: SessionDep) -> Response:
-    # Practice answers are not stored: the practice clip only teaches the page.
-    if current_participant(request, session) is None:
+def practice_done(request: Request, session: SessionDep, form: FormDep) -> Response:
+    # Practice answers are not stored (the practice clip only teaches the page); whether the
+    # clip was watched to its end, and when the participant went on, is.
+    participant = current_participant(request, session)
+    if participant is None:
         return _redirect("/")
+    practice.record_practice(
+        session,
+        participant,
+        clip_id=str(form.get("clip_id") or "")[:200] or None,
+        watched_s=_float_or_zero(form.get("watched_s")),
+        ended=form.get("played_to_end") == "1",
+    )
     return _redirect("/survey/clip")
 
 

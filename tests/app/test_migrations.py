@@ -23,6 +23,7 @@ TABLES = {
     "playback_events",
     "fits",
     "fit_figures",
+    "practice_views",
 }
 
 
