@@ -3,17 +3,25 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# axe-core for the accessibility tests, pinned in tests/package-lock.json (npm ci, no download
+# at test time). Without npm those tests skip locally (and fail in CI, which installs npm).
+AXE := tests/node_modules/axe-core/axe.min.js
 
 .PHONY: install demo test lint bench sample clean
 
 # Idempotent: reinstalls only when pyproject.toml changed since the last install.
-install: $(STAMP)
+install: $(STAMP) $(AXE)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[test,sim,scale]"
 	touch $(STAMP)
+
+$(AXE): tests/package.json tests/package-lock.json
+	@if command -v npm >/dev/null 2>&1; then \
+	  npm ci --prefix tests --no-audit --no-fund --ignore-scripts --loglevel=error && touch $(AXE); \
+	else echo "npm not found: the axe-core accessibility tests will skip"; fi
 
 demo: install
 	$(BIN)/tdbm demo
@@ -35,4 +43,4 @@ bench: install
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache build *.egg-info
+	rm -rf $(VENV) .pytest_cache .ruff_cache build *.egg-info tests/node_modules

@@ -1,13 +1,35 @@
-"""Fixtures shared by every test package: the shared data folder and a headless Chromium."""
+"""Fixtures shared by every test package: the shared data folder and three browser engines.
+
+``browser``      (session) Playwright's Chromium on Debian's ``chromium``
+``firefox``      (session) a Selenium WebDriver for Debian's ``firefox-esr`` (geckodriver)
+``webkit``       (session) a Selenium WebDriver for WebKitGTK's MiniBrowser (WebKitWebDriver),
+                 on a private Xvfb display
+``survey_clips`` (session) four real 2 s clips of the sample traffic, 960×540; their manifest
+``engine_page``  parametrized over the three engines: ``engine_page(base_url) -> page``, a
+                 fresh page with no cookies (a new participant), with the API of
+                 ``tests/helpers/browsers.py``
+
+Locally an engine that cannot start skips its tests; in CI (``CI`` set) that is a failure.
+"""
 
 from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
+from browsers import (  # tests/helpers
+    ENGINES,
+    BrowserUnavailable,
+    PlaywrightPage,
+    SeleniumPage,
+    VirtualDisplay,
+    firefox_driver,
+    webkit_driver,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -77,3 +99,85 @@ def browser(chromium_path: str) -> Iterator[object]:
             yield b
         finally:
             b.close()
+
+
+@pytest.fixture(scope="session")
+def firefox() -> Iterator[Any]:
+    """Headless Firefox ESR through geckodriver (Selenium); media may autoplay."""
+    try:
+        driver = firefox_driver()
+    except BrowserUnavailable as exc:
+        _need("Firefox ESR and geckodriver", str(exc))
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+@pytest.fixture(scope="session")
+def virtual_display() -> Iterator[VirtualDisplay]:
+    try:
+        display = VirtualDisplay()
+    except BrowserUnavailable as exc:
+        _need("Xvfb", str(exc))
+    try:
+        yield display
+    finally:
+        display.close()
+
+
+@pytest.fixture(scope="session")
+def webkit(virtual_display: VirtualDisplay) -> Iterator[Any]:
+    """WebKitGTK's MiniBrowser through WebKitWebDriver (Selenium); media may autoplay."""
+    try:
+        driver = webkit_driver(virtual_display)
+    except BrowserUnavailable as exc:
+        _need("WebKitGTK's WebKitWebDriver", str(exc))
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+@pytest.fixture(params=ENGINES)
+def engine_page(
+    request: pytest.FixtureRequest,
+) -> Iterator[Callable[[str], PlaywrightPage | SeleniumPage]]:
+    """``engine_page(base_url)``: a fresh page (no cookies) in the parametrized engine."""
+    name = request.param
+    if name == "chromium":
+        chromium = request.getfixturevalue("browser")
+        pages: list[PlaywrightPage] = []
+
+        def new_chromium(base_url: str) -> PlaywrightPage:
+            pages.append(PlaywrightPage(chromium))
+            return pages[-1]
+
+        yield new_chromium
+        for page in pages:
+            page.close()
+        return
+    driver = request.getfixturevalue(name)
+    yield lambda base_url: SeleniumPage(driver, name).fresh(base_url)
+
+
+#: Weaving and other drivers of the committed sample traffic, whole in view for 2 s.
+SURVEY_CLIP_VEHICLES = (55, 59, 63, 65)
+
+
+@pytest.fixture(scope="session")
+def survey_clips(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Four real 2 s clips of the sample traffic at the default 960×540 (renderer output:
+    H.264, posters, manifest.json); returns the manifest's path."""
+    from analysis.readers import read_tracks
+    from renderer.clips import render_clips
+
+    (tracks,) = read_tracks(REPO / "analysis" / "data" / "sample_traffic.txt.gz")
+    ids = ",".join(str(v) for v in SURVEY_CLIP_VEHICLES)
+    return render_clips(
+        [tracks],
+        tmp_path_factory.mktemp("survey_clips"),
+        select=f"ids:{ids}",
+        seconds=2.0,
+        workers=1,
+    )

@@ -379,6 +379,11 @@ def playback_event(
     return Response(status_code=204)
 
 
+#: Seconds the completion page waits before going back to ``TDBM_COMPLETION_URL``; the
+#: participant can stop it ("Stay on this page", static/complete.js).
+COMPLETION_REDIRECT_S = 10
+
+
 def completion_link(url: str, code: str) -> str:
     """``url`` with the code: '{code}' replaced, else ``cc=CODE`` appended (Prolific's form)."""
     if "{code}" in url:
@@ -409,4 +414,5 @@ def complete(request: Request, session: SessionDep, settings: SettingsDep) -> Re
         redirect_url=completion_link(settings.completion_url, code)
         if settings.completion_url
         else None,
+        redirect_seconds=COMPLETION_REDIRECT_S,
     )

@@ -146,7 +146,8 @@ def test_completion_page_shows_code_and_redirect(
     assert participant.completed_at is not None
     assert participant.completion_code in done.text
     link = f"https://app.prolific.com/submissions/complete?cc={participant.completion_code}"
-    assert f'content="5;url={link}"' in done.text
+    # The link, and the countdown to it that static/complete.js runs (no timed meta refresh).
+    assert f'href="{link}" id="completion-link" data-redirect-seconds="10"' in done.text
 
 
 def test_completion_link_forms() -> None:

@@ -1,218 +1,170 @@
-"""The survey in headless Chromium (Playwright, Debian's chromium) against a live uvicorn:
-one participant clicks through everything, one clip page by keyboard only, and 375 px wide.
+"""Chromium-only survey checks against a live site (one per module, tests/helpers/livesite.py):
+a clip page done by keyboard only, the phone layout at 375×740, and clips that cannot play.
 
-Clips are real H.264 MP4s (the ``h264_mp4`` fixture, 2 s), so the video gate is the browser's
-own ``ended`` event, not a stand-in.
+The whole survey in all three engines is in test_survey_engines.py.
 """
 
 from __future__ import annotations
 
-import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from browsers import PlaywrightPage
+from livesite import LiveSite, clip_manifest, live_site
 from sqlalchemy import select
-from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.models import Participant, PlaybackEvent, Response
-from app.services.questions import AGREEMENT_SCALE, ATTENTION_SCALE
+from app.models import Participant, PlaybackEvent, PracticeView, Response
 
-pytestmark = [pytest.mark.browser, pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)]
+pytestmark = pytest.mark.browser
 
-AGREE = dict(AGREEMENT_SCALE)
-AMOUNT = dict(ATTENTION_SCALE)
 GATE_TIMEOUT_MS = 30_000
 
 
-@pytest.fixture
-def server(
-    live_server: Any, import_clips: Any, write_manifest: Any, tmp_path: Path, h264_mp4: Path
-) -> Any:
-    import_clips(write_manifest(tmp_path / "clips", 4, video=h264_mp4, duration_s=2.0))
-    return live_server(clips_per_participant=3, attention_checks=1)
+@pytest.fixture(scope="module")
+def site(survey_clips: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveSite]:
+    with live_site(tmp_path_factory.mktemp("chromium"), survey_clips, clips_per_participant=3) as s:
+        yield s
 
 
-#: Records, in the page, the gate's state when the DOM is ready and at the moment the Next
-#: button changes, with how far the video had played then: proof that the button opened only
-#: once the clip had played to its end, whatever the speed of the machine.
-GATE_RECORDER = """
-window.__gate = [];
-document.addEventListener("DOMContentLoaded", () => {
-  const next = document.getElementById("next-button");
-  const video = document.getElementById("clip-video");
-  if (!next || !video) return;
-  const played = () => (video.played.length ? video.played.end(video.played.length - 1) : 0);
-  window.__gate.push({at: "load", next: next.disabled,
-                      answers: document.getElementById("answers").disabled, played: played()});
-  new MutationObserver(() => window.__gate.push(
-    {at: "change", next: next.disabled, played: played(), duration: video.duration}
-  )).observe(next, {attributes: true, attributeFilter: ["disabled"]});
-});
-"""
+@pytest.fixture(scope="module")
+def broken_site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveSite]:
+    """Clips whose files are not video at all: every page must say so and log it."""
+    folder = tmp_path_factory.mktemp("broken")
+    not_a_video = folder / "not-a-video.mp4"
+    not_a_video.write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(range(256)))
+    manifest = clip_manifest(folder / "clips", not_a_video, 2, duration_s=2.0)
+    with live_site(folder / "site", manifest, clips_per_participant=1) as s:
+        yield s
 
 
-def _gate_was_closed_until_the_end(page: Any) -> None:
-    log = page.evaluate("() => window.__gate")
-    assert log[0]["at"] == "load" and log[0]["next"] and log[0]["answers"], log
-    opened = [e for e in log if e["at"] == "change" and not e["next"]]
-    assert opened, log
-    assert opened[0]["played"] >= opened[0]["duration"] - 0.05, log
+def participant_id(site: LiveSite, pid: str) -> str:
+    with site.session() as db:
+        return db.scalars(select(Participant.id).where(Participant.external_id == pid)).one()
 
 
-def _wait_for_gate(page: Any) -> None:
+def start(page: Any, site: LiveSite, pid: str) -> None:
+    page.goto(f"{site.url}/survey/start?PROLIFIC_PID={pid}")
+    page.get_by_role("button", name="I agree, start the study").click()
+    page.wait_for_url("**/survey/instructions")
+
+
+def wait_for_gate(page: Any) -> None:
     page.wait_for_function(
         "() => !document.getElementById('next-button').disabled", timeout=GATE_TIMEOUT_MS
     )
-    played = page.evaluate(
-        """() => { const v = document.getElementById('clip-video');
-                   return {loop: v.loop, end: v.played.length ? v.played.end(0) : 0,
-                           duration: v.duration}; }"""
-    )
-    assert played["loop"] is True
-    assert played["end"] >= played["duration"] - 0.1, played
 
 
-def _answer_by_clicking(page: Any, behavior: int, attention: int) -> None:
-    for key in BEHAVIOR_KEYS:
-        page.locator(f"#q-{key}").get_by_label(AGREE[behavior], exact=True).check()
-    for key in ATTENTION_KEYS:
-        page.locator(f"#q-{key}").get_by_label(AMOUNT[attention], exact=True).check()
-    check = page.locator("#q-attention_check")
-    if check.count():
-        wanted = re.search(r"\u201c(.+?)\u201d", check.locator("legend").inner_text())
-        assert wanted is not None
-        check.get_by_label(wanted.group(1), exact=True).check()
-
-
-def test_one_participant_completes_the_survey_by_clicking(
-    server: Any, browser: Any, db_session: Session
-) -> None:
-    context = browser.new_context(viewport={"width": 1280, "height": 900})
-    context.add_init_script(GATE_RECORDER)
-    page = context.new_page()
-    page.goto(f"{server.url}/survey/start?PROLIFIC_PID=pw-1&STUDY_ID=st-1&SESSION_ID=se-1")
-    assert page.get_by_role("heading", name="Information and consent").is_visible()
-    page.get_by_role("button", name="I agree, start the study").click()
-
-    page.wait_for_url("**/survey/instructions")
-    _wait_for_gate(page)
-    _gate_was_closed_until_the_end(page)
-    _answer_by_clicking(page, 0, 0)
-    page.get_by_role("button", name="Start the survey").click()
-
-    chosen = {1: (3, 2), 2: (-1, -2), 3: (0, 1)}
-    for index in (1, 2, 3):
-        page.wait_for_url("**/survey/clip")
-        assert page.locator("#progress-text").inner_text() == f"Clip {index} of 3"
-        _wait_for_gate(page)
-        _gate_was_closed_until_the_end(page)
-        _answer_by_clicking(page, *chosen[index])
-        page.locator("#next-button").click()
-
-    page.wait_for_url("**/survey/complete")
-    code = page.locator("#completion-code").inner_text().strip()
-    context.close()
-
-    participant = db_session.scalars(select(Participant)).one()
-    assert (participant.external_id, participant.study_id, participant.session_id) == (
-        "pw-1",
-        "st-1",
-        "se-1",
-    )
-    assert participant.completion_code == code and participant.completed_at is not None
-    rows = db_session.scalars(select(Response).order_by(Response.id)).all()
-    assert len(rows) == 3  # the practice clip is not stored
-    for row, (behavior, attention) in zip(rows, chosen.values(), strict=True):
-        assert [getattr(row, k) for k in BEHAVIOR_KEYS] == [behavior] * 6
-        assert [getattr(row, k) for k in ATTENTION_KEYS] == [attention] * 4
-        assert 1.0 <= row.watched_s <= 4.0
-    checked = [r for r in rows if r.check_value is not None]
-    assert len(checked) == 1 and checked[0].check_answer == checked[0].check_value
-    assert db_session.scalars(select(PlaybackEvent)).all() == []
-
-
-def test_one_clip_page_is_completed_by_keyboard_only(
-    live_server: Any,
-    import_clips: Any,
-    write_manifest: Any,
-    tmp_path: Path,
-    h264_mp4: Path,
-    browser: Any,
-    db_session: Session,
-) -> None:
-    import_clips(write_manifest(tmp_path / "clips", 2, video=h264_mp4, duration_s=2.0))
-    server = live_server(clips_per_participant=1)
-    page = browser.new_page()
-    page.goto(f"{server.url}/survey/start?PROLIFIC_PID=kb-1")
-    page.get_by_role("button", name="I agree, start the study").focus()
-    page.keyboard.press("Enter")
-    page.wait_for_url("**/survey/instructions")
-    page.goto(f"{server.url}/survey/clip")
-    _wait_for_gate(page)
-    # From the top of the page: Tab reaches each radio group, ArrowRight picks its second
-    # option, Tab moves on; after the tenth group Tab reaches the Next button.
-    page.evaluate("() => document.activeElement && document.activeElement.blur()")
-    for key in (*BEHAVIOR_KEYS, *ATTENTION_KEYS):
+def test_one_clip_page_is_completed_by_keyboard_only(browser: Any, site: LiveSite) -> None:
+    page = PlaywrightPage(browser).page
+    try:
+        page.goto(f"{site.url}/survey/start?PROLIFIC_PID=kb-1")
+        page.get_by_role("button", name="I agree, start the study").focus()
+        page.keyboard.press("Enter")
+        page.wait_for_url("**/survey/instructions")
+        page.goto(f"{site.url}/survey/clip")
+        wait_for_gate(page)
+        # From the top of the page: Tab reaches each radio group, ArrowRight picks its second
+        # option, Tab moves on; after the tenth group Tab reaches the Next button.
+        page.evaluate("() => document.activeElement && document.activeElement.blur()")
+        for key in (*BEHAVIOR_KEYS, *ATTENTION_KEYS):
+            page.keyboard.press("Tab")
+            focused = page.evaluate("() => document.activeElement.outerHTML.slice(0, 120)")
+            assert f'name="{key}"' in focused, focused
+            page.keyboard.press("ArrowRight")
         page.keyboard.press("Tab")
-        focused = page.evaluate("() => document.activeElement.outerHTML.slice(0, 120)")
-        assert f'name="{key}"' in focused, focused
-        page.keyboard.press("ArrowRight")
-    page.keyboard.press("Tab")
-    assert page.evaluate("() => document.activeElement.id") == "next-button"
-    page.keyboard.press("Enter")
-    page.wait_for_url("**/survey/complete")
-    page.close()
-
-    row = db_session.scalars(select(Response)).one()
+        assert page.evaluate("() => document.activeElement.id") == "next-button"
+        page.keyboard.press("Enter")
+        page.wait_for_function(
+            "() => document.getElementById('progress-text').textContent === 'Clip 2 of 3'"
+        )
+    finally:
+        page.context.close()
+    with site.session() as db:
+        row = db.scalars(
+            select(Response).where(Response.participant_id == participant_id(site, "kb-1"))
+        ).one()
     assert [getattr(row, k) for k in BEHAVIOR_KEYS] == [-2] * 6  # second of −3…3
     assert [getattr(row, k) for k in ATTENTION_KEYS] == [-1] * 4  # second of −2…2
 
 
-def test_pages_have_no_horizontal_scroll_at_375_px(server: Any, browser: Any) -> None:
+#: For the question ``q``: the boxes of the video, the question and the Next button once the
+#: participant has scrolled the question into view (as little as needed).
+LAYOUT = """(q) => {
+  const box = (el) => { const r = el.getBoundingClientRect();
+                        return {top: r.top, bottom: r.bottom, left: r.left, right: r.right}; };
+  const question = document.getElementById(q);
+  question.scrollIntoView({block: "nearest"});
+  return {video: box(document.getElementById("video-box")), question: box(question),
+          next: box(document.getElementById("next-button")), height: window.innerHeight,
+          overflow: document.documentElement.scrollWidth - window.innerWidth};
+}"""
+
+
+def test_phone_layout_keeps_the_clip_the_question_and_next_on_screen(
+    browser: Any, site: LiveSite
+) -> None:
     context = browser.new_context(
         viewport={"width": 375, "height": 740}, is_mobile=True, has_touch=True
     )
     page = context.new_page()
     overflow = "() => document.documentElement.scrollWidth - window.innerWidth"
-    page.goto(f"{server.url}/survey/start?PROLIFIC_PID=narrow-1")
-    assert page.evaluate(overflow) <= 0, "consent page"
-    page.get_by_role("button", name="I agree, start the study").click()
-    page.wait_for_url("**/survey/instructions")
-    assert page.evaluate(overflow) <= 0, "instructions page"
-    page.goto(f"{server.url}/survey/clip")
-    assert page.evaluate(overflow) <= 0, "clip page before unlock"
-    _wait_for_gate(page)
-    assert page.evaluate(overflow) <= 0, "clip page after unlock"
-    box = page.locator("#clip-video").bounding_box()
-    assert box is not None and box["width"] <= 375
-    page.goto(f"{server.url}/dashboard")
-    assert page.evaluate(overflow) <= 0, "dashboard login"
-    context.close()
+    try:
+        page.goto(f"{site.url}/survey/start?PROLIFIC_PID=narrow-1")
+        assert page.evaluate(overflow) <= 0, "consent page"
+        page.get_by_role("button", name="I agree, start the study").click()
+        page.wait_for_url("**/survey/instructions")
+        assert page.evaluate(overflow) <= 0, "instructions page"
+        page.goto(f"{site.url}/survey/clip")
+        assert page.evaluate(overflow) <= 0, "clip page before unlock"
+        # Next is on screen from the start, without scrolling.
+        nxt = page.locator("#next-button").bounding_box()
+        assert nxt is not None and nxt["y"] >= 0 and nxt["y"] + nxt["height"] <= 740
+        wait_for_gate(page)
+        for key in (*BEHAVIOR_KEYS, *ATTENTION_KEYS):
+            at = page.evaluate(LAYOUT, f"q-{key}")
+            assert at["overflow"] <= 0, key
+            video, question, next_ = at["video"], at["question"], at["next"]
+            # The whole clip, the whole question and Next, all at once, in that order.
+            assert video["top"] >= 0 and video["right"] <= 375, (key, at)
+            assert question["top"] >= video["bottom"] - 1, (key, at)
+            assert question["bottom"] <= next_["top"] + 1, (key, at)
+            assert next_["bottom"] <= at["height"], (key, at)
+        page.goto(f"{site.url}/dashboard")
+        assert page.evaluate(overflow) <= 0, "dashboard login"
+    finally:
+        context.close()
 
 
-def test_playback_error_is_logged_from_the_page(
-    live_server: Any,
-    import_clips: Any,
-    write_manifest: Any,
-    tmp_path: Path,
-    browser: Any,
-    db_session: Session,
+def test_clips_that_cannot_play_are_logged_and_the_practice_does_not_block(
+    browser: Any, broken_site: LiveSite
 ) -> None:
-    # Placeholder bytes are not a playable video: the page must report it.
-    import_clips(write_manifest(tmp_path / "broken", 1, duration_s=2.0))
-    server = live_server(clips_per_participant=1)
-    page = browser.new_page()
-    page.goto(f"{server.url}/survey/start?PROLIFIC_PID=err-1")
-    page.get_by_role("button", name="I agree, start the study").click()
-    page.goto(f"{server.url}/survey/clip")
-    page.wait_for_function(
-        "() => document.getElementById('gate-status').textContent.includes('could not be played')",
-        timeout=GATE_TIMEOUT_MS,
-    )
-    assert page.locator("#next-button").is_disabled()
-    page.close()
-    events = db_session.scalars(select(PlaybackEvent)).all()
-    assert events and {e.kind for e in events} >= {"error"}
-    assert all(e.clip_id == "clip-000" for e in events)
+    page = PlaywrightPage(browser).page
+    try:
+        start(page, broken_site, "err-1")
+        # The practice clip fails: the page says so and lets the participant go on.
+        page.wait_for_function(
+            "() => document.getElementById('gate-status').textContent.includes('could not be')",
+            timeout=GATE_TIMEOUT_MS,
+        )
+        assert page.evaluate("() => document.getElementById('answers').disabled")
+        page.locator("#next-button").click()
+        page.wait_for_url("**/survey/clip")
+        # A rating clip that fails keeps its questions locked.
+        page.wait_for_function(
+            "() => document.getElementById('gate-status').textContent.includes('could not be')",
+            timeout=GATE_TIMEOUT_MS,
+        )
+        assert page.locator("#next-button").is_disabled()
+        assert page.evaluate("() => document.getElementById('answers').disabled")
+    finally:
+        page.context.close()
+    pid = participant_id(broken_site, "err-1")
+    with broken_site.session() as db:
+        events = db.scalars(select(PlaybackEvent).where(PlaybackEvent.participant_id == pid)).all()
+        practice = db.get(PracticeView, pid)
+    assert {e.kind for e in events} == {"error"}
+    assert len(events) >= 2 and all(e.clip_id is not None for e in events)  # both pages
+    assert practice is not None and practice.played_to_end is False
