@@ -56,8 +56,10 @@ def main() -> None:
             if k == FRAME:
                 cv2.imwrite(str(HERE / name), image)
                 break
-        print(f"{name}: {settings.px_per_m:g} px/m, target {job.clip_id} "
-              f"({types.loc[TARGET, 'driver_type']})")
+        print(
+            f"{name}: {settings.px_per_m:g} px/m, target {job.clip_id} "
+            f"({types.loc[TARGET, 'driver_type']})"
+        )
 
 
 if __name__ == "__main__":

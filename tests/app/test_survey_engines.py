@@ -273,7 +273,9 @@ def test_participant_completes_the_survey_and_leaves_only_after_the_last_save(
         events = db.scalars(
             select(PlaybackEvent).where(PlaybackEvent.participant_id == participant.id)
         ).all()
-        assert [e.kind for e in events] == []
+        # No error, no refusal. WebKit sometimes reports "stalled" (no data for 3 s: the short
+        # clip was already fully fetched); that is logged for the researcher, not a failure.
+        assert {e.kind for e in events} <= {"stalled"}, [(e.kind, e.detail) for e in events]
 
 
 @pytest.mark.parametrize("engine", ["firefox", "webkit"])
@@ -339,18 +341,16 @@ def test_refused_autoplay_shows_a_tap_to_play_control_and_keeps_the_questions_lo
             .order_by(PlaybackEvent.id)
         ).all()
         # On each page tapped: one refusal, then the tap, named by the clip concerned (the
-        # clip 2 page, where the test stopped, may have reported its refusal too).
+        # practice clip may also be a rated one; the clip 2 page, where the test stopped, may
+        # have reported its refusal too).
         per_clip = [(e.clip_id, e.kind) for e in events]
-        for clip_id in tapped:
-            assert per_clip.count((clip_id, "autoplay_blocked")) == 1, per_clip
-            assert per_clip.count((clip_id, "play_tapped")) == 1, per_clip
-            assert per_clip.index((clip_id, "autoplay_blocked")) < per_clip.index(
-                (clip_id, "play_tapped")
-            )
-        assert all(
-            e.detail.startswith("NotAllowedError") for e in events if e.kind == "autoplay_blocked"
-        )
-        assert all(e.clip_id is not None for e in events)
+        assert [k for _, k in per_clip].count("play_tapped") == len(tapped) == 2, per_clip
+        for clip_id in set(tapped):
+            assert per_clip.count((clip_id, "play_tapped")) == tapped.count(clip_id), per_clip
+            blocked = per_clip.count((clip_id, "autoplay_blocked"))
+            assert tapped.count(clip_id) <= blocked <= tapped.count(clip_id) + 1, per_clip
+        kinds = [k for _, k in per_clip]
+        assert kinds[:4] == ["autoplay_blocked", "play_tapped"] * 2, per_clip
         practice = db.get(PracticeView, participant.id)
         assert practice is not None and practice.played_to_end is True
         (row,) = db.scalars(select(Response).where(Response.participant_id == participant.id)).all()

@@ -163,6 +163,18 @@ class VirtualDisplay:
 
 # -- starting drivers ------------------------------------------------------------------------
 
+#: Firefox returns from navigation (and from a click that navigates) at DOMContentLoaded; the
+#: tests then wait for what they need with their own time limits. Every driver gives up on a
+#: page load or a script after COMMAND_LIMIT_S rather than the 300 s WebDriver default.
+PAGE_LOAD_STRATEGY = "eager"
+COMMAND_LIMIT_S = 30
+
+
+def _bounded(driver: Any) -> Any:
+    driver.set_page_load_timeout(COMMAND_LIMIT_S)
+    driver.set_script_timeout(COMMAND_LIMIT_S)
+    return driver
+
 
 def firefox_driver(*, autoplay_blocked: bool = False, size: tuple[int, int] = (1280, 900)) -> Any:
     """Headless Firefox ESR through geckodriver. ``autoplay_blocked``: Firefox's "block audio
@@ -173,6 +185,7 @@ def firefox_driver(*, autoplay_blocked: bool = False, size: tuple[int, int] = (1
     from selenium.webdriver.firefox.service import Service
 
     options = Options()
+    options.page_load_strategy = PAGE_LOAD_STRATEGY
     options.binary_location = firefox_path()
     options.add_argument("-headless")
     options.add_argument(f"--width={size[0]}")
@@ -189,9 +202,10 @@ def firefox_driver(*, autoplay_blocked: bool = False, size: tuple[int, int] = (1
     service = Service(executable_path=geckodriver_path(), log_output=subprocess.DEVNULL)
     with no_selenium_manager():
         try:
-            return webdriver.Firefox(options=options, service=service)
+            driver = webdriver.Firefox(options=options, service=service)
         except Exception as exc:  # noqa: BLE001 - any start-up failure means "unavailable"
             raise BrowserUnavailable(f"Firefox did not start: {exc}") from exc
+    return _bounded(driver)
 
 
 def webkit_driver(
@@ -205,6 +219,8 @@ def webkit_driver(
     from selenium.webdriver.webkitgtk.service import Service
 
     options = Options()
+    # "eager" makes WebKitWebDriver time out the next script it runs (seen with 2.50.6).
+    options.page_load_strategy = "normal"
     options.binary_location = minibrowser_path()
     options.add_argument("--automation")
     options.add_argument(f"--autoplay-policy={'deny' if autoplay_blocked else 'allow'}")
@@ -223,7 +239,7 @@ def webkit_driver(
         except Exception as exc:  # noqa: BLE001
             raise BrowserUnavailable(f"WebKit (MiniBrowser) did not start: {exc}") from exc
     driver.set_window_size(*size)
-    return driver
+    return _bounded(driver)
 
 
 # -- one page API over Playwright and Selenium -----------------------------------------------
