@@ -28,6 +28,7 @@ from browsers import (  # tests/helpers
     SeleniumPage,
     VirtualDisplay,
     firefox_driver,
+    running,
     webkit_driver,
 )
 
@@ -104,14 +105,8 @@ def browser(chromium_path: str) -> Iterator[object]:
 @pytest.fixture(scope="session")
 def firefox() -> Iterator[Any]:
     """Headless Firefox ESR through geckodriver (Selenium); media may autoplay."""
-    try:
-        driver = firefox_driver()
-    except BrowserUnavailable as exc:
-        _need("Firefox ESR and geckodriver", str(exc))
-    try:
+    with running("Firefox ESR and geckodriver", firefox_driver) as driver:
         yield driver
-    finally:
-        driver.quit()
 
 
 @pytest.fixture(scope="session")
@@ -129,14 +124,8 @@ def virtual_display() -> Iterator[VirtualDisplay]:
 @pytest.fixture(scope="session")
 def webkit(virtual_display: VirtualDisplay) -> Iterator[Any]:
     """WebKitGTK's MiniBrowser through WebKitWebDriver (Selenium); media may autoplay."""
-    try:
-        driver = webkit_driver(virtual_display)
-    except BrowserUnavailable as exc:
-        _need("WebKitGTK's WebKitWebDriver", str(exc))
-    try:
+    with running("WebKitGTK's WebKitWebDriver", lambda: webkit_driver(virtual_display)) as driver:
         yield driver
-    finally:
-        driver.quit()
 
 
 @pytest.fixture(params=ENGINES)

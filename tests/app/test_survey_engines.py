@@ -27,6 +27,7 @@ played to its end after the tap, and the refusal is stored as a playback event.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -36,11 +37,11 @@ from typing import Any
 import pytest
 from browsers import (
     AXE_JS,
-    BrowserUnavailable,
     PlaywrightPage,
     SeleniumPage,
     axe_violations,
     firefox_driver,
+    running,
     webkit_driver,
 )
 from livesite import LiveSite, Platform, live_site, platform_server
@@ -285,19 +286,13 @@ def test_refused_autoplay_shows_a_tap_to_play_control_and_keeps_the_questions_lo
     request: pytest.FixtureRequest,
     axe_source: str,
 ) -> None:
-    try:
-        if engine == "firefox":
-            driver = firefox_driver(autoplay_blocked=True)
-        else:
-            driver = webkit_driver(
-                request.getfixturevalue("virtual_display"), autoplay_blocked=True
-            )
-    except BrowserUnavailable as exc:
-        if os.environ.get("CI"):
-            pytest.fail(f"{engine} is required in CI: {exc}")
-        pytest.skip(str(exc))
+    if engine == "firefox":
+        start = functools.partial(firefox_driver, autoplay_blocked=True)
+    else:
+        display = request.getfixturevalue("virtual_display")
+        start = functools.partial(webkit_driver, display, autoplay_blocked=True)
     pid = f"{engine}-autoplay-refused"
-    try:
+    with running(engine, start) as driver:
         page = SeleniumPage(driver, engine).fresh(site.url)
         page.goto(f"{site.url}/survey/start?PROLIFIC_PID={pid}")
         page.click("button[name=consent][value=yes]")
@@ -330,8 +325,6 @@ def test_refused_autoplay_shows_a_tap_to_play_control_and_keeps_the_questions_lo
             answer(page, 1, 1)
             page.click("#next-button")
         page.wait("document.getElementById('progress-text').textContent === 'Clip 2 of 3'")
-    finally:
-        driver.quit()
 
     with site.session() as db:
         participant = db.scalars(select(Participant).where(Participant.external_id == pid)).one()

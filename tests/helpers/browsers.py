@@ -34,7 +34,7 @@ import shutil
 import subprocess
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +51,7 @@ __all__ = [
     "geckodriver_path",
     "minibrowser_path",
     "no_selenium_manager",
+    "running",
     "webkit_driver",
 ]
 
@@ -240,6 +241,24 @@ def webkit_driver(
             raise BrowserUnavailable(f"WebKit (MiniBrowser) did not start: {exc}") from exc
     driver.set_window_size(*size)
     return _bounded(driver)
+
+
+@contextlib.contextmanager
+def running(what: str, start: Callable[[], Any]) -> Iterator[Any]:
+    """A started WebDriver, quit on exit. One that cannot start skips the test locally and
+    fails it in CI (``CI`` set), as every missing resource does."""
+    import pytest
+
+    try:
+        driver = start()
+    except BrowserUnavailable as exc:
+        if os.environ.get("CI"):
+            pytest.fail(f"{what} is required in CI: {exc}")
+        pytest.skip(str(exc))
+    try:
+        yield driver
+    finally:
+        driver.quit()
 
 
 # -- one page API over Playwright and Selenium -----------------------------------------------

@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from analysis.keys import FEATURE_KEYS
+
 __all__ = ["LiveSite", "Platform", "RequestLog", "clip_manifest", "live_site", "platform_server"]
 
 
@@ -52,21 +54,7 @@ def clip_manifest(folder: Path, video: Path, n_clips: int, *, duration_s: float)
                 "width": 160,
                 "height": 90,
                 "duration_s": duration_s,
-                "features": {
-                    k: 0.1 * i
-                    for k in [
-                        "v_front",
-                        "v_back",
-                        "v_left",
-                        "v_right",
-                        "v_nei",
-                        "v_avg",
-                        "s_front",
-                        "j_l",
-                        "j_p",
-                        "s_center",
-                    ]
-                },
+                "features": {k: 0.1 * i for k in FEATURE_KEYS},
             }
         )
     manifest = {
