@@ -121,12 +121,12 @@ def site(
 
 
 @pytest.fixture(scope="module")
-def axe_source() -> str:
+def axe_installed() -> Path:
     if not AXE_JS.is_file():
         if os.environ.get("CI"):
             pytest.fail(f"{AXE_JS} is required in CI: run `npm ci --prefix tests`")
         pytest.skip(f"{AXE_JS} is absent (npm ci --prefix tests)")
-    return str(AXE_JS)
+    return AXE_JS
 
 
 def no_serious_axe_violations(page: Any, where: str) -> None:
@@ -172,7 +172,7 @@ def answer(page: Any, behavior: int, attention: int) -> None:
 
 
 def test_participant_completes_the_survey_and_leaves_only_after_the_last_save(
-    engine_page: Callable[[str], Any], site: LiveSite, platform: Platform, axe_source: str
+    engine_page: Callable[[str], Any], site: LiveSite, platform: Platform, axe_installed: Path
 ) -> None:
     page = engine_page(site.url)
     engine = page.engine
@@ -284,7 +284,7 @@ def test_refused_autoplay_shows_a_tap_to_play_control_and_keeps_the_questions_lo
     engine: str,
     site: LiveSite,
     request: pytest.FixtureRequest,
-    axe_source: str,
+    axe_installed: Path,
 ) -> None:
     if engine == "firefox":
         start = functools.partial(firefox_driver, autoplay_blocked=True)
