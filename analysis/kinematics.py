@@ -9,6 +9,8 @@ rows gives every interior sample, and the first and last half-window of each tra
 overwritten with scipy's own edge fit (``mode="interp"``) written as a small matrix applied to
 every track's first (last) window together. The result equals calling
 :func:`scipy.signal.savgol_filter` on each vehicle separately (``bench/features.py`` checks it).
+The filter matrices come from :mod:`analysis.savgol` (the closed form; importing
+``scipy.signal`` would cost a second of every command's start-up).
 
 Gaps. The filter assumes evenly spaced samples, so a track with missing frames is never fed
 to it as it stands (one dropped sample would turn a steady car's jerk from 0 into metres per
@@ -26,8 +28,8 @@ from functools import lru_cache
 
 import numpy as np
 import pandas as pd
-from scipy.signal import savgol_coeffs, savgol_filter
 
+from analysis.savgol import savgol_interp, savgol_matrix
 from analysis.tracks import Tracks
 
 __all__ = [
@@ -88,7 +90,7 @@ def savgol_gain(omega: float, *, window: int, fps: float, deriv: int) -> float:
         Order of the derivative.
     """
     dt = 1.0 / fps
-    c = savgol_coeffs(window, POLYORDER, deriv=deriv, delta=dt, use="dot")
+    c = savgol_matrix(window, POLYORDER, deriv=deriv, delta=dt)[window // 2]
     k = np.arange(window) - window // 2
     response = np.sum(c * np.exp(1j * omega * k * dt))
     return float(np.abs(response) / omega**deriv)
@@ -105,8 +107,7 @@ def track_bounds(vehicle_id: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 @lru_cache(maxsize=64)
 def _edge_operators(window: int, deriv: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Matrices giving scipy's ``mode="interp"`` edge values from a track's first/last window."""
-    eye = np.eye(window)
-    response = savgol_filter(eye, window, POLYORDER, deriv=deriv, delta=dt, axis=0, mode="interp")
+    response = savgol_matrix(window, POLYORDER, deriv=deriv, delta=dt)
     half = window // 2
     return response[:half].copy(), response[window - half :].copy()
 
@@ -149,7 +150,7 @@ def derivatives(
     origin = np.repeat(values[starts], lengths)
     values = values - origin
     out = np.full(values.shape, np.nan)
-    coeffs = savgol_coeffs(window, POLYORDER, deriv=deriv, delta=dt)
+    coeffs = savgol_matrix(window, POLYORDER, deriv=deriv, delta=dt)[window // 2, ::-1]
     if len(values) >= window:  # else every track is short and takes the loop below
         out[:] = np.convolve(values, coeffs, mode="same")
     half = window // 2
@@ -169,7 +170,7 @@ def derivatives(
         if w < POLYORDER + 2:
             out[s:e] = np.nan
             continue
-        out[s:e] = savgol_filter(values[s:e], w, POLYORDER, deriv=deriv, delta=dt, mode="interp")
+        out[s:e] = savgol_interp(values[s:e], w, POLYORDER, deriv=deriv, delta=dt)
     return out + origin if deriv == 0 else out
 
 
