@@ -20,6 +20,7 @@ of them, so vehicles of two sites can never be mixed by construction.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -126,7 +127,7 @@ def lane_of(y: np.ndarray | float, lane_width: float, lanes: int) -> np.ndarray:
 
 
 def from_frame(
-    data: pd.DataFrame,
+    data: pd.DataFrame | Mapping[str, np.ndarray],
     *,
     fps: float,
     source: str,
@@ -138,8 +139,11 @@ def from_frame(
     Checks what every reader must guarantee: all canonical columns present and finite, no
     duplicated (vehicle_id, frame), frames strictly increasing within a vehicle. Rows are sorted
     by (vehicle_id, frame) in the result. ``has_lateral`` and ``has_size`` are detected here.
+
+    ``data`` may also be a mapping of column name to array (what a reader builds): its arrays
+    are then taken over without a copy, while a DataFrame's columns are copied.
     """
-    missing = [c for c in CANONICAL_COLUMNS if c not in data.columns]
+    missing = [c for c in CANONICAL_COLUMNS if c not in data]
     if missing:
         raise TrackDataError(
             f"missing canonical column(s) {missing}; expected {list(CANONICAL_COLUMNS)}",
@@ -147,14 +151,18 @@ def from_frame(
         )
     if fps <= 0 or not np.isfinite(fps):
         raise TrackDataError(f"`fps` must be > 0; got {fps}", source=source)
-    if len(data) == 0:
-        raise TrackDataError("no rows; expected at least one vehicle", source=source)
+    # One block per column (copy=False): consolidating 11 columns into two blocks would copy
+    # every row once more for nothing.
+    convert = np.array if isinstance(data, pd.DataFrame) else np.asarray
     out = pd.DataFrame(
         {
-            c: data[c].to_numpy(dtype=np.int64 if c in INT_COLUMNS else np.float64)
+            c: convert(data[c], dtype=np.int64 if c in INT_COLUMNS else np.float64)
             for c in CANONICAL_COLUMNS
-        }
+        },
+        copy=False,
     )
+    if len(out) == 0:
+        raise TrackDataError("no rows; expected at least one vehicle", source=source)
     for c in CANONICAL_COLUMNS:
         values = out[c].to_numpy()
         if c not in INT_COLUMNS and not np.isfinite(values).all():
@@ -167,8 +175,11 @@ def from_frame(
             )
     vid = out["vehicle_id"].to_numpy()
     frame = out["frame"].to_numpy()
-    order = np.lexsort((frame, vid))
-    if not (order == np.arange(len(order))).all():
+    # Readers mostly deliver rows already in (vehicle_id, frame) order: check in O(n), sort
+    # only when needed.
+    in_order = (vid[1:] > vid[:-1]) | ((vid[1:] == vid[:-1]) & (frame[1:] >= frame[:-1]))
+    if not in_order.all():
+        order = np.lexsort((frame, vid))
         out = out.iloc[order].reset_index(drop=True)
         vid, frame = vid[order], frame[order]
     same = vid[1:] == vid[:-1]

@@ -1,8 +1,11 @@
 """Shared plumbing for text readers: opening (plain or gzip), fast parsing, precise diagnostics.
 
-The fast path hands the whole file to pandas' C parser. Only when that fails, or when the parsed
-table has holes, does :func:`diagnose_numeric` re-read the file line by line to say exactly which
-line and column is wrong: error paths may be slow, the common path may not.
+The fast path hands the whole file to a C parser: pyarrow's multi-threaded CSV reader when the
+fields are separated by single spaces (the layout :func:`~analysis.readers.ngsim.write_ngsim_txt`
+writes) or by one other character, else pandas' C parser in its whitespace mode (runs of
+spaces, as in the official NGSIM files). Only when that fails, or when the parsed table has
+holes, does :func:`diagnose_numeric` re-read the file line by line to say exactly which line and
+column is wrong: error paths may be slow, the common path may not.
 """
 
 from __future__ import annotations
@@ -67,33 +70,40 @@ def diagnose_numeric(
     numeric : frozenset of str, optional
         The columns that must hold numbers (default: all of them).
     """
-    with open_text(path) as fh:
-        for lineno, line in enumerate(fh, start=1):
-            if lineno < first_data_line or not line.strip():
+    # Line by line from the bytes, so an undecodable byte is pinned to its own line.
+    for lineno, raw in enumerate(_read_bytes(path).splitlines(), start=1):
+        try:
+            line = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            return TrackDataError(
+                "not UTF-8 text; expected numeric rows", source=str(path), line=lineno
+            )
+        if lineno < first_data_line or not line.strip():
+            continue
+        fields = line.strip().split(sep) if sep else line.split()
+        if len(fields) != len(columns):
+            what = "missing" if len(fields) < len(columns) else "extra"
+            return TrackDataError(
+                f"{len(fields)} fields ({what} columns); expected {len(columns)}: "
+                f"{', '.join(columns)}",
+                source=str(path),
+                line=lineno,
+            )
+        for name, value in zip(columns, fields, strict=True):
+            if numeric is not None and name not in numeric:
                 continue
-            fields = line.strip().split(sep) if sep else line.split()
-            if len(fields) != len(columns):
-                what = "missing" if len(fields) < len(columns) else "extra"
+            try:
+                # float() takes "1_000"; the C parsers, rightly, do not
+                ok = np.isfinite(float(value)) and "_" not in value
+            except ValueError:
+                ok = False
+            if not ok:
                 return TrackDataError(
-                    f"{len(fields)} fields ({what} columns); expected {len(columns)}: "
-                    f"{', '.join(columns)}",
+                    f"{value.strip()!r} is not a finite number; expected a number",
                     source=str(path),
                     line=lineno,
+                    column=name,
                 )
-            for name, value in zip(columns, fields, strict=True):
-                if numeric is not None and name not in numeric:
-                    continue
-                try:
-                    ok = np.isfinite(float(value))
-                except ValueError:
-                    ok = False
-                if not ok:
-                    return TrackDataError(
-                        f"{value.strip()!r} is not a finite number; expected a number",
-                        source=str(path),
-                        line=lineno,
-                        column=name,
-                    )
     return TrackDataError("could not parse the file; expected numeric rows", source=str(path))
 
 
@@ -105,6 +115,10 @@ def check_frame_order(
     Rows of one vehicle need not be contiguous in the file, but in the order they appear each
     frame must be larger than the one before.
     """
+    # Most files list rows by (vehicle, frame) already: that proves the rule in O(n).
+    same = vehicle_id[1:] == vehicle_id[:-1]
+    if ((vehicle_id[1:] > vehicle_id[:-1]) | (same & (frame[1:] > frame[:-1]))).all():
+        return
     order = np.argsort(vehicle_id, kind="stable")
     v, f = vehicle_id[order], frame[order]
     same = v[1:] == v[:-1]
@@ -128,13 +142,75 @@ def check_frame_order(
     raise TrackDataError(msg, source=source, line=line, column="frame")
 
 
-def _single_spaced(path: Path) -> bool:
-    """Whether the file's head uses exactly one space between fields (our writer's layout)."""
-    head = read_head(path)
+def _single_spaced(head: str) -> bool:
+    """Whether a file's head uses exactly one space between fields (our writer's layout)."""
     lines = [ln for ln in head.splitlines()[:-1] if ln.strip()]
     return bool(lines) and all(
         ln == ln.strip() and "  " not in ln and "\t" not in ln for ln in lines
     )
+
+
+def _read_bytes(path: Path) -> bytes:
+    """The whole file, decompressed when ``.gz``; read errors name the path."""
+    try:
+        if path.suffix == ".gz":
+            with gzip.open(path, "rb") as fh:
+                return fh.read()
+        return path.read_bytes()
+    except (OSError, EOFError) as exc:
+        raise TrackDataError(
+            f"cannot read the file ({exc.__class__.__name__}: {exc}); expected trajectory rows",
+            source=str(path),
+        ) from None
+
+
+def _parse_arrow(
+    data: bytes, columns: Sequence[str], delimiter: str, header: bool
+) -> dict[str, np.ndarray] | None:
+    """pyarrow's CSV reader (threads, one delimiter character); None when it refuses the text.
+
+    Every field must be a number: no null markers, so an empty field (two delimiters in a
+    row, a leading or trailing one) is refused rather than read as a hole.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
+    try:
+        table = pa_csv.read_csv(
+            pa.py_buffer(data),
+            read_options=pa_csv.ReadOptions(
+                column_names=list(columns), skip_rows=1 if header else 0, use_threads=True
+            ),
+            parse_options=pa_csv.ParseOptions(delimiter=delimiter, ignore_empty_lines=True),
+            convert_options=pa_csv.ConvertOptions(
+                column_types=dict.fromkeys(columns, pa.float64()),
+                null_values=[],
+                strings_can_be_null=False,
+            ),
+        )
+    except (pa.ArrowInvalid, ValueError):
+        return None
+    return {name: table.column(name).to_numpy() for name in columns}
+
+
+def _parse_pandas(
+    data: bytes, columns: Sequence[str], sep: str, header: bool
+) -> dict[str, np.ndarray] | None:
+    r"""pandas' C parser (``sep=r"\s+"`` is its whitespace mode, not a regex); None on failure."""
+    try:
+        df = pd.read_csv(
+            io.BytesIO(data),
+            sep=sep,
+            header=None,
+            skiprows=1 if header else 0,
+            names=list(columns),
+            dtype=np.float64,
+            engine="c",
+            skip_blank_lines=True,
+        )
+    except (ValueError, pd.errors.ParserError, UnicodeDecodeError):
+        return None
+    return {name: df[name].to_numpy() for name in columns}
 
 
 def parse_numeric(
@@ -143,34 +219,44 @@ def parse_numeric(
     columns: Sequence[str],
     sep: str | None,
     header: bool,
-) -> pd.DataFrame:
+) -> dict[str, np.ndarray]:
     """Parse a numeric table quickly; on any defect raise a precise :class:`TrackDataError`.
 
-    ``sep=None`` means runs of whitespace. pandas parses a single-space separator about four
-    times faster than a whitespace regex, so that is tried first when the file's head is
-    single-spaced; any surprise later in the file falls back to the general parse.
+    Parameters
+    ----------
+    path : Path
+        Plain or ``.gz`` text file.
+    columns : sequence of str
+        Column names, in file order; every field must be a finite number.
+    sep : str or None
+        Field separator; None means runs of whitespace.
+    header : bool
+        Whether the first line is a header (skipped).
+
+    Returns
+    -------
+    dict of str to ndarray of float64, shape (n_rows,)
+        One array per column, rows in file order (blank lines skipped).
+
+    Notes
+    -----
+    A single-character separator, or a file whose head is single-spaced, goes to pyarrow's
+    reader (about three times faster than pandas' whitespace mode on two cores); a file that
+    surprises it later (a double space, a tab) falls back to pandas' whitespace mode, and a
+    file neither accepts to :func:`diagnose_numeric`, which names the line and column.
     """
     first_data_line = 2 if header else 1
-    attempts = [sep] if sep is not None else ([" ", r"\s+"] if _single_spaced(path) else [r"\s+"])
-    for attempt in attempts:
-        try:
-            with open_text(path) as fh:
-                df = pd.read_csv(
-                    fh,
-                    sep=attempt,
-                    header=None,
-                    skiprows=1 if header else 0,
-                    names=list(columns),
-                    dtype=np.float64,
-                    engine="c",
-                    skip_blank_lines=True,
-                )
-        except (ValueError, pd.errors.ParserError, UnicodeDecodeError, EOFError, OSError):
-            continue
-        if len(df) and np.isfinite(df.to_numpy()).all():
-            return df
-        if len(df) == 0:
+    data = _read_bytes(path)
+    parsed = None
+    if sep is not None or _single_spaced(read_head(path)):
+        parsed = _parse_arrow(data, columns, sep or " ", header)
+    if parsed is None and sep is None:
+        parsed = _parse_pandas(data, columns, r"\s+", header)
+    if parsed is not None:
+        if len(parsed[columns[0]]) == 0:
             raise TrackDataError(
                 "the file has no data rows; expected trajectory rows", source=str(path)
             )
+        if all(np.isfinite(values).all() for values in parsed.values()):
+            return parsed
     raise diagnose_numeric(path, columns=columns, sep=sep, first_data_line=first_data_line)

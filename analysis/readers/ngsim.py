@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gzip
 import io
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -76,30 +77,36 @@ _NEEDED = (
 _CSV_EXTRAS = ("O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement", "Location")
 
 
-def _to_canonical(df: pd.DataFrame) -> pd.DataFrame:
-    """Map NGSIM columns (feet) to the canonical table (metres)."""
-    return pd.DataFrame(
-        {
-            "vehicle_id": df["Vehicle_ID"].to_numpy(np.int64),
-            "frame": df["Frame_ID"].to_numpy(np.int64),
-            "x": df["Local_Y"].to_numpy(np.float64) * FT,
-            "y": df["Local_X"].to_numpy(np.float64) * FT,
-            "speed": df["v_Vel"].to_numpy(np.float64) * FT,
-            "accel": df["v_Acc"].to_numpy(np.float64) * FT,
-            "lane": df["Lane_ID"].to_numpy(np.int64),
-            "length": df["v_Length"].to_numpy(np.float64) * FT,
-            "width": df["v_Width"].to_numpy(np.float64) * FT,
-            "preceding": df["Preceding"].to_numpy(np.int64),
-            "following": df["Following"].to_numpy(np.int64),
-        }
-    )
+def _to_canonical(df: Mapping[str, np.ndarray] | pd.DataFrame) -> dict[str, np.ndarray]:
+    """Map NGSIM columns (feet) to the canonical columns (metres)."""
+
+    def col(name: str, dtype: type) -> np.ndarray:
+        return np.asarray(df[name], dtype=dtype)
+
+    return {
+        "vehicle_id": col("Vehicle_ID", np.int64),
+        "frame": col("Frame_ID", np.int64),
+        "x": col("Local_Y", np.float64) * FT,
+        "y": col("Local_X", np.float64) * FT,
+        "speed": col("v_Vel", np.float64) * FT,
+        "accel": col("v_Acc", np.float64) * FT,
+        "lane": col("Lane_ID", np.int64),
+        "length": col("v_Length", np.float64) * FT,
+        "width": col("v_Width", np.float64) * FT,
+        "preceding": col("Preceding", np.int64),
+        "following": col("Following", np.int64),
+    }
 
 
 def _check_integers(
-    df: pd.DataFrame, columns: tuple[str, ...], *, source: str, first_data_line: int
+    df: Mapping[str, np.ndarray] | pd.DataFrame,
+    columns: tuple[str, ...],
+    *,
+    source: str,
+    first_data_line: int,
 ) -> None:
     for name in columns:
-        values = df[name].to_numpy()
+        values = np.asarray(df[name])
         bad = np.flatnonzero(values != np.round(values))
         if bad.size:
             raise TrackDataError(
@@ -128,8 +135,8 @@ def read_ngsim_txt(path: str | Path) -> list[Tracks]:
     )
     canon = _to_canonical(df)
     check_frame_order(
-        canon["vehicle_id"].to_numpy(),
-        canon["frame"].to_numpy(),
+        canon["vehicle_id"],
+        canon["frame"],
         source=str(path),
         first_data_line=1,
     )
@@ -206,13 +213,13 @@ def read_ngsim_csv(path: str | Path) -> list[Tracks]:
         loc = raw[location_col].fillna("").to_numpy(dtype=str)
         sites = [(str(name), np.flatnonzero(loc == name)) for name in np.unique(loc)]
     else:
-        sites = [(None, np.arange(len(canon)))]
+        sites = [(None, np.arange(len(canon["vehicle_id"])))]
     out = []
     for name, rows in sites:
-        part = canon.iloc[rows].reset_index(drop=True)
+        part = {name: values[rows] for name, values in canon.items()}
         check_frame_order(
-            part["vehicle_id"].to_numpy(),
-            part["frame"].to_numpy(),
+            part["vehicle_id"],
+            part["frame"],
             source=str(path) if name is None else f"{path} (Location {name})",
             first_data_line=2,
         )

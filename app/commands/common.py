@@ -1,4 +1,10 @@
-"""What every command shares: one-line errors instead of tracebacks, and TTY-only progress."""
+"""What every command shares: one-line errors instead of tracebacks, and TTY-only progress.
+
+Every command module is imported whenever ``tdbm`` starts (Typer builds the whole command tree
+even for ``tdbm --help``), so command modules import only the standard library, ``typer`` and
+``app.commands.common`` at top level; numpy, pandas, scipy and the rest load inside the command
+that needs them (``tests/app/test_cli_startup.py`` checks it).
+"""
 
 from __future__ import annotations
 
@@ -8,9 +14,6 @@ from contextlib import contextmanager
 from typing import NoReturn, TypeVar
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-from analysis.tracks import TrackDataError
 
 __all__ = ["cli_errors", "fail", "progress"]
 
@@ -28,7 +31,8 @@ def cli_errors() -> Iterator[None]:
     """Turn the library's input errors into one line on stderr and a non-zero exit."""
     try:
         yield
-    except (TrackDataError, ValueError, FileNotFoundError, PermissionError) as exc:
+    # ValueError covers analysis.tracks.TrackDataError, imported here would cost pandas.
+    except (ValueError, FileNotFoundError, PermissionError) as exc:
         fail(str(exc))
 
 
@@ -37,6 +41,8 @@ def progress(items: Iterable[T], *, total: int, description: str) -> Iterator[T]
     if not sys.stderr.isatty():
         yield from items
         return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),

@@ -20,17 +20,16 @@ import secrets
 import threading
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import httpx
-import pandas as pd
 import typer
 
-from analysis.features import compute_features
-from analysis.readers import read_tracks
-from analysis.simulation import SAMPLE_TRAFFIC, SAMPLE_TRAFFIC_TYPES, read_driver_types
-from analysis.tracks import Tracks
 from app.commands.common import cli_errors
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from analysis.tracks import Tracks
 
 __all__ = ["register"]
 
@@ -38,6 +37,9 @@ SUMMARY_KEYS = ("v_avg", "v_nei", "s_front", "j_l", "s_center")
 
 
 def _features(tracks: Tracks, out_dir: Path) -> pd.DataFrame:
+    from analysis.features import compute_features
+    from analysis.simulation import SAMPLE_TRAFFIC_TYPES, read_driver_types
+
     table = compute_features(tracks, window_s=10.0)
     path = out_dir / "features.csv"
     table.to_csv(path, index=False)
@@ -60,6 +62,8 @@ def _render(tracks: Tracks, out_dir: Path, n: int, workers: int | None) -> Path:
 
 
 def _wait_until_up(url: str, timeout_s: float = 120.0) -> bool:
+    import httpx
+
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
@@ -73,6 +77,8 @@ def _wait_until_up(url: str, timeout_s: float = 120.0) -> bool:
 
 def _rate_and_fit(url: str, token: str, raters: int) -> None:
     """Simulated participants take the survey, then the model is refitted (runs in a thread)."""
+    import httpx
+
     from app.services.simulate import SimulationError, simulate_raters
 
     if not _wait_until_up(url):
@@ -115,6 +121,8 @@ def register(cli: typer.Typer) -> None:
         ] = 20,
     ) -> None:
         """Run everything on the embedded sample traffic: features, clips, survey server."""
+        from analysis.readers import read_tracks
+        from analysis.simulation import SAMPLE_TRAFFIC
         from app.commands.survey import serve_demo
         from app.db import upgrade
         from app.settings import get_settings

@@ -5,12 +5,14 @@ from __future__ import annotations
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import pandas as pd
 import typer
 
 from app.commands.common import fail, progress
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["register", "run_navigation"]
 
@@ -49,6 +51,8 @@ def run_navigation(
 ) -> pd.DataFrame:
     """Run every episode, write ``episodes.csv``, ``summary.csv``, ``summary.md`` (and one
     clip per situation under ``clips/``) into ``out``; return the summary."""
+    import pandas as pd
+
     from analysis.navigation.closed_loop import (
         EpisodeConfig,
         run_episode,

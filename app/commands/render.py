@@ -9,13 +9,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from analysis.readers import read_tracks
-from analysis.tracks import TrackDataError, Tracks
 from app.commands.common import cli_errors, fail
 
 if TYPE_CHECKING:
+    from analysis.tracks import Tracks
     from renderer.clips import ClipPlan
 
 __all__ = ["format_spread", "parse_size", "register"]
@@ -65,8 +63,8 @@ def _os_errors() -> Iterator[None]:
     """File-system failures (output folder is a file, disk full, ...) as one line, too."""
     try:
         yield
-    except (FileNotFoundError, PermissionError, TrackDataError):
-        raise  # cli_errors words these
+    except (FileNotFoundError, PermissionError):
+        raise  # cli_errors words these (and TrackDataError, a ValueError)
     except OSError as exc:
         where = f"{exc.filename}: " if exc.filename else ""
         fail(f"{where}{exc.strerror or exc}")
@@ -78,6 +76,8 @@ def _progress_bar() -> Iterator[Callable[[int, int, str, bool], None] | None]:
     if not sys.stderr.isatty():
         yield None
         return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),
@@ -151,6 +151,7 @@ def register(cli: typer.Typer) -> None:
             if px_per_m is not None and not px_per_m > 0:
                 raise ValueError(f"--px-per-m must be > 0 pixels per metre; got {px_per_m:g}")
             # OpenCV and PyAV load here, not when any other command starts.
+            from analysis.readers import read_tracks
             from renderer.clips import render_clips
 
             sites: list[Tracks] = []

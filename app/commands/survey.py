@@ -9,11 +9,14 @@ from __future__ import annotations
 import secrets
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from app.commands.common import fail
-from app.settings import Settings, get_settings
+
+if TYPE_CHECKING:
+    from app.settings import Settings
 
 __all__ = ["register", "serve_demo"]
 
@@ -73,6 +76,7 @@ def serve_demo(clips_dir: Path | None, host: str = "127.0.0.1", port: int = 8000
     ``TDBM_ADMIN_TOKEN`` is set. Blocks until the server is stopped (Ctrl-C).
     """
     from app.db import redact_url, upgrade
+    from app.settings import get_settings
 
     base = get_settings()
     token = base.admin_token.get_secret_value() if base.admin_token else secrets.token_urlsafe(24)
@@ -120,6 +124,8 @@ def register(cli: typer.Typer) -> None:
         ),
     ) -> None:
         """Serve the survey, dashboard and REST API (settings from TDBM_* variables)."""
+        from app.settings import get_settings
+
         _run(get_settings(), host, port, workers)
 
     @db.command("upgrade")
@@ -128,6 +134,7 @@ def register(cli: typer.Typer) -> None:
     ) -> None:
         """Create or update the schema of TDBM_DATABASE_URL to the latest migration."""
         from app.db import redact_url, upgrade
+        from app.settings import get_settings
 
         url = get_settings().database_url
         upgrade(url, revision)
@@ -140,6 +147,7 @@ def register(cli: typer.Typer) -> None:
     ) -> None:
         """Revert migrations (to base: drops every table and its data)."""
         from app.db import downgrade, redact_url
+        from app.settings import get_settings
 
         url = get_settings().database_url
         if revision == "base" and not yes:
@@ -159,6 +167,7 @@ def register(cli: typer.Typer) -> None:
 
         from app.db import DatabaseNotMigratedError, check_migrated, make_engine
         from app.services.clips import ManifestError, import_manifest
+        from app.settings import get_settings
 
         engine = make_engine(get_settings().database_url)
         try:

@@ -7,20 +7,10 @@ from pathlib import Path
 
 import typer
 
-from analysis.simulation import (
-    DEFAULT_MIX,
-    SAMPLE_TRAFFIC,
-    FreewayLayout,
-    SimulationError,
-    parse_mix,
-    simulate_traffic,
-    types_path,
-    write_traffic,
-)
-from analysis.tracks import TrackDataError
 from app.commands.common import fail
 
-_DEFAULT_MIX = ",".join(f"{k}={v:g}" for k, v in DEFAULT_MIX.items())
+# The defaults live in analysis.simulation, which loads pandas: naming them in the help rather
+# than importing them keeps `tdbm --help` fast (every command module loads at start-up).
 
 
 def simulate_traffic_command(
@@ -28,7 +18,12 @@ def simulate_traffic_command(
     minutes: float = typer.Option(5.0, "--minutes", help="Recorded duration [min]."),
     lanes: int = typer.Option(5, "--lanes", help="Through lanes."),
     length_m: float = typer.Option(500.0, "--length-m", help="Recorded section length [m]."),
-    mix: str = typer.Option(_DEFAULT_MIX, "--mix", help="Driver-type shares TYPE=SHARE,..."),
+    mix: str | None = typer.Option(
+        None,
+        "--mix",
+        help="Driver-type shares TYPE=SHARE,... [default: DEFAULT_MIX of "
+        "analysis/simulation/drivers.py, the committed sample's mix]",
+    ),
     demand: float = typer.Option(800.0, "--demand", help="Demand [veh/h/lane]."),
     seed: int = typer.Option(0, "--seed", help="SUMO and weaving random seed."),
     on_ramp: bool = typer.Option(False, "--on-ramp/--no-on-ramp", help="Add an on-ramp."),
@@ -44,8 +39,17 @@ def simulate_traffic_command(
 
     Also writes FILE.types.csv (vehicle_id, driver_type, SUMO parameters) beside the tracks.
     """
+    from analysis.simulation import (
+        DEFAULT_MIX,
+        FreewayLayout,
+        SimulationError,
+        parse_mix,
+        simulate_traffic,
+        write_traffic,
+    )
+
     try:
-        shares = parse_mix(mix)
+        shares = parse_mix(DEFAULT_MIX if mix is None else mix)
         layout = FreewayLayout(lanes=lanes, length_m=length_m, on_ramp=on_ramp)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
@@ -77,15 +81,23 @@ def simulate_traffic_command(
 
 
 def traffic_figure_command(
-    tracks: Path = typer.Argument(SAMPLE_TRAFFIC, help="Simulated tracks (with FILE.types.csv)."),
+    tracks: Path | None = typer.Argument(
+        None,
+        help="Simulated tracks (with FILE.types.csv) [default: the committed sample traffic, "
+        "analysis/data/sample_traffic.txt.gz]",
+        show_default=False,
+    ),
     out: Path = typer.Option(..., "--out", help="PNG to write."),
     window_s: float = typer.Option(
         10.0, "--window-s", help="Feature window from each vehicle's first frame [s]."
     ),
 ) -> None:
     """Box plots of the ten features per driver type of simulated traffic (PNG)."""
+    from analysis.simulation import SAMPLE_TRAFFIC, types_path
     from analysis.simulation.figures import feature_table, plot_feature_boxes
+    from analysis.tracks import TrackDataError
 
+    tracks = SAMPLE_TRAFFIC if tracks is None else tracks
     try:
         table = feature_table(tracks, types_path(tracks), window_s=window_s)
     except (TrackDataError, ValueError) as err:
