@@ -165,19 +165,27 @@ def _read_bytes(path: Path) -> bytes:
 
 
 def _parse_arrow(
-    data: bytes, columns: Sequence[str], delimiter: str, header: bool
-) -> dict[str, np.ndarray] | None:
+    path: Path, columns: Sequence[str], delimiter: str, header: bool
+) -> dict[str, list[np.ndarray]] | None:
     """pyarrow's CSV reader (threads, one delimiter character); None when it refuses the text.
 
     Every field must be a number: no null markers, so an empty field (two delimiters in a
-    row, a leading or trailing one) is refused rather than read as a hole.
+    row, a leading or trailing one) is refused rather than read as a hole. A plain file is
+    memory-mapped rather than copied. Each column comes back as the reader's chunks (views,
+    no copy).
     """
     import pyarrow as pa
     import pyarrow.csv as pa_csv
 
     try:
+        source = (
+            pa.py_buffer(_read_bytes(path)) if path.suffix == ".gz" else pa.memory_map(str(path))
+        )
+    except OSError as exc:
+        raise TrackDataError(f"cannot read the file ({exc})", source=str(path)) from None
+    try:
         table = pa_csv.read_csv(
-            pa.py_buffer(data),
+            source,
             read_options=pa_csv.ReadOptions(
                 column_names=list(columns), skip_rows=1 if header else 0, use_threads=True
             ),
@@ -190,12 +198,12 @@ def _parse_arrow(
         )
     except (pa.ArrowInvalid, ValueError):
         return None
-    return {name: table.column(name).to_numpy() for name in columns}
+    return {name: [c.to_numpy() for c in table.column(name).chunks] for name in columns}
 
 
 def _parse_pandas(
     data: bytes, columns: Sequence[str], sep: str, header: bool
-) -> dict[str, np.ndarray] | None:
+) -> dict[str, list[np.ndarray]] | None:
     r"""pandas' C parser (``sep=r"\s+"`` is its whitespace mode, not a regex); None on failure."""
     try:
         df = pd.read_csv(
@@ -210,7 +218,7 @@ def _parse_pandas(
         )
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError):
         return None
-    return {name: df[name].to_numpy() for name in columns}
+    return {name: [df[name].to_numpy()] for name in columns}
 
 
 def parse_numeric(
@@ -219,6 +227,7 @@ def parse_numeric(
     columns: Sequence[str],
     sep: str | None,
     header: bool,
+    keep: Sequence[str] | None = None,
 ) -> dict[str, np.ndarray]:
     """Parse a numeric table quickly; on any defect raise a precise :class:`TrackDataError`.
 
@@ -232,11 +241,13 @@ def parse_numeric(
         Field separator; None means runs of whitespace.
     header : bool
         Whether the first line is a header (skipped).
+    keep : sequence of str, optional
+        The columns to return (default all); the others are checked all the same.
 
     Returns
     -------
     dict of str to ndarray of float64, shape (n_rows,)
-        One array per column, rows in file order (blank lines skipped).
+        One array per kept column, rows in file order (blank lines skipped).
 
     Notes
     -----
@@ -246,17 +257,19 @@ def parse_numeric(
     file neither accepts to :func:`diagnose_numeric`, which names the line and column.
     """
     first_data_line = 2 if header else 1
-    data = _read_bytes(path)
     parsed = None
     if sep is not None or _single_spaced(read_head(path)):
-        parsed = _parse_arrow(data, columns, sep or " ", header)
+        parsed = _parse_arrow(path, columns, sep or " ", header)
     if parsed is None and sep is None:
-        parsed = _parse_pandas(data, columns, r"\s+", header)
+        parsed = _parse_pandas(_read_bytes(path), columns, r"\s+", header)
     if parsed is not None:
-        if len(parsed[columns[0]]) == 0:
+        if sum(len(chunk) for chunk in parsed[columns[0]]) == 0:
             raise TrackDataError(
                 "the file has no data rows; expected trajectory rows", source=str(path)
             )
-        if all(np.isfinite(values).all() for values in parsed.values()):
-            return parsed
+        if all(np.isfinite(chunk).all() for chunks in parsed.values() for chunk in chunks):
+            return {
+                name: parsed[name][0] if len(parsed[name]) == 1 else np.concatenate(parsed[name])
+                for name in (columns if keep is None else keep)
+            }
     raise diagnose_numeric(path, columns=columns, sep=sep, first_data_line=first_data_line)

@@ -126,7 +126,7 @@ def read_ngsim_txt(path: str | Path) -> list[Tracks]:
         One site (NGSIM ``.txt`` files hold one location each).
     """
     path = Path(path)
-    df = parse_numeric(path, columns=NGSIM_COLUMNS, sep=None, header=False)
+    df = parse_numeric(path, columns=NGSIM_COLUMNS, sep=None, header=False, keep=_NEEDED)
     _check_integers(
         df,
         ("Vehicle_ID", "Frame_ID", "Lane_ID", "Preceding", "Following"),
