@@ -564,9 +564,6 @@ def frame_quantities(
     kin = _kinematics(tracks, params.smooth_window_s, params.max_gap_s)
     speed = _speed(tracks, kin.vx, kin.vy)
     length = d["length"].to_numpy()
-    index = _LaneIndex.build(frame, lane, x, params.r_adj_m)
-    leader, rel_front, gap, rel_back = _leader_follower(index, x, length, speed)
-    rel_left, rel_right = _adjacent(index, speed, params.r_adj_m)
     if tracks.has_lateral:
         y_dist = d["y"].to_numpy()
     else:
@@ -574,23 +571,31 @@ def frame_quantities(
         y_dist = lane_centre(lane, params.nominal_lane_width_m)
     # Centre to centre: x is the front bumper, the centre is half a length behind it.
     x_centre = x - length / 2
-    nei_rate, has_nei, d_nei = _nei_rates(
-        frame,
-        x_centre,
-        y_dist,
-        speed,
-        r_nei=params.r_nei_m,
-        d_min=params.d_min_m,
-        sizes=(length, d["width"].to_numpy()) if extended else None,
-    )
-    min_frames = int(np.ceil(params.k_s * tracks.fps - 1e-9))
-    change = lane_change_rows(vid, frame, lane, min_frames=min_frames)
-    if tracks.has_lateral:
-        abs_jy = np.abs(kin.jy)
-        integrand = _center_integrand(tracks, kin.vy, change, params, kin.span)
-    else:
-        abs_jy = np.full(len(x), np.nan)
-        integrand = np.full(len(x), np.nan)
+    # v_nei's pairwise terms are most of the work; they run in the background (numpy releases
+    # the GIL) while the other quantities are computed, so both cores stay busy.
+    with ThreadPoolExecutor(1) as background:
+        nei = background.submit(
+            _nei_rates,
+            frame,
+            x_centre,
+            y_dist,
+            speed,
+            r_nei=params.r_nei_m,
+            d_min=params.d_min_m,
+            sizes=(length, d["width"].to_numpy()) if extended else None,
+        )
+        index = _LaneIndex.build(frame, lane, x, params.r_adj_m)
+        leader, rel_front, gap, rel_back = _leader_follower(index, x, length, speed)
+        rel_left, rel_right = _adjacent(index, speed, params.r_adj_m)
+        min_frames = int(np.ceil(params.k_s * tracks.fps - 1e-9))
+        change = lane_change_rows(vid, frame, lane, min_frames=min_frames)
+        if tracks.has_lateral:
+            abs_jy = np.abs(kin.jy)
+            integrand = _center_integrand(tracks, kin.vy, change, params, kin.span)
+        else:
+            abs_jy = np.full(len(x), np.nan)
+            integrand = np.full(len(x), np.nan)
+        nei_rate, has_nei, d_nei = nei.result()
     no_length = length <= 0
     if no_length.any():
         has_leader = leader >= 0

@@ -3,15 +3,25 @@
     .venv/bin/python bench/features.py [--rows 1000000] [--per-frame 150] [--slice-frames 60]
 
 It writes a synthetic NGSIM ``.txt`` of about ``--rows`` rows with about ``--per-frame``
-vehicles present per frame (five lanes, in-lane weaving, lane changes, 10 Hz), times the
-vectorised pipeline on it, times the loop reference (``bench/reference_features.py``) on a slice
-of ``--slice-frames`` frames, and prints the largest relative difference between the two on
-that slice. Figures go in the README.
+vehicles present per frame (five lanes, in-lane weaving, lane changes, 10 Hz), and times
+
+- the pipeline in this process (read, features, parquet), as a library caller runs it;
+- ``tdbm features FILE --out F.parquet`` as a user runs it: a fresh process, from its start to
+  the output written (imports included), on the single-spaced file and on the same rows in the
+  official NGSIM layout (fields padded with runs of spaces);
+
+then the loop reference (``bench/reference_features.py``) on a slice of ``--slice-frames``
+frames, and prints the largest relative difference between the two on that slice. The load
+average is printed before and after: other jobs on the machine slow every figure. Figures go in
+the README.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -32,6 +42,8 @@ from analysis.tracks import Tracks, from_frame  # noqa: E402
 from app.commands.features import _write, features_table  # noqa: E402
 
 LANES, LANE_WIDTH, ROAD_M, FPS = 5, 3.7, 1200.0, 10.0
+# The `tdbm` entry point, for when the console script is not beside this interpreter.
+ENTRY = "import sys; from app.cli import main; sys.argv[0] = 'tdbm'; sys.exit(main())"
 
 
 def synthetic_traffic(n_rows: int, per_frame: int, seed: int = 0) -> Tracks:
@@ -80,19 +92,52 @@ def synthetic_traffic(n_rows: int, per_frame: int, seed: int = 0) -> Tracks:
     return from_frame(data, fps=FPS, source="synthetic")
 
 
-def _relative_difference(a: pd.DataFrame, b: pd.DataFrame) -> float:
-    """Largest |a - b| / max(|a|, |b|) over every feature and count; NaNs must match."""
-    worst = 0.0
+def relative_differences(a: pd.DataFrame, b: pd.DataFrame) -> dict[str, float]:
+    """Largest |a - b| / max(|a|, |b|) of every feature and count; inf where NaNs differ."""
+    worst = {}
     for key in (*FEATURE_KEYS, "lane_changes", *COUNT_COLUMNS):
         x, y = a[key].to_numpy(float), b[key].to_numpy(float)
         if not (np.isnan(x) == np.isnan(y)).all():
-            return float("inf")
+            worst[key] = float("inf")
+            continue
         ok = ~np.isnan(x)
         scale = np.maximum(np.abs(x[ok]), np.abs(y[ok]))
         nz = scale > 0
-        if nz.any():
-            worst = max(worst, float(np.max(np.abs(x[ok] - y[ok])[nz] / scale[nz])))
+        worst[key] = float(np.max(np.abs(x[ok] - y[ok])[nz] / scale[nz])) if nz.any() else 0.0
     return worst
+
+
+def cli_seconds(src: Path, out: Path) -> float:
+    """Wall time of ``tdbm features SRC --out OUT`` in a fresh process, start to output written."""
+    script = Path(sys.executable).with_name("tdbm")
+    command = [str(script)] if script.is_file() else [sys.executable, "-c", ENTRY]
+    out.unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    done = subprocess.run(
+        [*command, "features", str(src), "--out", str(out)], capture_output=True, text=True
+    )
+    seconds = time.perf_counter() - t0
+    if done.returncode != 0 or not out.is_file():
+        raise SystemExit(f"tdbm features failed ({done.returncode}): {done.stderr[-2000:]}")
+    return seconds
+
+
+def padded_layout(src: Path, dst: Path) -> None:
+    """The same rows with each field after a run of three spaces, as the official files pad."""
+    dst.write_bytes(b"   " + src.read_bytes().replace(b" ", b"   ").replace(b"\n", b"\n   "))
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _rates(n_rows: int, seconds: list[float]) -> str:
+    best, median = min(seconds), statistics.median(seconds)
+    return (
+        f"best {best:.2f} s = {n_rows / best:,.0f} rows/s, median {median:.2f} s = "
+        f"{n_rows / median:,.0f} rows/s (range {min(seconds):.2f}–{max(seconds):.2f} s, "
+        f"{len(seconds)} runs)"
+    )
 
 
 def main() -> None:
@@ -103,6 +148,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     warnings.simplefilter("ignore")
+    print(f"load average before: {_load()}")
 
     with tempfile.TemporaryDirectory(prefix="tdbm-bench-") as tmp:
         tmp_path = Path(tmp)
@@ -115,17 +161,27 @@ def main() -> None:
             f"{per_frame.median():.0f} per frame (median), {src.stat().st_size / 1e6:.0f} MB"
         )
 
-        best = float("inf")
+        seconds = []
         for _ in range(args.repeat):
             t0 = time.perf_counter()
             table = features_table([src])
             _write(table, tmp_path / "features.parquet")
-            best = min(best, time.perf_counter() - t0)
-        fast_rate = len(tracks) / best
+            seconds.append(time.perf_counter() - t0)
+        fast_rate = len(tracks) / min(seconds)
+        print(f"in this process (read + features + parquet): {_rates(len(tracks), seconds)}")
+
+        out = tmp_path / "cli.parquet"
+        seconds = [cli_seconds(src, out) for _ in range(args.repeat)]
         print(
-            f"tdbm features end to end (read + features + parquet): {best:.2f} s, "
-            f"{fast_rate:,.0f} rows/s (best of {args.repeat})"
+            "as a user runs it (`tdbm features FILE --out F.parquet`, process start to output "
+            f"written): {_rates(len(tracks), seconds)}"
         )
+        cli_table = pd.read_parquet(out)
+        pd.testing.assert_frame_equal(cli_table, table)  # the same table either way
+        padded = tmp_path / "official_layout.txt"
+        padded_layout(src, padded)
+        seconds = [cli_seconds(padded, out) for _ in range(args.repeat)]
+        print(f"  the same rows in the official padded layout: {_rates(len(tracks), seconds)}")
 
         # Both implementations on the same slice of frames.
         frames = np.sort(tracks.data["frame"].unique())
@@ -141,8 +197,15 @@ def main() -> None:
         print(
             f"reference (loops) on {len(sliced):,} rows: {ref_time:.2f} s, {ref_rate:,.0f} rows/s"
         )
-        print(f"speed-up: {fast_rate / ref_rate:,.0f}x")
-        print(f"largest relative difference: {_relative_difference(ours, ref):.2e}")
+        print(f"speed-up (in this process): {fast_rate / ref_rate:,.0f}x")
+        diffs = relative_differences(ours, ref)
+        key = max(diffs, key=diffs.__getitem__)
+        others = max(v for k, v in diffs.items() if k != key)
+        print(
+            f"largest relative difference: {diffs[key]:.2e} ({key}); every other feature and "
+            f"count within {others:.2e}"
+        )
+    print(f"load average after: {_load()}")
 
 
 if __name__ == "__main__":
