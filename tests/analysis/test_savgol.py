@@ -103,3 +103,47 @@ def test_derivatives_equal_scipy_per_track(deriv):
 def test_savgol_matrix_rejects_bad_arguments(kwargs, message):
     with pytest.raises(ValueError, match=message):
         savgol_matrix(**kwargs)
+
+
+def _exact_matrix(window: int, polyorder: int, deriv: int) -> np.ndarray:
+    """The same matrix in exact rational arithmetic (normal equations, unit sample spacing)."""
+    from fractions import Fraction
+    from math import perm
+
+    half = window // 2
+    p = polyorder + 1
+    vander = [[Fraction(j - half) ** k for k in range(p)] for j in range(window)]
+    gram = [[sum(row[a] * row[b] for row in vander) for b in range(p)] for a in range(p)]
+    inv = [[Fraction(int(r == c)) for c in range(p)] for r in range(p)]
+    for c in range(p):  # Gauss–Jordan: exact, the Gram matrix is positive definite
+        pivot = gram[c][c]
+        gram[c] = [v / pivot for v in gram[c]]
+        inv[c] = [v / pivot for v in inv[c]]
+        for r in range(p):
+            if r != c and gram[r][c]:
+                f = gram[r][c]
+                gram[r] = [a - f * b for a, b in zip(gram[r], gram[c], strict=True)]
+                inv[r] = [a - f * b for a, b in zip(inv[r], inv[c], strict=True)]
+    fit = [
+        [sum(inv[k][m] * vander[j][m] for m in range(p)) for j in range(window)] for k in range(p)
+    ]
+    rows = [
+        [
+            sum(
+                perm(k, deriv) * Fraction(i - half) ** (k - deriv) * fit[k][j]
+                for k in range(deriv, p)
+            )
+            for j in range(window)
+        ]
+        for i in range(window)
+    ]
+    return np.array([[float(v) for v in row] for row in rows])
+
+
+@pytest.mark.parametrize("deriv", DERIVS)
+@pytest.mark.parametrize("window", [5, 15, 37])
+def test_savgol_matrix_equals_exact_rational_matrix(window, deriv):
+    exact = _exact_matrix(window, POLYORDER, deriv)
+    ours = savgol_matrix(window, POLYORDER, deriv=deriv)
+    # A few units in the last place of the largest entry (scipy's own is up to ~2e-14 off).
+    np.testing.assert_allclose(ours, exact, rtol=0, atol=5e-15 * np.abs(exact).max())
