@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -107,11 +108,18 @@ def relative_differences(a: pd.DataFrame, b: pd.DataFrame) -> dict[str, float]:
     return worst
 
 
-def cli_seconds(src: Path, out: Path) -> float:
-    """Wall time of ``tdbm features SRC --out OUT`` in a fresh process, start to output written."""
+def _child_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def cli_seconds(src: Path, out: Path) -> tuple[float, float]:
+    """Wall and CPU (user + system) seconds of ``tdbm features SRC --out OUT`` in a fresh
+    process, from its start to the output written."""
     script = Path(sys.executable).with_name("tdbm")
     command = [str(script)] if script.is_file() else [sys.executable, "-c", ENTRY]
     out.unlink(missing_ok=True)
+    cpu0 = _child_cpu()
     t0 = time.perf_counter()
     done = subprocess.run(
         [*command, "features", str(src), "--out", str(out)], capture_output=True, text=True
@@ -119,7 +127,7 @@ def cli_seconds(src: Path, out: Path) -> float:
     seconds = time.perf_counter() - t0
     if done.returncode != 0 or not out.is_file():
         raise SystemExit(f"tdbm features failed ({done.returncode}): {done.stderr[-2000:]}")
-    return seconds
+    return seconds, _child_cpu() - cpu0
 
 
 def padded_layout(src: Path, dst: Path) -> None:
@@ -171,17 +179,22 @@ def main() -> None:
         print(f"in this process (read + features + parquet): {_rates(len(tracks), seconds)}")
 
         out = tmp_path / "cli.parquet"
-        seconds = [cli_seconds(src, out) for _ in range(args.repeat)]
+        runs = [cli_seconds(src, out) for _ in range(args.repeat)]
         print(
             "as a user runs it (`tdbm features FILE --out F.parquet`, process start to output "
-            f"written): {_rates(len(tracks), seconds)}"
+            f"written): {_rates(len(tracks), [r[0] for r in runs])}; CPU (user + system) "
+            f"median {statistics.median(r[1] for r in runs):.2f} s"
         )
         cli_table = pd.read_parquet(out)
         pd.testing.assert_frame_equal(cli_table, table)  # the same table either way
         padded = tmp_path / "official_layout.txt"
         padded_layout(src, padded)
-        seconds = [cli_seconds(padded, out) for _ in range(args.repeat)]
-        print(f"  the same rows in the official padded layout: {_rates(len(tracks), seconds)}")
+        runs = [cli_seconds(padded, out) for _ in range(args.repeat)]
+        print(
+            "  the same rows in the official padded layout: "
+            f"{_rates(len(tracks), [r[0] for r in runs])}; CPU median "
+            f"{statistics.median(r[1] for r in runs):.2f} s"
+        )
 
         # Both implementations on the same slice of frames.
         frames = np.sort(tracks.data["frame"].unique())

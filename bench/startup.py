@@ -4,9 +4,11 @@
 
 Each command runs ``--repeat`` times in a fresh interpreter under ``python -X importtime``; the
 figure is the sum of the top-level cumulative import times (every module the process loads,
-Python's own start-up modules included), beside the whole process's wall time. A bare
-``python -c pass`` is timed the same way as the floor. Medians and ranges are printed with the
-load average, since other jobs on the machine inflate both. Figures go in the README.
+Python's own start-up modules included), beside the whole process's wall time and its CPU time
+(user + system). A bare ``python -c pass`` is timed the same way as the floor. Medians and
+ranges are printed with the load average: other jobs on the machine inflate the wall and import
+times, much less the CPU time, which is what the process costs on an idle core. Figures go in
+the README.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import statistics
 import subprocess
 import sys
@@ -42,8 +45,15 @@ def import_seconds(stderr: str) -> float:
     return total / 1e6
 
 
-def measure(args: list[str], env: dict[str, str], code: str = ENTRY) -> tuple[float, float]:
-    """(import seconds, wall seconds) of one fresh process."""
+def child_cpu_seconds() -> float:
+    """User + system CPU time of every child process waited for so far [s]."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def measure(args: list[str], env: dict[str, str], code: str = ENTRY) -> tuple[float, float, float]:
+    """(import seconds, wall seconds, CPU seconds) of one fresh process."""
+    cpu0 = child_cpu_seconds()
     t0 = time.perf_counter()
     done = subprocess.run(
         [sys.executable, "-X", "importtime", "-c", code, *args],
@@ -54,7 +64,7 @@ def measure(args: list[str], env: dict[str, str], code: str = ENTRY) -> tuple[fl
     wall = time.perf_counter() - t0
     if done.returncode != 0:
         raise SystemExit(f"{args} failed ({done.returncode}): {done.stderr[-2000:]}")
-    return import_seconds(done.stderr), wall
+    return import_seconds(done.stderr), wall, child_cpu_seconds() - cpu0
 
 
 def _fmt(values: list[float]) -> str:
@@ -69,12 +79,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="tdbm-startup-") as tmp:
         env = {**os.environ, "TDBM_DATABASE_URL": f"sqlite:///{Path(tmp) / 'startup.db'}"}
         rows = [("python -c pass", [], "pass"), *((n, a, ENTRY) for n, a in COMMANDS)]
-        print(f"{'command':<24}{'imports, median (range)':>30}{'process wall':>30}")
+        print(f"{'command':<22}{'imports, median (range)':>28}{'process wall':>28}{'CPU':>28}")
         for name, argv, code in rows:
             runs = [measure(argv, env, code) for _ in range(args.repeat)]
-            imports = [r[0] for r in runs]
-            walls = [r[1] for r in runs]
-            print(f"{name:<24}{_fmt(imports):>30}{_fmt(walls):>30}")
+            imports, walls, cpus = ([r[i] for r in runs] for i in range(3))
+            print(f"{name:<22}{_fmt(imports):>28}{_fmt(walls):>28}{_fmt(cpus):>28}")
     print(f"load average after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
