@@ -27,6 +27,9 @@ cli = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Plain help text: Rich markup would eat every unit in square brackets ("k [s]" printed
+    # as "k ."), and plain help starts faster (Rich is not imported for it).
+    rich_markup_mode=None,
 )
 
 for _name in COMMAND_MODULES:
