@@ -244,18 +244,23 @@ class _LaneIndex:
         )
 
     def search(self, lane_offset: int, dx: float, side: str) -> np.ndarray:
-        """Sorted position of ``x + dx`` in lane ``lane + lane_offset`` of each row's frame."""
+        """For each row in key order, the sorted position of ``x + dx`` in lane
+        ``lane + lane_offset`` of its frame (results stay in key order: callers gather
+        sequentially and scatter once, at the end)."""
         n = len(self.order)
-        found = np.empty(n, dtype=np.int64)
         if lane_offset == 0 and dx == 0.0 and not self.has_ties:
             # Each row's own key, all keys distinct: the answer is its own sorted position
             # (side="left") or the next one (side="right"); no search needed.
-            found[self.order] = np.arange(n) + (1 if side == "right" else 0)
-            return found
+            return np.arange(n) + (1 if side == "right" else 0)
         # Queries in key order are monotone, so each binary search starts from the last hit.
         target = (self.group_sorted + lane_offset) * self.span + (self.x0_sorted + dx)
-        found[self.order] = np.searchsorted(self.key_sorted, target, side=side)  # type: ignore[call-overload]
-        return found
+        return np.searchsorted(self.key_sorted, target, side=side)  # type: ignore[call-overload]
+
+    def unsort(self, values: np.ndarray) -> np.ndarray:
+        """Values given in key order, back in row order."""
+        out = np.empty_like(values)
+        out[self.order] = values
+        return out
 
 
 def _leader_follower(
@@ -264,28 +269,22 @@ def _leader_follower(
     """Leader row, relative speed to leader and follower, gap to the leader, from positions.
 
     The leader is the nearest vehicle strictly ahead in the same lane and frame, the follower
-    the nearest strictly behind.
+    the nearest strictly behind. Computed in key order, then put back in row order.
     """
     n = len(x)
-    order, group_sorted = index.order, index.group[index.order]
+    order, group = index.order, index.group_sorted
+    speed_s, x_s, length_s = speed[order], x[order], length[order]
     ahead = index.search(0, 0.0, "right")  # first key > own key
     behind = index.search(0, 0.0, "left") - 1  # last key < own key
-    has_ahead = ahead < n
-    has_ahead[has_ahead] = group_sorted[ahead[has_ahead]] == index.group[has_ahead]
-    has_behind = behind >= 0
-    has_behind[has_behind] = group_sorted[behind[has_behind]] == index.group[has_behind]
-    leader = np.full(n, -1, dtype=np.int64)
-    leader[has_ahead] = order[ahead[has_ahead]]
-    follower = np.full(n, -1, dtype=np.int64)
-    follower[has_behind] = order[behind[has_behind]]
-    me, lead = np.flatnonzero(has_ahead), leader[has_ahead]
-    rel_front = np.full(n, np.nan)
-    gap = np.full(n, np.nan)
-    rel_front[me] = speed[me] - speed[lead]
-    gap[me] = x[lead] - length[lead] - x[me]
-    rel_back = np.full(n, np.nan)
-    rel_back[has_behind] = speed[has_behind] - speed[follower[has_behind]]
-    return leader, rel_front, gap, rel_back
+    ahead_c = np.minimum(ahead, n - 1)
+    behind_c = np.maximum(behind, 0)
+    has_ahead = (ahead < n) & (group[ahead_c] == group)
+    has_behind = (behind >= 0) & (group[behind_c] == group)
+    leader = np.where(has_ahead, order[ahead_c], -1)
+    rel_front = np.where(has_ahead, speed_s - speed_s[ahead_c], np.nan)
+    gap = np.where(has_ahead, x_s[ahead_c] - length_s[ahead_c] - x_s, np.nan)
+    rel_back = np.where(has_behind, speed_s - speed_s[behind_c], np.nan)
+    return index.unsort(leader), index.unsort(rel_front), index.unsort(gap), index.unsort(rel_back)
 
 
 def _adjacent(index: _LaneIndex, speed: np.ndarray, r_adj: float) -> tuple[np.ndarray, np.ndarray]:
@@ -295,7 +294,8 @@ def _adjacent(index: _LaneIndex, speed: np.ndarray, r_adj: float) -> tuple[np.nd
     their mean first, so the prefix sums stay small and their differences keep their digits.
     """
     mean_all = float(speed.mean())
-    csum = np.concatenate(([0.0], np.cumsum(speed[index.order] - mean_all)))
+    speed_s = speed[index.order]
+    csum = np.concatenate(([0.0], np.cumsum(speed_s - mean_all)))
     out = []
     for side in (-1, 1):
         lo = index.search(side, -r_adj, "left")
@@ -303,7 +303,7 @@ def _adjacent(index: _LaneIndex, speed: np.ndarray, r_adj: float) -> tuple[np.nd
         count = hi - lo
         with np.errstate(invalid="ignore", divide="ignore"):
             mean_v = mean_all + (csum[hi] - csum[lo]) / count
-        out.append(np.where(count > 0, speed - mean_v, np.nan))
+        out.append(index.unsort(np.where(count > 0, speed_s - mean_v, np.nan)))
     return out[0], out[1]
 
 
