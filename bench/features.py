@@ -11,7 +11,10 @@ vehicles present per frame (five lanes, in-lane weaving, lane changes, 10 Hz), a
   official NGSIM layout (fields padded with runs of spaces);
 
 then the loop reference (``bench/reference_features.py``) on a slice of ``--slice-frames``
-frames, and prints the largest relative difference between the two on that slice. The load
+frames, and prints the largest relative difference between the two on that slice. ``--parts``
+also prints the CPU seconds of each part of the pipeline, one thread each (the functions it
+times exist on older commits too, so it can time them: ``PYTHONPATH=<checkout> python
+bench/features.py --parts``). The load
 average is printed before and after: other jobs on the machine slow every figure. Figures go in
 the README.
 """
@@ -148,12 +151,51 @@ def _rates(n_rows: int, seconds: list[float]) -> str:
     )
 
 
+def cpu_by_part(src: Path) -> dict[str, float]:
+    """CPU seconds (best of two) of each part of the pipeline on ``src``, one thread each."""
+    from analysis import features as F
+    from analysis.kinematics import _kinematics
+    from analysis.readers import read_tracks
+
+    def cpu(f, *a, **k):
+        best, out = float("inf"), None
+        for _ in range(2):
+            c0 = time.process_time()
+            out = f(*a, **k)
+            best = min(best, time.process_time() - c0)
+        return best, out
+
+    parts: dict[str, float] = {}
+    parts["read (parse, checks, canonical table)"], (tracks,) = cpu(read_tracks, src)
+    d = tracks.data
+    vid, frame, lane = (d[c].to_numpy() for c in ("vehicle_id", "frame", "lane"))
+    x, y, length = (d[c].to_numpy() for c in ("x", "y", "length"))
+    p = F.FeatureParams()
+    parts["derivatives (Savitzky–Golay)"], kin = cpu(_kinematics, tracks, p.smooth_window_s)
+    speed = F._speed(tracks, kin.vx, kin.vy)
+    parts["v_nei pairwise terms"], _ = cpu(
+        F._nei_rates, frame, x - length / 2, y, speed, r_nei=p.r_nei_m, d_min=p.d_min_m, workers=1
+    )
+    t_index, index = cpu(F._LaneIndex.build, frame, lane, x, p.r_adj_m)
+    t_lead, _ = cpu(F._leader_follower, index, x, length, speed)
+    t_adj, _ = cpu(F._adjacent, index, speed, p.r_adj_m)
+    parts["leader, follower, adjacent lanes"] = t_index + t_lead + t_adj
+    t_change, change = cpu(F.lane_change_rows, vid, frame, lane, min_frames=int(p.k_s * FPS))
+    t_center, _ = cpu(F._center_integrand, tracks, kin.vy, change, p)
+    parts["lane changes, s_center"] = t_change + t_center
+    q = F.frame_quantities(tracks, p)
+    parts["aggregation"], _ = cpu(F.aggregate, tracks, q, F.default_windows(tracks, None))
+    parts["compute_features (all threads)"], _ = cpu(F.compute_features, tracks)
+    return parts
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000)
     ap.add_argument("--per-frame", type=int, default=150)
     ap.add_argument("--slice-frames", type=int, default=60)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--parts", action="store_true", help="also time each part (CPU seconds)")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     print(f"load average before: {_load()}")
@@ -195,6 +237,10 @@ def main() -> None:
             f"{_rates(len(tracks), [r[0] for r in runs])}; CPU median "
             f"{statistics.median(r[1] for r in runs):.2f} s"
         )
+        if args.parts:
+            print("CPU seconds by part, one thread each (best of two):")
+            for name, seconds in cpu_by_part(src).items():
+                print(f"  {name:<40}{seconds:6.3f}")
 
         # Both implementations on the same slice of frames.
         frames = np.sort(tracks.data["frame"].unique())
