@@ -7,8 +7,15 @@ a module there and naming it in :data:`COMMAND_MODULES`.
 from __future__ import annotations
 
 import importlib
+import os
 
 import typer
+
+# numpy asks the kernel for transparent huge pages for every large array. Where the kernel then
+# compacts memory on the first touch (THP defrag "madvise", as on this project's machines), that
+# cost `tdbm features` 0.3–0.7 s of system time per million rows: more than huge pages save a
+# process that lives a few seconds. Set before any command imports numpy; the environment wins.
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 COMMAND_MODULES = (
     "features",
