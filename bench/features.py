@@ -48,6 +48,29 @@ from app.commands.features import _write, features_table  # noqa: E402
 LANES, LANE_WIDTH, ROAD_M, FPS = 5, 3.7, 1200.0, 10.0
 # The `tdbm` entry point, for when the console script is not beside this interpreter.
 ENTRY = "import sys; from app.cli import main; sys.argv[0] = 'tdbm'; sys.exit(main())"
+# What `tdbm features SRC --out OUT` does, phase by phase, in a fresh process: prints the CPU
+# (user + system) and wall seconds of each phase as JSON.
+PHASES = """
+import json, resource, sys, time, warnings
+def now():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime, time.perf_counter()
+marks = [now()]
+import app.cli  # every command module, as `tdbm` starts
+from analysis.features import compute_features
+from analysis.readers import read_tracks
+from app.commands.features import _write
+marks.append(now())
+warnings.simplefilter("ignore")
+(tracks,) = read_tracks(sys.argv[1])
+marks.append(now())
+table = compute_features(tracks)
+marks.append(now())
+_write(table, __import__("pathlib").Path(sys.argv[2]))
+marks.append(now())
+names = ("imports", "read", "features", "write")
+print(json.dumps({n: [b[0] - a[0], b[1] - a[1]] for n, a, b in zip(names, marks, marks[1:])}))
+"""
 
 
 def synthetic_traffic(n_rows: int, per_frame: int, seed: int = 0) -> Tracks:
@@ -189,6 +212,18 @@ def cpu_by_part(src: Path) -> dict[str, float]:
     return parts
 
 
+def cpu_by_phase(src: Path, out: Path) -> dict[str, list[float]]:
+    """[CPU, wall] seconds of each phase of the features command in a fresh process."""
+    import json
+
+    done = subprocess.run(
+        [sys.executable, "-c", PHASES, str(src), str(out)], capture_output=True, text=True
+    )
+    if done.returncode != 0:
+        raise SystemExit(f"phase timing failed: {done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000)
@@ -238,6 +273,9 @@ def main() -> None:
             f"{statistics.median(r[1] for r in runs):.2f} s"
         )
         if args.parts:
+            print("phases of one fresh process (imports as `tdbm` starts), CPU and wall seconds:")
+            for name, (cpu, wall) in cpu_by_phase(src, tmp_path / "phases.parquet").items():
+                print(f"  {name:<40}{cpu:6.3f}{wall:8.3f}")
             print("CPU seconds by part, one thread each (best of two):")
             for name, seconds in cpu_by_part(src).items():
                 print(f"  {name:<40}{seconds:6.3f}")
