@@ -4,23 +4,17 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import pandas as pd
 import typer
 
-from analysis.features import (
-    FeatureParams,
-    MissingLateralWarning,
-    MissingLengthWarning,
-    compute_features,
-    missing_lateral_message,
-    missing_length_message,
-    vehicles_without_length,
-)
 from analysis.keys import DEFAULT_FEATURE_SET, FEATURE_SETS
-from analysis.readers import read_tracks
 from app.commands.common import cli_errors, fail, progress
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from analysis.features import FeatureParams
 
 __all__ = ["features_table", "features_table_on_cluster", "parse_lane_centres", "register"]
 
@@ -43,6 +37,8 @@ def parse_lane_centres(text: str | None) -> tuple[tuple[int, float], ...] | None
 
 def _combine(results: list[tuple[Path, pd.DataFrame]], n_paths: int) -> pd.DataFrame:
     """One table; ``source`` added for several files, ``location`` dropped when no site has one."""
+    import pandas as pd
+
     frames = []
     for path, table in results:
         if n_paths > 1:
@@ -55,10 +51,14 @@ def _combine(results: list[tuple[Path, pd.DataFrame]], n_paths: int) -> pd.DataF
 
 
 def _lateral_warning(source: str) -> None:
+    from analysis.features import missing_lateral_message
+
     typer.echo(f"warning: {missing_lateral_message(source)}", err=True)
 
 
 def _length_warning(source: str, n_missing: int, n_vehicles: int) -> None:
+    from analysis.features import missing_length_message
+
     if n_missing:
         typer.echo(f"warning: {missing_length_message(source, n_missing, n_vehicles)}", err=True)
 
@@ -72,6 +72,14 @@ def features_table(
     feature_set: str = DEFAULT_FEATURE_SET,
 ) -> pd.DataFrame:
     """Features of every site of every file, in this process."""
+    from analysis.features import (
+        MissingLateralWarning,
+        MissingLengthWarning,
+        compute_features,
+        vehicles_without_length,
+    )
+    from analysis.readers import read_tracks
+
     results = []
     for path in progress(paths, total=len(paths), description="features"):
         for tracks in read_tracks(path, format=format):
@@ -197,6 +205,8 @@ def register(cli: typer.Typer) -> None:
         ] = 60.0,
     ) -> None:
         """Compute the TDBM features (paper or extended set) per vehicle or window."""
+        from analysis.features import FeatureParams
+
         if out.suffix not in (".parquet", ".csv"):
             fail(f"--out {out}: expected a .parquet or .csv file name")
         with cli_errors():

@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
-import pandas as pd
 import typer
 
 from analysis.keys import (
@@ -24,10 +22,13 @@ from analysis.keys import (
     FEATURE_SETS,
     feature_keys,
 )
-from analysis.mapping import FitParams, MappingError, fit_tdbm
-from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
 from app.commands.common import cli_errors, fail
 from app.commands.features import _write as write_table
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from analysis.mapping import FitParams
 
 __all__ = ["fit_from_files", "manifest_features", "register", "score_table", "summary"]
 
@@ -48,6 +49,9 @@ def _features(option: str, text: str | None, feature_set: str) -> tuple[str, ...
 
 def manifest_features(path: Path, feature_set: str = DEFAULT_FEATURE_SET) -> pd.DataFrame:
     """``clip_id`` and the features of ``feature_set`` (NaN for null) of a manifest's clips."""
+    import numpy as np
+    import pandas as pd
+
     keys = feature_keys(feature_set)
     try:
         manifest = json.loads(path.read_text())
@@ -92,6 +96,10 @@ def fit_from_files(
     responses_csv: Path, manifest: Path, params: FitParams
 ) -> tuple[dict[str, Any], dict[str, bytes]]:
     """Fit a responses export against a manifest; (payload, figures)."""
+    import pandas as pd
+
+    from analysis.mapping import fit_tdbm
+
     try:
         responses = pd.read_csv(responses_csv)
     except FileNotFoundError:
@@ -118,6 +126,7 @@ def fit_from_database(params: FitParams, *, store: bool) -> tuple[dict[str, Any]
     from sqlalchemy.engine import make_url
     from sqlalchemy.orm import Session
 
+    from analysis.mapping import MappingError, fit_tdbm
     from app.db import DatabaseNotMigratedError, check_migrated, make_engine, redact_url
     from app.services import fits as service
     from app.settings import get_settings
@@ -243,6 +252,8 @@ def score_table(features: pd.DataFrame, fit: Any) -> pd.DataFrame:
 
 
 def _imputation_note(scores: pd.DataFrame) -> str | None:
+    import pandas as pd
+
     names = [n for cell in scores["imputed_features"] if cell for n in cell.split(";")]
     if not names:
         return None
@@ -267,6 +278,8 @@ def register(cli: typer.Typer) -> None:
         ] = "paper-2018",
     ) -> None:
         """Score every row of a feature table with a TDBM model (S_TDBM, behaviours, attention)."""
+        import pandas as pd
+
         if out.suffix not in (".parquet", ".csv"):
             fail(f"--out {out}: expected a .parquet or .csv file name")
         with cli_errors():
@@ -312,11 +325,11 @@ def register(cli: typer.Typer) -> None:
         ] = DEFAULT_FEATURE_SET,
         behavior_features: Annotated[
             str | None,
-            typer.Option(help=f"Comma-separated; default {','.join(PAPER_BEHAVIOR_FEATURES)}."),
+            typer.Option(help="Comma-separated; default: the paper's set (§IV-C, eqs. 6, 8)."),
         ] = None,
         attention_features: Annotated[
             str | None,
-            typer.Option(help=f"Comma-separated; default {','.join(PAPER_ATTENTION_FEATURES)}."),
+            typer.Option(help="Comma-separated; default: the paper's set (§IV-C, eq. 7)."),
         ] = None,
         n_boot: Annotated[int, typer.Option(help="Bootstrap replicates (participants).")] = 200,
         seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
@@ -327,6 +340,9 @@ def register(cli: typer.Typer) -> None:
         """Refit the TDBM mapping (Lasso, OLS, LOO/LOCO, PCA, S_TDBM, bootstrap, reliability)."""
         if (responses is None) != (manifest is None):
             fail("--responses and --manifest go together (or neither: fit from the database)")
+        from analysis.mapping import FitParams
+        from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
+
         with cli_errors():
             if feature_set not in FEATURE_SETS:
                 raise ValueError(
