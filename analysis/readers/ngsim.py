@@ -216,7 +216,7 @@ def read_ngsim_csv(path: str | Path) -> list[Tracks]:
         sites = [(None, np.arange(len(canon["vehicle_id"])))]
     out = []
     for name, rows in sites:
-        part = {name: values[rows] for name, values in canon.items()}
+        part = {column: values[rows] for column, values in canon.items()}
         check_frame_order(
             part["vehicle_id"],
             part["frame"],
