@@ -5,8 +5,17 @@ never block the writer and hold no lock, a busy timeout so writers queue instead
 foreign keys on. Read transactions begin deferred (plain ``BEGIN``). A function that writes
 calls :func:`begin_write` first, which opens its transaction with ``BEGIN IMMEDIATE``: the write
 lock is taken up front, so a read-then-write transaction cannot fail with "database is locked"
-when another writer commits between its read and its write. PostgreSQL (production) goes
-through psycopg 3; :func:`begin_write` is a plain transaction there.
+when another writer commits between its read and its write. Within one process, writers first
+queue on a Python lock shared by the engine's connections (:class:`_QueuedWriterConnection`):
+SQLite's own busy handler waits by sleeping (1, 2, 5 … 100 ms), so under 50 concurrent writers
+most of a request's time went to sleeping after the lock had long been free; a Python lock wakes
+the next writer the moment the previous one commits. PostgreSQL (production) goes through
+psycopg 3; :func:`begin_write` is a plain transaction there.
+
+Pool size: the app never lets more requests in than ``Settings.max_concurrent_requests``
+(app.web.limits), and each holds at most one connection, so the pool has that many
+connections plus an overflow for the moments between a request's slot being freed and its
+session being closed.
 
 Only Alembic migrations create the schema (``tdbm db upgrade``); :func:`check_migrated` is what
 makes the app refuse to start on an un-migrated database.
@@ -14,6 +23,8 @@ makes the app refuse to start on an un-migrated database.
 
 from __future__ import annotations
 
+import sqlite3
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -65,12 +76,72 @@ def _normalise_url(url: str) -> str:
     return parsed.render_as_string(hide_password=False)
 
 
-def make_engine(url: str, **kwargs: Any) -> Engine:
-    """An engine for ``url`` with this project's SQLite pragmas or PostgreSQL pool settings."""
+class _QueuedWriterConnection(sqlite3.Connection):
+    """A pysqlite connection whose write transactions queue on :attr:`write_lock`.
+
+    Subclassed once per engine (see :func:`make_engine`), so every connection of one engine
+    shares one lock; the lock is released when the transaction ends (commit, rollback, close).
+    """
+
+    write_lock: threading.Lock
+    _holds_write_lock = False
+
+    def begin_immediate(self) -> None:
+        if not self.write_lock.acquire(timeout=SQLITE_BUSY_TIMEOUT_MS / 1000):
+            raise sqlite3.OperationalError(
+                f"database is locked: no write turn within {SQLITE_BUSY_TIMEOUT_MS / 1000:g} s"
+            )
+        self._holds_write_lock = True
+        try:
+            self.execute("BEGIN IMMEDIATE")
+        except BaseException:
+            self._release_write_lock()
+            raise
+
+    def _release_write_lock(self) -> None:
+        if self._holds_write_lock:
+            self._holds_write_lock = False
+            self.write_lock.release()
+
+    def commit(self) -> None:
+        try:
+            super().commit()
+        finally:
+            self._release_write_lock()
+
+    def rollback(self) -> None:
+        try:
+            super().rollback()
+        finally:
+            self._release_write_lock()
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self._release_write_lock()
+
+
+def make_engine(url: str, *, pool_size: int = 5, **kwargs: Any) -> Engine:
+    """An engine for ``url`` with this project's SQLite pragmas or PostgreSQL pool settings.
+
+    ``pool_size`` connections stay open, and as many again may be opened for a moment
+    (module docstring).
+    """
     url = _normalise_url(url)
+    kwargs.setdefault("pool_size", pool_size)
+    kwargs.setdefault("max_overflow", pool_size)
+    kwargs.setdefault("pool_timeout", 30)
     if url.startswith("sqlite"):
+        if ":memory:" in url or url in ("sqlite://", "sqlite+pysqlite://"):
+            for key in ("pool_size", "max_overflow", "pool_timeout"):
+                kwargs.pop(key)
+        factory = type("_EngineWriterConnection", (_QueuedWriterConnection,), {})
+        factory.write_lock = threading.Lock()
         engine = create_engine(
-            url, connect_args={"check_same_thread": False, "timeout": 30}, **kwargs
+            url,
+            connect_args={"check_same_thread": False, "timeout": 30, "factory": factory},
+            **kwargs,
         )
 
         @event.listens_for(engine, "connect")
@@ -89,13 +160,13 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
 
         @event.listens_for(engine, "begin")
         def _sqlite_on_begin(connection: Any) -> None:
-            mode = connection.get_execution_options().get(WRITE_OPTION)
-            connection.exec_driver_sql("BEGIN IMMEDIATE" if mode else "BEGIN")
+            if connection.get_execution_options().get(WRITE_OPTION):
+                connection.connection.dbapi_connection.begin_immediate()
+            else:
+                connection.exec_driver_sql("BEGIN")
 
         return engine
     kwargs.setdefault("pool_pre_ping", True)
-    kwargs.setdefault("pool_size", 10)
-    kwargs.setdefault("max_overflow", 20)
     return create_engine(url, **kwargs)
 
 

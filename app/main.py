@@ -1,8 +1,14 @@
 """The web app factory: ``create_app(settings) -> FastAPI``.
 
-Start-up refuses, with a message saying what to do, when the database is not migrated or when
-no admin token is configured outside demo mode. Clips in ``TDBM_CLIPS_DIR`` are imported when
-the app starts serving (idempotent, so several workers may do it).
+Start-up refuses, with a message saying what to do, when the database is not migrated, when no
+admin token is configured outside demo mode, or when the token is too short to be secret.
+When the app starts serving it imports the clips in ``TDBM_CLIPS_DIR`` (idempotent, so several
+workers may do it) and recounts the clips' assignment loads (app.services.survey).
+
+Around every request (outermost first): :class:`app.web.headers.SecurityHeaders`, then
+:class:`app.web.limits.RequestLimits` (cross-site refusal, body cap and deadline, admission).
+Errors: every 4xx is ``{"detail": ...}``; a lost or overloaded database is a 503 with
+``Retry-After`` (an HTML page for the participant pages), never a 500.
 """
 
 from __future__ import annotations
@@ -15,16 +21,26 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.exc import DBAPIError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeoutError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api import admin, fits, planner
 from app.api import survey as survey_api
+from app.api.errors import error_item, validation_detail
 from app.db import REPO_DIR, check_migrated, make_engine, make_sessionmaker
+from app.heavy import HeavyBusyError, HeavyPool
+from app.security import AuthFailures
 from app.services.clips import import_manifest
-from app.services.survey import InvalidResponseError, SurveyError
-from app.settings import Settings, get_settings
+from app.services.survey import InvalidResponseError, SurveyError, recount_loads
+from app.settings import MIN_ADMIN_TOKEN_LENGTH, Settings, get_settings
+from app.web.headers import SecurityHeaders
+from app.web.limits import RequestLimits
 
 __all__ = ["API_PREFIX", "ConfigurationError", "STATIC_DIR", "create_app"]
 
@@ -33,52 +49,181 @@ log = logging.getLogger("tdbm.app")
 API_PREFIX = "/api/v1"
 STATIC_DIR = REPO_DIR / "static"
 
+#: What FastAPI answers (400) when reading a JSON body fails for a reason other than syntax.
+FASTAPI_BODY_ERROR = "There was an error parsing the body"
+
+#: The relaxed policy of the /docs page only (app.web.headers): Swagger UI from its CDN.
+DOCS_CDN = "https://cdn.jsdelivr.net"
+
 
 class ConfigurationError(RuntimeError):
     """Raised by :func:`create_app` when the settings cannot run a study (e.g. no admin token)."""
 
 
 def _admin_token(settings: Settings) -> str:
+    make_one = "`python -c 'import secrets; print(secrets.token_urlsafe(32))'`"
     if settings.admin_token is not None:
-        return settings.admin_token.get_secret_value()
+        token = settings.admin_token.get_secret_value()
+        if len(token) < MIN_ADMIN_TOKEN_LENGTH:
+            raise ConfigurationError(
+                f"TDBM_ADMIN_TOKEN is {len(token)} characters long; it must have at least "
+                f"{MIN_ADMIN_TOKEN_LENGTH} so that it cannot be guessed. Make one with {make_one}."
+            )
+        return token
     if not settings.demo:
         raise ConfigurationError(
             "TDBM_ADMIN_TOKEN is not set: the researcher routes and dashboard need it. Set it "
-            "to a long random string (e.g. `python -c 'import secrets; "
-            "print(secrets.token_urlsafe(32))'`), or set TDBM_DEMO=1 to have one generated."
+            f"to a long random string (e.g. {make_one}), or set TDBM_DEMO=1 to have one "
+            "generated."
         )
-    token = secrets.token_urlsafe(24)
+    token = secrets.token_urlsafe(32)
     print(f"TDBM demo mode: admin token for this run is {token}", file=sys.stderr, flush=True)
     return token
 
 
-def _validation_detail(exc: RequestValidationError) -> list[dict[str, Any]]:
-    # FastAPI's errors already carry `loc`; add a dotted `field` so the name is plain to read.
-    out = []
-    for error in exc.errors():
-        loc = [str(p) for p in error.get("loc", ()) if p not in ("body", "query", "path")]
-        out.append(
+def _is_page(request: Request) -> bool:
+    return not request.url.path.startswith((API_PREFIX, "/media/", "/openapi.json"))
+
+
+def _busy(request: Request, detail: str) -> Response:
+    """503 + Retry-After: JSON for programs, a short page for participants' browsers."""
+    settings: Settings = request.app.state.settings
+    headers = {"Retry-After": str(settings.retry_after_s)}
+    if _is_page(request):
+        from app.web.render import templates
+
+        return templates.TemplateResponse(
+            request,
+            "busy.html",
             {
-                "field": ".".join(loc),
-                "loc": list(error.get("loc", ())),
-                "msg": error.get("msg"),
-                "type": error.get("type"),
-            }
+                "study_title": settings.study_title,
+                "retry_s": settings.retry_after_s,
+                "reload": request.method == "GET",
+            },
+            status_code=503,
+            headers=headers,
         )
-    return out
+    return JSONResponse({"detail": detail}, status_code=503, headers=headers)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """Build the app for ``settings`` (default: :func:`app.settings.get_settings`)."""
+def _install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(SurveyError)
+    async def _survey_error(request: Request, exc: SurveyError) -> JSONResponse:
+        if isinstance(exc, InvalidResponseError):
+            detail: Any = [error_item(exc.field, exc.detail, "value_error")]
+        else:
+            detail = exc.detail
+        return JSONResponse({"detail": detail}, status_code=exc.status_code)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": validation_detail(exc.errors())}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        if exc.status_code == 400 and exc.detail == FASTAPI_BODY_ERROR:
+            # FastAPI's answer to a body its JSON parser gave up on for a reason other than
+            # syntax: nested deeper than the parser's recursion limit, or not UTF-8.
+            msg = "the body is not JSON this API can read (nested too deeply, or not UTF-8)"
+            detail = [error_item("", msg, "json_invalid")]
+            return JSONResponse({"detail": detail}, status_code=422)
+        return await http_exception_handler(request, exc)
+
+    @app.exception_handler(HeavyBusyError)
+    async def _heavy_busy(request: Request, exc: HeavyBusyError) -> Response:
+        return _busy(request, f"the server is busy: {exc}")
+
+    async def _database_unavailable(request: Request, exc: Exception) -> Response:
+        # A lost connection, a restarting server, a pool or lock wait that ran out: the
+        # request may be retried (every survey write is idempotent or safe to repeat).
+        log.warning("database unavailable for %s %s: %s", request.method, request.url.path, exc)
+        return _busy(request, "the database is busy or restarting; please retry")
+
+    app.add_exception_handler(OperationalError, _database_unavailable)
+    app.add_exception_handler(PoolTimeoutError, _database_unavailable)
+
+    @app.exception_handler(DBAPIError)
+    async def _dbapi_error(request: Request, exc: DBAPIError) -> Response:
+        if exc.connection_invalidated:
+            return await _database_unavailable(request, exc)
+        raise exc
+
+
+#: Statuses any operation may answer before it runs (app.web.limits, the error handlers).
+MIDDLEWARE_RESPONSES = {
+    "503": {"description": "the server or its database is busy (Retry-After): retry"},
+}
+#: ... and any operation with a body, or that changes state.
+MIDDLEWARE_WRITE_RESPONSES = {
+    "403": {"description": "refused: a cross-site request (Origin of another site)"},
+    "408": {"description": "the body did not arrive in time"},
+    "413": {"description": "the body is over the limit (the detail names it)"},
+}
+
+
+def _no_invalid_input(operation: dict[str, Any]) -> bool:
+    if "requestBody" in operation:
+        return False
+    return all(
+        p.get("in") == "path"
+        and p.get("schema", {}).get("type") == "string"
+        and set(p["schema"]) <= {"type", "title"}
+        for p in operation.get("parameters", [])
+    )
+
+
+def _complete_openapi(app: FastAPI) -> None:
+    """What FastAPI cannot know about the schema, added once when it is first built: the
+    planner's request models (its route reads the raw body, app.api.planner), the statuses the
+    middleware answers for every operation, and no 422 where no input can be invalid (FastAPI
+    lists one wherever there are parameters, but a plain string in the path is always valid:
+    an unknown id is a 404 or 403)."""
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = default_openapi()
+        schema.setdefault("components", {}).setdefault("schemas", {}).update(
+            planner.PLANNER_COMPONENTS
+        )
+        for operations in schema["paths"].values():
+            for method, operation in operations.items():
+                responses = operation.setdefault("responses", {})
+                extra = dict(MIDDLEWARE_RESPONSES)
+                if method in ("post", "put", "patch", "delete"):
+                    extra |= MIDDLEWARE_WRITE_RESPONSES
+                for code, response in extra.items():
+                    responses.setdefault(code, response)
+                if _no_invalid_input(operation):
+                    responses.pop("422", None)
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> FastAPI:
+    """Build the app for ``settings`` (default: :func:`app.settings.get_settings`).
+
+    ``prewarm`` starts the heavy-work processes with the app (``tdbm serve``) instead of on
+    the first heavy request (tests, scripts).
+    """
     settings = settings or get_settings()
     admin_token = _admin_token(settings)
-    engine = make_engine(settings.database_url)
+    engine = make_engine(settings.database_url, pool_size=settings.max_concurrent_requests)
     try:
         check_migrated(engine)
     finally:
         # Close the checking connection now: an app built but never served (a script, a
         # test) then holds no open connection; requests reopen the pool lazily.
         engine.dispose()
+    heavy = HeavyPool(
+        settings.database_url,
+        workers=settings.heavy_workers,
+        queue=settings.heavy_queue,
+        wait_s=settings.queue_timeout_s,
+    )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -93,32 +238,50 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 report.unchanged,
                 report.deactivated,
             )
-        yield
-        engine.dispose()
+        with app.state.sessionmaker() as session:
+            recount_loads(session, settings)
+        if prewarm:
+            heavy.prewarm()
+        try:
+            yield
+        finally:
+            engine.dispose()
 
     app = FastAPI(
         title="TDBM survey and analysis",
         version="0.1.0",
         description="Survey of driver behaviour ratings, mapping fits and planner (DESIGN §10).",
         lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.admin_token = admin_token
     app.state.engine = engine
     app.state.sessionmaker = make_sessionmaker(engine)
+    app.state.heavy = heavy
+    app.state.auth_failures = AuthFailures(settings.auth_failures_limit)
+    _install_error_handlers(app)
 
-    @app.exception_handler(SurveyError)
-    async def _survey_error(request: Request, exc: SurveyError) -> JSONResponse:
-        if isinstance(exc, InvalidResponseError):
-            detail: Any = [{"field": exc.field, "loc": ["body", exc.field], "msg": exc.detail}]
-        else:
-            detail = exc.detail
-        return JSONResponse({"detail": detail}, status_code=exc.status_code)
+    @app.get("/healthz", include_in_schema=False)
+    async def healthz() -> dict[str, str]:
+        """Liveness: the process answers (no database; the proxy's health check)."""
+        return {"status": "ok"}
 
-    @app.exception_handler(RequestValidationError)
-    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse({"detail": _validation_detail(exc)}, status_code=422)
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        nonce = secrets.token_urlsafe(16)
+        page = get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} – API")
+        html = page.body.decode().replace("<script>", f'<script nonce="{nonce}">')
+        policy = (
+            f"default-src 'self'; script-src {DOCS_CDN} 'nonce-{nonce}'; "
+            f"style-src {DOCS_CDN} 'unsafe-inline'; img-src 'self' data: "
+            "https://fastapi.tiangolo.com; connect-src 'self'; object-src 'none'; "
+            "base-uri 'none'; frame-ancestors 'none'"
+        )
+        return HTMLResponse(html, headers={"Content-Security-Policy": policy})
 
+    _complete_openapi(app)
     app.include_router(survey_api.router, prefix=API_PREFIX)
     app.include_router(admin.router, prefix=API_PREFIX)
     app.include_router(fits.router, prefix=API_PREFIX)
@@ -130,4 +293,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(pages.router)
     app.include_router(dashboard.router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    # Added last = outermost: headers go on every response, the limits' refusals included.
+    app.add_middleware(RequestLimits, settings=settings, heavy=heavy)
+    app.add_middleware(SecurityHeaders)
     return app
+
+
+def create_served_app() -> FastAPI:
+    """The factory ``tdbm serve --workers N`` hands uvicorn: the environment's settings, heavy
+    workers started at once, and exit when the master process disappears (app.server)."""
+    from app.server import watch_master
+
+    watch_master()
+    return create_app(prewarm=True)

@@ -12,6 +12,7 @@ Tables and who relies on them:
 ``playback_events`` video errors the participant's page reported
 ``practice_views`` the practice clip of each participant: played to the end or not, and when
 ``fits``, ``fit_figures``  mapping results (written by the mapping area)
+``admin_sessions``  researcher dashboard logins (the cookie names one; logout revokes it)
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from sqlalchemy import (
     DateTime,
     Float,
     ForeignKey,
+    Index,
     Integer,
     LargeBinary,
     MetaData,
@@ -35,6 +37,7 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
@@ -43,6 +46,7 @@ from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 __all__ = [
     "ATTENTION_RANGE",
     "BEHAVIOR_RANGE",
+    "AdminSession",
     "Assignment",
     "Base",
     "Clip",
@@ -124,10 +128,24 @@ class Clip(Base):
     imported_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     #: Inactive clips (absent from the latest import of their manifest) get no new assignments.
     active: Mapped[bool] = mapped_column(Boolean, default=True)
+    #: The clip's load for balanced assignment (app.services.survey): its stored responses
+    #: plus its unrated assignments still held. Kept up to date by the writes that change it,
+    #: so starting a participant reads one number per clip instead of counting every row.
+    assignment_load: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
 
 class Participant(Base):
     __tablename__ = "participants"
+    __table_args__ = (
+        # Participants whose unrated clips still count towards the clips' loads: the only
+        # rows the start of a new participant scans for holds that have expired.
+        Index(
+            "ix_participants_holding",
+            "created_at",
+            sqlite_where=text("completed_at IS NULL AND hold_released_at IS NULL"),
+            postgresql_where=text("completed_at IS NULL AND hold_released_at IS NULL"),
+        ),
+    )
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     #: sha256 of the participant's bearer token; the token itself is never stored.
@@ -147,6 +165,9 @@ class Participant(Base):
     #: Seed of this participant's tie-breaking and clip order (reproducible assignment).
     seed: Mapped[int] = mapped_column(BigInteger)
     user_agent: Mapped[str | None] = mapped_column(String(500))
+    #: When this unfinished participant's unrated clips stopped counting towards the clips'
+    #: loads (``assignment_hold_hours`` after they started); null while they still count.
+    hold_released_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
 
 
 class Assignment(Base):
@@ -267,6 +288,20 @@ class FitFigure(Base):
     fit_id: Mapped[int] = mapped_column(ForeignKey("fits.id", ondelete="CASCADE"), primary_key=True)
     name: Mapped[str] = mapped_column(String(64), primary_key=True)
     png: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class AdminSession(Base):
+    """A researcher's dashboard login. The cookie holds a random id; only its hash is stored."""
+
+    __tablename__ = "admin_sessions"
+
+    id_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
+    #: Token the dashboard's forms and scripts send back (CSRF), unique to this login.
+    csrf_token: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    expires_at: Mapped[datetime] = mapped_column(UTCDateTime)
+    #: Set by logout; a revoked session's cookie opens nothing.
+    revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
 
 
 # The rating columns above are spelled out for typing; this keeps them equal to the shared keys.

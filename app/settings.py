@@ -12,7 +12,17 @@ from pathlib import Path
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-__all__ = ["DEFAULT_CONSENT_FILE", "DEFAULT_DATABASE_URL", "Settings", "get_settings"]
+__all__ = [
+    "DEFAULT_CONSENT_FILE",
+    "DEFAULT_DATABASE_URL",
+    "MIN_ADMIN_TOKEN_LENGTH",
+    "Settings",
+    "get_settings",
+]
+
+#: Shortest admin token accepted: a guessable token would undo every other protection of the
+#: researcher routes (32 characters of ``secrets.token_urlsafe`` carry 192 bits).
+MIN_ADMIN_TOKEN_LENGTH = 32
 
 #: The embedded default: a SQLite file in the working directory.
 DEFAULT_DATABASE_URL = "sqlite:///tdbm.db"
@@ -70,6 +80,61 @@ class Settings(BaseSettings):
     )
     video_cache_seconds: int = Field(default=3600, ge=0)
 
+    # Capacity and admission (docs/survey.md, "Under load"). Every request that may touch the
+    # database holds one of `max_concurrent_requests` slots while its handler runs; the
+    # database pool has as many connections, so a request holding a slot never waits for a
+    # connection. Others queue for at most `queue_timeout_s`, then get 503 + Retry-After.
+    max_concurrent_requests: int = Field(
+        default=16, ge=1, le=1000, description="Requests inside the app at once, per process."
+    )
+    max_queued_requests: int = Field(
+        default=1000, ge=0, description="Requests waiting for a slot before new ones get 503."
+    )
+    queue_timeout_s: float = Field(
+        default=10.0, gt=0, description="Longest wait for a slot before a 503 [s]."
+    )
+    retry_after_s: int = Field(default=2, ge=1, description="Retry-After of a 503 [s].")
+    heavy_workers: int = Field(
+        default=1,
+        ge=1,
+        le=64,
+        description="Processes for CPU-heavy requests (refits, large planner batches), per "
+        "app process; at most this many run at once.",
+    )
+    heavy_queue: int = Field(
+        default=4, ge=0, description="Heavy requests waiting for a process before a 503."
+    )
+    heavy_timeout_s: float = Field(
+        default=120.0, gt=0, description="Longest run of one heavy request before a 503 [s]."
+    )
+    max_body_bytes: int = Field(
+        default=64_000,
+        ge=1024,
+        description="Largest request body of every route but the planner [bytes].",
+    )
+    planner_max_body_bytes: int = Field(
+        default=16_000_000,
+        ge=1024,
+        description="Largest body of POST /api/v1/planner/evaluate [bytes].",
+    )
+    header_timeout_s: float = Field(
+        default=10.0, gt=0, description="Time a client has to send a request's headers [s]."
+    )
+    body_timeout_s: float = Field(
+        default=30.0, gt=0, description="Time a client has to send a request's body [s]."
+    )
+    auth_failures_limit: str = Field(
+        default="10/minute",
+        description="Wrong admin tokens, logins and participant tokens allowed per client "
+        "(the `limits` library's notation); over it every authenticated request of that "
+        "client gets 429 until the window has passed.",
+    )
+    public_origin: str | None = Field(
+        default=None,
+        description="https://host[:port] the study is served at, when a proxy rewrites Host; "
+        "state-changing browser requests from any other Origin are refused.",
+    )
+
     @field_validator("admin_token", mode="before")
     @classmethod
     def _empty_token_is_none(cls, value: object) -> object:
@@ -77,7 +142,9 @@ class Settings(BaseSettings):
             return None
         return value
 
-    @field_validator("completion_url", "completion_code", "practice_clip_id", mode="before")
+    @field_validator(
+        "completion_url", "completion_code", "practice_clip_id", "public_origin", mode="before"
+    )
     @classmethod
     def _empty_is_none(cls, value: object) -> object:
         if isinstance(value, str) and not value.strip():

@@ -13,7 +13,26 @@ from app.services.exports import clip_rows, response_rows, responses_csv
 router = APIRouter(tags=["researcher"])
 
 
-@router.get("/responses", response_model=None)
+ADMIN_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"description": "no admin token, a wrong one, or no live dashboard session"},
+    429: {"description": "too many failed authentications from this client (Retry-After)"},
+}
+
+
+@router.get(
+    "/responses",
+    response_model=None,
+    responses={
+        200: {
+            "description": "one row per response (JSON list, or CSV with format=csv)",
+            "content": {
+                "application/json": {"schema": {"type": "array", "items": {"type": "object"}}},
+                "text/csv": {"schema": {"type": "string"}},
+            },
+        },
+        **ADMIN_ERRORS,
+    },
+)
 def get_responses(
     _admin: AdminDep,
     session: SessionDep,
@@ -29,7 +48,7 @@ def get_responses(
     return rows
 
 
-@router.get("/clips")
+@router.get("/clips", responses=ADMIN_ERRORS)
 def get_clips(
     _admin: AdminDep,
     session: SessionDep,

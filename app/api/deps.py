@@ -7,39 +7,57 @@
                     session from an ``async def`` route)
 ``SettingsDep``     the :class:`~app.settings.Settings` the app was created with
 ``AdminDep``        401 unless the researcher's ``Authorization: Bearer <TDBM_ADMIN_TOKEN>``
-                    header or dashboard cookie is present
-``ParticipantDep``  the :class:`~app.models.Participant` whose bearer token is presented (401)
+                    header or a live dashboard session cookie is present; 429 for a client
+                    over the authentication-failure limit
+``participant_token``  the bearer token of a participant route (401 without one, 429 over the
+                    failure limit); the routes check it in their own database call
+
+:func:`in_session` is how the hot ``async def`` routes reach the database: the whole database
+part of a request runs in one thread-pool call with its own session, closed (connection back
+in the pool) before the call returns, so no connection is ever held while a response is
+validated or sent.
 """
 
 from __future__ import annotations
 
 import hmac
-from collections.abc import AsyncIterator
-from typing import Annotated
+import logging
+from collections.abc import AsyncIterator, Callable
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, HTTPException, Request, status
+from fastapi.concurrency import run_in_threadpool
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
-from app.models import Participant
-from app.security import admin_cookie_value, hash_token
+from app.models import AdminSession
+from app.security import AuthFailures, check_csrf, find_admin_session
 from app.settings import Settings
 
 __all__ = [
     "ADMIN_COOKIE",
     "AdminDep",
-    "ParticipantDep",
+    "AdminWriteDep",
     "SessionDep",
     "SettingsDep",
-    "admin_cookie_value",
+    "admin_session",
     "bearer_token",
+    "check_auth_allowed",
+    "client_key",
     "form_data",
     "get_session",
-    "hash_token",
-    "is_admin",
+    "in_session",
+    "participant_token",
+    "is_admin_token",
+    "record_auth_failure",
     "require_admin",
 ]
 
+log = logging.getLogger("tdbm.app")
+
 ADMIN_COOKIE = "tdbm_admin"
+
+T = TypeVar("T")
 
 
 def get_app_settings(request: Request) -> Settings:
@@ -49,14 +67,46 @@ def get_app_settings(request: Request) -> Settings:
 async def get_session(request: Request) -> AsyncIterator[Session]:
     # An *async* generator on purpose: creating and closing a Session does no waiting I/O
     # (close only rolls back what is left), and running the teardown on the event loop means
-    # it never queues behind a full thread pool. A sync generator's teardown does queue, and
-    # on SQLite, where every transaction holds the write lock (app.db), a read transaction
-    # left open until teardown could then stall every other request.
+    # it never queues behind a full thread pool.
     session = request.app.state.sessionmaker()
     try:
         yield session
     finally:
-        session.close()
+        try:
+            session.close()
+        except DBAPIError as exc:
+            # The connection died under us (the server restarted, the backend was terminated):
+            # the request has been answered already; the pool drops the broken connection.
+            log.warning("closing a database session failed: %s", exc)
+
+
+async def in_session(request: Request, work: Callable[..., T], /, *args: Any, **kwargs: Any) -> T:
+    """``work(session, *args, **kwargs)`` in the thread pool with a fresh session, closed after.
+
+    A connection lost before the work finished is retried once with a new connection when the
+    work is idempotent (the survey's reads and response submissions are); callers of work that
+    is not pass ``_retry=False``.
+    """
+    retry = kwargs.pop("_retry", True)
+    sessionmaker = request.app.state.sessionmaker
+
+    def run() -> T:
+        for attempt in (1, 2):
+            session = sessionmaker()
+            try:
+                return work(session, *args, **kwargs)
+            except DBAPIError as exc:
+                if not (retry and exc.connection_invalidated and attempt == 1):
+                    raise
+                log.warning("database connection lost; retrying once: %s", exc.orig)
+            finally:
+                try:
+                    session.close()
+                except DBAPIError as exc:
+                    log.warning("closing a database session failed: %s", exc)
+        raise AssertionError("unreachable")
+
+    return await run_in_threadpool(run)
 
 
 async def form_data(request: Request) -> dict[str, str]:
@@ -77,48 +127,95 @@ def bearer_token(request: Request) -> str | None:
     return value.strip()
 
 
-def is_admin(request: Request) -> bool:
-    admin_token: str = request.app.state.admin_token
-    presented = bearer_token(request)
-    if presented is not None and hmac.compare_digest(presented, admin_token):
-        return True
-    cookie = request.cookies.get(ADMIN_COOKIE)
-    return cookie is not None and hmac.compare_digest(cookie, admin_cookie_value(admin_token))
+def client_key(request: Request) -> str:
+    """Who is calling, for the failure limit: the client address (behind a proxy, uvicorn's
+    ``--proxy-headers`` has already replaced it with the forwarded one)."""
+    return request.client.host if request.client else "unknown"
 
 
-def require_admin(request: Request) -> None:
-    if not is_admin(request):
+def _failures(request: Request) -> AuthFailures:
+    return request.app.state.auth_failures
+
+
+def check_auth_allowed(request: Request) -> None:
+    """429 with Retry-After when this client has used up its authentication failures."""
+    failures, client = _failures(request), client_key(request)
+    if failures.blocked(client):
+        wait = failures.retry_after_s(client)
         raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            detail="researcher routes need 'Authorization: Bearer <TDBM_ADMIN_TOKEN>'",
-            headers={"WWW-Authenticate": "Bearer"},
+            status.HTTP_429_TOO_MANY_REQUESTS,
+            detail=f"too many failed authentications from this client; retry in {wait} s",
+            headers={"Retry-After": str(wait)},
+        )
+
+
+def record_auth_failure(request: Request) -> None:
+    _failures(request).record(client_key(request))
+
+
+def _unauthorized(request: Request, detail: str) -> HTTPException:
+    record_auth_failure(request)
+    return HTTPException(
+        status.HTTP_401_UNAUTHORIZED, detail=detail, headers={"WWW-Authenticate": "Bearer"}
+    )
+
+
+def is_admin_token(request: Request, presented: str) -> bool:
+    admin_token: str = request.app.state.admin_token
+    return hmac.compare_digest(presented.encode(), admin_token.encode())
+
+
+def admin_session(request: Request, session: Session) -> AdminSession | None:
+    """The live researcher session of this request's cookie, or None."""
+    return find_admin_session(session, request.cookies.get(ADMIN_COOKIE))
+
+
+def require_admin(request: Request, session: SessionDep) -> None:
+    check_auth_allowed(request)
+    presented = bearer_token(request)
+    if presented is not None:
+        if is_admin_token(request, presented):
+            return
+        raise _unauthorized(request, "wrong admin token")
+    if admin_session(request, session) is None:
+        raise _unauthorized(
+            request, "researcher routes need 'Authorization: Bearer <TDBM_ADMIN_TOKEN>'"
         )
 
 
 AdminDep = Annotated[None, Depends(require_admin)]
 
 
-def require_participant(request: Request, session: SessionDep) -> Participant:
+def require_admin_write(request: Request, session: SessionDep) -> None:
+    """:func:`require_admin`, and with the session cookie (not the Bearer header) the session's
+    CSRF token in ``X-CSRF-Token`` (403 otherwise)."""
+    require_admin(request, session)
+    if bearer_token(request) is not None:
+        return
+    login = admin_session(request, session)
+    if login is None or not check_csrf(login.csrf_token, request.headers.get("x-csrf-token")):
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN,
+            detail="a state change with the dashboard cookie needs the page's CSRF token "
+            "in X-CSRF-Token",
+        )
+
+
+AdminWriteDep = Annotated[None, Depends(require_admin_write)]
+
+
+def participant_token(request: Request) -> str:
+    """The bearer token of a participant route (429 over the failure limit, 401 without)."""
+    check_auth_allowed(request)
     token = bearer_token(request)
     if token is None:
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            detail="participant routes need 'Authorization: Bearer <token>' "
+        raise _unauthorized(
+            request,
+            "participant routes need 'Authorization: Bearer <token>' "
             "(the token POST /api/v1/participants returned)",
-            headers={"WWW-Authenticate": "Bearer"},
         )
-    participant_id, _, _ = token.partition(".")
-    participant = session.get(Participant, participant_id)
-    if participant is None or not hmac.compare_digest(participant.token_hash, hash_token(token)):
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            detail="unknown or revoked participant token",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
-    # End the read transaction here: the route runs in another thread-pool hop, and a
-    # transaction must never stay open across one (see get_session).
-    session.commit()
-    return participant
+    return token
 
 
-ParticipantDep = Annotated[Participant, Depends(require_participant)]
+def unknown_participant(request: Request) -> HTTPException:
+    return _unauthorized(request, "unknown or revoked participant token")

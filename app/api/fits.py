@@ -1,31 +1,38 @@
 """Mapping fits over REST (DESIGN §10): refit on demand, list, fetch, figures, paper model.
 
 Every route is a researcher route (``Authorization: Bearer <TDBM_ADMIN_TOKEN>`` or the
-dashboard cookie). The work is in :mod:`app.services.fits`; a
-:class:`~analysis.mapping.MappingError` (too few responses, a constant rating or feature, an
-unknown feature name ...) becomes a 422 whose ``detail`` is the reason.
+dashboard cookie; a refit with the cookie also needs the page's CSRF token). The work is in
+:mod:`app.services.fits`; a :class:`~analysis.mapping.MappingError` (too few responses, a
+constant rating or feature, an unknown feature name ...) becomes a 422 whose ``detail`` is the
+usual list, with the reason as ``msg``. A refit runs in a heavy-work process (app.heavy), so the
+participants' requests never wait behind it.
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Query, status
+from fastapi import APIRouter, HTTPException, Path, Query, Request, status
 from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from analysis.mapping import FitParams, MappingError
 from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
-from app.api.deps import AdminDep, SessionDep
+from app.api.deps import AdminDep, AdminWriteDep, SessionDep
+from app.api.errors import error_item
+from app.heavy import worker_sessionmaker
 from app.services import fits as service
 
 router = APIRouter(tags=["mapping"])
+
+#: A fit id in the path: the database's integer range (a larger number is a 422, not a 500).
+FitId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
 class FitRequest(BaseModel):
     """Optional body of ``POST /fits``; every field may be left out."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     feature_set: Literal["paper", "extended"] = Field(
         "paper",
@@ -47,7 +54,7 @@ class FitRequest(BaseModel):
     )
     attention_threshold: float | None = Field(None, description="Same for attention.")
     n_boot: int = Field(200, ge=0, le=5000, description="Bootstrap replicates (participants).")
-    seed: int = Field(0, description="Seed of the bootstrap.")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="Seed of the bootstrap (≥ 0).")
 
     def params(self) -> FitParams:
         def choose(given: list[str] | None, threshold: float | None, default: tuple[str, ...]):
@@ -70,33 +77,63 @@ class FitRequest(BaseModel):
         )
 
 
+#: Statuses of the researcher routes besides their success and 422 (OpenAPI).
+ADMIN_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"description": "no admin token, a wrong one, or no live dashboard session"},
+    429: {"description": "too many failed authentications from this client (Retry-After)"},
+}
+
+
 def _unprocessable(exc: MappingError) -> HTTPException:
-    return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=str(exc))
+    return HTTPException(
+        status.HTTP_422_UNPROCESSABLE_CONTENT,
+        detail=[error_item("", str(exc), "mapping_error")],
+    )
+
+
+def refit_in_worker(params: FitParams) -> tuple[int, Any]:
+    """Refit in a heavy-work process (its own database session): (status, payload or detail)."""
+    with worker_sessionmaker()() as session:
+        try:
+            return 201, service.refit(session, params=params)
+        except MappingError as exc:
+            return 422, _unprocessable(exc).detail
 
 
 def _not_found(exc: service.FitNotFoundError) -> HTTPException:
     return HTTPException(status.HTTP_404_NOT_FOUND, detail=str(exc.args[0]))
 
 
-@router.post("/fits", status_code=status.HTTP_201_CREATED)
-def create_fit(
-    _admin: AdminDep, session: SessionDep, body: FitRequest | None = None
+@router.post(
+    "/fits",
+    status_code=status.HTTP_201_CREATED,
+    responses={
+        **ADMIN_ERRORS,
+        403: {"description": "dashboard cookie without the page's CSRF token"},
+        503: {"description": "every heavy-work process is busy (Retry-After)"},
+    },
+)
+async def create_fit(
+    _admin: AdminWriteDep, request: Request, body: FitRequest | None = None
 ) -> dict[str, Any]:
     """Refit from every stored response; store the fit with its figures; return it."""
     try:
         params = (body or FitRequest()).params()
-        return service.refit(session, params=params)
-    except MappingError as exc:
+    except MappingError as exc:  # e.g. an unknown feature name
         raise _unprocessable(exc) from None
+    code, payload = await request.app.state.heavy.run(refit_in_worker, params)
+    if code != status.HTTP_201_CREATED:
+        raise HTTPException(code, detail=payload)
+    return payload
 
 
-@router.get("/fits")
+@router.get("/fits", responses=ADMIN_ERRORS)
 def list_fits(_admin: AdminDep, session: SessionDep) -> list[dict[str, Any]]:
     """Every stored fit, newest first (summary lines; the payload is at ``url``)."""
     return service.fit_summaries(session)
 
 
-@router.get("/fits/latest")
+@router.get("/fits/latest", responses={**ADMIN_ERRORS, 404: {"description": "no fit stored yet"}})
 def latest_fit(_admin: AdminDep, session: SessionDep) -> dict[str, Any]:
     try:
         return service.latest_fit_payload(session)
@@ -104,8 +141,8 @@ def latest_fit(_admin: AdminDep, session: SessionDep) -> dict[str, Any]:
         raise _not_found(exc) from None
 
 
-@router.get("/fits/{fit_id}")
-def get_fit(fit_id: int, _admin: AdminDep, session: SessionDep) -> dict[str, Any]:
+@router.get("/fits/{fit_id}", responses={**ADMIN_ERRORS, 404: {"description": "no such fit"}})
+def get_fit(fit_id: FitId, _admin: AdminDep, session: SessionDep) -> dict[str, Any]:
     try:
         return service.fit_payload(session, fit_id=fit_id)
     except service.FitNotFoundError as exc:
@@ -115,9 +152,13 @@ def get_fit(fit_id: int, _admin: AdminDep, session: SessionDep) -> dict[str, Any
 @router.get(
     "/fits/{fit_id}/figures/{name}.png",
     response_class=Response,
-    responses={200: {"content": {"image/png": {}}}},
+    responses={
+        200: {"content": {"image/png": {}}},
+        **ADMIN_ERRORS,
+        404: {"description": "no such fit or figure"},
+    },
 )
-def get_figure(fit_id: int, name: str, _admin: AdminDep, session: SessionDep) -> Response:
+def get_figure(fit_id: FitId, name: str, _admin: AdminDep, session: SessionDep) -> Response:
     try:
         png = service.figure_png(session, fit_id=fit_id, name=name)
     except service.FitNotFoundError as exc:
@@ -125,7 +166,7 @@ def get_figure(fit_id: int, name: str, _admin: AdminDep, session: SessionDep) ->
     return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})
 
 
-@router.get("/models/paper-2018")
+@router.get("/models/paper-2018", responses=ADMIN_ERRORS)
 def paper_model(
     _admin: AdminDep,
     session: SessionDep,

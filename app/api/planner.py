@@ -2,8 +2,12 @@
 
 The route reads the raw body and answers a pre-serialised JSON response: the planner's own work
 is ~1 ms, so FastAPI's generic body handling and ``jsonable_encoder`` would dominate latency.
-Requests that may read a stored fit run in the thread pool (the database call blocks); the rest
-run on the event loop (pure CPU, no I/O).
+Bodies of at most ``PLANNER_INLINE_BYTES`` without any ``history`` run in the app process (on
+the event loop, or in the thread pool when they may read a stored fit); larger bodies and
+histories (each neighbour's trajectory goes through the feature pipeline) run in a heavy-work
+process (app.heavy), so a 14 MB batch never holds up the participants. The body limit
+(``Settings.planner_max_body_bytes``, 413 naming it) is enforced before the body is read
+(app.web.limits).
 """
 
 from __future__ import annotations
@@ -11,11 +15,12 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi import APIRouter, Request, Response
 from fastapi.concurrency import run_in_threadpool
-from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
+from app.api.errors import error_item, validation_detail
+from app.heavy import worker_sessionmaker
 from app.services.planner import (
     BatchIn,
     PlannerError,
@@ -23,11 +28,9 @@ from app.services.planner import (
     evaluate_payload,
     needs_database,
 )
+from app.web.limits import PLANNER_INLINE_BYTES
 
 router = APIRouter(tags=["planner"])
-
-#: Largest body accepted [bytes]: 200 neighbours × 600 history rows fit in about 10 MB.
-MAX_BODY_BYTES = 16_000_000
 
 _EXAMPLE = {
     "road": {"lanes": 3, "lane_width": 3.7},
@@ -54,6 +57,26 @@ _EXAMPLE = {
     "candidates": None,
 }
 
+
+def _schema_of(model: Any) -> dict[str, Any]:
+    # Nested models (ScoresIn, NeighborIn, ...) live under "$defs"; the route publishes them
+    # as components (below) so every "$ref" of the request schema resolves.
+    schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+    schema.pop("$defs", None)
+    return schema
+
+
+def _components() -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for model in (SceneIn, BatchIn):
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        out.update(schema.get("$defs", {}))
+        out[model.__name__] = _schema_of(model)
+    return out
+
+
+PLANNER_COMPONENTS = _components()
+
 _OPENAPI = {
     "requestBody": {
         "required": True,
@@ -61,25 +84,62 @@ _OPENAPI = {
             "application/json": {
                 "schema": {
                     "oneOf": [
-                        SceneIn.model_json_schema(ref_template="#/components/schemas/{model}"),
-                        BatchIn.model_json_schema(ref_template="#/components/schemas/{model}"),
+                        {"$ref": "#/components/schemas/SceneIn"},
+                        {"$ref": "#/components/schemas/BatchIn"},
                     ]
                 },
                 "example": _EXAMPLE,
             }
         },
-    }
+    },
+    "responses": {
+        "200": {"description": "scores, candidate costs and the best candidate per cost"},
+        "404": {"description": "the named model (a fit id, or 'latest') does not exist"},
+        "413": {"description": "the body, or the work it asks for, is over the limit"},
+        "422": {"description": "a field is missing, mistyped, out of range or over a limit"},
+        "503": {"description": "every heavy-work process is busy (Retry-After)"},
+    },
 }
 
 
-def _run(payload: Any, sessionmaker: Any) -> bytes:
+def _reply(status: int, detail: Any) -> tuple[int, bytes]:
+    return status, json.dumps({"detail": detail}).encode()
+
+
+def evaluate_raw(raw: bytes, sessionmaker: Any) -> tuple[int, bytes]:
+    """(status, JSON body) for a raw request body; every failure is a 4xx with its detail."""
+    try:
+        payload = json.loads(raw)
+    except RecursionError:
+        return _reply(422, [error_item("", "body nests too deeply", "json_invalid")])
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return _reply(422, [error_item("", f"body is not JSON: {exc}", "json_invalid")])
     try:
         out = evaluate_payload(payload, session=sessionmaker)
     except ValidationError as exc:
-        raise RequestValidationError(exc.errors(include_url=False, include_context=False)) from None
+        return _reply(422, validation_detail(exc.errors(include_url=False, include_context=False)))
     except PlannerError as exc:
-        raise HTTPException(exc.status_code, detail=exc.detail) from None
-    return json.dumps(out, allow_nan=False, separators=(",", ":")).encode()
+        detail = exc.detail
+        if exc.status_code == 422 and isinstance(detail, str):
+            detail = [error_item("", detail, "value_error")]
+        return _reply(exc.status_code, detail)
+    return 200, json.dumps(out, allow_nan=False, separators=(",", ":")).encode()
+
+
+def evaluate_in_worker(raw: bytes) -> tuple[int, bytes]:
+    """:func:`evaluate_raw` in a heavy-work process, with that process's database sessions."""
+    return evaluate_raw(raw, worker_sessionmaker())
+
+
+def _has_history(payload: Any) -> bool:
+    scenes = payload.get("scenes") if isinstance(payload, dict) else None
+    items = scenes if isinstance(scenes, list) else [payload]
+    return any(
+        isinstance(n, dict) and n.get("history") is not None
+        for s in items
+        if isinstance(s, dict) and isinstance(s.get("neighbors"), list)
+        for n in s["neighbors"]
+    )
 
 
 @router.post("/planner/evaluate", openapi_extra=_OPENAPI)
@@ -92,23 +152,18 @@ async def evaluate(request: Request) -> Response:
     With ``cost: "both"``, ``total_cost`` and ``terms.proximity`` are objects keyed by cost.
     """
     raw = await request.body()
-    if len(raw) > MAX_BODY_BYTES:
-        raise HTTPException(
-            413, detail=f"body is {len(raw):,} bytes; the limit is {MAX_BODY_BYTES:,}"
-        )
-    try:
-        payload = json.loads(raw)
-    except RecursionError:
-        raise RequestValidationError(
-            [{"loc": ("body",), "msg": "body nests too deeply", "type": "json_invalid"}]
-        ) from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RequestValidationError(
-            [{"loc": ("body",), "msg": f"body is not JSON: {exc}", "type": "json_invalid"}]
-        ) from None
-    sessionmaker = request.app.state.sessionmaker
-    if needs_database(payload):
-        body = await run_in_threadpool(_run, payload, sessionmaker)
+    heavy = len(raw) > PLANNER_INLINE_BYTES
+    payload: Any = None
+    if not heavy:
+        try:
+            payload = json.loads(raw)
+        except (RecursionError, UnicodeDecodeError, json.JSONDecodeError):
+            payload = None  # evaluate_raw answers with the reason
+        heavy = _has_history(payload)
+    if heavy:
+        status, body = await request.app.state.heavy.run(evaluate_in_worker, raw)
+    elif payload is not None and needs_database(payload):
+        status, body = await run_in_threadpool(evaluate_raw, raw, request.app.state.sessionmaker)
     else:
-        body = _run(payload, None)
-    return Response(content=body, media_type="application/json")
+        status, body = evaluate_raw(raw, None)
+    return Response(content=body, status_code=status, media_type="application/json")

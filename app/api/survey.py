@@ -1,11 +1,25 @@
-"""Participant JSON API (DESIGN §10): the same flow as the HTML pages, for programs."""
+"""Participant JSON API (DESIGN §10): the same flow as the HTML pages, for programs.
+
+The routes are ``async def`` and reach the database through one :func:`app.api.deps.in_session`
+call each: authentication and the service call share one session, closed before the route
+builds its response, so a request never holds a connection while FastAPI validates or sends
+the response (the pool/thread-pool deadlock of issue #12).
+"""
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from fastapi.responses import JSONResponse
+from sqlalchemy.orm import Session
 
-from app.api.deps import ParticipantDep, SessionDep, SettingsDep
+from app.api.deps import (
+    SettingsDep,
+    in_session,
+    participant_token,
+    unknown_participant,
+)
 from app.schemas import (
     AttentionCheckOut,
     NextClipOut,
@@ -21,6 +35,12 @@ from app.services.questions import attention_check_prompt, label_of
 from app.services.survey import NextClip
 
 router = APIRouter(tags=["survey"])
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"description": "no participant token, or an unknown or revoked one"},
+    403: {"description": "the token belongs to another participant"},
+    429: {"description": "too many failed authentications from this client (Retry-After)"},
+}
 
 
 def next_clip_payload(found: NextClip) -> NextClipOut:
@@ -42,62 +62,93 @@ def next_clip_payload(found: NextClip) -> NextClipOut:
     )
 
 
-def _own(participant_id: str, participant: survey.Participant) -> None:
-    if participant_id != participant.id:
+class _Unknown(Exception):
+    """The token names no participant (raised in the worker thread, answered as a 401)."""
+
+
+class _NotYours(Exception):
+    """The token is another participant's (raised in the worker thread, answered as a 403)."""
+
+
+def _participant(session: Session, token: str, participant_id: str | None) -> survey.Participant:
+    participant = survey.authenticate(session, token)
+    if participant is None:
+        raise _Unknown
+    if participant_id is not None and participant_id != participant.id:
+        raise _NotYours(participant_id)
+    return participant
+
+
+async def _as_participant(request: Request, work: Any, participant_id: str | None, *args: Any):  # type: ignore[no-untyped-def]
+    """Run ``work(session, participant, *args)`` for the token's participant (401/403)."""
+    token = participant_token(request)
+
+    def run(session: Session) -> Any:
+        return work(session, _participant(session, token, participant_id), *args)
+
+    try:
+        return await in_session(request, run)
+    except _Unknown:
+        raise unknown_participant(request) from None
+    except _NotYours:
         raise HTTPException(
             status.HTTP_403_FORBIDDEN,
             detail=f"the bearer token belongs to another participant than {participant_id!r}",
+        ) from None
+
+
+@router.post(
+    "/participants",
+    status_code=201,
+    response_model=ParticipantCreated,
+    responses={503: {"description": "no clips imported yet, or the server is busy (Retry-After)"}},
+)
+async def create_participant(
+    request: Request, settings: SettingsDep, body: ParticipantIn | None = None
+) -> ParticipantCreated:
+    fields = (body or ParticipantIn()).model_dump()
+    user_agent = request.headers.get("user-agent")
+
+    def run(session: Session) -> survey.Started:
+        return survey.create_participant(
+            session, settings, platform="api", user_agent=user_agent, **fields
         )
 
-
-@router.post("/participants", status_code=201, response_model=ParticipantCreated)
-def create_participant(
-    request: Request,
-    session: SessionDep,
-    settings: SettingsDep,
-    body: ParticipantIn | None = None,
-) -> ParticipantCreated:
-    body = body or ParticipantIn()
-    participant, token = survey.create_participant(
-        session,
-        settings,
-        platform="api",
-        user_agent=request.headers.get("user-agent"),
-        **body.model_dump(),
+    # Not retried on a lost connection: the first attempt may have committed.
+    started = await in_session(request, run, _retry=False)
+    return ParticipantCreated(
+        participant_id=started.participant.id, token=started.token, clips_total=started.clips_total
     )
-    _, total = survey.participant_progress(session, participant)
-    return ParticipantCreated(participant_id=participant.id, token=token, clips_total=total)
 
 
-@router.get("/participants/{participant_id}", response_model=ParticipantStatus)
-def participant_status(
-    participant_id: str, participant: ParticipantDep, session: SessionDep
-) -> ParticipantStatus:
-    _own(participant_id, participant)
-    rated, total = survey.participant_progress(session, participant)
-    completed = rated >= total
-    return ParticipantStatus(
-        participant_id=participant.id,
-        completed=completed,
-        completion_code=participant.completion_code if completed else None,
-        rated=rated,
-        total=total,
-    )
+@router.get("/participants/{participant_id}", response_model=ParticipantStatus, responses=ERRORS)
+async def participant_status(participant_id: str, request: Request) -> ParticipantStatus:
+    def run(session: Session, participant: survey.Participant) -> ParticipantStatus:
+        rated, total = survey.participant_progress(session, participant)
+        completed = rated >= total
+        return ParticipantStatus(
+            participant_id=participant.id,
+            completed=completed,
+            completion_code=participant.completion_code if completed else None,
+            rated=rated,
+            total=total,
+        )
+
+    return await _as_participant(request, run, participant_id)
 
 
 @router.get(
     "/participants/{participant_id}/next",
     response_model=NextClipOut,
-    responses={204: {"description": "every assigned clip is rated"}},
+    responses={204: {"description": "every assigned clip is rated"}, **ERRORS},
 )
-def participant_next(
-    participant_id: str, participant: ParticipantDep, session: SessionDep
-) -> NextClipOut | Response:
-    _own(participant_id, participant)
-    found = survey.next_clip(session, participant)
-    if found is None:
-        return Response(status_code=204)
-    return next_clip_payload(found)
+async def participant_next(participant_id: str, request: Request) -> NextClipOut | Response:
+    def run(session: Session, participant: survey.Participant) -> NextClipOut | None:
+        found = survey.next_clip(session, participant)
+        return None if found is None else next_clip_payload(found)
+
+    payload = await _as_participant(request, run, participant_id)
+    return Response(status_code=204) if payload is None else payload
 
 
 @router.post(
@@ -106,23 +157,41 @@ def participant_next(
     response_model=ResponseCreated,
     responses={
         200: {"description": "the same body was already stored; same response_id"},
-        403: {"description": "clip not assigned to this participant"},
+        403: {"description": "clip not assigned to this participant, or another's id"},
         409: {"description": "a different response for this clip is already stored"},
+        401: ERRORS[401],
+        429: ERRORS[429],
     },
 )
-def post_response(
-    body: ResponseIn, participant: ParticipantDep, session: SessionDep
-) -> JSONResponse:
-    row, created = survey.submit_response(session, participant, body)
-    return JSONResponse({"response_id": row.id}, status_code=201 if created else 200)
+async def post_response(body: ResponseIn, request: Request) -> JSONResponse:
+    # The hottest route: the token is checked inside the submission's own locked read
+    # (app.services.survey.submit_response), not in a transaction of its own.
+    token = participant_token(request)
+    try:
+        response_id, created = await in_session(
+            request,
+            survey.submit_response,
+            body,
+            participant_id=token.partition(".")[0],
+            token=token,
+        )
+    except survey.UnknownTokenError:
+        raise unknown_participant(request) from None
+    return JSONResponse({"response_id": response_id}, status_code=201 if created else 200)
 
 
-@router.post("/participants/{participant_id}/events", status_code=201)
-def post_playback_event(
-    participant_id: str, body: PlaybackEventIn, participant: ParticipantDep, session: SessionDep
+@router.post(
+    "/participants/{participant_id}/events",
+    status_code=201,
+    responses=ERRORS,
+)
+async def post_playback_event(
+    participant_id: str, body: PlaybackEventIn, request: Request
 ) -> dict[str, int | None]:
-    _own(participant_id, participant)
-    event = survey.log_playback_event(
-        session, participant, clip_id=body.clip_id, kind=body.kind, detail=body.detail
-    )
-    return {"event_id": event.id if event is not None else None}
+    def run(session: Session, participant: survey.Participant) -> int | None:
+        event = survey.log_playback_event(
+            session, participant, clip_id=body.clip_id, kind=body.kind, detail=body.detail
+        )
+        return event.id if event is not None else None
+
+    return {"event_id": await _as_participant(request, run, participant_id)}

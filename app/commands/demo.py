@@ -134,7 +134,7 @@ def register(cli: typer.Typer) -> None:
             clips_dir = _render(tracks, out, clips, workers)
         # The demo's own database and token, unless the environment names them.
         os.environ.setdefault("TDBM_DATABASE_URL", f"sqlite:///{(out / 'demo.db').resolve()}")
-        os.environ.setdefault("TDBM_ADMIN_TOKEN", secrets.token_urlsafe(24))
+        os.environ.setdefault("TDBM_ADMIN_TOKEN", secrets.token_urlsafe(32))
         get_settings.cache_clear()
         if not serve:
             upgrade(get_settings().database_url)

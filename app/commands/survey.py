@@ -21,22 +21,21 @@ if TYPE_CHECKING:
 __all__ = ["register", "serve_demo"]
 
 
-def _build_app(settings: Settings):  # type: ignore[no-untyped-def]
+def _build_app(settings: Settings, *, prewarm: bool = False):  # type: ignore[no-untyped-def]
     from app.db import DatabaseNotMigratedError
     from app.main import ConfigurationError, create_app
 
     try:
-        return create_app(settings)
+        return create_app(settings, prewarm=prewarm)
     except (DatabaseNotMigratedError, ConfigurationError) as exc:
         fail(str(exc), code=1)
 
 
 def _run(settings: Settings, host: str, port: int, workers: int = 1) -> None:
-    import uvicorn
-
+    from app.server import serve
     from app.services.clips import ManifestError
 
-    app = _build_app(settings)  # also checks the set-up once, with a clear message
+    app = _build_app(settings, prewarm=workers == 1)  # also checks the set-up, clearly
     if settings.clips_dir is not None:
         # Import here first so a bad manifest is a one-line error, not a start-up traceback
         # from uvicorn; the app's own start-up import then finds every clip unchanged.
@@ -51,20 +50,11 @@ def _run(settings: Settings, host: str, port: int, workers: int = 1) -> None:
             app.state.engine.dispose()
         typer.echo(f"{report.manifest}: {report.total} clips ({report.added} new)")
     try:
-        if workers > 1:
-            # Each worker process builds its own app from the TDBM_* environment; the app is
-            # stateless behind the database, so they share nothing else (DESIGN §9).
-            uvicorn.run(
-                "app.main:create_app",
-                factory=True,
-                host=host,
-                port=port,
-                workers=workers,
-                proxy_headers=True,
-                log_level="info",
-            )
-        else:
-            uvicorn.run(app, host=host, port=port, proxy_headers=True, log_level="info")
+        # With several workers each process builds its own app from the TDBM_* environment;
+        # the app is stateless behind the database, so they share nothing else (DESIGN §9).
+        serve(
+            app, host=host, port=port, workers=workers, header_timeout_s=settings.header_timeout_s
+        )
     except ManifestError as exc:  # raised from the start-up import of TDBM_CLIPS_DIR
         fail(str(exc), code=1)
 
@@ -79,7 +69,7 @@ def serve_demo(clips_dir: Path | None, host: str = "127.0.0.1", port: int = 8000
     from app.settings import get_settings
 
     base = get_settings()
-    token = base.admin_token.get_secret_value() if base.admin_token else secrets.token_urlsafe(24)
+    token = base.admin_token.get_secret_value() if base.admin_token else secrets.token_urlsafe(32)
     settings = base.model_copy(
         update={"demo": True, "admin_token": base.admin_token or _secret(token)}
     )
@@ -120,7 +110,11 @@ def register(cli: typer.Typer) -> None:
         host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
         port: int = typer.Option(8000, help="TCP port."),
         workers: int = typer.Option(
-            1, min=1, help="uvicorn worker processes (needs PostgreSQL to scale writes)."
+            1,
+            min=1,
+            help="uvicorn worker processes (PostgreSQL; each has its own pool of "
+            "TDBM_MAX_CONCURRENT_REQUESTS connections). They stop when the master does, "
+            "even if it is killed.",
         ),
     ) -> None:
         """Serve the survey, dashboard and REST API (settings from TDBM_* variables)."""

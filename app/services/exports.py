@@ -1,4 +1,12 @@
-"""Researcher exports (DESIGN §10): one row per response, as dicts, CSV or JSON."""
+"""Researcher exports (DESIGN §10): one row per response, as dicts, CSV or JSON.
+
+The CSV is safe to open in a spreadsheet: a text cell that begins with ``=``, ``+``, ``-``,
+``@``, a tab or a carriage return would be run as a formula by Excel, LibreOffice or Google
+Sheets (platform ids come from the participant's URL, so anyone can put ``=HYPERLINK(…)``
+there). Such cells get a leading ``'`` (the OWASP rule for CSV injection), which spreadsheets
+show as text; a script reading the file drops it from those cells. Numbers (the ratings, −3…3) are
+never touched: only text cells are prefixed. The JSON export is exact.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +20,17 @@ from sqlalchemy.orm import Session
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_SETS
 from app.models import Clip, Participant, PracticeView, Response
 
-__all__ = ["RESPONSE_COLUMNS", "clip_rows", "response_rows", "responses_csv"]
+__all__ = [
+    "FORMULA_TRIGGERS",
+    "RESPONSE_COLUMNS",
+    "clip_rows",
+    "neutralise_cell",
+    "response_rows",
+    "responses_csv",
+]
+
+#: First characters that make a spreadsheet read a cell as a formula (OWASP, CSV injection).
+FORMULA_TRIGGERS = ("=", "+", "-", "@", "\t", "\r")
 
 #: Columns of ``GET /api/v1/responses``: the §10 set first, then participant ids and the
 #: attention-check flags (``attention_check_passed`` is empty when the page had no check), then
@@ -76,12 +94,24 @@ def response_rows(session: Session) -> list[dict[str, Any]]:
     return out
 
 
+def neutralise_cell(value: Any) -> Any:
+    """``value`` as a CSV cell that no spreadsheet runs: text starting with a formula trigger
+    gets a leading ``'``; None becomes empty; numbers and other text are unchanged."""
+    if value is None:
+        return ""
+    if isinstance(value, str) and value.startswith(FORMULA_TRIGGERS):
+        return "'" + value
+    return value
+
+
 def responses_csv(rows: list[dict[str, Any]]) -> str:
     buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=RESPONSE_COLUMNS, lineterminator="\n")
+    # CRLF (RFC 4180): the writer then also quotes a cell holding a lone CR, which with "\n" as
+    # the terminator would break the row for readers.
+    writer = csv.DictWriter(buffer, fieldnames=RESPONSE_COLUMNS, lineterminator="\r\n")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: "" if v is None else v for k, v in row.items()})
+        writer.writerow({k: neutralise_cell(v) for k, v in row.items()})
     return buffer.getvalue()
 
 

@@ -265,7 +265,8 @@ def load_fit(session: Session | None, model: str | int) -> Any:
                 404, "model 'latest': no fit is stored yet (POST /api/v1/fits, or use 'paper-2018')"
             )
     else:
-        row = session.get(FitRow, int(model))
+        # Ids beyond the database's integer range name no fit (and must not reach the driver).
+        row = session.get(FitRow, int(model)) if 0 < int(model) < 2**31 else None
         if row is None:
             raise PlannerError(404, f"model {model!r}: no fit with that id")
     import json

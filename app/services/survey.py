@@ -7,24 +7,49 @@ Every public function that writes runs one transaction and commits it. Errors ar
     ├── NoClipsError          (503) no active clip to assign
     ├── NotAssignedError      (403) the clip is not in this participant's assignment
     ├── ResponseConflictError (409) a different response for this clip is already stored
+    ├── ResumeNeedsSessionError (409) a known platform id came back without its attempt id
+    ├── UnknownTokenError     (401) a bearer token that is not the participant's current one
     └── InvalidResponseError  (422) a field is well-formed but wrong here (``field`` names it)
 
 Assignment (fixed when the participant starts): each active clip's *load* is its stored
 responses plus unrated assignments of participants who started less than
-``assignment_hold_hours`` ago and have not finished. The participant gets the
-``clips_per_participant`` clips of lowest load, ties broken by a random key drawn from the
-participant's own seed, shown in a random order from the same seed; a clip never twice.
+``assignment_hold_hours`` ago and have not finished (:func:`clip_loads` is that definition).
+The participant gets the ``clips_per_participant`` clips of lowest load, ties broken by a
+random key drawn from the participant's own seed, shown in a random order from the same seed;
+a clip never twice (:func:`balanced_choice`, the balanced rule).
+
+The loads are kept as a counter per clip (``clips.assignment_load``) by the writes that change
+them, so a start reads one number per clip instead of counting every assignment and response:
+
+- a start adds 1 to each clip it assigns;
+- a response leaves the load as it is (a held assignment becomes a response), except for a
+  participant whose hold has already been released, where it adds 1;
+- a start first releases the holds that have expired (participants older than the hold time
+  who have not finished): their unrated clips lose 1 each, once, marked by
+  ``participants.hold_released_at``.
+
+:func:`recount_loads` rewrites the counters from the definition (the app does it at start-up,
+which also repairs them after a participant was deleted by hand); the tests check the counters
+against :func:`clip_loads` after every kind of write.
+
+Resuming (:func:`find_resumable`) needs what only the participant has besides the cookie: the
+platform's per-attempt id together with the participant's id (Prolific ``SESSION_ID`` with
+``PROLIFIC_PID``; MTurk ``assignmentId`` with ``workerId``). A bare ``PROLIFIC_PID`` or
+``workerId`` is public, so it never resumes or revokes anything (:class:`ResumeNeedsSessionError`).
 """
 
 from __future__ import annotations
 
+import hmac
 import secrets
 from dataclasses import dataclass
 from datetime import timedelta
+from typing import Any, NamedTuple
 
 import numpy as np
-from sqlalchemy import and_, func, select, text, update
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy import and_, bindparam, func, insert, select, text, update
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
@@ -41,15 +66,23 @@ __all__ = [
     "NoClipsError",
     "NotAssignedError",
     "ResponseConflictError",
+    "ResumeNeedsSessionError",
+    "Started",
     "SurveyError",
+    "UnknownTokenError",
+    "authenticate",
+    "balanced_choice",
     "clip_loads",
     "create_participant",
+    "current_loads",
     "find_resumable",
     "log_playback_event",
     "mark_completed",
     "next_clip",
     "participant_progress",
+    "recount_loads",
     "reissue_token",
+    "release_expired_holds",
     "submit_response",
 ]
 
@@ -94,6 +127,22 @@ class ResponseConflictError(SurveyError):
     status_code = 409
 
 
+class ResumeNeedsSessionError(SurveyError):
+    """Raised when a platform id that already took part arrives without its attempt's id.
+
+    A ``PROLIFIC_PID`` (or MTurk ``workerId``) is not a secret, so alone it must neither resume
+    that participant's session nor start a second one under the same id.
+    """
+
+    status_code = 409
+
+
+class UnknownTokenError(SurveyError):
+    """Raised when a bearer token is not the current token of the participant it names."""
+
+    status_code = 401
+
+
 class InvalidResponseError(SurveyError):
     """Raised when a well-formed field is wrong for this clip (e.g. ``watched_s`` too short)."""
 
@@ -102,6 +151,14 @@ class InvalidResponseError(SurveyError):
     def __init__(self, field: str, detail: str) -> None:
         super().__init__(detail)
         self.field = field
+
+
+class Started(NamedTuple):
+    """What :func:`create_participant` returns; the token is shown once and never stored."""
+
+    participant: Participant
+    token: str
+    clips_total: int
 
 
 @dataclass(frozen=True)
@@ -113,7 +170,11 @@ class NextClip:
 
 
 def clip_loads(session: Session, settings: Settings) -> dict[str, int]:
-    """Active clip id → stored responses + unrated assignments still held (module docstring)."""
+    """Active clip id → stored responses + unrated assignments still held, counted from the rows.
+
+    The definition of a clip's load (module docstring); :func:`current_loads` reads the same
+    numbers from the counters. Linear in the number of responses and assignments.
+    """
     loads = {cid: 0 for cid in session.scalars(select(Clip.clip_id).where(Clip.active))}
     for clip_id, n in session.execute(
         select(Response.clip_id, func.count()).group_by(Response.clip_id)
@@ -141,8 +202,127 @@ def clip_loads(session: Session, settings: Settings) -> dict[str, int]:
     return loads
 
 
-def _choose_clips(loads: dict[str, int], n: int, rng: np.random.Generator) -> list[str]:
-    ids = sorted(loads)  # a fixed order so the seed alone decides the tie-breaks
+_CURRENT_LOADS = select(Clip.__table__.c.clip_id, Clip.__table__.c.assignment_load).where(
+    Clip.__table__.c.active
+)
+
+
+def current_loads(session: Session) -> dict[str, int]:
+    """Active clip id → load, from the per-clip counters (one row per clip)."""
+    return dict(session.execute(_CURRENT_LOADS).all())
+
+
+def _lock_assignment(session: Session) -> None:
+    """Serialise every change of the loads' holds (SQLite: the write lock already does)."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": ASSIGNMENT_LOCK_KEY})
+
+
+#: Holds that have expired: unfinished participants started before the cutoff (the partial
+#: index ix_participants_holding), marked released; their ids come back.
+_RELEASE_HOLDS = (
+    update(Participant.__table__)
+    .where(
+        Participant.__table__.c.completed_at.is_(None),
+        Participant.__table__.c.hold_released_at.is_(None),
+        Participant.__table__.c.created_at <= bindparam("cutoff"),
+    )
+    .values(hold_released_at=bindparam("now"))
+    .returning(Participant.__table__.c.id)
+)
+
+
+def release_expired_holds(session: Session, settings: Settings) -> int:
+    """Stop counting the unrated clips of participants whose hold has expired; returns how many
+    participants were released. Runs inside the caller's write transaction."""
+    now = utcnow()
+    cutoff = now - timedelta(hours=settings.assignment_hold_hours)
+    released = session.scalars(_RELEASE_HOLDS, {"cutoff": cutoff, "now": now}).all()
+    if not released:
+        return 0
+    unrated = session.execute(
+        select(Assignment.clip_id, func.count())
+        .outerjoin(
+            Response,
+            and_(
+                Response.participant_id == Assignment.participant_id,
+                Response.clip_id == Assignment.clip_id,
+            ),
+        )
+        .where(Assignment.participant_id.in_(released), Response.id.is_(None))
+        .group_by(Assignment.clip_id)
+    ).all()
+    _add_load(session, {clip_id: -n for clip_id, n in unrated})
+    return len(released)
+
+
+_ADD_ONE_LOAD = (
+    update(Clip.__table__)
+    .where(Clip.__table__.c.clip_id.in_(bindparam("ids", expanding=True)))
+    .values(assignment_load=Clip.__table__.c.assignment_load + bindparam("delta"))
+)
+_ADD_LOADS = (
+    update(Clip.__table__)
+    .where(Clip.__table__.c.clip_id == bindparam("cid"))
+    .values(assignment_load=Clip.__table__.c.assignment_load + bindparam("delta"))
+)
+
+
+def _add_load(session: Session, deltas: dict[str, int]) -> None:
+    # Core statements: with a list of parameters the ORM would read an update as a bulk update
+    # by primary key. Sorted, so concurrent writers lock clip rows in one order.
+    if len(set(deltas.values())) == 1:  # a start: +1 on each assigned clip, one statement
+        (delta,) = set(deltas.values())
+        session.execute(_ADD_ONE_LOAD, {"ids": sorted(deltas), "delta": delta})
+    elif deltas:
+        session.execute(_ADD_LOADS, [{"cid": c, "delta": d} for c, d in sorted(deltas.items())])
+
+
+def recount_loads(session: Session, settings: Settings) -> None:
+    """Rewrite every clip's counter and every hold flag from the rows (:func:`clip_loads`).
+
+    Cheap once (linear in the rows); the app runs it at start-up, so the counters also follow a
+    change of ``assignment_hold_hours`` and a participant deleted by hand.
+    """
+    begin_write(session)
+    _lock_assignment(session)
+    now = utcnow()
+    cutoff = now - timedelta(hours=settings.assignment_hold_hours)
+    session.execute(
+        update(Participant)
+        .where(Participant.completed_at.is_(None), Participant.created_at <= cutoff)
+        .where(Participant.hold_released_at.is_(None))
+        .values(hold_released_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    session.execute(
+        update(Participant)
+        .where(Participant.created_at > cutoff, Participant.hold_released_at.is_not(None))
+        .values(hold_released_at=None)
+        .execution_options(synchronize_session=False)
+    )
+    loads = clip_loads(session, settings)
+    session.execute(update(Clip).values(assignment_load=0))
+    _add_load(session, {c: n for c, n in loads.items() if n})
+    # Inactive clips keep a load too (a re-activated clip must not look empty).
+    inactive = session.execute(
+        select(Response.clip_id, func.count())
+        .join(Clip, Clip.clip_id == Response.clip_id)
+        .where(Clip.active.is_(False))
+        .group_by(Response.clip_id)
+    ).all()
+    _add_load(session, dict(inactive))
+    session.commit()
+
+
+def balanced_choice(loads: dict[str, int], n: int, rng: np.random.Generator) -> list[str]:
+    """The balanced rule: the ``n`` clips of lowest load, in a random order.
+
+    Ties are broken by random keys from ``rng`` (the participant's seed), drawn over the clip
+    ids in sorted order so that the seed alone decides them; the chosen clips are then shown in
+    an order drawn from the same generator.
+    """
+    ids = sorted(loads)
     tie_keys = rng.random(len(ids))
     ranked = sorted(range(len(ids)), key=lambda i: (loads[ids[i]], tie_keys[i]))
     chosen = [ids[i] for i in ranked[:n]]
@@ -162,21 +342,23 @@ def create_participant(
     hit_id: str | None = None,
     user_agent: str | None = None,
     seed: int | None = None,
-) -> tuple[Participant, str]:
+) -> Started:
     """Store a consenting participant with their clip assignment; returns it and its token.
 
-    The token (``"<participant_id>.<secret>"``) is returned once; only its hash is stored.
+    One write transaction: release expired holds, read the loads, choose, insert the
+    participant and its assignments, add the new holds to the loads. The token
+    (``"<participant_id>.<secret>"``) is returned once; only its hash is stored.
     """
     begin_write(session)
-    if session.get_bind().dialect.name == "postgresql":
-        session.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": ASSIGNMENT_LOCK_KEY})
-    loads = clip_loads(session, settings)
+    _lock_assignment(session)
+    release_expired_holds(session, settings)
+    loads = current_loads(session)
     if not loads:
         session.rollback()
         raise NoClipsError("no clips have been imported yet (tdbm clips import DIR/manifest.json)")
     seed = secrets.randbits(63) if seed is None else seed
     rng = np.random.default_rng(seed)
-    chosen = _choose_clips(loads, settings.clips_per_participant, rng)
+    chosen = balanced_choice(loads, settings.clips_per_participant, rng)
     n_checks = min(settings.attention_checks, len(chosen))
     check_positions = set((rng.choice(len(chosen), n_checks, replace=False) + 1).tolist())
     participant_id = secrets.token_hex(12)
@@ -198,21 +380,29 @@ def create_participant(
         seed=seed,
         user_agent=(user_agent or "")[:500] or None,
     )
-    session.add(participant)
-    session.flush()
-    for position, clip_id in enumerate(chosen, start=1):
-        check = int(rng.choice(CHECK_VALUES)) if position in check_positions else None
-        session.add(
-            Assignment(
-                participant_id=participant_id,
-                clip_id=clip_id,
-                position=position,
-                check_value=check,
-                created_at=now,
-            )
-        )
+    # Core inserts: the ORM's unit of work cost more than the SQL here (bench/survey_load.py).
+    session.execute(
+        insert(_participants),
+        [{c.key: getattr(participant, c.key) for c in _participants.columns}],
+    )
+    session.execute(
+        insert(_assignments),
+        [
+            {
+                "participant_id": participant_id,
+                "clip_id": clip_id,
+                "position": position,
+                "check_value": int(rng.choice(CHECK_VALUES))
+                if position in check_positions
+                else None,
+                "created_at": now,
+            }
+            for position, clip_id in enumerate(chosen, start=1)
+        ],
+    )
+    _add_load(session, dict.fromkeys(chosen, 1))
     session.commit()
-    return participant, token
+    return Started(participant, token, len(chosen))
 
 
 def reissue_token(session: Session, participant: Participant) -> str:
@@ -229,19 +419,70 @@ def reissue_token(session: Session, participant: Participant) -> str:
     return token
 
 
+def authenticate(session: Session, token: str | None) -> Participant | None:
+    """The participant whose bearer token (or cookie) this is; None for an unknown, malformed or
+    revoked token. Ends the read transaction it opens."""
+    if not token:
+        return None
+    participant_id = token.partition(".")[0]
+    participant = (
+        session.get(Participant, participant_id) if 0 < len(participant_id) <= 32 else None
+    )
+    session.commit()
+    if participant is None or not hmac.compare_digest(participant.token_hash, hash_token(token)):
+        return None
+    return participant
+
+
 def find_resumable(
-    session: Session, *, external_id: str | None, study_id: str | None, worker_id: str | None
+    session: Session,
+    *,
+    external_id: str | None = None,
+    session_id: str | None = None,
+    study_id: str | None = None,
+    worker_id: str | None = None,
+    assignment_id: str | None = None,
 ) -> Participant | None:
-    """The latest participant with these platform ids (coming back with the same link)."""
+    """The participant who is coming back with this platform attempt (module docstring).
+
+    Prolific: ``external_id`` (PROLIFIC_PID) with ``session_id`` (SESSION_ID), and
+    ``study_id`` when given; MTurk: ``worker_id`` with ``assignment_id``. Returns None when the
+    attempt is new (a new participant may start).
+
+    Raises
+    ------
+    ResumeNeedsSessionError
+        The platform id has taken part already but the attempt id is missing: resuming would
+        hand the session to anyone who knows the (public) platform id.
+    """
     if external_id:
-        query = select(Participant).where(Participant.external_id == external_id)
+        public, attempt = Participant.external_id == external_id, session_id
+        same_attempt = Participant.session_id == session_id
         if study_id:
-            query = query.where(Participant.study_id == study_id)
+            public = and_(public, Participant.study_id == study_id)
     elif worker_id:
-        query = select(Participant).where(Participant.worker_id == worker_id)
+        public, attempt = Participant.worker_id == worker_id, assignment_id
+        same_attempt = Participant.assignment_id == assignment_id
     else:
         return None
-    return session.scalars(query.order_by(Participant.created_at.desc()).limit(1)).first()
+    if not attempt:
+        known = session.scalar(select(Participant.id).where(public).limit(1))
+        session.commit()
+        if known is not None:
+            raise ResumeNeedsSessionError(
+                "this platform id has already started the study; open the study from the "
+                "browser you started in, or with the full link from the platform (it carries "
+                "the session id)"
+            )
+        return None
+    found = session.scalars(
+        select(Participant)
+        .where(public, same_attempt)
+        .order_by(Participant.created_at.desc())
+        .limit(1)
+    ).first()
+    session.commit()
+    return found
 
 
 def participant_progress(session: Session, participant: Participant) -> tuple[int, int]:
@@ -259,13 +500,14 @@ def participant_progress(session: Session, participant: Participant) -> tuple[in
 
 def next_clip(session: Session, participant: Participant) -> NextClip | None:
     """The first assigned clip (by position) not yet rated, or None when all are."""
-    total = session.scalar(
+    total = (
         select(func.count())
         .select_from(Assignment)
         .where(Assignment.participant_id == participant.id)
+        .scalar_subquery()
     )
     row = session.execute(
-        select(Assignment, Clip)
+        select(Assignment, Clip, total)
         .join(Clip, Clip.clip_id == Assignment.clip_id)
         .outerjoin(
             Response,
@@ -280,8 +522,8 @@ def next_clip(session: Session, participant: Participant) -> NextClip | None:
     ).first()
     if row is None:
         return None
-    assignment, clip = row
-    return NextClip(assignment, clip, assignment.position, int(total or 0))
+    assignment, clip, n = row
+    return NextClip(assignment, clip, assignment.position, int(n))
 
 
 def _same(response: Response, body: ResponseIn) -> bool:
@@ -301,9 +543,9 @@ def _existing(session: Session, participant_id: str, clip_id: str) -> Response |
     ).first()
 
 
-def _settle_existing(existing: Response, body: ResponseIn) -> tuple[Response, bool]:
+def _settle_existing(existing: Response, body: ResponseIn) -> tuple[int, bool]:
     if _same(existing, body):
-        return existing, False
+        return existing.id, False
     raise ResponseConflictError(
         f"clip {body.clip_id!r} already has a different response "
         f"(response_id {existing.id}) from participant {body.participant_id!r}; "
@@ -311,82 +553,159 @@ def _settle_existing(existing: Response, body: ResponseIn) -> tuple[Response, bo
     )
 
 
-def submit_response(
-    session: Session, participant: Participant, body: ResponseIn
-) -> tuple[Response, bool]:
-    """Store one response; returns (row, created). Idempotent per participant × clip.
+# The statements of a submission, built once: a response is the hottest write of a study, and
+# building, caching and compiling ORM statements per request cost more than running them
+# (bench/survey_load.py). Core tables, bound parameters.
+_participants, _assignments, _clips, _responses = (
+    Participant.__table__,
+    Assignment.__table__,
+    Clip.__table__,
+    Response.__table__,
+)
+_RESPONSE_VALUES = {c.key: bindparam(c.key) for c in _responses.columns if c.key != "id"}
 
-    The same body again returns the stored row with ``created=False``; a concurrent duplicate
-    that loses the race on the unique constraint does the same after its rollback.
+
+def _locked_row(for_update: bool) -> Any:
+    """The participant's token hash and hold flag with this clip's assignment and duration (null
+    when the clip is not theirs); on PostgreSQL it locks the participant's row."""
+    statement = (
+        select(
+            _participants.c.token_hash,
+            _participants.c.hold_released_at,
+            _assignments.c.id.label("assignment_id"),
+            _assignments.c.check_value,
+            _clips.c.duration_s,
+        )
+        .select_from(_participants)
+        .outerjoin(
+            _assignments,
+            and_(
+                _assignments.c.participant_id == _participants.c.id,
+                _assignments.c.clip_id == bindparam("clip_id"),
+            ),
+        )
+        .outerjoin(_clips, _clips.c.clip_id == _assignments.c.clip_id)
+        .where(_participants.c.id == bindparam("participant_id"))
+    )
+    return statement.with_for_update(of=_participants) if for_update else statement
+
+
+_LOCKED_ROW = {"postgresql": _locked_row(True), "sqlite": _locked_row(False)}
+_INSERT_ONCE = {
+    name: dialect_insert(_responses)
+    .values(_RESPONSE_VALUES)
+    .on_conflict_do_nothing(index_elements=["participant_id", "clip_id"])
+    .returning(_responses.c.id)
+    for name, dialect_insert in (("postgresql", pg_insert), ("sqlite", sqlite_insert))
+}
+#: Completion in one statement: set once, when the participant has as many responses as
+#: assignments (run after their row is locked, so it counts every earlier response).
+_COMPLETE_IF_DONE = (
+    update(_participants)
+    .where(
+        _participants.c.id == bindparam("pid"),
+        _participants.c.completed_at.is_(None),
+        select(func.count())
+        .select_from(_responses)
+        .where(_responses.c.participant_id == bindparam("pid"))
+        .scalar_subquery()
+        >= select(func.count())
+        .select_from(_assignments)
+        .where(_assignments.c.participant_id == bindparam("pid"))
+        .scalar_subquery(),
+    )
+    .values(completed_at=bindparam("now"))
+)
+
+
+def submit_response(
+    session: Session, body: ResponseIn, *, participant_id: str, token: str | None = None
+) -> tuple[int, bool]:
+    """Store one response; returns (response_id, created). Idempotent per participant × clip.
+
+    One write transaction of three statements: the participant's row (locked on PostgreSQL;
+    SQLite's write lock already serialises) with the assignment, the insert unless the pair is
+    stored, completion when this was their last clip; then the commit. The same body again
+    returns the stored id with ``created=False``; a different body raises
+    :class:`ResponseConflictError`.
+
+    Parameters
+    ----------
+    participant_id : str
+        Who submits (already authenticated, as the pages' cookie is), unless ``token`` is given.
+    token : str, optional
+        The bearer token to check in the same locked read (the API): :class:`UnknownTokenError`
+        when it is not that participant's current token.
     """
-    if body.participant_id != participant.id:
+    begin_write(session)
+    dialect = session.get_bind().dialect.name
+    row = session.execute(
+        _LOCKED_ROW[dialect], {"participant_id": participant_id, "clip_id": body.clip_id}
+    ).first()
+    if token is not None and (
+        row is None or not hmac.compare_digest(row.token_hash, hash_token(token))
+    ):
+        session.rollback()
+        raise UnknownTokenError("unknown or revoked participant token")
+    if body.participant_id != participant_id:
+        session.rollback()
         raise NotAssignedError(
             f"participant_id {body.participant_id!r} does not match the bearer token's "
-            f"participant {participant.id!r}"
+            f"participant {participant_id!r}"
         )
-    begin_write(session)
-    # One participant's submissions queue on their row (PostgreSQL; SQLite's write lock already
-    # serialises), so the count that decides completion sees every earlier response.
-    session.execute(
-        select(Participant.id).where(Participant.id == participant.id).with_for_update()
-    )
-    row = session.execute(
-        select(Assignment, Clip)
-        .join(Clip, Clip.clip_id == Assignment.clip_id)
-        .where(Assignment.participant_id == participant.id, Assignment.clip_id == body.clip_id)
-    ).first()
-    if row is None:
+    if row is None or row.assignment_id is None:
         session.rollback()
         raise NotAssignedError(
-            f"clip {body.clip_id!r} is not assigned to participant {participant.id!r}"
+            f"clip {body.clip_id!r} is not assigned to participant {participant_id!r}"
         )
-    assignment, clip = row
-    existing = _existing(session, participant.id, body.clip_id)
-    if existing is not None:
-        session.rollback()
-        return _settle_existing(existing, body)
     # Allow 1 s of slack for players that stop a frame or two short of the end.
-    min_watched = max(0.0, clip.duration_s - 1.0)
-    if body.watched_s < min_watched:
+    min_watched = max(0.0, row.duration_s - 1.0)
+    too_short = body.watched_s < min_watched
+    check_missing = row.check_value is not None and body.attention_check is None
+    if too_short or check_missing:
+        # A stored response decides first (a replay is a 200, another body a 409).
+        existing = _existing(session, participant_id, body.clip_id)
         session.rollback()
-        raise InvalidResponseError(
-            "watched_s",
-            f"watched_s must be at least {min_watched:g} s (clip {clip.clip_id!r} lasts "
-            f"{clip.duration_s:g} s, minus 1 s); got {body.watched_s:g}",
-        )
-    if assignment.check_value is not None and body.attention_check is None:
-        session.rollback()
+        if existing is not None:
+            return _settle_existing(existing, body)
+        if too_short:
+            raise InvalidResponseError(
+                "watched_s",
+                f"watched_s must be at least {min_watched:g} s (clip {body.clip_id!r} lasts "
+                f"{row.duration_s:g} s, minus 1 s); got {body.watched_s:g}",
+            )
         raise InvalidResponseError(
             "attention_check",
-            f"attention_check is required for clip {clip.clip_id!r}: this page has an "
+            f"attention_check is required for clip {body.clip_id!r}: this page has an "
             "instructed-response item",
         )
-    ratings = body.behavior.model_dump() | body.attention.model_dump()
-    response = Response(
-        participant_id=participant.id,
-        clip_id=clip.clip_id,
-        created_at=utcnow(),
-        watched_s=body.watched_s,
-        check_value=assignment.check_value,
-        check_answer=body.attention_check if assignment.check_value is not None else None,
-        **ratings,
+    now = utcnow()
+    response_id = session.scalar(
+        _INSERT_ONCE[dialect],
+        {
+            "participant_id": participant_id,
+            "clip_id": body.clip_id,
+            "created_at": now,
+            "watched_s": body.watched_s,
+            "check_value": row.check_value,
+            "check_answer": body.attention_check if row.check_value is not None else None,
+            **body.behavior.model_dump(),
+            **body.attention.model_dump(),
+        },
     )
-    session.add(response)
-    try:
-        session.flush()
-        rated, total = participant_progress(session, participant)
-        if rated >= total:
-            mark_completed(session, participant)
-        session.commit()
-    except IntegrityError:
-        # Lost a race with an identical (or conflicting) submission: the winner's row decides.
+    if response_id is None:
+        existing = _existing(session, participant_id, body.clip_id)
         session.rollback()
-        existing = _existing(session, participant.id, body.clip_id)
-        if existing is None:
-            raise
-        session.rollback()
+        if existing is None:  # cannot happen under the row lock; never report a false 200
+            raise RuntimeError(f"response for {participant_id}/{body.clip_id} vanished")
         return _settle_existing(existing, body)
-    return response, True
+    if row.hold_released_at is not None:
+        # This clip's hold was released when the participant's hold time ran out; the rating
+        # that has now arrived counts again.
+        _add_load(session, {body.clip_id: 1})
+    session.execute(_COMPLETE_IF_DONE, {"pid": participant_id, "now": now})
+    session.commit()
+    return response_id, True
 
 
 def mark_completed(session: Session, participant: Participant) -> None:

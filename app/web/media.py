@@ -9,15 +9,26 @@ to play MP4 at all and every browser uses to seek.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 
 from app.api.deps import SessionDep
 from app.models import Clip
 from app.services.clips import CLIP_ID_PATTERN
 
 router = APIRouter(tags=["media"])
+
+
+def _media_responses(media_type: str) -> dict[int | str, dict[str, Any]]:
+    return {
+        200: {"content": {media_type: {}}, "description": "the whole file"},
+        206: {"content": {media_type: {}}, "description": "the requested byte range(s)"},
+        304: {"description": "not modified (If-None-Match / If-Modified-Since)"},
+        404: {"description": "no such clip, or its file is missing"},
+        416: {"description": "the byte range lies outside the file"},
+    }
 
 
 def _file(session: SessionDep, clip_id: str, attr: str) -> Path:
@@ -31,31 +42,55 @@ def _file(session: SessionDep, clip_id: str, attr: str) -> Path:
     return Path(path)
 
 
+def _unless_not_modified(request: Request, response: FileResponse) -> Response:
+    """304 when the browser's cached copy is current (``If-None-Match`` names the ETag):
+    FileResponse sends whole files and ranges, but never a 304 by itself. (It needs the
+    ``stat_result`` given up front to know its ETag before it is sent.)"""
+    wanted = request.headers.get("if-none-match")
+    etag = response.headers.get("etag")
+    if wanted and etag:
+        tags = {t.strip().removeprefix("W/") for t in wanted.split(",")}
+        if etag in tags or "*" in tags:
+            keep = ("etag", "cache-control", "last-modified")
+            return Response(status_code=304, headers={k: response.headers[k] for k in keep})
+    return response
+
+
 def _cache_headers(request: Request) -> dict[str, str]:
     seconds = request.app.state.settings.video_cache_seconds
     return {"Cache-Control": f"public, max-age={seconds}"}
 
 
-@router.get("/media/clips/{clip_id}/video.mp4", name="clip_video")
-def clip_video(clip_id: str, request: Request, session: SessionDep) -> FileResponse:
+@router.get(
+    "/media/clips/{clip_id}/video.mp4",
+    name="clip_video",
+    response_class=FileResponse,
+    responses=_media_responses("video/mp4"),
+)
+def clip_video(clip_id: str, request: Request, session: SessionDep) -> Response:
     if not _valid(clip_id):
         raise HTTPException(404, detail=f"no video for clip {clip_id!r}")
-    return FileResponse(
-        _file(session, clip_id, "video_path"),
-        media_type="video/mp4",
-        headers=_cache_headers(request),
+    path = _file(session, clip_id, "video_path")
+    response = FileResponse(
+        path, media_type="video/mp4", headers=_cache_headers(request), stat_result=path.stat()
     )
+    return _unless_not_modified(request, response)
 
 
-@router.get("/media/clips/{clip_id}/poster.png", name="clip_poster")
-def clip_poster(clip_id: str, request: Request, session: SessionDep) -> FileResponse:
+@router.get(
+    "/media/clips/{clip_id}/poster.png",
+    name="clip_poster",
+    response_class=FileResponse,
+    responses=_media_responses("image/png"),
+)
+def clip_poster(clip_id: str, request: Request, session: SessionDep) -> Response:
     if not _valid(clip_id):
         raise HTTPException(404, detail=f"no poster for clip {clip_id!r}")
-    return FileResponse(
-        _file(session, clip_id, "poster_path"),
-        media_type="image/png",
-        headers=_cache_headers(request),
+    path = _file(session, clip_id, "poster_path")
+    response = FileResponse(
+        path, media_type="image/png", headers=_cache_headers(request), stat_result=path.stat()
     )
+    return _unless_not_modified(request, response)
 
 
 def _valid(clip_id: str) -> bool:

@@ -2,7 +2,10 @@
 pages, completion. Server-rendered; the video gate needs JavaScript and the page says so.
 
 A participant is identified by an HttpOnly cookie holding their token. Reloading any page, or
-coming back with the same Prolific/MTurk link, resumes at the first unrated clip.
+coming back with the platform's full link (Prolific's ``SESSION_ID`` or MTurk's
+``assignmentId`` beside the participant's id), resumes at the first unrated clip. A link with
+only a ``PROLIFIC_PID`` (or ``workerId``) that has already started starts nothing and revokes
+nothing: it shows a page explaining how to resume (app.services.survey.find_resumable).
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ from app.api.deps import SessionDep, SettingsDep, form_data
 from app.db import REPO_DIR, begin_write
 from app.models import Clip, Participant
 from app.schemas import PlaybackEventIn, ResponseIn
-from app.security import hash_token
 from app.services import practice, survey
 from app.services.questions import (
     AGREEMENT_SCALE,
@@ -72,13 +74,22 @@ def _set_participant_cookie(request: Request, response: Response, token: str) ->
 
 
 def current_participant(request: Request, session: SessionDep) -> Participant | None:
-    token = request.cookies.get(PARTICIPANT_COOKIE)
-    if not token:
-        return None
-    participant = session.get(Participant, token.partition(".")[0])
-    if participant is None or participant.token_hash != hash_token(token):
-        return None
-    return participant
+    return survey.authenticate(session, request.cookies.get(PARTICIPANT_COOKIE))
+
+
+def _platform_ids(ids: dict[str, str]) -> dict[str, str | None]:
+    """The participant columns of the platform parameters (PLATFORM_PARAMS)."""
+    return {column: ids.get(param) for param, column in PLATFORM_PARAMS.items()}
+
+
+def _resume_help(request: Request, ids: dict[str, str]) -> HTMLResponse:
+    return _page(
+        request,
+        "resume_help.html",
+        409,
+        platform="Prolific" if "PROLIFIC_PID" in ids else "MTurk",
+        attempt_param="SESSION_ID" if "PROLIFIC_PID" in ids else "assignmentId",
+    )
 
 
 def _questions(values: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -137,25 +148,43 @@ def _consent_page(
     )
 
 
+def _resume_or_refuse(
+    request: Request, session: SessionDep, ids: dict[str, str]
+) -> Response | None:
+    """A redirect resuming the participant of this platform attempt, the resume-help page for
+    a bare platform id that has started already, or None (a new participant may start)."""
+    columns = _platform_ids(ids)
+    try:
+        found = survey.find_resumable(
+            session,
+            external_id=columns["external_id"],
+            session_id=columns["session_id"],
+            study_id=columns["study_id"],
+            worker_id=columns["worker_id"],
+            assignment_id=columns["assignment_id"],
+        )
+    except survey.ResumeNeedsSessionError:
+        return _resume_help(request, ids)
+    if found is None:
+        return None
+    # The holder of the platform's per-attempt id is the participant: move their session to
+    # this browser (the token of the old one stops working).
+    response = _redirect("/survey/next")
+    _set_participant_cookie(request, response, survey.reissue_token(session, found))
+    return response
+
+
 @router.get("/survey/start", response_class=HTMLResponse)
 def start(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
-    ids = {k: v for k, v in request.query_params.items() if k in PLATFORM_PARAMS and v}
+    ids = {k: v[:200] for k, v in request.query_params.items() if k in PLATFORM_PARAMS and v}
     participant = current_participant(request, session)
     if participant is not None and (
         not ids.get("PROLIFIC_PID") or ids.get("PROLIFIC_PID") == participant.external_id
     ):
         return _redirect("/survey/next")
-    resumed = survey.find_resumable(
-        session,
-        external_id=ids.get("PROLIFIC_PID"),
-        study_id=ids.get("STUDY_ID"),
-        worker_id=ids.get("workerId"),
-    )
-    if resumed is not None:
-        response = _redirect("/survey/next")
-        _set_participant_cookie(request, response, survey.reissue_token(session, resumed))
-        return response
-    return _consent_page(request, settings, ids)
+    if ids.get("assignmentId") == MTURK_PREVIEW:
+        return _consent_page(request, settings, ids)
+    return _resume_or_refuse(request, session, ids) or _consent_page(request, settings, ids)
 
 
 FormDep = Annotated[dict[str, str], Depends(form_data)]
@@ -170,39 +199,33 @@ def consent(
         return _page(request, "declined.html")
     if ids.get("assignmentId") == MTURK_PREVIEW:
         return _consent_page(request, settings, ids, status_code=400)
-    existing = survey.find_resumable(
-        session,
-        external_id=ids.get("PROLIFIC_PID"),
-        study_id=ids.get("STUDY_ID"),
-        worker_id=ids.get("workerId"),
-    )
-    if existing is not None:  # a double click or a second tab: one participant, not two
-        token = survey.reissue_token(session, existing)
-    else:
-        platform = (
-            "prolific" if "PROLIFIC_PID" in ids else "mturk" if "workerId" in ids else "direct"
+    # A double click or a second tab of the same attempt resumes (one participant, not two);
+    # a bare platform id that has started already gets the resume-help page.
+    resumed = _resume_or_refuse(request, session, ids)
+    if resumed is not None:
+        return resumed
+    platform = "prolific" if "PROLIFIC_PID" in ids else "mturk" if "workerId" in ids else "direct"
+    try:
+        _, token, _ = survey.create_participant(
+            session,
+            settings,
+            platform=platform,
+            user_agent=request.headers.get("user-agent"),
+            external_id=ids.get("PROLIFIC_PID"),
+            study_id=ids.get("STUDY_ID"),
+            session_id=ids.get("SESSION_ID"),
+            worker_id=ids.get("workerId"),
+            assignment_id=ids.get("assignmentId"),
+            hit_id=ids.get("hitId"),
         )
-        try:
-            _, token = survey.create_participant(
-                session,
-                settings,
-                platform=platform,
-                user_agent=request.headers.get("user-agent"),
-                external_id=ids.get("PROLIFIC_PID"),
-                study_id=ids.get("STUDY_ID"),
-                session_id=ids.get("SESSION_ID"),
-                worker_id=ids.get("workerId"),
-                assignment_id=ids.get("assignmentId"),
-                hit_id=ids.get("hitId"),
-            )
-        except survey.NoClipsError:
-            return _page(
-                request,
-                "message.html",
-                503,
-                title="The study is not open yet",
-                message="There are no clips to show yet. Please try again later.",
-            )
+    except survey.NoClipsError:
+        return _page(
+            request,
+            "message.html",
+            503,
+            title="The study is not open yet",
+            message="There are no clips to show yet. Please try again later.",
+        )
     response = _redirect("/survey/instructions")
     _set_participant_cookie(request, response, token)
     return response
@@ -318,7 +341,7 @@ def submit_clip(request: Request, session: SessionDep, form: FormDep) -> Respons
     }
     try:
         body = ResponseIn.model_validate(body_values)
-        survey.submit_response(session, participant, body)
+        survey.submit_response(session, body, participant_id=participant.id)
     except (ValidationError, survey.InvalidResponseError) as exc:
         found = survey.next_clip(session, participant)
         if found is None:

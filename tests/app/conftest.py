@@ -31,8 +31,9 @@ Fixtures (function scope unless said otherwise):
 ``imported_clips`` four clips (placeholder videos, 2 s) imported; their ids, sorted
 ``h264_mp4``      (session) a real 2 s 160×90 H.264 MP4 (yuv420p, +faststart) made with PyAV
 ``live_server``   ``live_server(**settings_overrides) -> LiveServer`` (``.url``, ``.settings``,
-                  ``.admin_token``): the app under a real uvicorn in a thread, stopped after
-                  the test; Secure cookies off (plain http on 127.0.0.1)
+                  ``.admin_token``, ``.port``): the app under a real uvicorn in a thread, with
+                  the protocol ``tdbm serve`` uses (app.server.HeaderTimeoutProtocol), stopped
+                  after the test; Secure cookies off (plain http on 127.0.0.1)
 
 One backend only: ``@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)``.
 App code that writes should open its transaction with ``app.db.begin_write(session)``
@@ -76,7 +77,10 @@ from app.models import Base  # noqa: E402
 from app.services.clips import ImportReport, import_manifest  # noqa: E402
 from app.settings import Settings  # noqa: E402
 
-ADMIN_TOKEN = "test-admin-token-0123456789"
+ADMIN_TOKEN = "test-admin-token-0123456789-abcdefghij"
+
+#: PostgreSQL application_name of the tests' inspection sessions (``db_session``).
+INSPECTOR = "tdbm-test-inspector"
 
 BACKENDS = [
     pytest.param("sqlite", id="sqlite"),
@@ -163,7 +167,8 @@ def _inspection_engine(db_url: str) -> Engine:
     commits and no lock is held between statements, so a test can keep a session open while
     the app (whose engine opens every transaction with BEGIN IMMEDIATE) writes."""
     if not db_url.startswith("sqlite"):
-        return make_engine(db_url)
+        # Named, so fault tests can terminate the app's connections and spare this one.
+        return make_engine(db_url, connect_args={"application_name": INSPECTOR})
     from sqlalchemy import create_engine, event
 
     plain = create_engine(db_url, connect_args={"check_same_thread": False, "timeout": 30})
@@ -307,6 +312,7 @@ def imported_clips(tmp_path: Path, import_clips: Callable[[Path], ImportReport])
 class LiveServer:
     url: str
     settings: Settings
+    port: int = 0
 
     @property
     def admin_token(self) -> str:
@@ -329,8 +335,15 @@ def live_server(make_settings: Callable[..., Settings]) -> Iterator[Callable[...
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
+        from app.server import HeaderTimeoutProtocol
+
+        protocol = type(
+            "LiveProtocol",
+            (HeaderTimeoutProtocol,),
+            {"header_timeout_s": settings.header_timeout_s},
+        )
         config = uvicorn.Config(
-            create_app(settings), host="127.0.0.1", port=port, log_level="warning"
+            create_app(settings), host="127.0.0.1", port=port, log_level="warning", http=protocol
         )
         server = uvicorn.Server(config)
         thread = threading.Thread(target=server.run, daemon=True)
@@ -341,7 +354,7 @@ def live_server(make_settings: Callable[..., Settings]) -> Iterator[Callable[...
             if time.monotonic() > deadline or not thread.is_alive():
                 raise RuntimeError("uvicorn did not start")
             time.sleep(0.05)
-        return LiveServer(f"http://127.0.0.1:{port}", settings)
+        return LiveServer(f"http://127.0.0.1:{port}", settings, port)
 
     yield start
     for server, thread in servers:

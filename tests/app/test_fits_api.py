@@ -27,6 +27,13 @@ SCHEMA = json.loads((Path(mapping.__file__).with_name("fit.schema.json")).read_t
 N_CLIPS = 12
 
 
+def mapping_error(r: Any) -> str:
+    """The reason of a 422 from the mapping routes: one entry, the schema's list shape."""
+    (entry,) = r.json()["detail"]
+    assert set(entry) == {"field", "loc", "msg", "type"} and entry["type"] == "mapping_error"
+    return entry["msg"]
+
+
 def _clip_features(n: int, seed: int = 0) -> list[dict[str, float | None]]:
     rng = np.random.default_rng(seed)
     out = []
@@ -190,21 +197,21 @@ def _rows(
 
 def test_refit_without_responses_is_422(client, admin_headers):
     r = client.post("/api/v1/fits", headers=admin_headers)
-    assert r.status_code == 422 and "no responses" in r.json()["detail"]
+    assert r.status_code == 422 and "no responses" in mapping_error(r)
 
 
 def test_too_few_clips_for_the_features_is_422(client, admin_headers, engine, imported_clips):
     _insert(engine, _rows(imported_clips, 5))  # 4 clips cannot fit 5 slopes + intercept
     r = client.post("/api/v1/fits", headers=admin_headers)
     assert r.status_code == 422
-    assert "5 features need at least 7 rated clips" in r.json()["detail"]
+    assert "5 features need at least 7 rated clips" in mapping_error(r)
 
 
 def test_constant_target_is_422(client, admin_headers, engine, imported_clips):
     _insert(engine, _rows(imported_clips, 5, constant="timid"))
     body = {"behavior_features": ["v_nei"], "attention_features": ["v_nei"]}
     r = client.post("/api/v1/fits", json=body, headers=admin_headers)
-    assert r.status_code == 422 and "['timid'] have the same rating" in r.json()["detail"]
+    assert r.status_code == 422 and "['timid'] have the same rating" in mapping_error(r)
 
 
 def test_constant_feature_is_422(
@@ -217,7 +224,7 @@ def test_constant_feature_is_422(
     _insert(engine, _rows([f"clip-{i:03d}" for i in range(8)], 4))
     body = {"behavior_features": ["v_avg", "v_nei"], "attention_features": ["v_nei"]}
     r = client.post("/api/v1/fits", json=body, headers=admin_headers)
-    assert r.status_code == 422 and "['v_avg'] are constant" in r.json()["detail"]
+    assert r.status_code == 422 and "['v_avg'] are constant" in mapping_error(r)
 
 
 @pytest.mark.parametrize(
@@ -227,10 +234,14 @@ def test_constant_feature_is_422(
         ({"behavior_features": "v_nei"}, "behavior_features"),
         ({"n_boot": -1}, "n_boot"),
         ({"alpha": 0.1}, "alpha"),
+        ({"seed": -1}, "seed"),
+        ({"behavior_threshold": float("nan")}, "behavior_threshold"),
     ],
 )
 def test_bad_fit_body_is_422_naming_the_field(client, admin_headers, body, message):
-    r = client.post("/api/v1/fits", json=body, headers=admin_headers)
+    # json.dumps, not the client's encoder: NaN must reach the server as the literal `NaN`.
+    headers = admin_headers | {"Content-Type": "application/json"}
+    r = client.post("/api/v1/fits", content=json.dumps(body), headers=headers)
     assert r.status_code == 422
     assert message in json.dumps(r.json()["detail"])
 
@@ -302,14 +313,14 @@ def test_a_clip_with_a_non_numeric_feature_is_422_naming_it(
         clip.features = {**clip.features, "v_nei": "fast"}
     r = client.post("/api/v1/fits", headers=admin_headers)
     assert r.status_code == 422
-    assert "clip 'clip-004': feature v_nei = 'fast' is not a number" in r.json()["detail"]
+    assert "clip 'clip-004': feature v_nei = 'fast' is not a number" in mapping_error(r)
 
 
 def test_paper_model_rebased_on_the_imported_clips(
     client, admin_headers, tmp_path, import_clips, write_manifest
 ):
     r = client.get("/api/v1/models/paper-2018?scaling=clips", headers=admin_headers)
-    assert r.status_code == 422 and "no clips are imported" in r.json()["detail"]
+    assert r.status_code == 422 and "no clips are imported" in mapping_error(r)
     feats = _clip_features(21)
     for i, f in enumerate(feats):
         f["v_nei"] = float(i)  # 0..20: p5 = 1, p95 = 19

@@ -1,4 +1,6 @@
-"""The dashboard's mapping panel in a real browser against a live server (Playwright, chromium)."""
+"""The dashboard's mapping panel in a real browser against a live server (Playwright, chromium):
+logged in through the login form, on the real /dashboard page, under its Content-Security-Policy
+(the panel's script and style are static files, and the refit sends the page's CSRF token)."""
 
 from __future__ import annotations
 
@@ -6,10 +8,8 @@ import socket
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
-import jinja2
 import numpy as np
 import pytest
 import uvicorn
@@ -17,14 +17,11 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.api.deps import ADMIN_COOKIE
 from app.main import create_app
 from app.models import Fit as FitRow
 from app.models import Participant, Response
-from app.security import admin_cookie_value
 
 pytestmark = pytest.mark.browser
-TEMPLATES = Path(__file__).resolve().parents[2] / "app" / "templates"
 
 
 def _free_port() -> int:
@@ -71,12 +68,6 @@ def _insert_ratings(engine: Any, clip_ids: list[str], n_participants: int) -> No
                 session.add(Response(participant_id=f"p{p}", clip_id=c, watched_s=15.0, **values))
 
 
-def _panel_page() -> str:
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True)
-    panel = env.get_template("dashboard_fit.html").render()
-    return f"<!doctype html><html><head><meta charset='utf-8'></head><body>{panel}</body></html>"
-
-
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
 def test_panel_refits_and_shows_tables_and_figures(
     live_server, browser, engine, tmp_path, import_clips, write_manifest
@@ -85,10 +76,14 @@ def test_panel_refits_and_shows_tables_and_figures(
     import_clips(write_manifest(tmp_path / "clips", 8))
     _insert_ratings(engine, [f"clip-{i:03d}" for i in range(8)], 6)
     context = browser.new_context()
-    context.add_cookies([{"name": ADMIN_COOKIE, "value": admin_cookie_value(token), "url": base}])
     page = context.new_page()
-    page.goto(f"{base}/api/v1/models/paper-2018")  # same origin as the API for the panel
-    page.set_content(_panel_page())
+    violations: list[str] = []
+    page.on(
+        "console", lambda m: violations.append(m.text) if "Content Security" in m.text else None
+    )
+    page.goto(f"{base}/dashboard")
+    page.fill("#token", token)
+    page.click("button[type=submit]")
     page.get_by_text("No fit yet").wait_for()
 
     page.fill("input[name=behavior_features]", "v_nei,v_avg")
@@ -107,6 +102,8 @@ def test_panel_refits_and_shows_tables_and_figures(
     first_row = page.locator("#tdbm-fit-body table").first.locator("tr").nth(1)
     assert first_row.locator("th").inner_text() == "aggressive"
     assert first_row.locator("td").count() == 3
+    for image in page.locator("#tdbm-fit-body img").all():  # lazy: loaded once in view
+        image.scroll_into_view_if_needed()
     page.wait_for_function(
         "() => [...document.querySelectorAll('#tdbm-fit-body img')]"
         ".every(i => i.complete && i.naturalWidth > 0)",
@@ -128,4 +125,5 @@ def test_panel_refits_and_shows_tables_and_figures(
         "() => document.querySelector('#tdbm-fit-error').textContent.includes('extended')"
     )
     assert "have no 'extended' features" in alert.inner_text()
+    assert violations == []
     context.close()

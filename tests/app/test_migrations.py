@@ -24,6 +24,7 @@ TABLES = {
     "fits",
     "fit_figures",
     "practice_views",
+    "admin_sessions",
 }
 
 
@@ -75,7 +76,7 @@ def test_upgrade_from_empty_matches_models_then_downgrade_drops_all(
 
 
 def test_app_refuses_unmigrated_database(tmp_path: Path) -> None:
-    settings = Settings(database_url=f"sqlite:///{tmp_path / 'empty.db'}", admin_token="t")
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'empty.db'}", admin_token="t" * 32)
     with pytest.raises(DatabaseNotMigratedError, match="tdbm db upgrade"):
         create_app(settings)
 

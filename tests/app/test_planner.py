@@ -178,7 +178,8 @@ def test_bad_or_oversized_input_is_422_naming_the_field(client, change, field) -
 def test_tdbm_without_scores_is_422_naming_the_neighbour(client) -> None:  # type: ignore[no-untyped-def]
     r = client.post(URL, json=scene(neighbors=[{"id": "n9", "x": 20, "y": 5.55, "speed": 20}]))
     assert r.status_code == 422
-    assert "n9" in r.json()["detail"] and "scores" in r.json()["detail"]
+    (entry,) = r.json()["detail"]
+    assert "n9" in entry["msg"] and "scores" in entry["msg"]
 
 
 def test_too_much_work_is_413(client) -> None:  # type: ignore[no-untyped-def]

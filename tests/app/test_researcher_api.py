@@ -99,3 +99,48 @@ def test_openapi_lists_the_design_routes(client: TestClient) -> None:
     ]:
         assert method in paths[path], (path, method)
     assert client.get("/docs").status_code == 200
+
+
+#: The classic CSV-injection payloads (OWASP): formulas, DDE, and the tab / CR variants.
+FORMULA_PAYLOADS = [
+    "=1+1",
+    '=HYPERLINK("https://evil.example/?leak="&A1,"Click")',
+    "=cmd|' /C calc'!A0",
+    "+1+1",
+    "-2+3",
+    "@SUM(1+1)*cmd|' /C calc'!A0",
+    "\t=1+1",
+    "\r=1+1",
+]
+
+
+def test_csv_export_neutralises_spreadsheet_formulas(
+    client: TestClient, imported_clips: list[str], admin_headers: dict[str, str]
+) -> None:
+    people = {}
+    for payload in FORMULA_PAYLOADS + ["pid-plain"]:
+        pid, auth, _ = start(client, external_id=payload, study_id=payload, session_id="s-1")
+        clip = client.get(f"/api/v1/participants/{pid}/next", headers=auth).json()["clip_id"]
+        body = answer(pid, clip)  # ratings include -3 and -2: numbers, never prefixed
+        assert client.post("/api/v1/responses", json=body, headers=auth).status_code == 201
+        people[pid] = payload
+    text = client.get("/api/v1/responses?format=csv", headers=admin_headers).text
+    rows = list(csv.DictReader(io.StringIO(text, newline="")))
+    assert len(rows) == len(people)
+    for row in rows:
+        payload = people[row["participant_id"]]
+        expected = payload if payload == "pid-plain" else "'" + payload
+        assert row["external_id"] == expected and row["study_id"] == expected, row
+        assert row["session_id"] == "s-1"
+        assert (row["timid"], row["far"]) == ("-3", "-2")
+    # No cell of the file starts a formula any more.
+    for row in rows:
+        for cell in row.values():
+            assert not cell.startswith(("=", "+", "@", "\t", "\r")), cell
+            assert not cell.startswith("-") or cell.lstrip("-").replace(".", "").isdigit(), cell
+    # The JSON export keeps the exact values.
+    exact = {
+        r["participant_id"]: r["external_id"]
+        for r in client.get("/api/v1/responses", headers=admin_headers).json()
+    }
+    assert exact == people

@@ -272,11 +272,11 @@ def test_assignment_prefers_least_rated_clips(
     from app.services.survey import clip_loads, create_participant
 
     settings = make_settings(clips_per_participant=2)
-    first, _ = create_participant(db_session, settings, platform="api", seed=1)
+    first, _, _ = create_participant(db_session, settings, platform="api", seed=1)
     held = set(
         db_session.scalars(select(Assignment.clip_id).where(Assignment.participant_id == first.id))
     )
-    second, _ = create_participant(db_session, settings, platform="api", seed=1)
+    second, _, _ = create_participant(db_session, settings, platform="api", seed=1)
     got = set(
         db_session.scalars(select(Assignment.clip_id).where(Assignment.participant_id == second.id))
     )
@@ -292,7 +292,7 @@ def test_assignment_order_is_reproducible_from_the_seed(
     settings = make_settings(clips_per_participant=4, assignment_hold_hours=1e-9)
     orders = []
     for seed in (7, 7, 8):
-        p, _ = create_participant(db_session, settings, platform="api", seed=seed)
+        p, _, _ = create_participant(db_session, settings, platform="api", seed=seed)
         orders.append(
             list(
                 db_session.scalars(
@@ -306,28 +306,27 @@ def test_assignment_order_is_reproducible_from_the_seed(
     assert sorted(orders[2]) == sorted(orders[0]) == imported_clips
 
 
-def test_insert_race_on_the_unique_constraint_returns_the_winners_id(
-    client: TestClient, imported_clips: list[str], monkeypatch: pytest.MonkeyPatch
+def test_a_row_stored_by_a_concurrent_winner_decides_the_answer(
+    client: TestClient, imported_clips: list[str], db_session: Session
 ) -> None:
-    # Make the pre-insert check miss the stored row, as when two identical submissions pass
-    # it at the same instant: the loser's INSERT hits uq_responses_participant_id_clip_id.
-    from app.services import survey
-
+    # As when an identical submission commits between this one's start and its INSERT: the
+    # INSERT finds the pair taken (ON CONFLICT DO NOTHING) and the stored row decides.
     pid, auth, _ = start(client)
     clip = client.get(f"/api/v1/participants/{pid}/next", headers=auth).json()["clip_id"]
-    first = client.post("/api/v1/responses", json=answer(pid, clip), headers=auth)
-    real = survey._existing
-    calls = {"n": 0}
-
-    def miss_once(*args: Any) -> Any:
-        calls["n"] += 1
-        return None if calls["n"] == 1 else real(*args)
-
-    monkeypatch.setattr(survey, "_existing", miss_once)
-    again = client.post("/api/v1/responses", json=answer(pid, clip), headers=auth)
-    assert (again.status_code, again.json()) == (200, first.json())
-    calls["n"] = 0
+    body = answer(pid, clip)
+    winner = Response(
+        participant_id=pid,
+        clip_id=clip,
+        watched_s=body["watched_s"],
+        **body["behavior"],
+        **body["attention"],
+    )
+    db_session.add(winner)
+    db_session.commit()
+    again = client.post("/api/v1/responses", json=body, headers=auth)
+    assert (again.status_code, again.json()) == (200, {"response_id": winner.id})
     changed = answer(pid, clip)
     changed["attention"]["far"] = 2
     conflict = client.post("/api/v1/responses", json=changed, headers=auth)
-    assert conflict.status_code == 409
+    assert conflict.status_code == 409 and str(winner.id) in conflict.json()["detail"]
+    assert len(db_session.scalars(select(Response)).all()) == 1

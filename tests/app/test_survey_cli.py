@@ -20,7 +20,7 @@ from app.settings import get_settings
 def env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
     url = f"sqlite:///{tmp_path / 'cli.db'}"
     monkeypatch.setenv("TDBM_DATABASE_URL", url)
-    monkeypatch.setenv("TDBM_ADMIN_TOKEN", "cli-token")
+    monkeypatch.setenv("TDBM_ADMIN_TOKEN", "cli-token-" + "x" * 32)
     get_settings.cache_clear()
     yield url
     get_settings.cache_clear()
@@ -79,6 +79,19 @@ def test_serve_refuses_without_admin_token(env: str, monkeypatch: pytest.MonkeyP
     get_settings.cache_clear()
     result = CliRunner().invoke(cli, ["serve", "--port", "1"])
     assert result.exit_code == 1 and "TDBM_ADMIN_TOKEN is not set" in result.output
+
+
+@pytest.mark.parametrize("token", ["x", "0123456789" * 3 + "1"])
+def test_serve_refuses_a_weak_admin_token(
+    env: str, monkeypatch: pytest.MonkeyPatch, token: str
+) -> None:
+    CliRunner().invoke(cli, ["db", "upgrade"])
+    monkeypatch.setenv("TDBM_ADMIN_TOKEN", token)
+    get_settings.cache_clear()
+    result = CliRunner().invoke(cli, ["serve", "--port", "1"])
+    assert result.exit_code == 1
+    assert f"TDBM_ADMIN_TOKEN is {len(token)} characters long" in result.output
+    assert "at least 32" in result.output and "Traceback" not in result.output
 
 
 def test_serve_refuses_a_bad_clips_dir_in_one_line(

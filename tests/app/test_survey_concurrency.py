@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -87,3 +88,70 @@ def test_fifty_participants_submitting_at_once_lose_nothing(
     # Assignment stayed balanced although the participants started at the same instant.
     loads = Counter(clip for _, clip in rows)
     assert max(loads.values()) - min(loads.values()) <= 1, loads
+
+
+def test_two_hundred_arrivals_at_once_wait_briefly_and_all_start(
+    live_server: Any, imported_clips: list[str], db_session: Session
+) -> None:
+    # Fewer slots (4) than the thread pool has threads (40): before issue #12 a pool smaller
+    # than the thread pool deadlocked here until the 30 s pool timeout gave 500s.
+    server = live_server(clips_per_participant=CLIPS_EACH, max_concurrent_requests=4)
+    n = 200
+    start = threading.Barrier(n)
+    statuses: list[int] = []
+    lock = threading.Lock()
+    limits = httpx.Limits(max_connections=n)
+    with httpx.Client(base_url=server.url, timeout=120.0, limits=limits) as client:
+
+        def arrive(i: int) -> str:
+            start.wait()
+            while True:
+                r = client.post("/api/v1/participants", json={"external_id": f"burst-{i}"})
+                with lock:
+                    statuses.append(r.status_code)
+                if r.status_code == 503 and "retry-after" in r.headers:
+                    time.sleep(float(r.headers["retry-after"]))
+                    continue
+                assert r.status_code == 201, r.text
+                return r.json()["participant_id"]
+
+        with ThreadPoolExecutor(n) as pool:
+            ids = list(pool.map(arrive, range(n)))
+    assert len(set(ids)) == n and set(statuses) <= {201, 503}
+    assert db_session.scalar(select(func.count()).select_from(Participant)) == n
+    loads = Counter(db_session.scalars(select(Assignment.clip_id)))
+    assert max(loads.values()) - min(loads.values()) <= 1, loads
+
+
+def test_overload_is_a_503_with_retry_after_not_an_error(
+    live_server: Any, imported_clips: list[str], monkeypatch: Any
+) -> None:
+    from app.services import survey
+
+    real = survey.next_clip
+
+    def slow(*args: Any) -> Any:
+        time.sleep(0.6)  # a handler that holds its slot for a while
+        return real(*args)
+
+    monkeypatch.setattr(survey, "next_clip", slow)
+    for queued, timeout in ((0, 10.0), (10, 0.2)):  # queue full; waited too long
+        server = live_server(
+            max_concurrent_requests=1,
+            max_queued_requests=queued,
+            queue_timeout_s=timeout,
+            retry_after_s=3,
+        )
+        with httpx.Client(base_url=server.url, timeout=30.0) as client:
+            created = client.post("/api/v1/participants", json={}).json()
+            url = f"/api/v1/participants/{created['participant_id']}/next"
+            auth = {"Authorization": f"Bearer {created['token']}"}
+            with ThreadPoolExecutor(4) as pool:
+                replies = list(
+                    pool.map(lambda _, u=url, a=auth: client.get(u, headers=a), range(4))
+                )
+        codes = sorted(r.status_code for r in replies)
+        assert codes[0] == 200 and 503 in codes and set(codes) <= {200, 503}, codes
+        for r in replies:
+            if r.status_code == 503:
+                assert r.headers["retry-after"] == "3" and "retry in 3 s" in r.json()["detail"]

@@ -1,0 +1,143 @@
+"""How ``tdbm serve`` runs the app under uvicorn: timeouts, worker lifecycle, file limits.
+
+- **Header timeout**: uvicorn limits the idle time between requests (``timeout_keep_alive``)
+  but not how long a client may take to send a request's headers, so 3,000 clients each
+  sending a header line every 5 s were all held open (issue #12).
+  :class:`HeaderTimeoutProtocol` (uvicorn's httptools protocol plus a timer) answers 408 and
+  closes a connection whose headers are not complete ``header_timeout_s`` after it opened or
+  after its request's first byte. The body deadline is enforced by app.web.limits.
+- **Open files**: the soft limit on open files is raised to the hard limit at start-up, so
+  the connection count is bounded by the machine, not by a default of 1,024.
+- **Workers**: ``--workers N`` uses uvicorn's own supervisor (it restarts a worker that dies
+  and stops them all on SIGINT/SIGTERM). A master killed with SIGKILL cannot stop anything,
+  so every worker also watches its parent (:func:`watch_master`) and shuts down when it is
+  gone; the port is then free for the next ``tdbm serve`` within a second.
+
+In a deployment the reverse proxy (``deploy/Caddyfile``) adds TLS, its own header and body
+timeouts and the body cap in front of these (docs/survey.md, "Deployment").
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import resource
+from typing import Any
+
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+from app.heavy import watch_parent
+
+__all__ = [
+    "HeaderTimeoutProtocol",
+    "MASTER_PID_ENV",
+    "raise_open_file_limit",
+    "serve",
+    "watch_master",
+]
+
+log = logging.getLogger("tdbm.app")
+
+#: Set by ``tdbm serve --workers N`` for its workers: the master's pid.
+MASTER_PID_ENV = "TDBM_SERVE_MASTER_PID"
+
+REQUEST_TIMEOUT_RESPONSE = (
+    b"HTTP/1.1 408 Request Timeout\r\ncontent-type: text/plain; charset=utf-8\r\n"
+    b"content-length: 26\r\nconnection: close\r\n\r\nrequest headers too slow.\n"
+)
+
+
+class HeaderTimeoutProtocol(HttpToolsProtocol):
+    """uvicorn's httptools protocol, closing connections that send their headers too slowly."""
+
+    #: Seconds a client has for a request's headers (from the settings when None).
+    header_timeout_s: float | None = None
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._header_timer: asyncio.TimerHandle | None = None
+        if self.header_timeout_s is None:
+            from app.settings import get_settings
+
+            type(self).header_timeout_s = get_settings().header_timeout_s
+
+    def _arm_header_timer(self) -> None:
+        self._cancel_header_timer()
+        assert self.header_timeout_s is not None
+        self._header_timer = self.loop.call_later(self.header_timeout_s, self._headers_too_slow)
+
+    def _cancel_header_timer(self) -> None:
+        if self._header_timer is not None:
+            self._header_timer.cancel()
+            self._header_timer = None
+
+    def _headers_too_slow(self) -> None:
+        self._header_timer = None
+        if not self.transport.is_closing():
+            self.transport.write(REQUEST_TIMEOUT_RESPONSE)
+            self.transport.close()
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._arm_header_timer()
+
+    def on_message_begin(self) -> None:
+        super().on_message_begin()
+        self._arm_header_timer()
+
+    def on_headers_complete(self) -> None:
+        self._cancel_header_timer()
+        super().on_headers_complete()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._cancel_header_timer()
+        super().connection_lost(exc)
+
+
+def raise_open_file_limit() -> int:
+    """Raise the soft limit on open files to the hard limit; returns the limit in force."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard == resource.RLIM_INFINITY or soft < hard:
+        target = hard if hard != resource.RLIM_INFINITY else max(soft, 65_536)
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+            soft = target
+        except (ValueError, OSError) as exc:  # a container may refuse; keep what we have
+            log.warning("could not raise the open-file limit from %d: %s", soft, exc)
+    return soft
+
+
+def watch_master() -> None:
+    """In a ``--workers`` worker: shut down when the master that started it is gone (also when
+    it went while this worker was still starting: then at once)."""
+    master = os.environ.get(MASTER_PID_ENV)
+    if master and int(master) != os.getpid():
+        watch_parent(int(master))
+
+
+def serve(app: Any, *, host: str, port: int, workers: int, header_timeout_s: float) -> None:
+    """Run uvicorn: ``app`` itself with one worker, else the ``app.main:create_served_app``
+    factory in ``workers`` processes (each builds its app from the TDBM_* environment)."""
+    import uvicorn
+
+    raise_open_file_limit()
+    HeaderTimeoutProtocol.header_timeout_s = header_timeout_s
+    common: dict[str, Any] = {
+        "host": host,
+        "port": port,
+        "http": HeaderTimeoutProtocol,
+        "proxy_headers": True,
+        "timeout_keep_alive": 5,
+        "timeout_graceful_shutdown": 10,
+        # A worker that is still importing on a loaded machine is not hung: uvicorn's 5 s
+        # default killed and restarted workers in a loop under load.
+        "timeout_worker_healthcheck": 30,
+        "log_level": "info",
+    }
+    if workers > 1:
+        os.environ[MASTER_PID_ENV] = str(os.getpid())
+        os.environ["TDBM_HEADER_TIMEOUT_S"] = str(header_timeout_s)
+        uvicorn.run("app.main:create_served_app", factory=True, workers=workers, **common)
+    else:
+        uvicorn.run(app, **common)
