@@ -162,6 +162,7 @@ def test_every_documented_status_is_really_returned(
             c.get(path, headers=admin)
             c.get(path)  # 401
         c.get("/api/v1/responses?format=xml", headers=admin)  # 422
+        c.get("/api/v1/clips?feature_set=nope", headers=admin)  # 422
         c.post("/api/v1/fits", json={}, headers=admin)  # 422: too few responses
         c.post("/api/v1/fits", json={})  # 401
         assert dashboard_login(c, admin["Authorization"][7:]).status_code == 303

@@ -101,7 +101,7 @@ def test_extended_feature_outside_the_paper_set_is_refused(extended_client, admi
     _survey(client, feats, 4)
     r = client.post("/api/v1/fits", json={"behavior_features": ["thw_min"]}, headers=admin_headers)
     assert r.status_code == 422
-    assert "feature_set 'extended'" in r.json()["detail"]
+    assert "feature_set 'extended'" in r.json()["detail"][0]["msg"]
     r = client.post("/api/v1/fits", json={"feature_set": "all"}, headers=admin_headers)
     assert r.status_code == 422
 
@@ -136,4 +136,4 @@ def test_extended_fit_on_clips_without_extended_features_says_why(
         assert client.post("/api/v1/responses", json=body, headers=auth).status_code == 201
         r = client.post("/api/v1/fits", json={"feature_set": "extended"}, headers=admin_headers)
         assert r.status_code == 422
-        assert "have no 'extended' features in their manifest" in r.json()["detail"]
+        assert "have no 'extended' features in their manifest" in r.json()["detail"][0]["msg"]

@@ -167,7 +167,7 @@ def live_site(folder: Path, manifest: Path, **overrides: Any) -> Iterator[LiveSi
         engine.dispose()
     values: dict[str, Any] = {
         "database_url": url,
-        "admin_token": "browser-test-admin-token-0123",
+        "admin_token": "browser-test-admin-token-0123456789",
         "clips_per_participant": 3,
         "clips_dir": None,
         "demo": False,
