@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import sqlite3
 import threading
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +77,42 @@ def _normalise_url(url: str) -> str:
     return parsed.render_as_string(hide_password=False)
 
 
+class _FifoLock:
+    """A lock handed to its waiters in arrival order.
+
+    ``threading.Lock`` lets whichever thread the scheduler wakes first take it, so under 50
+    writers a few waited seconds while others went round several times (the p99 of a response).
+    Here the releasing thread hands the lock to the longest waiter.
+    """
+
+    def __init__(self) -> None:
+        self._guard = threading.Lock()
+        self._held = False
+        self._waiters: deque[threading.Event] = deque()
+
+    def acquire(self, timeout: float) -> bool:
+        with self._guard:
+            if not self._held:
+                self._held = True
+                return True
+            turn = threading.Event()
+            self._waiters.append(turn)
+        if turn.wait(timeout):
+            return True
+        with self._guard:
+            if turn.is_set():  # handed over just as the wait ran out
+                return True
+            self._waiters.remove(turn)
+            return False
+
+    def release(self) -> None:
+        with self._guard:
+            if self._waiters:
+                self._waiters.popleft().set()  # still held: now by the next in line
+            else:
+                self._held = False
+
+
 class _QueuedWriterConnection(sqlite3.Connection):
     """A pysqlite connection whose write transactions queue on :attr:`write_lock`.
 
@@ -83,7 +120,7 @@ class _QueuedWriterConnection(sqlite3.Connection):
     shares one lock; the lock is released when the transaction ends (commit, rollback, close).
     """
 
-    write_lock: threading.Lock
+    write_lock: _FifoLock
     _holds_write_lock = False
 
     def begin_immediate(self) -> None:
@@ -137,7 +174,7 @@ def make_engine(url: str, *, pool_size: int = 5, **kwargs: Any) -> Engine:
             for key in ("pool_size", "max_overflow", "pool_timeout"):
                 kwargs.pop(key)
         factory = type("_EngineWriterConnection", (_QueuedWriterConnection,), {})
-        factory.write_lock = threading.Lock()
+        factory.write_lock = _FifoLock()
         engine = create_engine(
             url,
             connect_args={"check_same_thread": False, "timeout": 30, "factory": factory},

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import secrets
@@ -44,7 +45,7 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -267,6 +268,142 @@ def start_server(
 # --------------------------------------------------------------------------- the clients
 
 
+class TransportError(Exception):
+    """The connection broke (reset, closed mid-answer) or the answer did not come in time."""
+
+
+@dataclass
+class Reply:
+    status_code: int
+    headers: dict[str, str]
+    content: bytes
+
+    def json(self) -> Any:
+        return json.loads(self.content)
+
+    @property
+    def text(self) -> str:
+        return self.content.decode(errors="replace")
+
+
+class LoopbackClient:
+    """One keep-alive HTTP/1.1 connection to the server under test, like a participant's tab.
+
+    Why not httpx for the load: with 50 requests in flight on one ``AsyncClient`` it spends
+    4.6 ms of CPU per request (1.0 ms with one client per task) against the server's ~1.3 ms
+    for a response, so on two shared cores it measured mostly itself; this client spends
+    0.05 ms (measured against ``/healthz`` in one run). It speaks only what this server sends:
+    ``Content-Length`` or chunked bodies.
+    """
+
+    def __init__(self, url: str, timeout_s: float = 60.0) -> None:
+        host, _, port = url.removeprefix("http://").partition(":")
+        self.host, self.port, self.timeout_s = host, int(port), timeout_s
+        self._reader: asyncio.StreamReader | None = None
+        self._writer: asyncio.StreamWriter | None = None
+
+    async def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        json: Any = None,
+        headers: dict[str, str] | None = None,
+    ) -> Reply:
+        body = b"" if json is None else _json_bytes(json)
+        lines = [f"{method} {path} HTTP/1.1", f"Host: {self.host}:{self.port}"]
+        lines.append(f"Content-Length: {len(body)}")
+        if json is not None:
+            lines.append("Content-Type: application/json")
+        lines += [f"{k}: {v}" for k, v in (headers or {}).items()]
+        data = ("\r\n".join(lines) + "\r\n\r\n").encode() + body
+        try:
+            if self._writer is None:
+                self._reader, self._writer = await asyncio.open_connection(self.host, self.port)
+            self._writer.write(data)
+            reply = await asyncio.wait_for(self._read(), self.timeout_s)
+        except (
+            OSError,
+            asyncio.IncompleteReadError,
+            asyncio.LimitOverrunError,
+            TimeoutError,
+        ) as exc:
+            await self.close()
+            raise TransportError(f"{type(exc).__name__}: {exc}") from None
+        if reply.headers.get("connection", "").lower() == "close":
+            await self.close()
+        return reply
+
+    async def _read(self) -> Reply:
+        assert self._reader is not None
+        head = await self._reader.readuntil(b"\r\n\r\n")
+        status_line, *header_lines = head.decode("latin-1").split("\r\n")
+        status = int(status_line.split(" ", 2)[1])
+        headers = {}
+        for line in header_lines:
+            if line:
+                name, _, value = line.partition(":")
+                headers[name.strip().lower()] = value.strip()
+        if "content-length" in headers:
+            content = await self._reader.readexactly(int(headers["content-length"]))
+        elif headers.get("transfer-encoding", "").lower() == "chunked":
+            parts = []
+            while size := int((await self._reader.readuntil(b"\r\n")).strip(), 16):
+                parts.append(await self._reader.readexactly(size))
+                await self._reader.readexactly(2)
+            await self._reader.readuntil(b"\r\n")
+            content = b"".join(parts)
+        else:
+            content = b""
+        return Reply(status, headers, content)
+
+    async def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            with contextlib.suppress(OSError):
+                await self._writer.wait_closed()
+        self._reader = self._writer = None
+
+
+def _json_bytes(value: Any) -> bytes:
+    return json.dumps(value, separators=(",", ":")).encode()
+
+
+class HttpxClient:
+    """The same interface over one ``httpx.AsyncClient`` shared by every virtual client: the
+    load generator of issue #12, kept to reproduce its figures (``--client httpx``)."""
+
+    def __init__(self, shared: httpx.AsyncClient) -> None:
+        self._shared = shared
+
+    async def request(
+        self, method: str, path: str, *, json: Any = None, headers: dict[str, str] | None = None
+    ) -> Reply:
+        try:
+            r = await self._shared.request(method, path, json=json, headers=headers)
+        except httpx.HTTPError as exc:
+            raise TransportError(f"{type(exc).__name__}: {exc}") from None
+        return Reply(r.status_code, dict(r.headers), r.content)
+
+    async def close(self) -> None:
+        pass
+
+
+@contextlib.asynccontextmanager
+async def virtual_clients(url: str, n: int, kind: str) -> AsyncIterator[list[Any]]:
+    """``n`` clients: a connection each (``raw``), or one shared httpx pool (``httpx``)."""
+    if kind == "raw":
+        clients: list[Any] = [LoopbackClient(url) for _ in range(n)]
+        try:
+            yield clients
+        finally:
+            for c in clients:
+                await c.close()
+        return
+    async with http_client(url, n) as shared:
+        yield [HttpxClient(shared)] * n
+
+
 @dataclass
 class Tally:
     """Latencies [s] per request kind, errors with a sample of their reasons, 503 retries."""
@@ -289,7 +426,7 @@ class Tally:
 
 
 async def call(
-    client: httpx.AsyncClient,
+    client: Any,
     tally: Tally,
     kind: str,
     method: str,
@@ -297,18 +434,18 @@ async def call(
     *,
     retries: int = 5,
     **kwargs: Any,
-) -> httpx.Response | None:
+) -> Reply | None:
     """One request; 503 + Retry-After and transport errors are retried (the body is the same,
     and every survey write is idempotent or safe to repeat). Latency counts from the first try."""
     t0 = time.perf_counter()
     for attempt in range(retries + 1):
         try:
             r = await client.request(method, url, **kwargs)
-        except httpx.HTTPError as exc:
+        except TransportError as exc:
             if attempt == retries:
-                tally.error(f"{kind}: {type(exc).__name__}: {exc}")
+                tally.error(f"{kind}: {exc}")
                 return None
-            tally.error(f"{kind}: {type(exc).__name__} (retried)")
+            tally.error(f"{kind}: {str(exc).partition(':')[0]} (retried)")
             await asyncio.sleep(0.2)
             continue
         if r.status_code == 503 and "retry-after" in r.headers and attempt < retries:
@@ -347,7 +484,7 @@ class Person:
         return {"Authorization": f"Bearer {self.token}"}
 
 
-async def create(client: httpx.AsyncClient, tally: Tally, external_id: str) -> Person | None:
+async def create(client: Any, tally: Tally, external_id: str) -> Person | None:
     r = await call(
         client, tally, "create", "POST", "/api/v1/participants", json={"external_id": external_id}
     )
@@ -358,7 +495,7 @@ async def create(client: httpx.AsyncClient, tally: Tally, external_id: str) -> P
 
 
 async def respond(
-    client: httpx.AsyncClient, tally: Tally, person: Person, clip: str, rng: np.random.Generator
+    client: Any, tally: Tally, person: Person, clip: str, rng: np.random.Generator
 ) -> None:
     r = await call(
         client,
@@ -374,7 +511,7 @@ async def respond(
 
 
 async def take_survey(
-    client: httpx.AsyncClient, tally: Tally, external_id: str, rng: np.random.Generator
+    client: Any, tally: Tally, external_id: str, rng: np.random.Generator
 ) -> Person | None:
     """What a participant's pages do: create, then next/respond until 204."""
     person = await create(client, tally, external_id)
@@ -443,12 +580,14 @@ class Row:
     load: str
 
 
-async def ceiling_rate(url: str, path: str, n: int, seconds: float) -> tuple[float, Tally]:
+async def ceiling_rate(
+    url: str, path: str, n: int, seconds: float, kind: str
+) -> tuple[float, Tally]:
     tally = Tally()
-    async with http_client(url, n) as client:
+    async with virtual_clients(url, n, kind) as clients:
 
-        async def job(_: int) -> bool:
-            await call(client, tally, "ceiling", "GET", path, retries=0)
+        async def job(i: int) -> bool:
+            await call(clients[i], tally, "ceiling", "GET", path, retries=0)
             return True
 
         wall = await closed_loop(n, seconds, job)
@@ -456,15 +595,22 @@ async def ceiling_rate(url: str, path: str, n: int, seconds: float) -> tuple[flo
 
 
 async def measure(
-    backend: str, url: str, db_url: str, n: int, seconds: float, ceiling: float, run: str
+    backend: str,
+    url: str,
+    db_url: str,
+    n: int,
+    seconds: float,
+    ceiling: float,
+    run: str,
+    kind: str,
 ) -> Row:
     load0 = os.getloadavg()[0]
     tally = Tally()
     people: list[Person] = []
-    async with http_client(url, n) as client:
+    async with virtual_clients(url, n, kind) as clients:
 
         async def create_job(i: int) -> bool:
-            person = await create(client, tally, f"{run}-c{n}-{i}-{len(people)}")
+            person = await create(clients[i], tally, f"{run}-c{n}-{i}-{len(people)}")
             if person is not None:
                 people.append(person)
             return True
@@ -482,7 +628,7 @@ async def measure(
                 return False
             person = queue.pop()
             for clip in clips[person.participant_id]:
-                await respond(client, tally, person, clip, rngs[i])
+                await respond(clients[i], tally, person, clip, rngs[i])
             return True
 
         respond_wall = await closed_loop(n, seconds, respond_job)
@@ -492,7 +638,7 @@ async def measure(
         flow = Tally()
 
         async def flow_job(i: int) -> bool:
-            await take_survey(client, flow, f"{run}-f{n}-{i}-{secrets.token_hex(4)}", rngs[i])
+            await take_survey(clients[i], flow, f"{run}-f{n}-{i}-{secrets.token_hex(4)}", rngs[i])
             return True
 
         flow_wall = await closed_loop(n, seconds, flow_job)
@@ -535,16 +681,16 @@ class Burst:
     load: str
 
 
-async def burst(backend: str, url: str, db_url: str, arrivals: int, run: str) -> Burst:
+async def burst(backend: str, url: str, db_url: str, arrivals: int, run: str, kind: str) -> Burst:
     """``arrivals`` participants starting uniformly within one second, each taking the survey."""
     load0 = os.getloadavg()[0]
     tally = Tally()
-    async with http_client(url, arrivals) as client:
+    async with virtual_clients(url, arrivals, kind) as clients:
 
         async def arrive(i: int) -> Person | None:
             await asyncio.sleep(i / arrivals)
             return await take_survey(
-                client, tally, f"{run}-burst-{i}", np.random.default_rng([11, i])
+                clients[i], tally, f"{run}-burst-{i}", np.random.default_rng([11, i])
             )
 
         t0 = time.perf_counter()
@@ -623,7 +769,9 @@ def run_backend(backend: str, args: argparse.Namespace) -> tuple[list[Row], Burs
             run = secrets.token_hex(3)
             rows = []
             for n in args.concurrency:
-                ceiling, ctally = asyncio.run(ceiling_rate(server.url, path, n, args.seconds))
+                ceiling, ctally = asyncio.run(
+                    ceiling_rate(server.url, path, n, args.seconds, args.client)
+                )
                 print(
                     f"  {label}, {n} clients: ceiling {ceiling:.0f} req/s on {path}"
                     f" ({ctally.errors} errors)"
@@ -637,7 +785,9 @@ def run_backend(backend: str, args: argparse.Namespace) -> tuple[list[Row], Burs
                         3 * args.seconds,
                         workers,
                     )
-                row = asyncio.run(measure(label, server.url, db_url, n, args.seconds, ceiling, run))
+                row = asyncio.run(
+                    measure(label, server.url, db_url, n, args.seconds, ceiling, run, args.client)
+                )
                 if spy is not None:
                     spy.wait(60)
                 print(
@@ -648,7 +798,7 @@ def run_backend(backend: str, args: argparse.Namespace) -> tuple[list[Row], Burs
                 rows.append(row)
             result = None
             if args.burst:
-                result = asyncio.run(burst(label, server.url, db_url, args.burst, run))
+                result = asyncio.run(burst(label, server.url, db_url, args.burst, run, args.client))
                 print(
                     f"  {label}, burst of {args.burst}: {result.errors} errors, "
                     f"{result.stored}/{result.acknowledged} stored in {result.wall_s:.1f} s"
@@ -773,6 +923,13 @@ def main() -> None:
             "TDBM_BENCH_POSTGRES_URL", os.environ.get("TDBM_TEST_POSTGRES_URL", DEFAULT_POSTGRES)
         ),
     )
+    parser.add_argument(
+        "--client",
+        choices=("raw", "httpx"),
+        default="raw",
+        help="raw: one lean keep-alive connection per virtual client (LoopbackClient); httpx: "
+        "one shared httpx pool, as the issue's measurements were made",
+    )
     parser.add_argument("--sql", action="store_true", help="only count SQL per request")
     parser.add_argument(
         "--pythonpath",
@@ -795,7 +952,8 @@ def main() -> None:
         return
     print(
         f"survey load, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} "
-        f"at start; phases of {args.seconds:g} s, {N_CLIPS} clips, {CLIPS_EACH} each"
+        f"at start; phases of {args.seconds:g} s, {N_CLIPS} clips, {CLIPS_EACH} each, "
+        f"{args.client} client"
     )
     rows: list[Row] = []
     bursts: list[Burst] = []
