@@ -330,3 +330,58 @@ def test_a_row_stored_by_a_concurrent_winner_decides_the_answer(
     conflict = client.post("/api/v1/responses", json=changed, headers=auth)
     assert conflict.status_code == 409 and str(winner.id) in conflict.json()["detail"]
     assert len(db_session.scalars(select(Response)).all()) == 1
+
+
+def test_load_counters_follow_the_definition_through_every_kind_of_write(
+    make_settings: Any, db_session: Session, imported_clips: list[str], client: TestClient
+) -> None:
+    import time
+
+    from app.schemas import ResponseIn
+    from app.services.survey import (
+        clip_loads,
+        create_participant,
+        current_loads,
+        recount_loads,
+        submit_response,
+    )
+
+    settings = make_settings(clips_per_participant=3, assignment_hold_hours=0.5 / 3600)
+
+    def check() -> None:
+        db_session.expire_all()
+        assert current_loads(db_session) == clip_loads(db_session, settings)
+
+    people = [create_participant(db_session, settings, platform="api", seed=s) for s in (1, 2)]
+    check()  # two starts: holds counted
+
+    def rate(started: Any, n: int) -> None:
+        clips = db_session.scalars(
+            select(Assignment.clip_id)
+            .where(Assignment.participant_id == started.participant.id)
+            .order_by(Assignment.position)
+        ).all()
+        for clip in clips[:n]:
+            body = ResponseIn.model_validate(answer(started.participant.id, clip))
+            submit_response(db_session, body, participant_id=started.participant.id)
+
+    rate(people[0], 1)
+    check()  # a held assignment became a response
+    time.sleep(0.6)  # both holds expire ...
+    create_participant(db_session, settings, platform="api", seed=3)
+    check()  # ... and the next start releases them
+    released = db_session.scalars(
+        select(Participant.hold_released_at).where(Participant.id == people[1].participant.id)
+    ).one()
+    assert released is not None
+    rate(people[1], 3)  # a released participant comes back and finishes
+    check()
+    assert db_session.get(Participant, people[1].participant.id).completed_at is not None
+    # A participant deleted by hand (withdrawal): the start-up recount repairs the counters.
+    db_session.execute(
+        text("DELETE FROM participants WHERE id = :p"), {"p": people[0].participant.id}
+    )
+    db_session.commit()
+    assert current_loads(db_session) != clip_loads(db_session, settings)
+    recount_loads(db_session, settings)
+    check()
