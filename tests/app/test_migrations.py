@@ -94,3 +94,92 @@ def test_demo_mode_generates_and_prints_a_token(
     app = create_app(Settings(database_url=db_url, admin_token=None, demo=True))
     token = app.state.admin_token
     assert len(token) >= 24 and token in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "backend", ["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)]
+)
+def test_survey_load_migration_fills_the_clip_loads_from_existing_rows(
+    request: pytest.FixtureRequest, tmp_path: Path, backend: str
+) -> None:
+    from sqlalchemy import text
+
+    url = _fresh_url(request, tmp_path, backend)
+    upgrade(url, "0003_practice")  # the revision before 0002_survey_load
+    engine = make_engine(url)
+    try:
+        clip = {
+            "vehicle_id": 1,
+            "source": "s",
+            "start_frame": 0,
+            "end_frame": 9,
+            "fps": 30.0,
+            "width": 16,
+            "height": 9,
+            "duration_s": 2.0,
+            "video_path": "v",
+            "features": "{}",
+            "manifest_path": "m",
+            "imported_at": "2026-01-01T00:00:00+00:00",
+            "active": True,
+        }
+        who = {
+            "token_hash": "0" * 64,
+            "created_at": "2026-01-01T00:00:00+00:00",
+            "completion_code": "C",
+            "platform": "api",
+            "seed": 0,
+        }
+        ratings = ", ".join(("1",) * 10)
+        with engine.begin() as conn:
+            for c in ("a", "b", "c"):
+                conn.execute(
+                    text(
+                        "INSERT INTO clips (clip_id, vehicle_id, source, start_frame, end_frame, "
+                        "fps, width, height, duration_s, video_path, features, manifest_path, "
+                        "imported_at, active) VALUES (:clip_id, :vehicle_id, :source, "
+                        ":start_frame, :end_frame, :fps, :width, :height, :duration_s, "
+                        ":video_path, :features, :manifest_path, :imported_at, :active)"
+                    ),
+                    clip | {"clip_id": c},
+                )
+            for pid, done in (("p1", None), ("p2", "2026-01-01T01:00:00+00:00")):
+                conn.execute(
+                    text(
+                        "INSERT INTO participants (id, token_hash, created_at, completed_at, "
+                        "completion_code, platform, seed) VALUES (:id, :token_hash, "
+                        ":created_at, :done, :completion_code, :platform, :seed)"
+                    ),
+                    who | {"id": pid, "done": done},
+                )
+            # p1 (unfinished) holds a and b and has rated a; p2 (finished) rated b and c.
+            for pid, c, position in (
+                ("p1", "a", 1),
+                ("p1", "b", 2),
+                ("p2", "b", 1),
+                ("p2", "c", 2),
+            ):
+                conn.execute(
+                    text(
+                        "INSERT INTO assignments (participant_id, clip_id, position, created_at) "
+                        "VALUES (:p, :c, :n, '2026-01-01T00:00:00+00:00')"
+                    ),
+                    {"p": pid, "c": c, "n": position},
+                )
+            for pid, c in (("p1", "a"), ("p2", "b"), ("p2", "c")):
+                conn.execute(
+                    text(
+                        "INSERT INTO responses (participant_id, clip_id, created_at, watched_s, "
+                        "aggressive, reckless, threatening, careful, cautious, timid, following, "
+                        f"preceding, adjacent, far) VALUES (:p, :c, '2026-01-01T00:10:00+00:00', "
+                        f"2.0, {ratings})"
+                    ),
+                    {"p": pid, "c": c},
+                )
+        upgrade(url)
+        with engine.connect() as conn:
+            loads = dict(conn.execute(text("SELECT clip_id, assignment_load FROM clips")).all())
+        # a: one response; b: p2's response + p1's held, unrated assignment; c: one response.
+        assert loads == {"a": 1, "b": 2, "c": 1}
+    finally:
+        engine.dispose()
