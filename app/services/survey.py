@@ -169,6 +169,22 @@ class NextClip:
     total: int
 
 
+def _unrated_per_clip(*where: Any) -> Any:
+    """Clip id → number of assignments (matching ``where``) that have no response yet."""
+    return (
+        select(Assignment.clip_id, func.count())
+        .outerjoin(
+            Response,
+            and_(
+                Response.participant_id == Assignment.participant_id,
+                Response.clip_id == Assignment.clip_id,
+            ),
+        )
+        .where(Response.id.is_(None), *where)
+        .group_by(Assignment.clip_id)
+    )
+
+
 def clip_loads(session: Session, settings: Settings) -> dict[str, int]:
     """Active clip id → stored responses + unrated assignments still held, counted from the rows.
 
@@ -182,20 +198,9 @@ def clip_loads(session: Session, settings: Settings) -> dict[str, int]:
         if clip_id in loads:
             loads[clip_id] += n
     cutoff = utcnow() - timedelta(hours=settings.assignment_hold_hours)
-    held = (
-        select(Assignment.clip_id, func.count())
-        .join(Participant, Participant.id == Assignment.participant_id)
-        .outerjoin(
-            Response,
-            and_(
-                Response.participant_id == Assignment.participant_id,
-                Response.clip_id == Assignment.clip_id,
-            ),
-        )
-        .where(Response.id.is_(None), Participant.completed_at.is_(None))
-        .where(Participant.created_at > cutoff)
-        .group_by(Assignment.clip_id)
-    )
+    held = _unrated_per_clip(
+        Participant.completed_at.is_(None), Participant.created_at > cutoff
+    ).join(Participant, Participant.id == Assignment.participant_id)
     for clip_id, n in session.execute(held):
         if clip_id in loads:
             loads[clip_id] += n
@@ -240,18 +245,7 @@ def release_expired_holds(session: Session, settings: Settings) -> int:
     released = session.scalars(_RELEASE_HOLDS, {"cutoff": cutoff, "now": now}).all()
     if not released:
         return 0
-    unrated = session.execute(
-        select(Assignment.clip_id, func.count())
-        .outerjoin(
-            Response,
-            and_(
-                Response.participant_id == Assignment.participant_id,
-                Response.clip_id == Assignment.clip_id,
-            ),
-        )
-        .where(Assignment.participant_id.in_(released), Response.id.is_(None))
-        .group_by(Assignment.clip_id)
-    ).all()
+    unrated = session.execute(_unrated_per_clip(Assignment.participant_id.in_(released))).all()
     _add_load(session, {clip_id: -n for clip_id, n in unrated})
     return len(released)
 

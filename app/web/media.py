@@ -61,6 +61,17 @@ def _cache_headers(request: Request) -> dict[str, str]:
     return {"Cache-Control": f"public, max-age={seconds}"}
 
 
+def _serve(request: Request, session: Any, clip_id: str, attr: str, media_type: str) -> Response:
+    """The clip's file (whole, ranges, or 304), looked up by id; 404 for a bad or unknown id."""
+    if not _valid(clip_id):
+        raise HTTPException(404, detail=f"no {attr.split('_')[0]} for clip {clip_id!r}")
+    path = _file(session, clip_id, attr)
+    response = FileResponse(
+        path, media_type=media_type, headers=_cache_headers(request), stat_result=path.stat()
+    )
+    return _unless_not_modified(request, response)
+
+
 @router.get(
     "/media/clips/{clip_id}/video.mp4",
     name="clip_video",
@@ -68,13 +79,7 @@ def _cache_headers(request: Request) -> dict[str, str]:
     responses=_media_responses("video/mp4"),
 )
 def clip_video(clip_id: str, request: Request, session: SessionDep) -> Response:
-    if not _valid(clip_id):
-        raise HTTPException(404, detail=f"no video for clip {clip_id!r}")
-    path = _file(session, clip_id, "video_path")
-    response = FileResponse(
-        path, media_type="video/mp4", headers=_cache_headers(request), stat_result=path.stat()
-    )
-    return _unless_not_modified(request, response)
+    return _serve(request, session, clip_id, "video_path", "video/mp4")
 
 
 @router.get(
@@ -84,13 +89,7 @@ def clip_video(clip_id: str, request: Request, session: SessionDep) -> Response:
     responses=_media_responses("image/png"),
 )
 def clip_poster(clip_id: str, request: Request, session: SessionDep) -> Response:
-    if not _valid(clip_id):
-        raise HTTPException(404, detail=f"no poster for clip {clip_id!r}")
-    path = _file(session, clip_id, "poster_path")
-    response = FileResponse(
-        path, media_type="image/png", headers=_cache_headers(request), stat_result=path.stat()
-    )
-    return _unless_not_modified(request, response)
+    return _serve(request, session, clip_id, "poster_path", "image/png")
 
 
 def _valid(clip_id: str) -> bool:

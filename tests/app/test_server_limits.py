@@ -6,10 +6,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -17,6 +15,7 @@ from typing import Any
 
 import httpx
 import pytest
+from serveprocess import ServeProcess
 
 from tests.app.test_survey_api import answer
 
@@ -152,12 +151,6 @@ def test_participants_are_answered_while_a_planner_batch_runs(
     assert client_post.status_code == 201, r.text
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _children(pid: int) -> list[int]:
     out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
     return [int(x) for x in out.stdout.split()]
@@ -176,60 +169,28 @@ def _alive(pid: int) -> bool:
 def test_killing_the_master_of_several_workers_leaves_nothing_serving(
     db_url: str, engine: Any, tmp_path: Path
 ) -> None:
-    port = _free_port()
-    tdbm = Path(sys.executable).with_name("tdbm")
-    env = os.environ | {
-        "TDBM_DATABASE_URL": db_url,
-        "TDBM_ADMIN_TOKEN": "k" * 40,
-        "TDBM_SECURE_COOKIES": "0",
-    }
-    log = (tmp_path / "serve.log").open("wb")
-
-    def serve() -> subprocess.Popen[bytes]:
-        return subprocess.Popen(
-            [str(tdbm), "serve", "--port", str(port), "--workers", "2"],
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-
-    def wait_up(process: subprocess.Popen[bytes]) -> None:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            assert process.poll() is None, (tmp_path / "serve.log").read_text()
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.3)
-        raise AssertionError("tdbm serve did not come up")
-
-    master = serve()
+    master = ServeProcess(db_url, tmp_path, workers=2)
     try:
-        wait_up(master)
+        master.start()
+        assert master.process is not None
         deadline = time.monotonic() + 30
-        while len(workers := _children(master.pid)) < 2 and time.monotonic() < deadline:
+        while len(workers := _children(master.process.pid)) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
         # The workers' own children (heavy-work processes) must go too.
         family = workers + [p for w in workers for p in _children(w)]
         assert len(workers) >= 2, workers
-        master.send_signal(signal.SIGKILL)
-        master.wait(10)
+        master.kill()
         deadline = time.monotonic() + 15
         while any(_alive(p) for p in family) and time.monotonic() < deadline:
             time.sleep(0.2)
         assert not any(_alive(p) for p in family), [p for p in family if _alive(p)]
         with pytest.raises(httpx.ConnectError):
-            httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2)
+            httpx.get(f"{master.url}/healthz", timeout=2)
         # And the port is free for the next start.
-        again = serve()
+        again = ServeProcess(db_url, tmp_path, workers=2, port=master.port)
         try:
-            wait_up(again)
+            again.start()
         finally:
-            again.send_signal(signal.SIGINT)
-            again.wait(30)
+            again.stop()
     finally:
-        if master.poll() is None:
-            master.kill()
-        log.close()
+        master.stop()

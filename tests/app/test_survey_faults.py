@@ -13,11 +13,6 @@ During connection terminations no request may fail with a 500 or a broken connec
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -27,6 +22,7 @@ from typing import Any
 
 import httpx
 import pytest
+from serveprocess import ServeProcess
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -41,64 +37,9 @@ CLIPS_EACH = 4
 DEADLINE_S = 120.0
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class ServeProcess:
-    """``tdbm serve`` in a subprocess that can be killed and started again on the same port."""
-
-    def __init__(self, db_url: str, workdir: Path) -> None:
-        self.port = _free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.env = os.environ | {
-            "TDBM_DATABASE_URL": db_url,
-            "TDBM_ADMIN_TOKEN": "f" * 40,
-            "TDBM_CLIPS_PER_PARTICIPANT": str(CLIPS_EACH),
-            "TDBM_SECURE_COOKIES": "0",
-        }
-        self.log = (workdir / f"serve-{self.port}.log").open("ab")
-        self.process: subprocess.Popen[bytes] | None = None
-
-    def start(self) -> None:
-        tdbm = Path(sys.executable).with_name("tdbm")
-        self.process = subprocess.Popen(
-            [str(tdbm), "serve", "--port", str(self.port)],
-            env=self.env,
-            stdout=self.log,
-            stderr=subprocess.STDOUT,
-        )
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            assert self.process.poll() is None, "tdbm serve exited"
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        raise AssertionError("tdbm serve did not come up")
-
-    def kill(self) -> None:
-        assert self.process is not None
-        self.process.send_signal(signal.SIGKILL)
-        self.process.wait(10)
-
-    def stop(self) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(30)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-        self.log.close()
-
-
 @pytest.fixture
 def serve_process(db_url: str, engine: Any, tmp_path: Path) -> Iterator[ServeProcess]:
-    server = ServeProcess(db_url, tmp_path)
+    server = ServeProcess(db_url, tmp_path, env={"TDBM_CLIPS_PER_PARTICIPANT": str(CLIPS_EACH)})
     try:
         yield server
     finally:
