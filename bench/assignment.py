@@ -1,0 +1,275 @@
+"""Adaptive against balanced clip assignment, by simulation (issue #15, docs/survey.md).
+
+    .venv/bin/python bench/assignment.py [--seeds 20] [--seed-offset 100] [--clips 300]
+                                         [--sweep 1.5,2,2.5,3,inf]
+
+A study is simulated participant by participant. Each participant gets ``--per`` clips from a
+pool of ``--clips`` 15-s windows of the SUMO sample traffic, by the balanced rule (lowest load)
+or the adaptive rule, both the functions the survey calls
+(:mod:`analysis.mapping.assignment`), and answers every clip. After every ``--step``
+participants the behaviour map ``B_behavior`` (the paper's five behaviour features) is refitted
+by OLS and its participant-bootstrap 95% intervals are computed, as a fit does.
+
+Raters answer from a known model: the paper-2018 behaviour scores of the clip, plus a per-rater
+bias per behaviour (N(0, 0.5²)), plus noise (N(0, 0.8²)), rounded and clipped to −3…3. About
+one clip in twenty scores beyond the scale, so ratings saturate there as real ratings do. The
+truth a fit should recover is each clip's *expected* rating, computed exactly (the rounding and
+clipping make it a non-linear function of the model's score).
+
+Reported over ``--seeds`` seeds starting at ``--seed-offset`` (the pool is fixed; raters, noise
+and the rules' random keys vary with the seed). The rule's defaults were chosen with
+``--sweep`` on seeds 0–2, so the default report (seeds 100–119) is held out:
+
+* **ratings needed** to bring the mean interval width of ``B_behavior`` (its 36 numbers) below
+  a target; the targets are the median width balanced assignment reaches at three reference
+  budgets; the ratio adaptive / balanced with a 95% bootstrap interval over seeds;
+* at equal budgets, the **leave-one-clip-out** MAE of the behaviour ratings (as a fit reports
+  it), and the MAE of the fitted map against the true expected rating over the whole pool.
+
+Every fit here uses one scaling, the pool's own p5/p95, so widths are comparable across budgets
+and rules (a real fit scales over the clips rated so far; once every clip has its minimum
+ratings the two coincide). Figures are printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import norm
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from analysis.keys import BEHAVIOR_KEYS  # noqa: E402
+from analysis.mapping import paper_2018, predict  # noqa: E402
+from analysis.mapping.assignment import (  # noqa: E402
+    AdaptiveRule,
+    choose_adaptive,
+    choose_balanced,
+    design_rows,
+)
+from analysis.mapping.bootstrap import (  # noqa: E402
+    bootstrap_estimates,
+    participant_stats,
+    percentile_interval,
+)
+from analysis.mapping.regression import grouped_cv_residuals, ols  # noqa: E402
+
+TRACKS = REPO / "analysis" / "data" / "sample_traffic.txt.gz"
+#: The paper's behaviour features, held fixed so the comparison is about the design alone.
+BEHAVIOR_FEATURES = ("s_center", "v_nei", "s_front", "v_avg", "j_l")
+RATER_BIAS_SD = 0.5
+RATER_NOISE_SD = 0.8
+SCALE = np.arange(-3, 4)
+
+
+def clip_pool(n_clips: int, seed: int = 12345) -> np.ndarray:
+    """Raw features of ``n_clips`` 15-s windows of the sample traffic (a fixed pool)."""
+    from analysis.features import compute_features
+    from analysis.readers import read_tracks
+
+    feats = compute_features(read_tracks(TRACKS)[0], window_s=15.0)
+    if n_clips > len(feats):
+        raise SystemExit(f"--clips {n_clips}: the sample traffic has {len(feats)} windows")
+    rows = np.sort(np.random.default_rng(seed).choice(len(feats), n_clips, replace=False))
+    return feats.iloc[rows].reset_index(drop=True)
+
+
+def expected_rating(score: np.ndarray, sd: float) -> np.ndarray:
+    """E[clip(rint(score + e), −3, 3)] for e ~ N(0, sd²), elementwise (exact)."""
+    # P(rating = k) for an inner k is P(k − ½ < score + e < k + ½); the ends take the tails.
+    edges = np.concatenate([[-np.inf], SCALE[:-1] + 0.5, [np.inf]])
+    cdf = norm.cdf((edges[None, None, :] - score[..., None]) / sd)
+    return (np.diff(cdf, axis=-1) * SCALE).sum(axis=-1)
+
+
+@dataclass(frozen=True)
+class Study:
+    """What every simulated study shares."""
+
+    design: np.ndarray  # (n_clips, 6) scaled behaviour features + intercept
+    scores: np.ndarray  # (n_clips, 6) the known model's latent scores
+    truth: np.ndarray  # (n_clips, 6) expected ratings
+    per: int
+    step: int
+    max_participants: int
+    equal_budgets: tuple[int, ...]
+    n_boot: int
+
+
+@dataclass
+class Trace:
+    budgets: np.ndarray  # ratings at each refit
+    widths: np.ndarray  # mean 95% interval width of B_behavior (inf while undetermined)
+    loco_mae: dict[int, float]  # budget -> leave-one-clip-out MAE
+    truth_mae: dict[int, float]  # budget -> MAE of the fitted map vs the expected rating
+
+
+def simulate(study: Study, rule: AdaptiveRule | None, seed: int) -> Trace:
+    """One study; ``rule`` None is balanced assignment."""
+    n_clips = study.design.shape[0]
+    rng = np.random.default_rng([seed, 7])
+    loads = np.zeros(n_clips)
+    clips: list[np.ndarray] = []
+    ratings: list[np.ndarray] = []
+    raters: list[np.ndarray] = []
+    budgets, widths, loco, vs_truth = [], [], {}, {}
+    for p in range(study.max_participants):  # participants arrive one after the other
+        own = np.random.default_rng([seed, p])  # the participant's own seed, as in the survey
+        if rule is None:
+            chosen = choose_balanced(loads, study.per, own)
+        else:
+            chosen = choose_adaptive(study.design, loads, study.per, rule, own)
+        loads[chosen] += 1
+        bias = rng.normal(0.0, RATER_BIAS_SD, size=6)
+        noise = rng.normal(0.0, RATER_NOISE_SD, size=(chosen.size, 6))
+        ratings.append(np.clip(np.rint(study.scores[chosen] + bias + noise), -3, 3))
+        clips.append(chosen)
+        raters.append(np.full(chosen.size, p))
+        if (p + 1) % study.step:
+            continue
+        c, y = np.concatenate(clips), np.concatenate(ratings)
+        d = study.design[c]
+        budgets.append(c.size)
+        widths.append(_mean_width(d, y, np.concatenate(raters), study.n_boot, seed))
+        if c.size in study.equal_budgets:
+            fit = ols(d[:, :-1], y)
+            loco[c.size] = float(np.abs(grouped_cv_residuals(d[:, :-1], fit, c)).mean())
+            vs_truth[c.size] = float(np.abs(study.design @ fit.coef.T - study.truth).mean())
+    return Trace(np.array(budgets), np.array(widths), loco, vs_truth)
+
+
+def _mean_width(d: np.ndarray, y: np.ndarray, who: np.ndarray, n_boot: int, seed: int) -> float:
+    if np.linalg.matrix_rank(d) < d.shape[1]:
+        return float("inf")
+    # The attention half of the statistics is not used here: pass a one-column stand-in.
+    stats = participant_stats(d, y, d[:, :1], y[:, :1], who)
+    est = bootstrap_estimates(stats, n_boot, seed)
+    if est.failed.mean() > 0.05:  # too few distinct clips per resample yet
+        return float("inf")
+    low, high = percentile_interval(est.behavior, 0.95)
+    return float(np.mean(high - low))
+
+
+def needed(trace: Trace, target: float) -> float:
+    """Ratings at the first refit whose width is below ``target`` (NaN if never)."""
+    below = np.flatnonzero(trace.widths < target)
+    return float(trace.budgets[below[0]]) if below.size else float("nan")
+
+
+def width_at(trace: Trace, budget: int) -> float:
+    return float(trace.widths[np.searchsorted(trace.budgets, budget)])
+
+
+def ratio_interval(a: np.ndarray, b: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
+    """``Σa / Σb`` over seeds and its 95% bootstrap interval (seeds resampled as pairs)."""
+    idx = np.random.default_rng(seed).integers(0, a.size, size=(2000, a.size))
+    reps = a[idx].sum(axis=1) / b[idx].sum(axis=1)
+    return float(a.sum() / b.sum()), *np.percentile(reps, [2.5, 97.5]).tolist()
+
+
+def report(
+    study: Study, balanced: list[Trace], adaptive: list[Trace], label: str, max_ratings: int
+) -> None:
+    print(f"\n{label}\n")
+    print(
+        "| target width (balanced median at) | ratings needed: balanced | adaptive "
+        "| adaptive / balanced [95% CI] | fewer ratings |"
+    )
+    print("| --- | --- | --- | --- | --- |")
+    for ref in study.equal_budgets:
+        target = float(np.median([width_at(t, ref) for t in balanced]))
+        nb = np.array([needed(t, target) for t in balanced])
+        na = np.array([needed(t, target) for t in adaptive])
+        ok = np.isfinite(nb) & np.isfinite(na)
+        if not ok.all():
+            print(
+                f"| {target:.3f} ({ref} ratings) | | | {int((~ok).sum())} seeds never "
+                f"reached it within {max_ratings} ratings | |"
+            )
+            continue
+        r, lo, hi = ratio_interval(na, nb)
+        print(
+            f"| {target:.3f} ({ref} ratings) | {nb.mean():.0f} | {na.mean():.0f} "
+            f"| {r:.2f} [{lo:.2f}, {hi:.2f}] | {100 * (1 - r):.0f}% |"
+        )
+    print()
+    print(
+        "| budget | LOCO MAE: balanced | adaptive | MAE vs expected rating: balanced | adaptive |"
+    )
+    print("| --- | --- | --- | --- | --- |")
+    for ref in study.equal_budgets:
+        lb, la = (np.mean([t.loco_mae[ref] for t in ts]) for ts in (balanced, adaptive))
+        tb, ta = (np.mean([t.truth_mae[ref] for t in ts]) for ts in (balanced, adaptive))
+        print(f"| {ref} | {lb:.4f} | {la:.4f} | {tb:.4f} | {ta:.4f} |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    default = AdaptiveRule()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--seed-offset", type=int, default=100)
+    ap.add_argument("--clips", type=int, default=300)
+    ap.add_argument("--per", type=int, default=10, help="clips per participant")
+    ap.add_argument("--step", type=int, default=5, help="participants between refits")
+    ap.add_argument("--max-ratings", type=int, default=6000)
+    ap.add_argument("--n-boot", type=int, default=200)
+    ap.add_argument("--reference-budgets", default="1500,3000,4500")
+    ap.add_argument("--random-share", type=float, default=default.random_share)
+    ap.add_argument("--min-per-clip", type=int, default=default.min_per_clip)
+    ap.add_argument("--prior-precision", type=float, default=default.prior_precision)
+    ap.add_argument("--max-load-ratio", type=float, default=default.max_load_ratio)
+    ap.add_argument("--sweep", default="", help="comma-separated max_load_ratio values to compare")
+    args = ap.parse_args(argv)
+    rule = AdaptiveRule(
+        random_share=args.random_share,
+        min_per_clip=args.min_per_clip,
+        prior_precision=args.prior_precision,
+        max_load_ratio=args.max_load_ratio,
+    )
+
+    t0 = time.perf_counter()
+    pool = clip_pool(args.clips)
+    scores = predict(paper_2018(), pool).behavior[list(BEHAVIOR_KEYS)].to_numpy(float)
+    study = Study(
+        design=design_rows(pool[list(BEHAVIOR_FEATURES)].to_numpy(float), BEHAVIOR_FEATURES),
+        scores=scores,
+        truth=expected_rating(scores, float(np.hypot(RATER_BIAS_SD, RATER_NOISE_SD))),
+        per=args.per,
+        step=args.step,
+        max_participants=args.max_ratings // args.per,
+        equal_budgets=tuple(int(b) for b in args.reference_budgets.split(",")),
+        n_boot=args.n_boot,
+    )
+    seeds = range(args.seed_offset, args.seed_offset + args.seeds)
+    balanced = [simulate(study, None, s) for s in seeds]
+    rules = (
+        [replace(rule, max_load_ratio=float(r)) for r in args.sweep.split(",")]
+        if args.sweep
+        else [rule]
+    )
+    adaptive = {r: [simulate(study, r, s) for s in seeds] for r in rules}
+    elapsed = time.perf_counter() - t0
+
+    saturated = float((np.abs(scores) > 3).any(axis=1).mean())
+    print(
+        f"pool {args.clips} clips ({100 * saturated:.0f}% with a latent score beyond ±3), "
+        f"{args.per} clips per participant, seeds {seeds.start}–{seeds.stop - 1}, a refit "
+        f"every {args.step * args.per} ratings, {args.n_boot} bootstrap replicates; raters: "
+        f"known model + bias sd {RATER_BIAS_SD} + noise sd {RATER_NOISE_SD}; {elapsed:.0f} s"
+    )
+    for r, traces in adaptive.items():
+        label = (
+            f"adaptive: random share {r.random_share}, min {r.min_per_clip} per clip, "
+            f"prior precision {r.prior_precision}, max load ratio {r.max_load_ratio}"
+        )
+        report(study, balanced, traces, label, args.max_ratings)
+
+
+if __name__ == "__main__":
+    main()
