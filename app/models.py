@@ -164,6 +164,11 @@ class Participant(Base):
     hit_id: Mapped[str | None] = mapped_column(String(200))
     #: Seed of this participant's tie-breaking and clip order (reproducible assignment).
     seed: Mapped[int] = mapped_column(BigInteger)
+    #: The rule that chose this participant's clips: "balanced" or "adaptive"
+    #: (``TDBM_ASSIGNMENT``; app.services.assignment).
+    assignment_mode: Mapped[str] = mapped_column(
+        String(16), default="balanced", server_default="balanced"
+    )
     user_agent: Mapped[str | None] = mapped_column(String(500))
     #: When this unfinished participant's unrated clips stopped counting towards the clips'
     #: loads (``assignment_hold_hours`` after they started); null while they still count.

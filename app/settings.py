@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -73,6 +74,31 @@ class Settings(BaseSettings):
         gt=0,
         description="An unrated assignment counts towards a clip's load for this long after "
         "its participant started [h]; abandoned sessions stop blocking clips after that.",
+    )
+    # Clip assignment (docs/survey.md, "Adaptive assignment"). Balanced spreads ratings evenly;
+    # adaptive spends them where they most sharpen the fitted map, and assumes its form.
+    assignment: Literal["balanced", "adaptive"] = Field(
+        default="balanced",
+        description="How a new participant's clips are chosen: 'balanced' (lowest load) or "
+        "'adaptive' (Bayesian D-optimal over the model's behaviour features, with the "
+        "constraints below).",
+    )
+    adaptive_random_share: float = Field(
+        default=0.3,
+        ge=0.0,
+        le=1.0,
+        description="Adaptive: share of each participant's clips drawn uniformly at random.",
+    )
+    adaptive_min_per_clip: int = Field(
+        default=2,
+        ge=0,
+        description="Adaptive: ratings every clip gets before the criterion chooses freely.",
+    )
+    adaptive_max_load_ratio: float = Field(
+        default=2.5,
+        ge=1.0,
+        description="Adaptive: the criterion skips clips rated more than this multiple of the "
+        "mean load.",
     )
     secure_cookies: bool = Field(
         default=True,

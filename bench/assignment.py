@@ -18,7 +18,7 @@ clipping make it a non-linear function of the model's score).
 
 Reported over ``--seeds`` seeds starting at ``--seed-offset`` (the pool is fixed; raters, noise
 and the rules' random keys vary with the seed). The rule's defaults were chosen with
-``--sweep`` on seeds 0–2, so the default report (seeds 100–119) is held out:
+``--sweep`` on seeds 0–5, so the default report (seeds 100–119) is held out:
 
 * **ratings needed** to bring the mean interval width of ``B_behavior`` (its 36 numbers) below
   a target; the targets are the median width balanced assignment reaches at three reference
@@ -225,6 +225,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--prior-precision", type=float, default=default.prior_precision)
     ap.add_argument("--max-load-ratio", type=float, default=default.max_load_ratio)
     ap.add_argument("--sweep", default="", help="comma-separated max_load_ratio values to compare")
+    ap.add_argument(
+        "--score-scale",
+        type=float,
+        default=1.0,
+        help="multiply the known model's scores (0.5: almost no rating saturates)",
+    )
     args = ap.parse_args(argv)
     rule = AdaptiveRule(
         random_share=args.random_share,
@@ -236,6 +242,7 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     pool = clip_pool(args.clips)
     scores = predict(paper_2018(), pool).behavior[list(BEHAVIOR_KEYS)].to_numpy(float)
+    scores = scores * args.score_scale
     study = Study(
         design=design_rows(pool[list(BEHAVIOR_FEATURES)].to_numpy(float), BEHAVIOR_FEATURES),
         scores=scores,
@@ -261,7 +268,8 @@ def main(argv: list[str] | None = None) -> None:
         f"pool {args.clips} clips ({100 * saturated:.0f}% with a latent score beyond ±3), "
         f"{args.per} clips per participant, seeds {seeds.start}–{seeds.stop - 1}, a refit "
         f"every {args.step * args.per} ratings, {args.n_boot} bootstrap replicates; raters: "
-        f"known model + bias sd {RATER_BIAS_SD} + noise sd {RATER_NOISE_SD}; {elapsed:.0f} s"
+        f"known model × {args.score_scale} + bias sd {RATER_BIAS_SD} + noise sd "
+        f"{RATER_NOISE_SD}; {elapsed:.0f} s"
     )
     for r, traces in adaptive.items():
         label = (

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 
 from analysis.keys import FEATURE_KEYS, FEATURE_SETS
 from app.db import begin_write
-from app.models import Clip, Response
+from app.models import Clip, Response, utcnow
 
 __all__ = ["ImportReport", "ManifestError", "import_manifest", "load_manifest"]
 
@@ -214,6 +214,7 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
             )
         for key in changed:
             setattr(clip, key, values[key])
+        clip.imported_at = utcnow()  # what depends on a clip's values sees they changed
         updated += 1
     stale = session.scalars(
         select(Clip).where(

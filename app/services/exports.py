@@ -33,8 +33,9 @@ __all__ = [
 FORMULA_TRIGGERS = ("=", "+", "-", "@", "\t", "\r")
 
 #: Columns of ``GET /api/v1/responses``: the §10 set first, then participant ids and the
-#: attention-check flags (``attention_check_passed`` is empty when the page had no check), then
-#: the participant's practice clip (empty when they never left the practice page).
+#: attention-check flags (``attention_check_passed`` is empty when the page had no check), the
+#: rule that chose the participant's clips (``balanced`` or ``adaptive``), then the participant's
+#: practice clip (empty when they never left the practice page).
 RESPONSE_COLUMNS: tuple[str, ...] = (
     "response_id",
     "participant_id",
@@ -51,6 +52,7 @@ RESPONSE_COLUMNS: tuple[str, ...] = (
     "session_id",
     "worker_id",
     "platform",
+    "assignment_mode",
     "practice_played_to_end",
     "practice_watched_s",
     "practice_at",
@@ -86,6 +88,7 @@ def response_rows(session: Session) -> list[dict[str, Any]]:
                 "session_id": participant.session_id,
                 "worker_id": participant.worker_id,
                 "platform": participant.platform,
+                "assignment_mode": participant.assignment_mode,
                 "practice_played_to_end": None if practice is None else practice.played_to_end,
                 "practice_watched_s": None if practice is None else practice.watched_s,
                 "practice_at": None if practice is None else practice.created_at.isoformat(),

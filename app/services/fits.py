@@ -30,7 +30,7 @@ from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, DEFAULT_FEATURE_SET, FE
 from analysis.mapping import Fit, FitParams, MappingError, fit_tdbm, paper_2018, rebase
 from analysis.mapping.figures import FIGURE_NAMES, render_figures
 from analysis.mapping.record import check_feature_set
-from app.models import Clip, FitFigure, Response, utcnow
+from app.models import Clip, FitFigure, Participant, Response, utcnow
 from app.models import Fit as FitRow
 
 __all__ = [
@@ -65,11 +65,14 @@ class SurveySnapshot:
         null) of rated clips.
     n_excluded_participants : int
         Participants left out for failing an attention check.
+    assignment_modes : dict of str to int
+        Responses per rule that chose their participant's clips (``balanced``, ``adaptive``).
     """
 
     responses: pd.DataFrame
     clip_features: pd.DataFrame
     n_excluded_participants: int
+    assignment_modes: dict[str, int]
 
 
 def load_snapshot(session: Session, *, feature_set: str = DEFAULT_FEATURE_SET) -> SurveySnapshot:
@@ -101,6 +104,13 @@ def load_snapshot(session: Session, *, feature_set: str = DEFAULT_FEATURE_SET) -
                 Clip.clip_id.in_(select(Response.clip_id).distinct())
             )
         ).all()
+        mode_of = dict(
+            session.execute(
+                select(Participant.id, Participant.assignment_mode).where(
+                    Participant.id.in_(select(Response.participant_id).distinct())
+                )
+            ).all()
+        )
     names = ["response_id", "participant_id", "clip_id", *RATING_KEYS]
     # Column-wise from the tuples: integers straight into numpy arrays.
     by_column = list(zip(*rows, strict=True)) if rows else [()] * len(names)
@@ -132,7 +142,10 @@ def load_snapshot(session: Session, *, feature_set: str = DEFAULT_FEATURE_SET) -
         ],
         columns=["clip_id", *keys],
     )
-    return SurveySnapshot(responses, features, len(failed))
+    modes = responses["participant_id"].map(mode_of).value_counts()
+    return SurveySnapshot(
+        responses, features, len(failed), {str(k): int(v) for k, v in modes.items()}
+    )
 
 
 def _feature_value(value: float | None, *, clip_id: str, key: str) -> float:
@@ -199,6 +212,8 @@ def refit(
         )
     fit = fit_tdbm(snapshot.responses, snapshot.clip_features, params)
     fit.notes["n_excluded_participants"] = snapshot.n_excluded_participants
+    # Adaptive assignment shapes which clips were rated (docs/survey.md): say so in the fit.
+    fit.notes["assignment_modes"] = snapshot.assignment_modes
     pngs: dict[str, bytes] = {}
     if figures:
         pngs = render_figures(

@@ -16,7 +16,9 @@ responses plus unrated assignments of participants who started less than
 ``assignment_hold_hours`` ago and have not finished (:func:`clip_loads` is that definition).
 The participant gets the ``clips_per_participant`` clips of lowest load, ties broken by a
 random key drawn from the participant's own seed, shown in a random order from the same seed;
-a clip never twice (:func:`balanced_choice`, the balanced rule).
+a clip never twice (:func:`balanced_choice`, the balanced rule). With
+``TDBM_ASSIGNMENT=adaptive`` the same loads feed the adaptive rule instead
+(:mod:`app.services.assignment`).
 
 The loads are kept as a counter per clip (``clips.assignment_load``) by the writes that change
 them, so a start reads one number per clip instead of counting every assignment and response:
@@ -57,6 +59,7 @@ from app.db import begin_write
 from app.models import Assignment, Clip, Participant, PlaybackEvent, Response, utcnow
 from app.schemas import ResponseIn
 from app.security import hash_token
+from app.services.assignment import choose_clips
 from app.settings import Settings
 
 __all__ = [
@@ -352,7 +355,7 @@ def create_participant(
         raise NoClipsError("no clips have been imported yet (tdbm clips import DIR/manifest.json)")
     seed = secrets.randbits(63) if seed is None else seed
     rng = np.random.default_rng(seed)
-    chosen = balanced_choice(loads, settings.clips_per_participant, rng)
+    chosen, mode = choose_clips(session, settings, loads, rng)
     n_checks = min(settings.attention_checks, len(chosen))
     check_positions = set((rng.choice(len(chosen), n_checks, replace=False) + 1).tolist())
     participant_id = secrets.token_hex(12)
@@ -372,6 +375,7 @@ def create_participant(
         assignment_id=assignment_id,
         hit_id=hit_id,
         seed=seed,
+        assignment_mode=mode,
         user_agent=(user_agent or "")[:500] or None,
     )
     # Core inserts: the ORM's unit of work cost more than the SQL here (bench/survey_load.py).

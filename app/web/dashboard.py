@@ -30,6 +30,7 @@ from app.security import (
     new_csrf_token,
     start_admin_session,
 )
+from app.services.assignment import assignment_summary
 from app.services.dashboard import clip_histograms, dashboard_stats, scale_of
 from app.web.render import templates
 
@@ -83,6 +84,7 @@ def dashboard(
         {
             "study_title": settings.study_title,
             "stats": dashboard_stats(session),
+            "assignment": assignment_summary(session, settings),
             "key": key,
             "keys": (*BEHAVIOR_KEYS, *ATTENTION_KEYS),
             "scale": list(scale_of(key)),

@@ -1,7 +1,9 @@
 """50 participants at once against a real uvicorn server: nothing lost, nothing duplicated.
 
 Every response is sent twice at the same moment (a double click, a platform retry), so the
-unique constraint race is exercised too; both copies must get the same response_id.
+unique constraint race is exercised too; both copies must get the same response_id. The starts
+run under both assignment rules: balanced must stay balanced, and adaptive must equal the rule
+replayed one start after the other (each start saw every hold before it).
 """
 
 from __future__ import annotations
@@ -14,23 +16,76 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from app.models import Assignment, Participant, Response
+from analysis.mapping.assignment import choose_adaptive, design_rows
+from analysis.mapping.record import FitParams
+from app.models import Assignment, Clip, Participant, Response
+from app.services.assignment import adaptive_rule
+from app.settings import Settings
 from tests.app.test_survey_api import answer
 
 N_PARTICIPANTS = 50
 CLIPS_EACH = 3
 
 pytestmark = pytest.mark.slow
+MODES = pytest.mark.parametrize("mode", ["balanced", "adaptive"])
 
 
+def check_assignment(session: Session, settings: Settings, mode: str) -> None:
+    """Balanced: loads differ by at most one. Adaptive: every participant's clips are what the
+    rule picks from their seed and the holds of everyone who started before them."""
+    session.commit()
+    people = session.execute(
+        select(Participant.id, Participant.seed, Participant.assignment_mode).order_by(
+            Participant.created_at
+        )
+    ).all()
+    assert {m for _, _, m in people} == {mode}
+    got = {
+        pid: [c for c, _ in sorted(rows, key=lambda r: r[1])]
+        for pid, rows in _group(
+            session.execute(
+                select(Assignment.participant_id, Assignment.clip_id, Assignment.position)
+            ).all()
+        ).items()
+    }
+    loads = Counter(c for clips in got.values() for c in clips)
+    if mode == "balanced":
+        assert max(loads.values()) - min(loads.values()) <= 1, loads
+        return
+    features = dict(session.execute(select(Clip.clip_id, Clip.features)).all())
+    ids = sorted(features)
+    keys = tuple(FitParams().behavior_features or ())
+    design = design_rows(np.array([[features[c][k] for k in keys] for c in ids], dtype=float), keys)
+    held = np.zeros(len(ids))
+    for pid, seed, _ in people:
+        picked = choose_adaptive(
+            design,
+            held,
+            settings.clips_per_participant,
+            adaptive_rule(settings),
+            np.random.default_rng(seed),
+        )
+        assert got[pid] == [ids[i] for i in picked], pid
+        held[picked] += 1
+
+
+def _group(rows: list[Any]) -> dict[str, list[tuple[str, int]]]:
+    out: dict[str, list[tuple[str, int]]] = {}
+    for pid, clip, position in rows:
+        out.setdefault(pid, []).append((clip, position))
+    return out
+
+
+@MODES
 def test_fifty_participants_submitting_at_once_lose_nothing(
-    live_server: Any, imported_clips: list[str], db_session: Session
+    live_server: Any, imported_clips: list[str], db_session: Session, mode: str
 ) -> None:
-    server = live_server(clips_per_participant=CLIPS_EACH)
+    server = live_server(clips_per_participant=CLIPS_EACH, assignment=mode)
     limits = httpx.Limits(max_connections=2 * N_PARTICIPANTS)
     with httpx.Client(base_url=server.url, timeout=120.0, limits=limits) as client:
         start = threading.Barrier(N_PARTICIPANTS)
@@ -43,6 +98,7 @@ def test_fifty_participants_submitting_at_once_lose_nothing(
 
         with ThreadPoolExecutor(N_PARTICIPANTS) as pool:
             people = list(pool.map(create, range(N_PARTICIPANTS)))
+        check_assignment(db_session, server.settings, mode)
 
         # Every participant's clips, read from their own /next sequence is not possible
         # without answering, so take the assignment from the database.
@@ -85,17 +141,17 @@ def test_fifty_participants_submitting_at_once_lose_nothing(
         select(func.count()).select_from(Participant).where(Participant.completed_at.is_not(None))
     )
     assert completed == N_PARTICIPANTS
-    # Assignment stayed balanced although the participants started at the same instant.
-    loads = Counter(clip for _, clip in rows)
-    assert max(loads.values()) - min(loads.values()) <= 1, loads
 
 
+@MODES
 def test_two_hundred_arrivals_at_once_wait_briefly_and_all_start(
-    live_server: Any, imported_clips: list[str], db_session: Session
+    live_server: Any, imported_clips: list[str], db_session: Session, mode: str
 ) -> None:
     # Fewer slots (4) than the thread pool has threads (40): before issue #12 a pool smaller
     # than the thread pool deadlocked here until the 30 s pool timeout gave 500s.
-    server = live_server(clips_per_participant=CLIPS_EACH, max_concurrent_requests=4)
+    server = live_server(
+        clips_per_participant=CLIPS_EACH, max_concurrent_requests=4, assignment=mode
+    )
     n = 200
     start = threading.Barrier(n)
     statuses: list[int] = []
@@ -119,8 +175,7 @@ def test_two_hundred_arrivals_at_once_wait_briefly_and_all_start(
             ids = list(pool.map(arrive, range(n)))
     assert len(set(ids)) == n and set(statuses) <= {201, 503}
     assert db_session.scalar(select(func.count()).select_from(Participant)) == n
-    loads = Counter(db_session.scalars(select(Assignment.clip_id)))
-    assert max(loads.values()) - min(loads.values()) <= 1, loads
+    check_assignment(db_session, server.settings, mode)
 
 
 def test_overload_is_a_503_with_retry_after_not_an_error(
