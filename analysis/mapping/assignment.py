@@ -238,7 +238,7 @@ def choose_adaptive(
     counts = np.asarray(loads, dtype=float).copy()
     n_clips = z.shape[0]
     n = min(n, n_clips)
-    tie_keys = rng.random(size=n_clips)
+    tie_keys = np.asarray(rng.random(size=int(n_clips)))
     n_random = int(round(rule.random_share * n))
     chosen = list(rng.choice(n_clips, size=n_random, replace=False)) if n_random else []
     free = np.ones(n_clips, dtype=bool)
