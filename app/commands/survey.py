@@ -181,31 +181,54 @@ def register(cli: typer.Typer) -> None:
     def simulate_raters_cmd(
         url: str = typer.Option(..., help="Base URL of a running app, e.g. http://127.0.0.1:8000"),
         participants: int = typer.Option(..., min=1, help="How many simulated participants."),
-        model: str = typer.Option("paper-2018", help="Rating model (paper-2018)."),
-        noise: float = typer.Option(
-            0.5, min=0.0, help="Std of Gaussian noise on scores [scale points]."
+        answer_from: str = typer.Option(
+            "model",
+            help="Where answers come from: 'model' (a feature model's predictions plus noise) "
+            "or 'type' (the clip target's SUMO driver type and parameters through the "
+            "perception model, docs/survey.md; needs --types).",
         ),
-        seed: int = typer.Option(0, help="Seed of the noise and of the participants' choices."),
+        types: Path | None = typer.Option(
+            None, help="'type' mode: the .types.csv of the clips' traffic."
+        ),
+        model: str = typer.Option(
+            "paper-2018", help="'model' mode: the rating model (paper-2018)."
+        ),
+        noise: float = typer.Option(
+            0.5, min=0.0, help="'model' mode: std of Gaussian noise on scores [scale points]."
+        ),
+        seed: int = typer.Option(0, help="Seed of the answers and of the participants' styles."),
         workers: int = typer.Option(4, min=1, help="Participants taking the survey at once."),
         admin_token: str = typer.Option(
-            None, envvar="TDBM_ADMIN_TOKEN", help="Researcher token (reads the clips' features)."
+            None, envvar="TDBM_ADMIN_TOKEN", help="Researcher token (reads the clips)."
         ),
     ) -> None:
         """Programs that take the survey over HTTP like participants (create, next, respond)."""
-        from app.services.simulate import SimulationError, simulate_raters
+        from app.services.simulate import ANSWER_FROM, SimulationError, simulate_raters
 
         if not admin_token:
-            fail(
-                "--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips' features",
-                code=1,
-            )
+            fail("--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips", code=1)
+        if answer_from not in ANSWER_FROM:
+            fail(f"--answer-from must be one of {list(ANSWER_FROM)}; got {answer_from!r}", code=2)
+        table = None
+        if answer_from == "type":
+            if types is None:
+                fail("--answer-from type needs --types FILE.types.csv", code=2)
+            from analysis.simulation import read_driver_types
+            from analysis.tracks import TrackDataError
+
+            try:
+                table = read_driver_types(types)
+            except TrackDataError as exc:
+                fail(str(exc), code=1)
         try:
             report = simulate_raters(
                 url,
                 participants,
                 admin_token=admin_token,
+                answer_from=answer_from,
                 model=model,
                 noise=noise,
+                types=table,
                 seed=seed,
                 workers=workers,
             )

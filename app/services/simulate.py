@@ -1,18 +1,28 @@
 """Simulated raters: programs that take the survey over HTTP exactly as a participant's page
-does (POST /participants, GET /next until 204, POST /responses), rating each clip from a
-model's predicted scores on the clip's features plus Gaussian noise, rounded and clipped to
-the scales (−3…3 behaviours, −2…2 attention).
+does (POST /participants, GET /next until 204, POST /responses). Where their answers come from
+(``answer_from``):
 
-Used by tests, the demo and load tests. The clips' features come from the researcher route
+- ``"model"``: a feature model's predicted scores on the clip's features plus Gaussian noise,
+  rounded and clipped to the scales (−3…3 behaviours, −2…2 attention). Such raters can only
+  confirm the model; they test that a fit *recovers* it.
+- ``"type"``: the ground truth of the clip's target car, its SUMO driver type and parameters
+  (``*.types.csv``), through the perception model of :mod:`analysis.simulation.perception`,
+  with heterogeneous raters (bias, scale use, noise, inattentive raters who fail the attention
+  checks). This mode never reads a feature or a feature model: it tests whether the features
+  carry what the (simulated) raters react to.
+
+Used by tests, the demo, ``tdbm study simulate`` and load tests. The clips' features (model
+mode) and their target vehicles (type mode) come from the researcher route
 ``GET /api/v1/clips``, hence the admin token: a real participant never sees them.
 """
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import httpx
 import numpy as np
@@ -21,9 +31,21 @@ import pandas as pd
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from app.models import ATTENTION_RANGE, BEHAVIOR_RANGE
 
-__all__ = ["SimulationError", "SimulationReport", "model_ratings", "simulate_raters"]
+if TYPE_CHECKING:
+    from analysis.simulation.perception import PerceptionModel
+
+__all__ = [
+    "ANSWER_FROM",
+    "SimulationError",
+    "answer_seed",
+    "SimulationReport",
+    "model_ratings",
+    "simulate_raters",
+]
 
 MODELS = ("paper-2018",)
+#: Where simulated answers come from (module docstring).
+ANSWER_FROM = ("model", "type")
 #: Transport failures and 5xx answers are retried this many times; resubmitting is safe
 #: because POST /responses is idempotent.
 RETRIES = 3
@@ -83,16 +105,18 @@ def _fail(response: httpx.Response, what: str) -> SimulationError:
     return SimulationError(f"{what}: HTTP {response.status_code}: {response.text[:500]}")
 
 
+#: answers(participant index, clip id, instructed check value or None) -> (10 ratings, check)
+AnswerFn = Callable[[int, str, "int | None"], tuple[np.ndarray, "int | None"]]
+
+
 def _one_participant(
     client: httpx.Client,
     index: int,
     *,
-    expected: pd.DataFrame,
+    answers: AnswerFn,
     durations: dict[str, float],
-    noise: float,
     seed: int,
 ) -> tuple[str, int, bool]:
-    rng = np.random.default_rng([seed, index])
     r = _request(
         client,
         "POST",
@@ -112,8 +136,10 @@ def _one_participant(
         if r.status_code != 200:
             raise _fail(r, "GET next")
         clip = r.json()
-        scores = expected.loc[clip["clip_id"]].to_numpy(dtype=float)
-        ratings = _to_scales(scores + rng.normal(0.0, noise, size=scores.shape))
+        check = clip.get("attention_check")
+        ratings, check_answer = answers(
+            index, clip["clip_id"], None if not check else int(check["instructed_value"])
+        )
         body: dict[str, Any] = {
             "participant_id": pid,
             "clip_id": clip["clip_id"],
@@ -121,8 +147,8 @@ def _one_participant(
             "attention": dict(zip(ATTENTION_KEYS, map(int, ratings[6:]), strict=True)),
             "watched_s": float(durations.get(clip["clip_id"], clip["duration_s"])),
         }
-        if clip.get("attention_check"):
-            body["attention_check"] = clip["attention_check"]["instructed_value"]
+        if check_answer is not None:
+            body["attention_check"] = check_answer
         r = _request(client, "POST", "/api/v1/responses", json=body, headers=auth)
         if r.status_code not in (200, 201):
             raise _fail(r, f"POST /api/v1/responses for {clip['clip_id']}")
@@ -131,13 +157,75 @@ def _one_participant(
     return pid, stored, bool(status["completed"])
 
 
+def _model_answers(clips: list[dict[str, Any]], model: str, noise: float, seed: int) -> AnswerFn:
+    features = pd.DataFrame(
+        [
+            {
+                k: (np.nan if c["features"].get(k) is None else c["features"][k])
+                for k in FEATURE_KEYS
+            }
+            for c in clips
+        ],
+        index=[c["clip_id"] for c in clips],
+    )
+    expected = model_ratings(features, model)
+    streams: dict[int, np.random.Generator] = {}
+
+    def answers(index: int, clip_id: str, instructed: int | None) -> tuple[np.ndarray, int | None]:
+        # one stream per participant, drawn in the order the server hands out its clips
+        rng = streams.setdefault(index, np.random.default_rng([seed, index]))
+        scores = expected.loc[clip_id].to_numpy(dtype=float)
+        return _to_scales(scores + rng.normal(0.0, noise, size=scores.shape)), instructed
+
+    return answers
+
+
+def answer_seed(seed: int, index: int, clip_id: str) -> list[int]:
+    """Seed of rater ``index``'s answer to ``clip_id`` in type mode (stable across runs)."""
+    return [seed, index, 1, zlib.crc32(clip_id.encode())]
+
+
+def _type_answers(
+    clips: list[dict[str, Any]],
+    types: pd.DataFrame,
+    perception: PerceptionModel,
+    participants: int,
+    seed: int,
+) -> AnswerFn:
+    from analysis.simulation.perception import answer, draw_raters, expected_ratings
+
+    expected = expected_ratings(types, perception)
+    targets: dict[str, int] = {}
+    for c in clips:
+        vid = int(c["vehicle_id"])
+        if vid not in expected.index:
+            raise SimulationError(
+                f"clip {c['clip_id']!r}: its target vehicle {vid} (source {c['source']!r}) is "
+                "not in the driver-types table; pass the .types.csv of the clips' traffic"
+            )
+        targets[c["clip_id"]] = vid
+    raters = draw_raters(participants, seed=seed, model=perception)
+
+    def answers(index: int, clip_id: str, instructed: int | None) -> tuple[np.ndarray, int | None]:
+        # A stream per (rater, clip): the answer to a clip does not depend on which clips the
+        # server handed out before it, so runs compare pair by pair.
+        rng = np.random.default_rng(answer_seed(seed, index, clip_id))
+        row = expected.loc[targets[clip_id]].to_numpy(dtype=float)
+        return answer(raters[index], row, rng, instructed_value=instructed, model=perception)
+
+    return answers
+
+
 def simulate_raters(
     url: str,
     participants: int,
     *,
     admin_token: str,
+    answer_from: str = "model",
     model: str = "paper-2018",
     noise: float = 0.5,
+    types: pd.DataFrame | None = None,
+    perception: PerceptionModel | None = None,
     seed: int = 0,
     workers: int = 4,
     client_factory: Callable[[str], httpx.Client] | None = None,
@@ -151,13 +239,21 @@ def simulate_raters(
     participants : int
         How many raters; each takes the whole survey.
     admin_token : str
-        Researcher token, to read the clips' features from ``GET /api/v1/clips``.
+        Researcher token, to read the clips from ``GET /api/v1/clips``.
+    answer_from : {"model", "type"}
+        Where answers come from (module docstring).
     model : str
-        Rating model, ``"paper-2018"``.
+        ``answer_from="model"``: the rating model, ``"paper-2018"``.
     noise : float
-        Standard deviation of the Gaussian noise added to each predicted score [scale points].
+        ``answer_from="model"``: standard deviation of the Gaussian noise added to each
+        predicted score [scale points]. (Type mode takes its noise from ``perception``.)
+    types : DataFrame
+        ``answer_from="type"``: the ``*.types.csv`` table of the clips' traffic
+        (:func:`analysis.simulation.read_driver_types`); clips are matched by ``vehicle_id``.
+    perception : PerceptionModel, optional
+        ``answer_from="type"``: the perception model; its defaults otherwise.
     seed : int
-        Participant ``i`` draws its noise from ``default_rng([seed, i])``: reproducible runs.
+        Participant ``i`` draws from streams seeded by ``[seed, i, ...]``: reproducible runs.
     workers : int
         Raters taking the survey at the same time (threads).
     client_factory : callable, optional
@@ -165,8 +261,14 @@ def simulate_raters(
     """
     if participants < 1:
         raise SimulationError(f"participants must be >= 1; got {participants}")
+    if answer_from not in ANSWER_FROM:
+        raise SimulationError(
+            f"answer_from must be one of {list(ANSWER_FROM)}; got {answer_from!r}"
+        )
     if noise < 0:
         raise SimulationError(f"noise must be >= 0; got {noise}")
+    if answer_from == "type" and types is None:
+        raise SimulationError("answer_from='type' needs the driver-types table of the clips")
     factory = client_factory or (lambda base: httpx.Client(base_url=base, timeout=60.0))
     with factory(url) as client:
         r = _request(
@@ -177,23 +279,20 @@ def simulate_raters(
         clips = r.json()
         if not clips:
             raise SimulationError("the server has no clips; import some first")
-        features = pd.DataFrame(
-            [
-                {
-                    k: (np.nan if c["features"].get(k) is None else c["features"][k])
-                    for k in FEATURE_KEYS
-                }
-                for c in clips
-            ],
-            index=[c["clip_id"] for c in clips],
-        )
-        expected = model_ratings(features, model)
+        if answer_from == "model":
+            answers = _model_answers(clips, model, noise, seed)
+        else:
+            assert types is not None
+            try:
+                answers = _type_answers(
+                    clips, types, perception or _default_perception(), participants, seed
+                )
+            except ValueError as exc:
+                raise SimulationError(f"driver types: {exc}") from None
         durations = {c["clip_id"]: float(c["duration_s"]) for c in clips}
 
         def run(i: int) -> tuple[str, int, bool]:
-            return _one_participant(
-                client, i, expected=expected, durations=durations, noise=noise, seed=seed
-            )
+            return _one_participant(client, i, answers=answers, durations=durations, seed=seed)
 
         with ThreadPoolExecutor(max_workers=max(1, min(workers, participants))) as pool:
             results = list(pool.map(run, range(participants)))
@@ -203,3 +302,9 @@ def simulate_raters(
         completed=sum(done for _, _, done in results),
         participant_ids=[pid for pid, _, _ in results],
     )
+
+
+def _default_perception() -> PerceptionModel:
+    from analysis.simulation.perception import PerceptionModel
+
+    return PerceptionModel()
