@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "navigate",
     "demo",
     "validate",
+    "study",
 )
 
 cli = typer.Typer(
