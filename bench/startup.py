@@ -5,7 +5,9 @@
 Each command runs ``--repeat`` times in a fresh interpreter under ``python -X importtime``; the
 figure is the sum of the top-level cumulative import times (every module the process loads,
 Python's own start-up modules included), beside the whole process's wall time and its CPU time
-(user + system). A bare ``python -c pass`` is timed the same way as the floor. Medians and
+(user + system). A bare ``python -c pass`` is timed the same way as the floor. ``tdbm db
+upgrade`` is timed twice: on a database already at head (the fast path of app/revision.py, what a
+deployment's every start does) and on a new file per run (Alembic migrates it). Medians and
 ranges are printed with the load average: other jobs on the machine inflate the wall and import
 times, much less the CPU time, which is what the process costs on an idle core. Figures go in
 the README.
@@ -29,9 +31,11 @@ ENTRY = "import sys; from app.cli import main; sys.argv[0] = 'tdbm'; sys.exit(ma
 COMMANDS = (
     ("tdbm --help", ["--help"]),
     ("tdbm serve --help", ["serve", "--help"]),
-    ("tdbm db upgrade", ["db", "upgrade"]),
+    ("tdbm db upgrade", ["db", "upgrade"]),  # at head after the first run: the fast path
     ("tdbm features --help", ["features", "--help"]),
 )
+#: Timed with a new database file per run, so Alembic really migrates it.
+FRESH = ("tdbm db upgrade, new db", ["db", "upgrade"])
 LINE = re.compile(r"import time:\s+\d+ \|\s+(\d+) \| (\s*)\S")
 
 
@@ -80,10 +84,18 @@ def main() -> None:
         env = {**os.environ, "TDBM_DATABASE_URL": f"sqlite:///{Path(tmp) / 'startup.db'}"}
         rows = [("python -c pass", [], "pass"), *((n, a, ENTRY) for n, a in COMMANDS)]
         print(f"{'command':<22}{'imports, median (range)':>28}{'process wall':>28}{'CPU':>28}")
+        measure(["db", "upgrade"], env)  # the at-head rows then time the no-op they claim
         for name, argv, code in rows:
             runs = [measure(argv, env, code) for _ in range(args.repeat)]
             imports, walls, cpus = ([r[i] for r in runs] for i in range(3))
             print(f"{name:<22}{_fmt(imports):>28}{_fmt(walls):>28}{_fmt(cpus):>28}")
+        name, argv = FRESH
+        runs = [
+            measure(argv, {**env, "TDBM_DATABASE_URL": f"sqlite:///{Path(tmp) / f'new{i}.db'}"})
+            for i in range(args.repeat)
+        ]
+        imports, walls, cpus = ([r[i] for r in runs] for i in range(3))
+        print(f"{name:<22}{_fmt(imports):>28}{_fmt(walls):>28}{_fmt(cpus):>28}")
     print(f"load average after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -127,10 +127,17 @@ def register(cli: typer.Typer) -> None:
         revision: str = typer.Argument("head", help="Target revision."),
     ) -> None:
         """Create or update the schema of TDBM_DATABASE_URL to the latest migration."""
-        from app.db import redact_url, upgrade
+        from app.revision import at_head, redact
         from app.settings import get_settings
 
         url = get_settings().database_url
+        # Nearly every run finds the schema at head: say so without importing SQLAlchemy and
+        # Alembic (app/revision.py); anything else goes through Alembic.
+        if revision == "head" and at_head(url):
+            typer.echo(f"{redact(url)} is at revision head (already)")
+            return
+        from app.db import redact_url, upgrade
+
         upgrade(url, revision)
         typer.echo(f"{redact_url(url)} is at revision {revision}")
 

@@ -82,6 +82,15 @@ def test_cli_help_serve_help_and_db_upgrade_load_no_heavy_library(tmp_path):
     assert (tmp_path / "startup.db").is_file()  # db upgrade really ran
 
 
+def test_db_upgrade_at_head_loads_neither_sqlalchemy_nor_alembic(tmp_path):
+    # the first run migrates the fresh file through Alembic; the second finds it at head
+    report = _probe([["db", "upgrade"], ["db", "upgrade"]], tmp_path, heavy=("alembic",))
+    assert [r["code"] for r in report] == [0, 0], report
+    assert report[0]["loaded"] == ["alembic"]
+    fresh = _probe([["db", "upgrade"]], tmp_path, heavy=("sqlalchemy", "alembic"))
+    assert fresh == [{"args": ["db", "upgrade"], "code": 0, "loaded": []}]
+
+
 def test_every_command_help_loads_no_heavy_library(tmp_path):
     paths = _command_names()
     assert ["features"] in paths and ["db", "upgrade"] in paths
