@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from analysis.errors import TrackDataError
+
 __all__ = [
     "CANONICAL_COLUMNS",
     "INT_COLUMNS",
@@ -50,33 +52,6 @@ CANONICAL_COLUMNS: tuple[str, ...] = (
     "following",
 )
 INT_COLUMNS: frozenset[str] = frozenset({"vehicle_id", "frame", "lane", "preceding", "following"})
-
-
-class TrackDataError(ValueError):
-    """Raised when a trajectory file or table is malformed.
-
-    The message always names the source, and where known the line and the column, and says what
-    was expected, so the CLI can print it as one line.
-    """
-
-    def __init__(
-        self,
-        message: str,
-        *,
-        source: str,
-        line: int | None = None,
-        column: str | None = None,
-    ) -> None:
-        self.source = source
-        self.line = line
-        self.column = column
-        self.reason = message
-        where = source
-        if line is not None:
-            where += f", line {line}"
-        if column is not None:
-            where += f", column {column!r}"
-        super().__init__(f"{where}: {message}")
 
 
 @dataclass(frozen=True)

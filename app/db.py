@@ -37,6 +37,8 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from analysis.errors import DatabaseNotMigratedError
+
 __all__ = [
     "MIGRATIONS_DIR",
     "DatabaseNotMigratedError",
@@ -58,10 +60,6 @@ WRITE_OPTION = "tdbm_write"
 
 #: How long a SQLite writer waits for the lock before giving up [ms].
 SQLITE_BUSY_TIMEOUT_MS = 30_000
-
-
-class DatabaseNotMigratedError(RuntimeError):
-    """Raised when the database schema is missing or not at the latest Alembic revision."""
 
 
 def redact_url(url: str) -> str:

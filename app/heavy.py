@@ -34,6 +34,8 @@ from typing import Any, TypeVar
 
 from sqlalchemy.orm import Session, sessionmaker
 
+from analysis.errors import HeavyBusyError
+
 __all__ = ["HeavyBusyError", "HeavyPool", "watch_parent", "worker_sessionmaker"]
 
 log = logging.getLogger("tdbm.app")
@@ -58,10 +60,6 @@ def _shutdown_all() -> None:
 
 
 atexit.register(_shutdown_all)
-
-
-class HeavyBusyError(RuntimeError):
-    """Raised when every heavy-work slot is taken and the queue is full (or the wait too long)."""
 
 
 def watch_parent(parent_pid: int) -> None:

@@ -8,7 +8,11 @@ workers may do it) and recounts the clips' assignment loads (app.services.survey
 Around every request (outermost first): :class:`app.web.headers.SecurityHeaders`, then
 :class:`app.web.limits.RequestLimits` (cross-site refusal, body cap and deadline, admission).
 Errors: every 4xx is ``{"detail": ...}``; a lost or overloaded database is a 503 with
-``Retry-After`` (an HTML page for the participant pages), never a 500.
+``Retry-After`` (an HTML page for the participant pages), never a 500. The errors the code raises
+on purpose are the tree of :mod:`analysis.errors`; :data:`ERROR_STATUS` is the one table of
+their statuses (a 422's ``detail`` is the usual list of items, naming the field). Anything else
+a request raises, a bare ``ValueError`` from a bug included, is logged with its traceback and
+answered with a 500 and the generic :data:`INTERNAL_ERROR_DETAIL`, never a 4xx.
 """
 
 from __future__ import annotations
@@ -30,19 +34,39 @@ from sqlalchemy.exc import DBAPIError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from analysis.errors import (
+    AuthenticationError,
+    ConfigurationError,
+    ConflictError,
+    HeavyBusyError,
+    InputError,
+    NotFoundError,
+    NotPermittedError,
+    TdbmError,
+    UnavailableError,
+    WorkLimitError,
+)
 from app.api import admin, fits, planner
 from app.api import survey as survey_api
 from app.api.errors import error_item, validation_detail
 from app.db import REPO_DIR, check_migrated, make_engine, make_sessionmaker
-from app.heavy import HeavyBusyError, HeavyPool
+from app.heavy import HeavyPool
 from app.security import AuthFailures
 from app.services.clips import import_manifest
-from app.services.survey import InvalidResponseError, SurveyError, recount_loads
+from app.services.survey import recount_loads
 from app.settings import MIN_ADMIN_TOKEN_LENGTH, Settings, get_settings
 from app.web.headers import SecurityHeaders
 from app.web.limits import RequestLimits
 
-__all__ = ["API_PREFIX", "ConfigurationError", "STATIC_DIR", "create_app"]
+__all__ = [
+    "API_PREFIX",
+    "ERROR_STATUS",
+    "INTERNAL_ERROR_DETAIL",
+    "ConfigurationError",
+    "STATIC_DIR",
+    "create_app",
+    "status_of",
+]
 
 log = logging.getLogger("tdbm.app")
 
@@ -52,12 +76,33 @@ STATIC_DIR = REPO_DIR / "static"
 #: What FastAPI answers (400) when reading a JSON body fails for a reason other than syntax.
 FASTAPI_BODY_ERROR = "There was an error parsing the body"
 
+#: The HTTP status of each class of the error tree (analysis.errors), most specific first; an
+#: error answers the status of the first class of its MRO found here (:func:`status_of`). A
+#: TdbmError of no class here (DependencyError, SetupError: the server's fault) is a 500.
+ERROR_STATUS: dict[type[TdbmError], int] = {
+    WorkLimitError: 413,
+    InputError: 422,
+    AuthenticationError: 401,
+    NotPermittedError: 403,
+    NotFoundError: 404,
+    ConflictError: 409,
+    UnavailableError: 503,
+}
+
+#: The whole body of a 500: what went wrong is in the server's log, not in the answer.
+INTERNAL_ERROR_DETAIL = "internal server error; the error is logged on the server"
+
+
+def status_of(exc: BaseException) -> int:
+    """The status :data:`ERROR_STATUS` gives ``exc`` (500 when no class of its MRO is there)."""
+    for cls in type(exc).__mro__:
+        if cls in ERROR_STATUS:
+            return ERROR_STATUS[cls]  # type: ignore[index]
+    return 500
+
+
 #: The relaxed policy of the /docs page only (app.web.headers): Swagger UI from its CDN.
 DOCS_CDN = "https://cdn.jsdelivr.net"
-
-
-class ConfigurationError(RuntimeError):
-    """Raised by :func:`create_app` when the settings cannot run a study (e.g. no admin token)."""
 
 
 def _admin_token(settings: Settings) -> str:
@@ -106,14 +151,35 @@ def _busy(request: Request, detail: str) -> Response:
     return JSONResponse({"detail": detail}, status_code=503, headers=headers)
 
 
+def _internal_error(request: Request, exc: BaseException) -> Response:
+    # Starlette's server-error middleware calls this, answers, then re-raises the error to the
+    # server, which logs it again without the request; this line names the request.
+    log.error(
+        "unexpected %s on %s %s",
+        type(exc).__name__,
+        request.method,
+        request.url.path,
+        exc_info=(type(exc), exc, exc.__traceback__),
+    )
+    return JSONResponse({"detail": INTERNAL_ERROR_DETAIL}, status_code=500)
+
+
 def _install_error_handlers(app: FastAPI) -> None:
-    @app.exception_handler(SurveyError)
-    async def _survey_error(request: Request, exc: SurveyError) -> JSONResponse:
-        if isinstance(exc, InvalidResponseError):
-            detail: Any = [error_item(exc.field, exc.detail, "value_error")]
-        else:
-            detail = exc.detail
-        return JSONResponse({"detail": detail}, status_code=exc.status_code)
+    @app.exception_handler(TdbmError)
+    async def _domain_error(request: Request, exc: TdbmError) -> Response:
+        code = status_of(exc)
+        if code == 500:
+            return _internal_error(request, exc)
+        if isinstance(exc, HeavyBusyError):
+            return _busy(request, f"the server is busy: {exc}")
+        detail: Any = exc.detail
+        if code == 422:
+            detail = [error_item(exc.field, exc.detail, exc.error_type)]
+        return JSONResponse({"detail": detail}, status_code=code)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> Response:
+        return _internal_error(request, exc)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -128,10 +194,6 @@ def _install_error_handlers(app: FastAPI) -> None:
             detail = [error_item("", msg, "json_invalid")]
             return JSONResponse({"detail": detail}, status_code=422)
         return await http_exception_handler(request, exc)
-
-    @app.exception_handler(HeavyBusyError)
-    async def _heavy_busy(request: Request, exc: HeavyBusyError) -> Response:
-        return _busy(request, f"the server is busy: {exc}")
 
     async def _database_unavailable(request: Request, exc: Exception) -> Response:
         # A lost connection, a restarting server, a pool or lock wait that ran out: the

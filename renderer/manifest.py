@@ -17,6 +17,7 @@ from typing import Any
 
 import jsonschema
 
+from analysis.errors import ManifestError
 from analysis.keys import FEATURE_KEYS, FEATURE_SETS
 
 __all__ = [
@@ -34,10 +35,6 @@ __all__ = [
 
 MANIFEST_NAME = "manifest.json"
 SCHEMA_PATH = Path(__file__).with_name("manifest.schema.json")
-
-
-class ManifestError(ValueError):
-    """Raised when a manifest does not match the schema (the message names the field)."""
 
 
 @lru_cache(maxsize=1)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from analysis.errors import SelectionError
 from analysis.tracks import Tracks
 from renderer.road import RoadGeometry, display_sizes
 
@@ -44,11 +45,6 @@ __all__ = [
 
 #: Features the diverse selection stratifies on (the paper's behaviour features).
 STRATIFY_KEYS: tuple[str, ...] = ("v_nei", "s_center", "j_l", "v_avg", "s_front")
-
-
-class SelectionError(ValueError):
-    """Raised when no window satisfies a selection (e.g. a requested vehicle is never whole
-    inside the section for W seconds)."""
 
 
 def window_frames(seconds: float, fps: float) -> int:

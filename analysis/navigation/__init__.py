@@ -2,6 +2,7 @@
 AutonoVi and TDBM proximity costs, and a closed-loop comparison in SUMO (:mod:`.closed_loop`,
 which needs the ``sim`` extra and is not imported here)."""
 
+from analysis.errors import SceneError
 from analysis.navigation.bicycle import BicycleParams, Rollout, rollout
 from analysis.navigation.candidates import CandidateParams, Candidates, sample_candidates
 from analysis.navigation.collision import CollisionParams
@@ -46,6 +47,7 @@ __all__ = [
     "Road",
     "Rollout",
     "Scene",
+    "SceneError",
     "ScoreError",
     "attention_weight",
     "autonovi_proximity",

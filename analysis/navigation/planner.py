@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from analysis.errors import SceneError
 from analysis.navigation.bicycle import BicycleParams
 from analysis.navigation.candidates import (
     CandidateParams,
@@ -210,12 +211,12 @@ def evaluate(
 
     Raises
     ------
-    ValueError
+    SceneError
         Unknown policy, or "tdbm" requested with a neighbour lacking scores.
     """
     unknown = [p for p in policies if p not in POLICIES]
     if unknown or not policies:
-        raise ValueError(f"policies must be a non-empty subset of {POLICIES}; got {list(policies)}")
+        raise SceneError(f"policies must be a non-empty subset of {POLICIES}; got {list(policies)}")
     road, ego, dt = scene.road, scene.ego, scene.dt
     lane = ego.lane if ego.lane is not None else int(lane_of(ego.y, road.lane_width, road.lanes))
     if controls is None:
@@ -277,7 +278,7 @@ def evaluate(
     if "tdbm" in policies and n:
         missing = [b.id for b in nbrs if b.scores is None]
         if missing:
-            raise ValueError(f"the TDBM cost needs scores for every neighbour; none for {missing}")
+            raise SceneError(f"the TDBM cost needs scores for every neighbour; none for {missing}")
         if prox.paper_literal:
             place_w = s_tdbm[:, None] * attention[:, :3]
             far_w = s_tdbm * attention[:, 3]

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.errors import MappingError, ScoreError, TrackDataError
 from analysis.keys import ATTENTION_KEYS, FEATURE_SETS
 from analysis.tracks import lane_of
 
@@ -48,10 +49,6 @@ REFERENCE_WINDOW_S = 15.0
 
 #: Size assumed for a vehicle whose history comes without one [m] (a mid-size car).
 DEFAULT_LENGTH_M, DEFAULT_WIDTH_M = 4.8, 1.9
-
-
-class ScoreError(ValueError):
-    """Raised when scores cannot be computed from what was given (the message says which)."""
 
 
 @dataclass(frozen=True)
@@ -141,7 +138,7 @@ def scores_from_features(
     )
     try:
         s, att, imputed = _predict(fit, table)
-    except ValueError as exc:  # MappingError: a fit that cannot be applied to these features
+    except MappingError as exc:  # a fit that cannot be applied to these features
         raise ScoreError(f"the model cannot score these features: {exc}") from None
     bad = ~(np.isfinite(s) & np.isfinite(att).all(axis=1))
     if bad.any():
@@ -213,7 +210,7 @@ def histories_to_tracks(
         )
     try:
         return from_frame(pd.concat(parts, ignore_index=True), fps=fps, source="planner history")
-    except ValueError as exc:  # TrackDataError: say it in the planner's terms
+    except TrackDataError as exc:  # say it in the planner's terms
         raise ScoreError(f"histories are not valid tracks: {exc}") from None
 
 
@@ -295,7 +292,7 @@ def scores_from_histories(
                 params=feature_params or FeatureParams(),
                 feature_set=getattr(fit, "feature_set", "paper"),
             )
-        except ValueError as exc:  # TrackDataError and parameter errors of the trajectory core
+        except TrackDataError as exc:  # any other ValueError is a bug, not the caller's input
             raise ScoreError(f"features of the histories failed: {exc}") from None
     feats = feats.sort_values("vehicle_id").reset_index(drop=True).iloc[: len(neighbors)]
     if len(feats) != len(neighbors):

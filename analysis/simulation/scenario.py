@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+from analysis.errors import SimulationError
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, DriverType, parse_mix
 from analysis.simulation.geometry import RoadGeometry
 
@@ -36,10 +37,6 @@ __all__ = [
     "find_sumo_binary",
     "write_scenario",
 ]
-
-
-class SimulationError(RuntimeError):
-    """Raised when SUMO or one of its tools is missing or fails; the message says which and why."""
 
 
 @dataclass(frozen=True)

@@ -3,23 +3,23 @@
 Every route is a researcher route (``Authorization: Bearer <TDBM_ADMIN_TOKEN>`` or the
 dashboard cookie; a refit with the cookie also needs the page's CSRF token). The work is in
 :mod:`app.services.fits`; a :class:`~analysis.mapping.MappingError` (too few responses, a
-constant rating or feature, an unknown feature name ...) becomes a 422 whose ``detail`` is the
-usual list, with the reason as ``msg``. A refit runs in a heavy-work process (app.heavy), so the
-participants' requests never wait behind it.
+constant rating or feature, an unknown feature name ...) is a 422 whose ``detail`` is the usual
+list, with the reason as ``msg``, and a :class:`~analysis.errors.FitNotFoundError` a 404 (both
+answered by the app's handler, ``app.main.ERROR_STATUS``). A refit runs in a heavy-work
+process (app.heavy), so the participants' requests never wait behind it.
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Path, Query, Request, status
+from fastapi import APIRouter, Path, Query, Request, status
 from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from analysis.mapping import FitParams, MappingError
+from analysis.mapping import FitParams
 from analysis.mapping.record import PAPER_ATTENTION_FEATURES, PAPER_BEHAVIOR_FEATURES
 from app.api.deps import AdminDep, AdminWriteDep, SessionDep
-from app.api.errors import error_item
 from app.heavy import worker_sessionmaker
 from app.services import fits as service
 
@@ -84,24 +84,11 @@ ADMIN_ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
-def _unprocessable(exc: MappingError) -> HTTPException:
-    return HTTPException(
-        status.HTTP_422_UNPROCESSABLE_CONTENT,
-        detail=[error_item("", str(exc), "mapping_error")],
-    )
-
-
-def refit_in_worker(params: FitParams) -> tuple[int, Any]:
-    """Refit in a heavy-work process (its own database session): (status, payload or detail)."""
+def refit_in_worker(params: FitParams) -> dict[str, Any]:
+    """Refit in a heavy-work process (its own database session); a MappingError comes back to
+    the request (it pickles) and is answered by the app's handler."""
     with worker_sessionmaker()() as session:
-        try:
-            return 201, service.refit(session, params=params)
-        except MappingError as exc:
-            return 422, _unprocessable(exc).detail
-
-
-def _not_found(exc: service.FitNotFoundError) -> HTTPException:
-    return HTTPException(status.HTTP_404_NOT_FOUND, detail=str(exc.args[0]))
+        return service.refit(session, params=params)
 
 
 @router.post(
@@ -117,13 +104,8 @@ async def create_fit(
     _admin: AdminWriteDep, request: Request, body: FitRequest | None = None
 ) -> dict[str, Any]:
     """Refit from every stored response; store the fit with its figures; return it."""
-    try:
-        params = (body or FitRequest()).params()
-    except MappingError as exc:  # e.g. an unknown feature name
-        raise _unprocessable(exc) from None
-    code, payload = await request.app.state.heavy.run(refit_in_worker, params)
-    if code != status.HTTP_201_CREATED:
-        raise HTTPException(code, detail=payload)
+    params = (body or FitRequest()).params()  # MappingError: e.g. an unknown feature name
+    payload: dict[str, Any] = await request.app.state.heavy.run(refit_in_worker, params)
     return payload
 
 
@@ -135,18 +117,12 @@ def list_fits(_admin: AdminDep, session: SessionDep) -> list[dict[str, Any]]:
 
 @router.get("/fits/latest", responses={**ADMIN_ERRORS, 404: {"description": "no fit stored yet"}})
 def latest_fit(_admin: AdminDep, session: SessionDep) -> dict[str, Any]:
-    try:
-        return service.latest_fit_payload(session)
-    except service.FitNotFoundError as exc:
-        raise _not_found(exc) from None
+    return service.latest_fit_payload(session)
 
 
 @router.get("/fits/{fit_id}", responses={**ADMIN_ERRORS, 404: {"description": "no such fit"}})
 def get_fit(fit_id: FitId, _admin: AdminDep, session: SessionDep) -> dict[str, Any]:
-    try:
-        return service.fit_payload(session, fit_id=fit_id)
-    except service.FitNotFoundError as exc:
-        raise _not_found(exc) from None
+    return service.fit_payload(session, fit_id=fit_id)
 
 
 @router.get(
@@ -159,10 +135,7 @@ def get_fit(fit_id: FitId, _admin: AdminDep, session: SessionDep) -> dict[str, A
     },
 )
 def get_figure(fit_id: FitId, name: str, _admin: AdminDep, session: SessionDep) -> Response:
-    try:
-        png = service.figure_png(session, fit_id=fit_id, name=name)
-    except service.FitNotFoundError as exc:
-        raise _not_found(exc) from None
+    png = service.figure_png(session, fit_id=fit_id, name=name)
     return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})
 
 
@@ -177,7 +150,4 @@ def paper_model(
     ),
 ) -> dict[str, Any]:
     """The built-in model of the paper's eqs. 6-8 (same shape as a fit)."""
-    try:
-        return service.paper_model_payload(session, scaling=scaling)
-    except MappingError as exc:
-        raise _unprocessable(exc) from None
+    return service.paper_model_payload(session, scaling=scaling)

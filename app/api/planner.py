@@ -23,7 +23,6 @@ from app.api.errors import error_item, validation_detail
 from app.heavy import worker_sessionmaker
 from app.services.planner import (
     BatchIn,
-    PlannerError,
     SceneIn,
     evaluate_payload,
     needs_database,
@@ -107,7 +106,13 @@ def _reply(status: int, detail: Any) -> tuple[int, bytes]:
 
 
 def evaluate_raw(raw: bytes, sessionmaker: Any) -> tuple[int, bytes]:
-    """(status, JSON body) for a raw request body; every failure is a 4xx with its detail."""
+    """(status, JSON body) for a raw request body, or the service's error raised.
+
+    A body that is not JSON or breaks the schema is answered here (422 with the detail list);
+    the service's own errors (analysis.errors: PayloadError, WorkLimitError, FitNotFoundError)
+    propagate to the app's handler, which answers them from ``app.main.ERROR_STATUS``, from a
+    heavy-work process too (they pickle with their message). Anything else is a bug: a 500.
+    """
     try:
         payload = json.loads(raw)
     except RecursionError:
@@ -118,11 +123,6 @@ def evaluate_raw(raw: bytes, sessionmaker: Any) -> tuple[int, bytes]:
         out = evaluate_payload(payload, session=sessionmaker)
     except ValidationError as exc:
         return _reply(422, validation_detail(exc.errors(include_url=False, include_context=False)))
-    except PlannerError as exc:
-        detail = exc.detail
-        if exc.status_code == 422 and isinstance(detail, str):
-            detail = [error_item("", detail, "value_error")]
-        return _reply(exc.status_code, detail)
     return 200, json.dumps(out, allow_nan=False, separators=(",", ":")).encode()
 
 

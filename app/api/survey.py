@@ -10,10 +10,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Request, Response, status
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 from sqlalchemy.orm import Session
 
+from analysis.errors import UnknownTokenError, WrongParticipantError
 from app.api.deps import (
     SettingsDep,
     in_session,
@@ -62,20 +63,14 @@ def next_clip_payload(found: NextClip) -> NextClipOut:
     )
 
 
-class _Unknown(Exception):
-    """The token names no participant (raised in the worker thread, answered as a 401)."""
-
-
-class _NotYours(Exception):
-    """The token is another participant's (raised in the worker thread, answered as a 403)."""
-
-
 def _participant(session: Session, token: str, participant_id: str | None) -> survey.Participant:
     participant = survey.authenticate(session, token)
     if participant is None:
-        raise _Unknown
+        raise UnknownTokenError("unknown or revoked participant token")
     if participant_id is not None and participant_id != participant.id:
-        raise _NotYours(participant_id)
+        raise WrongParticipantError(
+            f"the bearer token belongs to another participant than {participant_id!r}"
+        )
     return participant
 
 
@@ -88,13 +83,8 @@ async def _as_participant(request: Request, work: Any, participant_id: str | Non
 
     try:
         return await in_session(request, run)
-    except _Unknown:
+    except UnknownTokenError:  # counted as a failed authentication (app.api.deps)
         raise unknown_participant(request) from None
-    except _NotYours:
-        raise HTTPException(
-            status.HTTP_403_FORBIDDEN,
-            detail=f"the bearer token belongs to another participant than {participant_id!r}",
-        ) from None
 
 
 @router.post(
@@ -175,7 +165,7 @@ async def post_response(body: ResponseIn, request: Request) -> JSONResponse:
             participant_id=token.partition(".")[0],
             token=token,
         )
-    except survey.UnknownTokenError:
+    except UnknownTokenError:
         raise unknown_participant(request) from None
     return JSONResponse({"response_id": response_id}, status_code=201 if created else 200)
 

@@ -79,14 +79,14 @@ def _rate_and_fit(url: str, token: str, raters: int) -> None:
     """Simulated participants take the survey, then the model is refitted (runs in a thread)."""
     import httpx
 
-    from app.services.simulate import SimulationError, simulate_raters
+    from app.services.simulate import RaterSimulationError, simulate_raters
 
     if not _wait_until_up(url):
         typer.echo("demo: the server did not come up; no simulated raters", err=True)
         return
     try:
         report = simulate_raters(url, raters, admin_token=token, noise=0.7, seed=0)
-    except SimulationError as exc:
+    except RaterSimulationError as exc:
         typer.echo(f"demo: simulated raters refused: {exc}", err=True)
         return
     reply = httpx.post(

@@ -271,7 +271,7 @@ def register(cli: typer.Typer) -> None:
     ) -> None:
         """Simulate a whole study: traffic, clips, server, style-perceiving raters, two fits."""
         from analysis.simulation import SimulationError as TrafficError
-        from app.services.simulate import SimulationError as RaterError
+        from app.services.simulate import RaterSimulationError as RaterError
 
         with cli_errors():
             try:

@@ -210,7 +210,7 @@ def register(cli: typer.Typer) -> None:
         ),
     ) -> None:
         """Programs that take the survey over HTTP like participants (create, next, respond)."""
-        from app.services.simulate import ANSWER_FROM, SimulationError, simulate_raters
+        from app.services.simulate import ANSWER_FROM, RaterSimulationError, simulate_raters
 
         if not admin_token:
             fail("--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips", code=1)
@@ -239,7 +239,7 @@ def register(cli: typer.Typer) -> None:
                 seed=seed,
                 workers=workers,
             )
-        except SimulationError as exc:
+        except RaterSimulationError as exc:
             fail(str(exc), code=1)
         typer.echo(
             f"{report.participants} participants, {report.responses} responses stored, "

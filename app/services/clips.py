@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
+from analysis.errors import ManifestError
 from analysis.keys import FEATURE_KEYS, FEATURE_SETS
 from app.db import begin_write
 from app.models import Clip, Response, utcnow
@@ -26,10 +27,6 @@ IMPORT_LOCK_KEY = 0x7D_B0_C1_1B
 
 #: Clip ids become URL segments and file names: keep them to a safe alphabet.
 CLIP_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$"
-
-
-class ManifestError(ValueError):
-    """Raised when a manifest is missing, not JSON, or one of its entries is invalid."""
 
 
 class ManifestClip(BaseModel):

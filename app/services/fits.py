@@ -26,6 +26,7 @@ import pandas as pd
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from analysis.errors import FitNotFoundError
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, DEFAULT_FEATURE_SET, FEATURE_KEYS
 from analysis.mapping import Fit, FitParams, MappingError, fit_tdbm, paper_2018, rebase
 from analysis.mapping.figures import FIGURE_NAMES, render_figures
@@ -46,10 +47,6 @@ __all__ = [
 ]
 
 RATING_KEYS = (*BEHAVIOR_KEYS, *ATTENTION_KEYS)
-
-
-class FitNotFoundError(LookupError):
-    """Raised when a fit id (or a figure of it) is not stored, or no fit is stored yet."""
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,10 @@
 
 Knows nothing of HTTP: it validates sizes, resolves the model (``"paper-2018"``, ``"latest"``
 or a fit id, from the ``fits`` table), computes neighbour scores from ``scores``, ``features``
-or ``history``, evaluates and shapes the response. Problems raise :class:`PlannerError` with
-the status a route should answer and a message naming the field.
+or ``history``, evaluates and shapes the response. Problems raise errors of the tree in
+:mod:`analysis.errors` with a message naming the field: :class:`PayloadError` (the request cannot
+be evaluated), :class:`WorkLimitError` (it asks for too much work), :class:`FitNotFoundError`
+(the model names no stored fit). The app maps them to statuses (``app.main.ERROR_STATUS``).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from analysis.errors import FitNotFoundError, PayloadError, SceneError, WorkLimitError
 from analysis.keys import ATTENTION_KEYS, FEATURE_SETS
 from analysis.navigation import (
     POLICIES,
@@ -38,7 +41,9 @@ from analysis.tracks import lane_centre
 __all__ = [
     "LIMITS",
     "BatchIn",
-    "PlannerError",
+    "PLANNER_ERRORS",
+    "PayloadError",
+    "WorkLimitError",
     "SceneIn",
     "evaluate_batch",
     "evaluate_payload",
@@ -63,14 +68,10 @@ class Limits:
 
 LIMITS = Limits()
 
-
-class PlannerError(Exception):
-    """Raised when a request cannot be evaluated; ``status_code`` is 404, 413 or 422."""
-
-    def __init__(self, status_code: int, detail: Any) -> None:
-        super().__init__(str(detail))
-        self.status_code = status_code
-        self.detail = detail
+#: Every error the planner service raises on purpose (``except PLANNER_ERRORS``).
+PLANNER_ERRORS = (PayloadError, WorkLimitError, FitNotFoundError)
+#: The old name of :data:`PLANNER_ERRORS`, while app/commands/navigate.py still catches it.
+PlannerError = PLANNER_ERRORS
 
 
 class _Model(BaseModel):
@@ -216,14 +217,13 @@ def _steps(s: SceneIn) -> int:
 
 
 def check_work(scenes: Sequence[SceneIn]) -> None:
-    """413 when the request's total candidates × neighbours × steps exceeds the budget."""
+    """Raise :class:`WorkLimitError` when candidates × neighbours × steps exceed the budget."""
     work = 0
     for s in scenes:
         k = len(s.candidates) if s.candidates is not None else 40  # default set ≤ 40
         work += k * max(1, len(s.neighbors)) * _steps(s)
     if work > LIMITS.work:
-        raise PlannerError(
-            413,
+        raise WorkLimitError(
             f"request needs {work:,} candidate×neighbour×step evaluations; the limit is "
             f"{LIMITS.work:,} (fewer candidates, neighbours, scenes or a shorter horizon)",
         )
@@ -253,22 +253,22 @@ def load_fit(session: Session | None, model: str | int) -> Any:
     if model == "paper-2018":
         return _paper()
     if session is None:
-        raise PlannerError(422, f"model {model!r} needs the database")
+        raise PayloadError(f"model {model!r} needs the database")
     from app.models import Fit as FitRow
 
     if isinstance(model, str) and model != "latest" and not model.isdigit():
-        raise PlannerError(422, f"model must be 'paper-2018', 'latest' or a fit id; got {model!r}")
+        raise PayloadError(f"model must be 'paper-2018', 'latest' or a fit id; got {model!r}")
     if model == "latest":
         row = session.scalars(select(FitRow).order_by(FitRow.id.desc()).limit(1)).first()
         if row is None:
-            raise PlannerError(
-                404, "model 'latest': no fit is stored yet (POST /api/v1/fits, or use 'paper-2018')"
+            raise FitNotFoundError(
+                "model 'latest': no fit is stored yet (POST /api/v1/fits, or use 'paper-2018')"
             )
     else:
         # Ids beyond the database's integer range name no fit (and must not reach the driver).
         row = session.get(FitRow, int(model)) if 0 < int(model) < 2**31 else None
         if row is None:
-            raise PlannerError(404, f"model {model!r}: no fit with that id")
+            raise FitNotFoundError(f"model {model!r}: no fit with that id")
     import json
 
     from analysis.mapping import MappingError
@@ -276,7 +276,7 @@ def load_fit(session: Session | None, model: str | int) -> Any:
     try:
         return _fit_from_result(row.id, str(row.created_at), json.dumps(row.result, sort_keys=True))
     except MappingError as exc:
-        raise PlannerError(422, f"model {model!r}: stored fit is unusable: {exc}") from None
+        raise PayloadError(f"model {model!r}: stored fit is unusable: {exc}") from None
 
 
 # --- evaluation -------------------------------------------------------------------------------
@@ -319,7 +319,7 @@ def _neighbour_scores(
             for i, sc in zip(by_history, got, strict=True):
                 out[i] = sc
     except ScoreError as exc:
-        raise PlannerError(422, f"{where}neighbors: {exc}") from None
+        raise PayloadError(f"{where}neighbors: {exc}") from None
     return out
 
 
@@ -350,8 +350,7 @@ def evaluate_scene(
     if "tdbm" in policies:
         missing = [str(nb.id) for nb, sc in zip(s.neighbors, scores, strict=True) if sc is None]
         if missing:
-            raise PlannerError(
-                422,
+            raise PayloadError(
                 f"{where}neighbors {missing[:10]}: the TDBM cost needs `scores`, `features` or "
                 "`history` for every neighbour (or ask for cost 'autonovi')",
             )
@@ -400,8 +399,8 @@ def evaluate_scene(
         )
     try:
         ev = evaluate(scene, policies=policies, config=config, controls=controls)
-    except ValueError as exc:  # the library's own input checks, phrased for the caller
-        raise PlannerError(422, f"{where}{exc}") from None
+    except SceneError as exc:  # the library's own input checks, phrased for the caller
+        raise PayloadError(f"{where}{exc}") from None
     imputed = [None if sc is None else list(sc.imputed) for sc in scores]
     out = _response(ev, policies, imputed)
     # The feature set of the model that scored neighbours from features or histories (null
@@ -485,8 +484,12 @@ def evaluate_payload(
     ------
     pydantic.ValidationError
         A field is missing, mistyped, out of range or over a size limit.
-    PlannerError
-        The request is too large (413), names an unknown model (404) or cannot be scored (422).
+    WorkLimitError
+        The request asks for more work than the budget.
+    FitNotFoundError
+        The model names no stored fit.
+    PayloadError
+        The request cannot be evaluated (an unusable model, neighbours that cannot be scored).
     """
     if isinstance(payload, dict) and "scenes" in payload:
         return evaluate_batch(BatchIn.model_validate(payload), session=session)

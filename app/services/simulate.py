@@ -28,6 +28,7 @@ import httpx
 import numpy as np
 import pandas as pd
 
+from analysis.errors import RaterSimulationError
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from app.models import ATTENTION_RANGE, BEHAVIOR_RANGE
 
@@ -36,7 +37,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ANSWER_FROM",
-    "SimulationError",
+    "RaterSimulationError",
     "answer_seed",
     "SimulationReport",
     "model_ratings",
@@ -49,10 +50,6 @@ ANSWER_FROM = ("model", "type")
 #: Transport failures and 5xx answers are retried this many times; resubmitting is safe
 #: because POST /responses is idempotent.
 RETRIES = 3
-
-
-class SimulationError(RuntimeError):
-    """Raised when the server refuses the simulation (bad token, no clips, unknown model)."""
 
 
 @dataclass(frozen=True)
@@ -74,7 +71,7 @@ def model_ratings(features: pd.DataFrame, model: str = "paper-2018") -> pd.DataF
         ``"paper-2018"``: the paper's eqs. 6-7 through :func:`analysis.mapping.predict`.
     """
     if model not in MODELS:
-        raise SimulationError(f"model must be one of {list(MODELS)}; got {model!r}")
+        raise RaterSimulationError(f"model must be one of {list(MODELS)}; got {model!r}")
     from analysis.mapping import paper_2018, predict
 
     prediction = predict(paper_2018(), features)
@@ -101,8 +98,8 @@ def _request(client: httpx.Client, method: str, url: str, **kwargs: Any) -> http
     raise AssertionError("unreachable")
 
 
-def _fail(response: httpx.Response, what: str) -> SimulationError:
-    return SimulationError(f"{what}: HTTP {response.status_code}: {response.text[:500]}")
+def _fail(response: httpx.Response, what: str) -> RaterSimulationError:
+    return RaterSimulationError(f"{what}: HTTP {response.status_code}: {response.text[:500]}")
 
 
 #: answers(participant index, clip id, instructed check value or None) -> (10 ratings, check)
@@ -199,7 +196,7 @@ def _type_answers(
     for c in clips:
         vid = int(c["vehicle_id"])
         if vid not in expected.index:
-            raise SimulationError(
+            raise RaterSimulationError(
                 f"clip {c['clip_id']!r}: its target vehicle {vid} (source {c['source']!r}) is "
                 "not in the driver-types table; pass the .types.csv of the clips' traffic"
             )
@@ -260,15 +257,15 @@ def simulate_raters(
         Builds the HTTP client from ``url`` (tests pass their own); default ``httpx.Client``.
     """
     if participants < 1:
-        raise SimulationError(f"participants must be >= 1; got {participants}")
+        raise RaterSimulationError(f"participants must be >= 1; got {participants}")
     if answer_from not in ANSWER_FROM:
-        raise SimulationError(
+        raise RaterSimulationError(
             f"answer_from must be one of {list(ANSWER_FROM)}; got {answer_from!r}"
         )
     if noise < 0:
-        raise SimulationError(f"noise must be >= 0; got {noise}")
+        raise RaterSimulationError(f"noise must be >= 0; got {noise}")
     if answer_from == "type" and types is None:
-        raise SimulationError("answer_from='type' needs the driver-types table of the clips")
+        raise RaterSimulationError("answer_from='type' needs the driver-types table of the clips")
     factory = client_factory or (lambda base: httpx.Client(base_url=base, timeout=60.0))
     with factory(url) as client:
         r = _request(
@@ -278,7 +275,7 @@ def simulate_raters(
             raise _fail(r, "GET /api/v1/clips (is the admin token right?)")
         clips = r.json()
         if not clips:
-            raise SimulationError("the server has no clips; import some first")
+            raise RaterSimulationError("the server has no clips; import some first")
         if answer_from == "model":
             answers = _model_answers(clips, model, noise, seed)
         else:
@@ -288,7 +285,7 @@ def simulate_raters(
                     clips, types, perception or _default_perception(), participants, seed
                 )
             except ValueError as exc:
-                raise SimulationError(f"driver types: {exc}") from None
+                raise RaterSimulationError(f"driver types: {exc}") from None
         durations = {c["clip_id"]: float(c["duration_s"]) for c in clips}
 
         def run(i: int) -> tuple[str, int, bool]:

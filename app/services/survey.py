@@ -1,15 +1,15 @@
 """The participant flow without HTTP: start, assignment, next clip, responses, completion.
 
-Every public function that writes runs one transaction and commits it. Errors are the
-:class:`SurveyError` tree below; the web layer maps each to its status code::
+Every public function that writes runs one transaction and commits it. Errors are classes of
+the one tree in :mod:`analysis.errors` (the web layer maps them to statuses in
+``app.main.ERROR_STATUS``)::
 
-    SurveyError
-    ├── NoClipsError          (503) no active clip to assign
-    ├── NotAssignedError      (403) the clip is not in this participant's assignment
-    ├── ResponseConflictError (409) a different response for this clip is already stored
-    ├── ResumeNeedsSessionError (409) a known platform id came back without its attempt id
-    ├── UnknownTokenError     (401) a bearer token that is not the participant's current one
-    └── InvalidResponseError  (422) a field is well-formed but wrong here (``field`` names it)
+    NoClipsError            (UnavailableError) no active clip to assign
+    NotAssignedError        (NotPermittedError) the clip is not in this participant's assignment
+    ResponseConflictError   (ConflictError) a different response for this clip is already stored
+    ResumeNeedsSessionError (ConflictError) a known platform id came back without its attempt id
+    UnknownTokenError       (AuthenticationError) a bearer token that is not the current one
+    InvalidResponseError    (InputError) a field is well-formed but wrong here (``field`` names it)
 
 Assignment (fixed when the participant starts): each active clip's *load* is its stored
 responses plus unrated assignments of participants who started less than
@@ -54,6 +54,14 @@ from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
+from analysis.errors import (
+    InvalidResponseError,
+    NoClipsError,
+    NotAssignedError,
+    ResponseConflictError,
+    ResumeNeedsSessionError,
+    UnknownTokenError,
+)
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.db import begin_write
 from app.models import Assignment, Clip, Participant, PlaybackEvent, Response, utcnow
@@ -71,7 +79,6 @@ __all__ = [
     "ResponseConflictError",
     "ResumeNeedsSessionError",
     "Started",
-    "SurveyError",
     "UnknownTokenError",
     "authenticate",
     "balanced_choice",
@@ -100,60 +107,6 @@ MAX_EVENTS_PER_PARTICIPANT = 200
 #: participants starting at the same instant see each other's assignments (SQLite's
 #: BEGIN IMMEDIATE already serialises writers).
 ASSIGNMENT_LOCK_KEY = 0x7D_B0_A5_51
-
-
-class SurveyError(Exception):
-    """Base of every error the participant flow raises; ``status_code`` is its HTTP status."""
-
-    status_code = 400
-
-    def __init__(self, detail: str) -> None:
-        super().__init__(detail)
-        self.detail = detail
-
-
-class NoClipsError(SurveyError):
-    """Raised when a participant starts but no active clip exists."""
-
-    status_code = 503
-
-
-class NotAssignedError(SurveyError):
-    """Raised when a response names a clip that is not assigned to the participant."""
-
-    status_code = 403
-
-
-class ResponseConflictError(SurveyError):
-    """Raised when a participant resubmits a clip with a different body."""
-
-    status_code = 409
-
-
-class ResumeNeedsSessionError(SurveyError):
-    """Raised when a platform id that already took part arrives without its attempt's id.
-
-    A ``PROLIFIC_PID`` (or MTurk ``workerId``) is not a secret, so alone it must neither resume
-    that participant's session nor start a second one under the same id.
-    """
-
-    status_code = 409
-
-
-class UnknownTokenError(SurveyError):
-    """Raised when a bearer token is not the current token of the participant it names."""
-
-    status_code = 401
-
-
-class InvalidResponseError(SurveyError):
-    """Raised when a well-formed field is wrong for this clip (e.g. ``watched_s`` too short)."""
-
-    status_code = 422
-
-    def __init__(self, field: str, detail: str) -> None:
-        super().__init__(detail)
-        self.field = field
 
 
 class Started(NamedTuple):

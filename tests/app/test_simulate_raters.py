@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping import paper_2018, predict
 from app.models import Clip, Participant, Response
-from app.services.simulate import SimulationError, simulate_raters
+from app.services.simulate import RaterSimulationError, simulate_raters
 
 RATING_KEYS = (*BEHAVIOR_KEYS, *ATTENTION_KEYS)
 
@@ -82,7 +82,7 @@ def test_noise_is_seeded_and_stays_on_the_scales(server: Any, db_session: Sessio
 
 
 def test_wrong_admin_token_is_a_clear_error(server: Any) -> None:
-    with pytest.raises(SimulationError, match="HTTP 401"):
+    with pytest.raises(RaterSimulationError, match="HTTP 401"):
         simulate_raters(server.url, 1, admin_token="wrong")
 
 
@@ -218,7 +218,7 @@ def test_type_mode_separates_aggressive_from_timid_targets(
 
 
 def test_type_mode_names_a_clip_whose_target_has_no_type(server: Any) -> None:
-    with pytest.raises(SimulationError, match=r"clip 'clip-00\d': its target vehicle 10\d"):
+    with pytest.raises(RaterSimulationError, match=r"clip 'clip-00\d': its target vehicle 10\d"):
         simulate_raters(
             server.url,
             1,
