@@ -30,9 +30,11 @@ test: install
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
+# mypy with the configuration in pyproject.toml ([tool.mypy]; ~20 s cold, ~2 s from its cache).
 lint: install
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 # Regenerate the committed SUMO sample traffic and its figure (needs the `sim` extra; ~10 s).
 sample: install

@@ -171,8 +171,10 @@ def make_engine(url: str, *, pool_size: int = 5, **kwargs: Any) -> Engine:
         if ":memory:" in url or url in ("sqlite://", "sqlite+pysqlite://"):
             for key in ("pool_size", "max_overflow", "pool_timeout"):
                 kwargs.pop(key)
-        factory = type("_EngineWriterConnection", (_QueuedWriterConnection,), {})
-        factory.write_lock = _FifoLock()
+        # A subclass per engine: its connections share this engine's lock, and only theirs.
+        factory = type(
+            "_EngineWriterConnection", (_QueuedWriterConnection,), {"write_lock": _FifoLock()}
+        )
         engine = create_engine(
             url,
             connect_args={"check_same_thread": False, "timeout": 30, "factory": factory},

@@ -334,7 +334,7 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
     async def docs() -> HTMLResponse:
         nonce = secrets.token_urlsafe(16)
         page = get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} – API")
-        html = page.body.decode().replace("<script>", f'<script nonce="{nonce}">')
+        html = bytes(page.body).decode().replace("<script>", f'<script nonce="{nonce}">')
         policy = (
             f"default-src 'self'; script-src {DOCS_CDN} 'nonce-{nonce}'; "
             f"style-src {DOCS_CDN} 'unsafe-inline'; img-src 'self' data: "

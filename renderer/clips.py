@@ -562,7 +562,8 @@ def render_clips(
         width=int(size[0]),
         height=int(size[1]),
         encoder=encoder or EncoderSettings(),
-        **({} if px_per_m is None else {"px_per_m": float(px_per_m)}),
+        # None: the default until the study's scale is chosen below.
+        px_per_m=RenderSettings.px_per_m if px_per_m is None else float(px_per_m),
     )
     # Absolute: task paths must mean the same on Dask workers started elsewhere. Created
     # first, so an unusable folder fails before the planning work.

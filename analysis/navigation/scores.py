@@ -18,7 +18,7 @@ import math
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -26,6 +26,9 @@ import pandas as pd
 from analysis.errors import MappingError, ScoreError, TrackDataError
 from analysis.keys import ATTENTION_KEYS, FEATURE_SETS
 from analysis.tracks import lane_of
+
+if TYPE_CHECKING:  # the mapping package is imported only by the paths that score
+    from analysis.mapping.record import Fit
 
 __all__ = [
     "INTEGRAL_FEATURES",
@@ -95,7 +98,7 @@ class NeighborScores:
 
 
 def _predict(
-    fit: Any, features: pd.DataFrame
+    fit: Fit, features: pd.DataFrame
 ) -> tuple[np.ndarray, np.ndarray, tuple[tuple[str, ...], ...]]:
     # Imported here: only the features/history paths need the mapping package.
     from analysis.mapping import predict
@@ -107,7 +110,7 @@ def _predict(
 
 
 def scores_from_features(
-    fit: Any, features: Sequence[Mapping[str, float | None]], *, source: str = "features"
+    fit: Fit, features: Sequence[Mapping[str, float | None]], *, source: str = "features"
 ) -> list[NeighborScores]:
     """Scores of several neighbours from their raw (unscaled) feature values.
 
@@ -128,7 +131,7 @@ def scores_from_features(
     if not features:
         return []
     known = FEATURE_SETS["extended"]
-    keys = getattr(fit, "feature_keys", FEATURE_SETS["paper"])
+    keys = fit.feature_keys
     for i, f in enumerate(features):
         unknown = sorted(set(f) - set(known))
         if unknown:
@@ -215,7 +218,7 @@ def histories_to_tracks(
 
 
 def scores_from_histories(
-    fit: Any,
+    fit: Fit,
     neighbors: Sequence[np.ndarray],
     *,
     ego: np.ndarray | None = None,
@@ -290,7 +293,7 @@ def scores_from_histories(
             feats = compute_features(
                 tracks,
                 params=feature_params or FeatureParams(),
-                feature_set=getattr(fit, "feature_set", "paper"),
+                feature_set=fit.feature_set,
             )
         except TrackDataError as exc:  # any other ValueError is a bug, not the caller's input
             raise ScoreError(f"features of the histories failed: {exc}") from None
@@ -301,7 +304,7 @@ def scores_from_histories(
         duration = (feats["t_end"] - feats["t_start"]).to_numpy()
         for key in INTEGRAL_FEATURES:
             feats[key] = feats[key].to_numpy() * (reference_window_s / duration)
-    keys = [k for k in getattr(fit, "feature_keys", FEATURE_SETS["paper"]) if k in feats]
+    keys = [k for k in fit.feature_keys if k in feats]
     rows = [
         {k: (None if pd.isna(v) else float(v)) for k, v in row.items()}
         for row in feats.loc[:, keys].to_dict("records")

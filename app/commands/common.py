@@ -15,6 +15,8 @@ from typing import NoReturn, TypeVar
 
 import typer
 
+from analysis.errors import TdbmError
+
 __all__ = ["cli_errors", "fail", "progress"]
 
 T = TypeVar("T")
@@ -28,11 +30,12 @@ def fail(message: str, *, code: int = 2) -> NoReturn:
 
 @contextmanager
 def cli_errors() -> Iterator[None]:
-    """Turn the library's input errors into one line on stderr and a non-zero exit."""
+    """Turn the library's errors into one line on stderr and a non-zero exit."""
     try:
         yield
-    # ValueError covers analysis.tracks.TrackDataError, imported here would cost pandas.
-    except (ValueError, FileNotFoundError, PermissionError) as exc:
+    # TdbmError: every error of the tree (analysis.errors imports nothing heavy); ValueError:
+    # the argument checks of the library that are not (yet) InputErrors.
+    except (TdbmError, ValueError, FileNotFoundError, PermissionError) as exc:
         fail(str(exc))
 
 

@@ -28,7 +28,7 @@ from app.commands.features import _write as write_table
 if TYPE_CHECKING:
     import pandas as pd
 
-    from analysis.mapping import FitParams
+    from analysis.mapping import Fit, FitParams
 
 __all__ = ["fit_from_files", "manifest_features", "register", "score_table", "summary"]
 
@@ -211,7 +211,7 @@ def summary(payload: dict[str, Any]) -> str:
 ID_COLUMNS = ("source", "location", "vehicle_id", "start_frame", "end_frame", "t_start", "t_end")
 
 
-def _load_model(model: str) -> Any:
+def _load_model(model: str) -> Fit:
     from analysis.mapping import Fit, paper_2018
 
     if model == "paper-2018":
@@ -225,7 +225,7 @@ def _load_model(model: str) -> Any:
         raise ValueError(f"--model {model}: not a fit JSON file ({exc})") from None
 
 
-def score_table(features: pd.DataFrame, fit: Any) -> pd.DataFrame:
+def score_table(features: pd.DataFrame, fit: Fit) -> pd.DataFrame:
     """S_TDBM, the six behaviours and four attentions of every row of a feature table.
 
     ``imputed_features`` names, per row, the features the model needed that were undefined

@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -37,6 +37,9 @@ from analysis.navigation import (
     scores_from_histories,
 )
 from analysis.tracks import lane_centre
+
+if TYPE_CHECKING:  # imported when a model is first needed (start-up time)
+    from analysis.mapping.record import Fit
 
 __all__ = [
     "LIMITS",
@@ -233,14 +236,14 @@ def check_work(scenes: Sequence[SceneIn]) -> None:
 
 
 @lru_cache(maxsize=1)
-def _paper() -> Any:
+def _paper() -> Fit:
     from analysis.mapping import paper_2018
 
     return paper_2018()
 
 
 @lru_cache(maxsize=64)
-def _fit_from_result(fit_id: int, created_at: str, result_json: str) -> Any:
+def _fit_from_result(fit_id: int, created_at: str, result_json: str) -> Fit:
     import json
 
     from analysis.mapping import Fit
@@ -248,7 +251,7 @@ def _fit_from_result(fit_id: int, created_at: str, result_json: str) -> Any:
     return Fit.from_dict(json.loads(result_json))
 
 
-def load_fit(session: Session | None, model: str | int) -> Any:
+def load_fit(session: Session | None, model: str | int) -> Fit:
     """The mapping fit named by ``model``: ``"paper-2018"``, ``"latest"`` or a fit id."""
     if model == "paper-2018":
         return _paper()
@@ -283,7 +286,7 @@ def load_fit(session: Session | None, model: str | int) -> Any:
 
 
 def _neighbour_scores(
-    s: SceneIn, fit_loader: Callable[[], Any], where: str
+    s: SceneIn, fit_loader: Callable[[], Fit], where: str
 ) -> list[NeighborScores | None]:
     out: list[NeighborScores | None] = [None] * len(s.neighbors)
     by_features: list[int] = []
@@ -335,9 +338,9 @@ def evaluate_scene(
 ) -> dict[str, Any]:
     """Evaluate one validated scene and return the §10 response object."""
     policies = POLICIES if s.cost == "both" else (s.cost,)
-    fit_cache: list[Any] = []
+    fit_cache: list[Fit] = []
 
-    def fit_loader() -> Any:
+    def fit_loader() -> Fit:
         if not fit_cache:
             if callable(session) and not isinstance(session, Session):
                 with session() as opened:  # open a session only when a model needs the DB

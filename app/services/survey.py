@@ -49,7 +49,7 @@ from datetime import timedelta
 from typing import Any, NamedTuple
 
 import numpy as np
-from sqlalchemy import and_, bindparam, func, insert, select, text, update
+from sqlalchemy import BindParameter, Table, and_, bindparam, func, insert, select, text, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
@@ -64,7 +64,7 @@ from analysis.errors import (
 )
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.db import begin_write
-from app.models import Assignment, Clip, Participant, PlaybackEvent, Response, utcnow
+from app.models import Assignment, Base, Clip, Participant, PlaybackEvent, Response, utcnow
 from app.schemas import ResponseIn
 from app.security import hash_token
 from app.services.assignment import choose_clips
@@ -107,6 +107,14 @@ MAX_EVENTS_PER_PARTICIPANT = 200
 #: participants starting at the same instant see each other's assignments (SQLite's
 #: BEGIN IMMEDIATE already serialises writers).
 ASSIGNMENT_LOCK_KEY = 0x7D_B0_A5_51
+
+
+def _table(model: type[Base]) -> Table:
+    """The Core table of a model, typed as one (SQLAlchemy declares ``__table__`` as any
+    ``FromClause``, which ``insert``/``update`` do not accept)."""
+    table = model.__table__
+    assert isinstance(table, Table)
+    return table
 
 
 class Started(NamedTuple):
@@ -182,7 +190,7 @@ def _lock_assignment(session: Session) -> None:
 #: Holds that have expired: unfinished participants started before the cutoff (the partial
 #: index ix_participants_holding), marked released; their ids come back.
 _RELEASE_HOLDS = (
-    update(Participant.__table__)
+    update(_table(Participant))
     .where(
         Participant.__table__.c.completed_at.is_(None),
         Participant.__table__.c.hold_released_at.is_(None),
@@ -207,12 +215,12 @@ def release_expired_holds(session: Session, settings: Settings) -> int:
 
 
 _ADD_ONE_LOAD = (
-    update(Clip.__table__)
+    update(_table(Clip))
     .where(Clip.__table__.c.clip_id.in_(bindparam("ids", expanding=True)))
     .values(assignment_load=Clip.__table__.c.assignment_load + bindparam("delta"))
 )
 _ADD_LOADS = (
-    update(Clip.__table__)
+    update(_table(Clip))
     .where(Clip.__table__.c.clip_id == bindparam("cid"))
     .values(assignment_load=Clip.__table__.c.assignment_load + bindparam("delta"))
 )
@@ -508,12 +516,14 @@ def _settle_existing(existing: Response, body: ResponseIn) -> tuple[int, bool]:
 # building, caching and compiling ORM statements per request cost more than running them
 # (bench/survey_load.py). Core tables, bound parameters.
 _participants, _assignments, _clips, _responses = (
-    Participant.__table__,
-    Assignment.__table__,
-    Clip.__table__,
-    Response.__table__,
+    _table(Participant),
+    _table(Assignment),
+    _table(Clip),
+    _table(Response),
 )
-_RESPONSE_VALUES = {c.key: bindparam(c.key) for c in _responses.columns if c.key != "id"}
+_RESPONSE_VALUES: dict[str, BindParameter[Any]] = {
+    c.key: bindparam(c.key) for c in _responses.columns if c.key != "id"
+}
 
 
 def _locked_row(for_update: bool) -> Any:
