@@ -126,8 +126,7 @@ def _types_table(vehicle_ids: list[int]) -> pd.DataFrame:
                 "tau": {"aggressive": 0.6, "careful": 1.0, "timid": 2.0, "weaving": 1.2}[kind],
                 "sigma": {"aggressive": 0.2, "careful": 0.3, "timid": 0.2, "weaving": 0.5}[kind],
                 # each near its type's nominal desired speed (1.25, 1.0, 0.75, 1.0)
-                "speed_factor_drawn": {"aggressive": 1.25, "timid": 0.75}.get(kind, 1.0)
-                + 0.01 * i,
+                "speed_factor_drawn": {"aggressive": 1.25, "timid": 0.75}.get(kind, 1.0) + 0.01 * i,
                 "weave_amplitude_m": 0.7 if kind == "weaving" else 0.0,
             }
         )
