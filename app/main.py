@@ -96,8 +96,8 @@ INTERNAL_ERROR_DETAIL = "internal server error; the error is logged on the serve
 def status_of(exc: BaseException) -> int:
     """The status :data:`ERROR_STATUS` gives ``exc`` (500 when no class of its MRO is there)."""
     for cls in type(exc).__mro__:
-        if cls in ERROR_STATUS:
-            return ERROR_STATUS[cls]  # type: ignore[index]
+        if issubclass(cls, TdbmError) and cls in ERROR_STATUS:
+            return ERROR_STATUS[cls]
     return 500
 
 

@@ -8,6 +8,7 @@ from typing import Any
 from sqlalchemy import and_, func, select
 from sqlalchemy.orm import Session
 
+from analysis.errors import InputError
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.models import ATTENTION_RANGE, BEHAVIOR_RANGE, Clip, Participant, PlaybackEvent, Response
 
@@ -59,7 +60,7 @@ def scale_of(key: str) -> range:
 def clip_histograms(session: Session, key: str) -> list[dict[str, Any]]:
     """Per clip, how many responses gave each value of ``key`` (a behaviour or attention key)."""
     if key not in (*BEHAVIOR_KEYS, *ATTENTION_KEYS):
-        raise ValueError(f"key must be one of the ten rating keys; got {key!r}")
+        raise InputError(f"key must be one of the ten rating keys; got {key!r}")
     column = getattr(Response, key)
     counts: dict[str, dict[int, int]] = {}
     for clip_id, value, n in session.execute(
