@@ -21,6 +21,9 @@ ALLOWED_ELSEWHERE = {
     # The request-limits middleware's own refusal, raised and caught inside one ASGI call
     # before any route runs: it carries its HTTP status by design (it is the HTTP layer).
     ("app/web/limits.py", "_Refused"),
+    # The fast path of `tdbm db upgrade` saying it cannot tell: its caller always catches it
+    # and runs Alembic instead, so it never reaches a user (a signal, not an error).
+    ("app/revision.py", "RevisionUnknown"),
 }
 
 TREE_CLASSES = [
