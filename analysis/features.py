@@ -35,7 +35,8 @@ import pandas as pd
 
 from analysis.keys import DEFAULT_FEATURE_SET, EXTENDED_KEYS, feature_keys
 from analysis.kinematics import DEFAULT_MAX_GAP_S, _kinematics, track_bounds
-from analysis.tracks import Tracks, lane_centre
+from analysis.road import DEFAULT_LANE_WIDTH, Road, front_to_centre
+from analysis.tracks import Tracks
 
 __all__ = [
     "COUNT_COLUMNS",
@@ -133,9 +134,10 @@ class FeatureParams:
         Floor on the centre-to-centre distance in ``v_nei`` [m], so touching cars stay finite.
     smooth_window_s : float, default 1.5
         Savitzky–Golay window for every derivative [s].
-    nominal_lane_width_m : float, default 3.7
+    lane_width : float, default :data:`analysis.road.DEFAULT_LANE_WIDTH` (3.7)
         Lane width used to place cars laterally (on their lane centre) for distances when a
-        source has no lateral position [m].
+        source has no lateral position [m]. Spelled as the road's own ``lane_width`` (the road
+        vocabulary has no unit suffix: docs/design.md, "Names").
     lane_centres_m : tuple of (lane, y) pairs, optional
         Configured lane-centre geometry [m from the left edge]; by default each lane's centre
         is the median ``y`` of all cars in it.
@@ -151,7 +153,7 @@ class FeatureParams:
     r_nei_m: float = 1609.0
     d_min_m: float = 1.0
     smooth_window_s: float = 1.5
-    nominal_lane_width_m: float = 3.7
+    lane_width: float = DEFAULT_LANE_WIDTH
     lane_centres_m: tuple[tuple[int, float], ...] | None = None
     max_gap_s: float = DEFAULT_MAX_GAP_S
 
@@ -568,9 +570,9 @@ def frame_quantities(
         y_dist = d["y"].to_numpy()
     else:
         # No lateral position: put every car on its lane's nominal centre for distances only.
-        y_dist = lane_centre(lane, params.nominal_lane_width_m)
+        y_dist = Road(lanes=max(1, int(lane.max())), lane_width=params.lane_width).lane_centre(lane)
     # Centre to centre: x is the front bumper, the centre is half a length behind it.
-    x_centre = x - length / 2
+    x_centre, _ = front_to_centre(x, 0.0, length)
     # v_nei's pairwise terms are most of the work; they run in the background (numpy releases
     # the GIL) while the other quantities are computed, so both cores stay busy.
     with ThreadPoolExecutor(1) as background:

@@ -6,7 +6,8 @@ One row per vehicle per frame, SI units, road frame (DESIGN §3):
 column                    meaning
 ========================  ===================================================================
 ``vehicle_id``, ``frame``  int64; ``t = frame / fps`` [s]
-``x``                      [m] along the road in the direction of travel (front bumper)
+``x``                      [m] along the road in the direction of travel (front bumper;
+                           :func:`analysis.road.front_to_centre` gives the centre)
 ``y``                      [m] lateral, from the left edge of the section (vehicle centre)
 ``speed``, ``accel``       [m/s], [m/s²] as recorded (features recompute their own derivatives)
 ``lane``                   int, 1 = leftmost
@@ -34,8 +35,6 @@ __all__ = [
     "TrackDataError",
     "Tracks",
     "from_frame",
-    "lane_centre",
-    "lane_of",
 ]
 
 CANONICAL_COLUMNS: tuple[str, ...] = (
@@ -89,16 +88,6 @@ class Tracks:
 
     def __len__(self) -> int:
         return len(self.data)
-
-
-def lane_centre(lane: np.ndarray | int, lane_width: float) -> np.ndarray:
-    """Lateral position [m] of the centre of ``lane`` (1 = leftmost) from the left edge."""
-    return (np.asarray(lane, dtype=np.float64) - 0.5) * lane_width
-
-
-def lane_of(y: np.ndarray | float, lane_width: float, lanes: int) -> np.ndarray:
-    """Lane number (1 = leftmost) holding lateral position ``y`` [m], clipped to ``1..lanes``."""
-    return np.clip(np.floor(np.asarray(y) / lane_width).astype(np.int64) + 1, 1, lanes)
 
 
 def from_frame(

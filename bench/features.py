@@ -42,10 +42,11 @@ from reference_features import reference_features  # noqa: E402
 from analysis.features import COUNT_COLUMNS, compute_features  # noqa: E402
 from analysis.keys import FEATURE_KEYS  # noqa: E402
 from analysis.readers.ngsim import write_ngsim_txt  # noqa: E402
+from analysis.road import DEFAULT_LANE_WIDTH, front_to_centre  # noqa: E402
 from analysis.tracks import Tracks, from_frame  # noqa: E402
 from app.commands.features import _write, features_table  # noqa: E402
 
-LANES, LANE_WIDTH, ROAD_M, FPS = 5, 3.7, 1200.0, 10.0
+LANES, LANE_WIDTH, ROAD_M, FPS = 5, DEFAULT_LANE_WIDTH, 1200.0, 10.0
 # The `tdbm` entry point, for when the console script is not beside this interpreter.
 ENTRY = "import sys; from app.cli import main; sys.argv[0] = 'tdbm'; sys.exit(main())"
 # What `tdbm features SRC --out OUT` does, phase by phase, in a fresh process: prints the CPU
@@ -197,7 +198,14 @@ def cpu_by_part(src: Path) -> dict[str, float]:
     parts["derivatives (Savitzky–Golay)"], kin = cpu(_kinematics, tracks, p.smooth_window_s)
     speed = F._speed(tracks, kin.vx, kin.vy)
     parts["v_nei pairwise terms"], _ = cpu(
-        F._nei_rates, frame, x - length / 2, y, speed, r_nei=p.r_nei_m, d_min=p.d_min_m, workers=1
+        F._nei_rates,
+        frame,
+        front_to_centre(x, 0.0, length)[0],
+        y,
+        speed,
+        r_nei=p.r_nei_m,
+        d_min=p.d_min_m,
+        workers=1,
     )
     t_index, index = cpu(F._LaneIndex.build, frame, lane, x, p.r_adj_m)
     t_lead, _ = cpu(F._leader_follower, index, x, length, speed)

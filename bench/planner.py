@@ -28,8 +28,8 @@ from analysis.navigation import (  # noqa: E402
     Ego,
     Neighbor,
     NeighborScores,
+    PlannerRoad,
     ProximityParams,
-    Road,
     Scene,
     evaluate,
     sample_candidates,
@@ -37,28 +37,30 @@ from analysis.navigation import (  # noqa: E402
 from analysis.navigation.costs import (  # noqa: E402
     effective_distance,
     proximity_integrals,
-    relative_place,
     tdbm_proximity,
 )
+from analysis.road import DEFAULT_LANE_WIDTH, Road  # noqa: E402
+
+ROAD = Road(lanes=3)
 
 
 def traffic(n: int, rng: np.random.Generator, spread: float) -> dict[str, np.ndarray]:
     lane = rng.integers(1, 4, n)
     return {
         "x": rng.uniform(-spread, spread, n),
-        "y": (lane - 0.5) * 3.7 + rng.normal(0, 0.3, n),
+        "y": ROAD.lane_centre(lane) + rng.normal(0, 0.3, n),
         "speed": rng.uniform(18, 32, n),
         "s": rng.uniform(-6, 6, n),
         "att": rng.uniform(-2, 2, (n, 4)),
     }
 
 
-def reference_kernel(ex, ey, nx, ny, place_w, far_w, *, dt, lane_width, params):  # type: ignore[no-untyped-def]
+def reference_kernel(ex, ey, nx, ny, place_w, far_w, *, dt, road, params):  # type: ignore[no-untyped-def]
     """Plain float64 numpy: the elementwise formula, the place by np.where, no tricks."""
     dx = nx[None] - ex[:, None]
     dy = ny[None] - ey[:, None]
     d = effective_distance(dx, dy, params.lateral_scale)
-    place = relative_place(dx, dy, lane_width=lane_width, beside_band=params.beside_band)
+    place = road.relative_place(dx, dy, beside_band=params.beside_band)
     b_r = np.take_along_axis(
         np.broadcast_to(place_w[None, :, None, :], (*d.shape, 3)), place[..., None], axis=-1
     )[..., 0]
@@ -77,7 +79,7 @@ def best_of(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
 
 def bench_kernel() -> None:
     rng = np.random.default_rng(0)
-    cands = sample_candidates(x=0, y=5.55, heading=0, speed=25, lane=2, lanes=3, lane_width=3.7)
+    cands = sample_candidates(x=0, y=5.55, heading=0, speed=25, lane=2, road=ROAD)
     ex, ey = cands.states.x[:, 1:], cands.states.y[:, 1:]
     k, t = ex.shape
     steps = np.arange(1, t + 1) * 0.1
@@ -93,7 +95,7 @@ def bench_kernel() -> None:
         nx = tr["x"][:, None] + tr["speed"][:, None] * steps
         ny = np.repeat(tr["y"][:, None], t, axis=1)
         pw, fw = rng.uniform(0, 1, (n, 3)), rng.uniform(0, 1, n)
-        kw = {"dt": 0.1, "lane_width": 3.7, "params": params}
+        kw = {"dt": 0.1, "road": ROAD, "params": params}
         fast = best_of(lambda: proximity_integrals(ex, ey, nx, ny, pw, fw, **kw), 200)  # noqa: B023
         both = best_of(
             lambda: proximity_integrals(ex, ey, nx, ny, pw, fw, f_vehicle=50.0, **kw),  # noqa: B023
@@ -116,7 +118,7 @@ def scene_json(n: int, seed: int = 1) -> dict:  # type: ignore[type-arg]
     tr = traffic(3 * n, rng, 100.0)
     keep = np.flatnonzero(np.abs(tr["x"]) > 8)[:n]  # nobody overlapping the ego at t = 0
     return {
-        "road": {"lanes": 3, "lane_width": 3.7},
+        "road": {"lanes": 3, "lane_width": DEFAULT_LANE_WIDTH},
         "ego": {"x": 0, "y": 5.55, "speed": 25, "heading": 0, "lane": 2},
         "neighbors": [
             {
@@ -156,7 +158,7 @@ def bench_library(body: dict) -> None:  # type: ignore[type-arg]
         )
         for b in body["neighbors"]
     ]
-    scene = Scene(road=Road(lanes=3), ego=Ego(x=0, y=5.55, speed=25, lane=2), neighbors=nbrs)
+    scene = Scene(road=PlannerRoad(lanes=3), ego=Ego(x=0, y=5.55, speed=25, lane=2), neighbors=nbrs)
     sec = best_of(lambda: evaluate(scene), 200)
     print(
         f"\nlibrary evaluate(), {len(nbrs)} neighbours, both costs: "

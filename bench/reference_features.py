@@ -66,7 +66,7 @@ def reference_features(tracks: Tracks, params: FeatureParams | None = None) -> p
     def y_for_distance(r: dict) -> float:
         if tracks.has_lateral:
             return r["y"]
-        return (r["lane"] - 0.5) * p.nominal_lane_width_m
+        return (r["lane"] - 0.5) * p.lane_width
 
     # Neighbours, one frame at a time.
     rel_front, gap_front, rel_back, rel_left, rel_right = ({} for _ in range(5))

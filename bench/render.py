@@ -38,11 +38,17 @@ sys.path.insert(0, str(REPO))
 
 from analysis.readers import read_tracks  # noqa: E402
 from analysis.tracks import Tracks  # noqa: E402
-from renderer.clips import RenderSettings, clip_frames, plan_clips, render_clips  # noqa: E402
+from renderer.clips import (  # noqa: E402
+    ClipsSettings,
+    RenderSettings,
+    clip_frames,
+    plan_clips,
+    render_clips,
+)
 from renderer.draw import Style  # noqa: E402
 from renderer.encode import EncoderSettings, H264Writer  # noqa: E402
 from renderer.poses import row_poses  # noqa: E402
-from renderer.road import RoadGeometry  # noqa: E402
+from renderer.road import RoadSection  # noqa: E402
 
 SAMPLE = REPO / "analysis" / "data" / "sample_traffic.txt.gz"
 
@@ -50,7 +56,7 @@ SAMPLE = REPO / "analysis" / "data" / "sample_traffic.txt.gz"
 def reference_clip(
     tracks: Tracks,
     poses: pd.DataFrame,
-    road: RoadGeometry,
+    road: RoadSection,
     *,
     target: int,
     start_frame: int,
@@ -240,11 +246,9 @@ def main() -> None:
             render_clips(
                 [tracks],
                 tmpdir / "parallel",
-                n=n_par,
-                seconds=args.seconds,
-                size=(w, h),
-                select="all",
-                workers=args.workers,
+                ClipsSettings.of(
+                    n=n_par, seconds=args.seconds, size=(w, h), select="all", workers=args.workers
+                ),
             )
 
         results["product, one process (draw + convert + x264)"] = timed(product, n_frames)

@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.features import MissingLateralWarning, MissingLengthWarning, compute_features
+from analysis.road import DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH
 from analysis.tracks import Tracks
 from renderer._version import __version__
 from renderer.camera import Camera
@@ -43,7 +44,7 @@ from renderer.manifest import (
     write_manifest,
 )
 from renderer.poses import row_poses
-from renderer.road import RoadGeometry, road_from_tracks
+from renderer.road import RoadSection, road_from_tracks
 from renderer.select import (
     STRATIFY_KEYS,
     SelectionError,
@@ -56,6 +57,7 @@ from renderer.select import (
 __all__ = [
     "ClipJob",
     "ClipPlan",
+    "ClipsSettings",
     "RenderSettings",
     "clip_anchor",
     "clip_frames",
@@ -82,7 +84,7 @@ class RenderSettings:
     px_per_m : float
         Scale of every clip [px/m]. :func:`render_clips` chooses it for the study with
         :func:`renderer.framing.study_px_per_m` unless given (20 px/m for the five-lane sample
-        traffic at 540 px high: a 4.5 m car is 90 px, 0.5 m is 10 px, 48 m of road across
+        traffic at 540 px high: a 4.8 m car is 96 px, 0.5 m is 10 px, 48 m of road across
         960 px).
     lane_change_s : float
         Displayed lane-change duration for sources without lateral data [s].
@@ -137,7 +139,7 @@ class ClipPlan:
     Attributes
     ----------
     jobs : list of ClipJob
-    roads : list of RoadGeometry
+    roads : list of RoadSection
         Per site (same order as the tracks).
     n_candidates : int
         Candidate windows considered.
@@ -148,7 +150,7 @@ class ClipPlan:
     """
 
     jobs: list[ClipJob]
-    roads: list[RoadGeometry]
+    roads: list[RoadSection]
     n_candidates: int
     spread: pd.DataFrame | None
     notes: list[str] = field(default_factory=list)
@@ -314,8 +316,8 @@ def plan_clips(
         for t in tracks_list
         if not t.has_lateral
     ] + [
-        f"{t.source}: no vehicle sizes; drawn as 4.5 m x 1.8 m, and gaps (s_front) are front "
-        "to front"
+        f"{t.source}: no vehicle sizes; drawn as {DEFAULT_VEHICLE_LENGTH:g} m x "
+        f"{DEFAULT_VEHICLE_WIDTH:g} m, and gaps (s_front) are front to front"
         for t in tracks_list
         if not t.has_size
     ]
@@ -332,7 +334,7 @@ class _Task:
     video: Path
     poster: Path
     poses: dict[str, np.ndarray]
-    road: RoadGeometry
+    road: RoadSection
     target: int
     start_frame: int
     fps_in: float
@@ -342,7 +344,7 @@ class _Task:
 
 def clip_anchor(
     poses: dict[str, np.ndarray] | pd.DataFrame,
-    road: RoadGeometry,
+    road: RoadSection,
     *,
     target: int,
     start_frame: int,
@@ -369,7 +371,7 @@ def clip_anchor(
 
 def clip_frames(
     poses: dict[str, np.ndarray],
-    road: RoadGeometry,
+    road: RoadSection,
     *,
     target: int,
     start_frame: int,
@@ -383,7 +385,7 @@ def clip_frames(
     ----------
     poses : dict of ndarray
         :data:`renderer.poses.POSE_COLUMNS` of the rows around the clip (any superset).
-    road : RoadGeometry
+    road : RoadSection
     target : int
         Vehicle id the camera follows, drawn red.
     start_frame : int
@@ -489,10 +491,10 @@ def _render_on_dask(tasks: list[_Task], scheduler: str, finished: Callable[[str]
             cluster.close()
 
 
-def _road_json(road: RoadGeometry) -> dict[str, int | float | None]:
+def _road_json(road: RoadSection) -> dict[str, int | float | None]:
     """A road as JSON: an unbounded section edge (±inf) becomes null."""
     return {
-        "n_lanes": road.n_lanes,
+        "lanes": road.lanes,
         "lane_width": road.lane_width,
         "x_start": road.x_start if np.isfinite(road.x_start) else None,
         "x_end": road.x_end if np.isfinite(road.x_end) else None,
@@ -502,22 +504,69 @@ def _road_json(road: RoadGeometry) -> dict[str, int | float | None]:
 ProgressFn = Callable[[int, int, str, bool], None]
 
 
+@dataclass(frozen=True)
+class ClipsSettings:
+    """Everything :func:`render_clips` is asked to do: which windows, their pixels, where.
+
+    Parameters
+    ----------
+    n, select, seed
+        See :func:`plan_clips` (``n`` None: every candidate window of the ``"all"`` rule).
+    pixels : RenderSettings
+        Clip length, frame rate, frame size, scale, encoder and style.
+    study_scale : bool
+        True (default): one scale for the whole study, chosen from its widest road
+        (:func:`renderer.framing.study_px_per_m`), replacing ``pixels.px_per_m``; False:
+        ``pixels.px_per_m`` as given.
+    workers : int, optional
+        Worker processes; the number of cores by default; 1 renders in this process.
+    scheduler : str, optional
+        Address of a ``dask.distributed`` scheduler, or ``"local"`` for a LocalCluster
+        (DESIGN §9): clips are then rendered as Dask tasks on its workers instead of local
+        processes (``workers`` is ignored). The workers must see the output folder at the
+        same path (a shared filesystem).
+    """
+
+    n: int | None = 12
+    select: str = "diverse"
+    seed: int = 0
+    pixels: RenderSettings = field(default_factory=RenderSettings)
+    study_scale: bool = True
+    workers: int | None = None
+    scheduler: str | None = None
+
+    @classmethod
+    def of(
+        cls,
+        *,
+        seconds: float = 15.0,
+        fps: int = 30,
+        size: tuple[int, int] = (960, 540),
+        px_per_m: float | None = None,
+        encoder: EncoderSettings | None = None,
+        **rest: Any,
+    ) -> ClipsSettings:
+        """The settings from the command line's terms: ``size`` = (width, height) [px] and
+        ``px_per_m`` None for the study's scale; ``rest`` are the other fields."""
+        pixels = RenderSettings(
+            seconds=float(seconds),
+            fps=int(fps),
+            width=int(size[0]),
+            height=int(size[1]),
+            encoder=encoder or EncoderSettings(),
+        )
+        if px_per_m is not None:
+            pixels = dataclasses.replace(pixels, px_per_m=float(px_per_m))
+        return cls(pixels=pixels, study_scale=px_per_m is None, **rest)
+
+
 def render_clips(
     tracks_list: Sequence[Tracks],
     out_dir: str | os.PathLike[str],
+    settings: ClipsSettings | None = None,
     *,
-    n: int | None = 12,
-    seconds: float = 15.0,
-    fps: int = 30,
-    size: tuple[int, int] = (960, 540),
-    select: str = "diverse",
-    workers: int | None = None,
-    seed: int = 0,
-    px_per_m: float | None = None,
-    encoder: EncoderSettings | None = None,
     on_plan: Callable[[ClipPlan], None] | None = None,
     on_progress: ProgressFn | None = None,
-    scheduler: str | None = None,
 ) -> Path:
     """Render clips of the selected windows into ``out_dir`` and write its manifest.
 
@@ -527,67 +576,45 @@ def render_clips(
         Sites to take windows from.
     out_dir : path
         Created if absent; clips ``<clip_id>.mp4`` / ``.png`` and ``manifest.json`` go there.
-    n, select, seed
-        See :func:`plan_clips`.
-    seconds : float
-        Clip length W [s].
-    fps : int
-        Video rate [Hz].
-    size : (int, int)
-        (width, height) [px].
-    workers : int, optional
-        Worker processes; the number of cores by default; 1 renders in this process.
-    px_per_m : float, optional
-        Scale [px/m], the same for every clip; by default chosen from the widest road of the
-        tracks (:func:`renderer.framing.study_px_per_m`).
-    encoder : EncoderSettings, optional
+    settings : ClipsSettings, optional
+        What to render and where (default ``ClipsSettings()``: 12 diverse 15-s clips at
+        960 × 540, 30 fps, the study's scale, on every core).
     on_plan : callable, optional
         Called with the :class:`ClipPlan` before rendering (e.g. to print the spread).
     on_progress : callable, optional
         ``f(done, total, clip_id, skipped)`` after each clip.
-    scheduler : str, optional
-        Address of a ``dask.distributed`` scheduler, or ``"local"`` for a LocalCluster
-        (DESIGN §9): clips are then rendered as Dask tasks on its workers instead of local
-        processes (``workers`` is ignored). The workers must see ``out_dir`` at the same path
-        (a shared filesystem).
 
     Returns
     -------
     Path
         ``out_dir/manifest.json``.
     """
-    settings = RenderSettings(
-        seconds=float(seconds),
-        fps=int(fps),
-        width=int(size[0]),
-        height=int(size[1]),
-        encoder=encoder or EncoderSettings(),
-        # None: the default until the study's scale is chosen below.
-        px_per_m=RenderSettings.px_per_m if px_per_m is None else float(px_per_m),
-    )
+    settings = settings if settings is not None else ClipsSettings()
+    n, select, seed = settings.n, settings.select, settings.seed
+    pixels = settings.pixels
     # Absolute: task paths must mean the same on Dask workers started elsewhere. Created
     # first, so an unusable folder fails before the planning work.
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    plan = plan_clips(tracks_list, n=n, select=select, seed=seed, settings=settings)
-    if px_per_m is None:
+    plan = plan_clips(tracks_list, n=n, select=select, seed=seed, settings=pixels)
+    if settings.study_scale:
         # One scale for the whole study, from its widest road (renderer/framing.py).
-        settings = dataclasses.replace(
-            settings,
-            px_per_m=study_px_per_m(plan.roads, settings.height, verge_m=settings.style.verge_m),
+        pixels = dataclasses.replace(
+            pixels,
+            px_per_m=study_px_per_m(plan.roads, pixels.height, verge_m=pixels.style.verge_m),
         )
     if on_plan is not None:
         on_plan(plan)
     manifest_path = out / MANIFEST_NAME
 
-    pixel_settings = {"version": __version__, **settings.as_json()}
+    pixel_settings = {"version": __version__, **pixels.as_json()}
     previous = read_manifest(manifest_path)
     same_pixels = previous is None or (
         previous.get("renderer", {}).get("settings", {}).get("pixels") == pixel_settings
     )
 
     poses = [
-        row_poses(t, road, lane_change_s=settings.lane_change_s)
+        row_poses(t, road, lane_change_s=pixels.lane_change_s)
         for t, road in zip(tracks_list, plan.roads, strict=True)
     ]
     todo: list[_Task] = []
@@ -601,13 +628,13 @@ def render_clips(
             target=job.vehicle_id,
             start_frame=job.start_frame,
             end_frame=job.end_frame,
-            settings=settings,
+            settings=pixels,
         )
         if same_pixels and video.is_file() and poster.is_file():
             skipped.append(job.clip_id)
             continue
         site_poses = poses[job.site]
-        n_track = window_frames(settings.seconds, tracks_list[job.site].fps)
+        n_track = window_frames(pixels.seconds, tracks_list[job.site].fps)
         frames = site_poses["frame"].to_numpy()
         rows = (frames >= job.start_frame) & (frames <= job.start_frame + n_track + 1)
         todo.append(
@@ -620,7 +647,7 @@ def render_clips(
                 target=job.vehicle_id,
                 start_frame=job.start_frame,
                 fps_in=tracks_list[job.site].fps,
-                settings=settings,
+                settings=pixels,
                 anchor=anchors[job.clip_id],
             )
         )
@@ -637,6 +664,7 @@ def render_clips(
         if on_progress is not None:
             on_progress(done, total, clip_id, False)
 
+    workers, scheduler = settings.workers, settings.scheduler
     n_workers = max(1, min(workers or len(os.sched_getaffinity(0)), len(todo)))
     if scheduler is not None and todo:
         _render_on_dask(todo, scheduler, finished)
@@ -666,10 +694,10 @@ def render_clips(
                 "vehicle_id": job.vehicle_id,
                 "start_frame": job.start_frame,
                 "end_frame": job.end_frame,
-                "fps": settings.fps,
-                "width": settings.width,
-                "height": settings.height,
-                "duration_s": settings.n_out / settings.fps,
+                "fps": pixels.fps,
+                "width": pixels.width,
+                "height": pixels.height,
+                "duration_s": pixels.n_out / pixels.fps,
                 "target_px": list(anchors[job.clip_id]),
                 "features": job.features,
             }
@@ -680,17 +708,17 @@ def render_clips(
         "renderer": {
             "version": __version__,
             "settings": {
-                "seconds": settings.seconds,
-                "fps": settings.fps,
-                "width": settings.width,
-                "height": settings.height,
-                "px_per_m": settings.px_per_m,
+                "seconds": pixels.seconds,
+                "fps": pixels.fps,
+                "width": pixels.width,
+                "height": pixels.height,
+                "px_per_m": pixels.px_per_m,
                 "select": select,
                 "seed": int(seed),
                 "n": n,
-                "encoder": settings.encoder.as_dict(),
-                "lane_change_s": settings.lane_change_s,
-                "section_quantile": settings.section_quantile,
+                "encoder": pixels.encoder.as_dict(),
+                "lane_change_s": pixels.lane_change_s,
+                "section_quantile": pixels.section_quantile,
                 "roads": [_road_json(r) for r in plan.roads],
                 "pixels": pixel_settings,
             },

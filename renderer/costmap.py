@@ -4,8 +4,9 @@ with :class:`renderer.encode.H264Writer`.
 
 The cost map at a road point ``p`` is the TDBM proximity ``Σ_n c(n)`` the ego would pay if its
 centre were at ``p`` now (DESIGN §7, fixed form), with each neighbour's place (ahead, behind,
-beside) taken relative to ``p``: it is exactly the field the planner integrates along a
-candidate, sampled on a grid every ``grid_px`` pixels and shown as a heat layer under the
+beside) taken relative to ``p``: :func:`analysis.navigation.costs.cost_field`, the field the
+planner's kernel integrates along a candidate (tested against it), sampled on a grid every
+``grid_px`` pixels and shown as a heat layer under the
 vehicles. Routes: red = the TDBM cost's best candidate, white = AutonoVi's (paper Fig. 5),
 both evaluated in the same state; the ego is the red car, high-risk drivers (SUMO types
 aggressive/weaving) are orange, the others grey.
@@ -19,20 +20,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from analysis.navigation.costs import (
-    PLACE_AHEAD,
-    PLACE_BEHIND,
-    PLACE_BESIDE,
-    ProximityParams,
-    effective_distance,
-    tdbm_proximity,
-)
+from analysis.navigation.costs import ProximityParams, cost_field
+from analysis.road import DEFAULT_LANE_WIDTH, DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH
 from renderer.camera import Camera
 from renderer.draw import Boxes, FramePainter
 from renderer.encode import H264Writer
-from renderer.road import RoadGeometry
+from renderer.road import RoadSection
 
-__all__ = ["cost_field", "render_episode_clip"]
+__all__ = ["render_episode_clip"]
 
 #: BGR colours of the overlay.
 TDBM_ROUTE = (40, 40, 235)
@@ -40,44 +35,6 @@ AUTONOVI_ROUTE = (245, 245, 245)
 HIGH_RISK = (0, 140, 255)
 OTHER = (185, 185, 185)
 EGO = (30, 30, 220)
-
-
-def cost_field(
-    px: np.ndarray,
-    py: np.ndarray,
-    nx: np.ndarray,
-    ny: np.ndarray,
-    place_w: np.ndarray,
-    far_w: np.ndarray,
-    *,
-    lane_width: float,
-    params: ProximityParams = ProximityParams(),
-) -> np.ndarray:
-    """TDBM proximity ``Σ_n c(n)`` with the ego centre at each point ``(px, py)`` [m].
-
-    Parameters
-    ----------
-    px, py : ndarray of shape (G,)
-        Road points [m].
-    nx, ny : ndarray of shape (N,)
-        Neighbour centres [m].
-    place_w : ndarray of shape (N, 3)
-        ``ρ · B_r`` for ahead/behind/beside; ``far_w`` (N,) is ``ρ · B_far``.
-
-    Returns
-    -------
-    ndarray of shape (G,)
-    """
-    if len(nx) == 0:
-        return np.zeros(len(px))
-    dx = nx[None, :] - px[:, None]
-    dy = ny[None, :] - py[:, None]
-    d = effective_distance(dx, dy, params.lateral_scale)
-    beside = (np.abs(dy) >= 0.5 * lane_width) & (np.abs(dx) <= params.beside_band)
-    place = np.where(beside, PLACE_BESIDE, np.where(dx > 0, PLACE_AHEAD, PLACE_BEHIND))
-    b_r = np.take_along_axis(np.broadcast_to(place_w[None], (*d.shape, 3)), place[..., None], -1)
-    c = tdbm_proximity(d, b_r[..., 0], far_w[None, :], 1.0, d_t=params.d_t, d_t2=params.d_t2)
-    return c.sum(axis=1)
 
 
 def render_episode_clip(
@@ -90,7 +47,7 @@ def render_episode_clip(
     fps: int = 10,
     grid_px: int = 4,
     params: ProximityParams = ProximityParams(),
-    lane_width: float = 3.7,
+    lane_width: float = DEFAULT_LANE_WIDTH,
 ) -> Path:
     """Encode a recorded episode (``EpisodeConfig(record=True)``) as an H.264 MP4.
 
@@ -108,6 +65,10 @@ def render_episode_clip(
         Output frame rate [Hz]; 10 = one frame per planner step (real time).
     grid_px : int
         Cost-map sampling step [px] (bilinear upsampling in between).
+    params : ProximityParams
+        Of the cost map (:func:`analysis.navigation.costs.cost_field`).
+    lane_width : float
+        [m], the episode's.
 
     Raises
     ------
@@ -118,7 +79,7 @@ def render_episode_clip(
     if not frames:
         raise ValueError("episode has no frames; run it with EpisodeConfig(record=True)")
     lanes = result.config.lanes
-    road = RoadGeometry(n_lanes=lanes, lane_width=lane_width)
+    road = RoadSection(lanes=lanes, lane_width=lane_width)
     camera = Camera(
         width=width, height=height, px_per_m=px_per_m, anchor=(width * 0.35, height / 2)
     )
@@ -146,7 +107,7 @@ def render_episode_clip(
                 f.y,
                 f.place_w,
                 f.far_w,
-                lane_width=lane_width,
+                road=road,
                 params=params,
             ).reshape(gh, gw)
             if on_road_rows is None:
@@ -192,8 +153,8 @@ def render_episode_clip(
             boxes = Boxes(
                 cx=np.r_[f.x, ex],
                 cy=np.r_[f.y, ey],
-                length=np.r_[f.length, 4.8],
-                width=np.r_[f.width, 1.9],
+                length=np.r_[f.length, DEFAULT_VEHICLE_LENGTH],  # the episode's ego size
+                width=np.r_[f.width, DEFAULT_VEHICLE_WIDTH],
                 heading=np.r_[f.heading, epsi],
             )
             colors = np.array(

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from renderer.camera import Camera
-from renderer.road import RoadGeometry
+from renderer.road import RoadSection
 
 __all__ = ["BGR", "Boxes", "FramePainter", "Style", "box_corners", "windscreen_corners"]
 
@@ -139,7 +139,7 @@ class FramePainter:
 
     Parameters
     ----------
-    road : RoadGeometry
+    road : RoadSection
         Lanes and the recorded section; nothing is drawn outside ``[x_start, x_end]``.
     camera : Camera
         Frame size, scale and the pixel the followed point is drawn at.
@@ -147,7 +147,7 @@ class FramePainter:
         Colours and marking sizes.
     """
 
-    def __init__(self, road: RoadGeometry, camera: Camera, style: Style | None = None) -> None:
+    def __init__(self, road: RoadSection, camera: Camera, style: Style | None = None) -> None:
         self.road = road
         self.camera = camera
         self.style = style or Style()

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from renderer.road import RoadGeometry
+from renderer.road import RoadSection
 
 __all__ = [
     "MAX_PX_PER_M",
@@ -47,12 +47,12 @@ ROAD_FILL = 0.8
 TARGET_COLUMN = 1 / 3
 
 
-def study_px_per_m(roads: Sequence[RoadGeometry], height: int, *, verge_m: float) -> float:
+def study_px_per_m(roads: Sequence[RoadSection], height: int, *, verge_m: float) -> float:
     """The one scale of a study [px/m], from the widest of its roads.
 
     Parameters
     ----------
-    roads : sequence of RoadGeometry
+    roads : sequence of RoadSection
         Every site the study's clips come from.
     height : int
         Frame height [px].
@@ -68,7 +68,7 @@ def study_px_per_m(roads: Sequence[RoadGeometry], height: int, *, verge_m: float
 
 
 def target_anchor(
-    road: RoadGeometry,
+    road: RoadSection,
     target_cy: np.ndarray,
     *,
     width: int,
@@ -80,7 +80,7 @@ def target_anchor(
 
     Parameters
     ----------
-    road : RoadGeometry
+    road : RoadSection
     target_cy : ndarray
         The target's lateral centre over the clip's track frames [m].
     width, height : int

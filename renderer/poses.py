@@ -3,7 +3,7 @@
 * Heading comes from the smoothed velocity (:func:`analysis.kinematics.smoothed_kinematics`),
   not from differences of raw positions, which jitter (NGSIM).
 * The canonical ``x`` is the front bumper; the rectangle centre is half a length behind it
-  along the heading.
+  along the heading (:func:`analysis.road.front_to_centre`).
 * Sizes default to a passenger car where the source has none (:func:`renderer.road.display_sizes`).
 * Without lateral data (``tracks.has_lateral`` False, e.g. the shared NGSIM camera-6 file) cars
   sit on their lane centre. A lane change would then be a 3.7 m jump between two samples, so
@@ -18,8 +18,9 @@ import numpy as np
 import pandas as pd
 
 from analysis.kinematics import smoothed_kinematics
+from analysis.road import front_to_centre
 from analysis.tracks import Tracks
-from renderer.road import RoadGeometry, display_sizes, lane_centres
+from renderer.road import RoadSection, display_sizes, lane_centres
 
 __all__ = ["POSE_COLUMNS", "row_poses"]
 
@@ -28,7 +29,7 @@ POSE_COLUMNS = ("vehicle_id", "frame", "cx", "cy", "heading", "length", "width")
 
 def row_poses(
     tracks: Tracks,
-    road: RoadGeometry,
+    road: RoadSection,
     *,
     smooth_window_s: float = 1.5,
     lane_change_s: float = 3.0,
@@ -39,7 +40,7 @@ def row_poses(
     ----------
     tracks : Tracks
         One site.
-    road : RoadGeometry
+    road : RoadSection
         Gives lane centres when the source has no lateral data.
     smooth_window_s : float
         Savitzky-Golay window for the velocity the heading comes from [s].
@@ -74,8 +75,7 @@ def row_poses(
         heading = np.arctan2(vy, np.where(np.isfinite(vx), vx, 0.0))
     # Tracks too short for the filter have NaN velocity: draw them straight along the road.
     heading = np.where(np.isfinite(heading), heading, 0.0)
-    cx = d["x"].to_numpy(dtype=np.float64) - 0.5 * length * np.cos(heading)
-    cy = cy - 0.5 * length * np.sin(heading)
+    cx, cy = front_to_centre(d["x"].to_numpy(dtype=np.float64), cy, length, heading)
     return pd.DataFrame(
         {
             "vehicle_id": vid,

@@ -1,11 +1,13 @@
-"""The road a clip is drawn on: lanes, lane width and the recorded section's extent.
+"""The road a clip is drawn on: an :class:`analysis.road.Road` (lanes, lane width) extended with
+the recorded section's extent, :class:`RoadSection`.
 
 Trajectory files describe vehicles, not the road, so the geometry is inferred from the tracks:
 
-* lanes ``1..n_lanes`` are the lanes holding at least ``min_lane_share`` of all rows (NGSIM I-80
+* lanes ``1..lanes`` are the lanes holding at least ``min_lane_share`` of all rows (NGSIM I-80
   camera 6 has a stray lane 9 with 0.2 % of rows; it is not a mainline lane);
 * the lane width is the median spacing of the per-lane median ``y`` (DESIGN §4 uses the same
-  per-lane median as lane centre), or ``default_lane_width`` when the source has no lateral data;
+  per-lane median as lane centre), or ``default_lane_width``
+  (:data:`analysis.road.DEFAULT_LANE_WIDTH`) when the source has no lateral data;
 * the **visible section** ``[x_start, x_end]`` is where the recording is complete, so that a
   vehicle entering or leaving the recorded section appears and vanishes at its edge, never in
   the middle of the screen. See :func:`visible_section` for the rule.
@@ -20,87 +22,64 @@ import numpy as np
 import pandas as pd
 
 from analysis.features import lane_centres as observed_lane_centres
+from analysis.road import (
+    DEFAULT_LANE_WIDTH,
+    DEFAULT_VEHICLE_LENGTH,
+    DEFAULT_VEHICLE_WIDTH,
+    Road,
+)
 from analysis.tracks import Tracks
 
 __all__ = [
-    "DEFAULT_LANE_WIDTH",
-    "DEFAULT_LENGTH",
-    "DEFAULT_WIDTH",
-    "RoadGeometry",
+    "RoadSection",
     "display_sizes",
     "lane_centres",
     "road_from_tracks",
     "visible_section",
 ]
 
-#: Lane width used when a source has no lateral positions [m] (US freeway lane, 12 ft).
-DEFAULT_LANE_WIDTH = 3.7
-#: Vehicle size used where a source gives none [m] (a typical passenger car).
-DEFAULT_LENGTH = 4.5
-DEFAULT_WIDTH = 1.8
-
 
 @dataclass(frozen=True)
-class RoadGeometry:
-    """A straight multi-lane road in the canonical road frame.
+class RoadSection(Road):
+    """A :class:`analysis.road.Road` with the along-road extent of its visible section.
 
     Parameters
     ----------
-    n_lanes : int
-        Number of lanes, numbered 1 (leftmost, ``y`` from 0 to ``lane_width``) to ``n_lanes``.
-    lane_width : float
-        Width of every lane [m].
+    lanes, lane_width
+        As :class:`analysis.road.Road` (lanes 1 = leftmost; [m]); its ``width``,
+        ``lane_lines`` and ``edges`` are what the painter draws.
     x_start, x_end : float
         Along-road extent of the visible (recorded) section [m]; ``-inf``/``inf`` for an
         unbounded road (a simulation that knows every vehicle everywhere).
     """
 
-    n_lanes: int
-    lane_width: float
     x_start: float = -math.inf
     x_end: float = math.inf
 
     def __post_init__(self) -> None:
-        if self.n_lanes < 1:
-            raise ValueError(f"`n_lanes` must be >= 1; got {self.n_lanes}")
-        if not self.lane_width > 0:
-            raise ValueError(f"`lane_width` must be > 0 [m]; got {self.lane_width}")
+        super().__post_init__()
         if not self.x_end > self.x_start:
             raise ValueError(f"`x_end` must be > `x_start` [m]; got {self.x_start} .. {self.x_end}")
 
-    @property
-    def width(self) -> float:
-        """Full road width between the two edges [m]."""
-        return self.n_lanes * self.lane_width
 
-    @property
-    def lane_lines(self) -> np.ndarray:
-        """Lateral position of the dashed lines between lanes, shape (n_lanes - 1,) [m]."""
-        return np.arange(1, self.n_lanes) * self.lane_width
+def lane_centres(road: Road, lane: np.ndarray) -> np.ndarray:
+    """Lateral centre of each lane number as drawn [m]; lanes beyond the mainline sit one lane
+    outside.
 
-    @property
-    def edges(self) -> np.ndarray:
-        """Lateral position of the left and right road edges, shape (2,) [m]."""
-        return np.array([0.0, self.width])
-
-
-def lane_centres(road: RoadGeometry, lane: np.ndarray) -> np.ndarray:
-    """Lateral centre of each lane number [m]; lanes beyond the mainline sit one lane outside.
-
-    A lane number above ``n_lanes`` (a ramp or an undocumented lane) is drawn just outside the
-    right edge rather than several lanes away, because without lateral data its true position is
-    unknown and far away would look like a second road.
+    A lane number above ``road.lanes`` (a ramp or an undocumented lane) is drawn just outside
+    the right edge rather than several lanes away, because without lateral data its true
+    position is unknown and far away would look like a second road.
     """
-    lane = np.clip(np.asarray(lane, dtype=np.float64), 1, road.n_lanes + 1)
-    return (lane - 0.5) * road.lane_width
+    return road.lane_centre(np.clip(np.asarray(lane, dtype=np.float64), 1, road.lanes + 1))
 
 
 def display_sizes(tracks: Tracks) -> tuple[np.ndarray, np.ndarray]:
-    """Length and width of every row as drawn [m]: the recorded size, defaults where it is 0."""
+    """Length and width of every row as drawn [m]: the recorded size, where it is 0 the
+    default passenger car (:data:`analysis.road.DEFAULT_VEHICLE_LENGTH` × ``_WIDTH``)."""
     length = tracks.data["length"].to_numpy(dtype=np.float64)
     width = tracks.data["width"].to_numpy(dtype=np.float64)
-    length = np.where(length > 0, length, DEFAULT_LENGTH)
-    width = np.where(width > 0, width, DEFAULT_WIDTH)
+    length = np.where(length > 0, length, DEFAULT_VEHICLE_LENGTH)
+    width = np.where(width > 0, width, DEFAULT_VEHICLE_WIDTH)
     return length, width
 
 
@@ -143,7 +122,7 @@ def road_from_tracks(
     min_lane_share: float = 0.01,
     default_lane_width: float = DEFAULT_LANE_WIDTH,
     section_quantile: float = 0.95,
-) -> RoadGeometry:
+) -> RoadSection:
     """Infer the road a set of tracks drives on (see the module docstring for the rules).
 
     Parameters
@@ -157,14 +136,14 @@ def road_from_tracks(
     section_quantile : float
         See :func:`visible_section`.
     """
-    lanes = tracks.data["lane"].to_numpy()
-    counts = pd.Series(lanes).value_counts()
-    main = counts[(counts / len(lanes) >= min_lane_share) & (counts.index >= 1)]
-    n_lanes = int(main.index.max()) if len(main) else 1
+    lane = tracks.data["lane"].to_numpy()
+    counts = pd.Series(lane).value_counts()
+    main = counts[(counts / len(lane) >= min_lane_share) & (counts.index >= 1)]
+    lanes = int(main.index.max()) if len(main) else 1
     lane_width = default_lane_width
     if tracks.has_lateral:
         centre = observed_lane_centres(tracks)
-        centre = centre[(centre.index >= 1) & (centre.index <= n_lanes)]
+        centre = centre[(centre.index >= 1) & (centre.index <= lanes)]
         if len(centre) >= 2:
             spacing = np.diff(centre.to_numpy()) / np.diff(centre.index.to_numpy())
             lane_width = float(np.median(spacing))
@@ -174,4 +153,4 @@ def road_from_tracks(
         if not lane_width > 0:
             lane_width = default_lane_width
     x_start, x_end = visible_section(tracks, quantile=section_quantile)
-    return RoadGeometry(n_lanes=n_lanes, lane_width=lane_width, x_start=x_start, x_end=x_end)
+    return RoadSection(lanes=lanes, lane_width=lane_width, x_start=x_start, x_end=x_end)

@@ -26,7 +26,7 @@ import pandas as pd
 
 from analysis.errors import SelectionError
 from analysis.tracks import Tracks
-from renderer.road import RoadGeometry, display_sizes
+from renderer.road import RoadSection, display_sizes
 
 __all__ = [
     "STRATA",
@@ -59,7 +59,7 @@ def window_frames(seconds: float, fps: float) -> int:
 
 def candidate_windows(
     tracks: Tracks,
-    road: RoadGeometry,
+    road: RoadSection,
     *,
     seconds: float,
     stride_s: float,
@@ -70,7 +70,7 @@ def candidate_windows(
     ----------
     tracks : Tracks
         One site.
-    road : RoadGeometry
+    road : RoadSection
         Gives the visible section.
     seconds : float
         Window length W [s]; a whole number of track frames.

@@ -159,14 +159,12 @@ def survey_clips(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Four real 2 s clips of the sample traffic at the default 960×540 (renderer output:
     H.264, posters, manifest.json); returns the manifest's path."""
     from analysis.readers import read_tracks
-    from renderer.clips import render_clips
+    from renderer.clips import ClipsSettings, render_clips
 
     (tracks,) = read_tracks(REPO / "analysis" / "data" / "sample_traffic.txt.gz")
     ids = ",".join(str(v) for v in SURVEY_CLIP_VEHICLES)
     return render_clips(
         [tracks],
         tmp_path_factory.mktemp("survey_clips"),
-        select=f"ids:{ids}",
-        seconds=2.0,
-        workers=1,
+        ClipsSettings.of(select=f"ids:{ids}", seconds=2.0, workers=1),
     )

@@ -20,7 +20,7 @@ from analysis.navigation.planner import (
     Evaluation,
     Neighbor,
     PlannerConfig,
-    Road,
+    PlannerRoad,
     Scene,
     evaluate,
 )
@@ -43,8 +43,8 @@ __all__ = [
     "Neighbor",
     "NeighborScores",
     "PlannerConfig",
+    "PlannerRoad",
     "ProximityParams",
-    "Road",
     "Rollout",
     "Scene",
     "SceneError",

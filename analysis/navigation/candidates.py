@@ -22,7 +22,7 @@ from analysis.navigation.bicycle import (
     saturated_speed,
     steering_for_path,
 )
-from analysis.tracks import lane_centre, lane_of
+from analysis.road import DEFAULT_VEHICLE_WIDTH, Road
 
 __all__ = [
     "CandidateParams",
@@ -98,7 +98,7 @@ def _quintic(delta: np.ndarray, vy0: float, duration: np.ndarray, t: np.ndarray)
 
 
 def _feasibility(
-    states: Rollout, *, lanes: int, lane_width: float, ego_width: float, params: BicycleParams
+    states: Rollout, *, road: Road, ego_width: float, params: BicycleParams
 ) -> np.ndarray:
     """Steering, lateral-acceleration and road-edge limits, per candidate."""
     raw_ok = np.ones(states.x.shape[0], dtype=bool)
@@ -107,7 +107,7 @@ def _feasibility(
     raw_ok &= np.abs(states.steer).max(axis=1) < params.max_steer
     half = 0.5 * ego_width
     raw_ok &= (states.y.min(axis=1) >= half - 0.3) & (
-        states.y.max(axis=1) <= lanes * lane_width - half + 0.3
+        states.y.max(axis=1) <= road.width - half + 0.3
     )
     return raw_ok
 
@@ -119,11 +119,10 @@ def sample_candidates(
     heading: float,
     speed: float,
     lane: int,
-    lanes: int,
-    lane_width: float,
+    road: Road,
     horizon_s: float = 3.0,
     dt: float = 0.1,
-    ego_width: float = 1.9,
+    ego_width: float = DEFAULT_VEHICLE_WIDTH,
     params: CandidateParams = CandidateParams(),
     bicycle: BicycleParams = BicycleParams(),
 ) -> Candidates:
@@ -138,11 +137,9 @@ def sample_candidates(
     speed : float
         Ego speed [m/s].
     lane : int
-        Ego lane (1 = leftmost); lane changes that would leave ``1..lanes`` are not sampled.
-    lanes : int
-        Number of lanes.
-    lane_width : float
-        [m].
+        Ego lane (1 = leftmost); lane changes that would leave ``1..road.lanes`` are not
+        sampled.
+    road : Road
     horizon_s, dt : float
         Horizon and step [s].
 
@@ -161,7 +158,7 @@ def sample_candidates(
         accels.append(a)
         ids.append(f"keep/a={a:+.1f}")
         for off, name in ((-1, "left"), (1, "right")):
-            if not 1 <= lane + off <= lanes:
+            if not 1 <= lane + off <= road.lanes:
                 continue
             for dur in params.lane_change_durations:
                 offsets.append(off)
@@ -171,18 +168,16 @@ def sample_candidates(
     offset = np.asarray(offsets, dtype=np.int64)
     acc = np.repeat(np.asarray(accels, dtype=np.float64)[:, None], n_steps, axis=1)
     v = saturated_speed(max(speed, 0.0), acc, dt, bicycle.max_speed)
-    target = lane_centre(lane + offset, lane_width)[:, None]
+    target = road.lane_centre(lane + offset)[:, None]
     t_path = np.arange(n_steps + 2) * dt
     vy0 = float(max(speed, 0.0) * np.sin(heading))
     y_path = y + _quintic(target - y, vy0, np.asarray(durations)[:, None], t_path)
     steer = steering_for_path(y_path, v, heading, dt=dt, params=bicycle)
     states = rollout(x, y, heading, speed, steer, acc, dt=dt, params=bicycle)
-    feasible = _feasibility(
-        states, lanes=lanes, lane_width=lane_width, ego_width=ego_width, params=bicycle
-    )
+    feasible = _feasibility(states, road=road, ego_width=ego_width, params=bicycle)
     # Raw (unclipped) steering beyond the limit marks the path itself as undrivable.
     feasible &= np.abs(steer).max(axis=1) < bicycle.max_steer
-    end_lane = lane_of(states.y[:, -1], lane_width, lanes)
+    end_lane = road.lane_of(states.y[:, -1])
     return Candidates(
         ids=ids, lane_offset=offset, end_lane=end_lane, states=states, feasible=feasible
     )
@@ -198,10 +193,9 @@ def candidates_from_controls(
     heading: float,
     speed: float,
     lane: int,
-    lanes: int,
-    lane_width: float,
+    road: Road,
     dt: float = 0.1,
-    ego_width: float = 1.9,
+    ego_width: float = DEFAULT_VEHICLE_WIDTH,
     bicycle: BicycleParams = BicycleParams(),
 ) -> Candidates:
     """Candidates given by a client as steering [rad] and acceleration [m/s²] sequences.
@@ -209,11 +203,9 @@ def candidates_from_controls(
     ``steer`` and ``accel`` have shape (K, T); the bicycle is rolled from the ego state.
     """
     states = rollout(x, y, heading, speed, steer, accel, dt=dt, params=bicycle)
-    feasible = _feasibility(
-        states, lanes=lanes, lane_width=lane_width, ego_width=ego_width, params=bicycle
-    )
+    feasible = _feasibility(states, road=road, ego_width=ego_width, params=bicycle)
     feasible &= np.abs(np.asarray(steer)).max(axis=1) < bicycle.max_steer
-    end_lane = lane_of(states.y[:, -1], lane_width, lanes)
+    end_lane = road.lane_of(states.y[:, -1])
     return Candidates(
         ids=list(ids),
         lane_offset=end_lane - lane,

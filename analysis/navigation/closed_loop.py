@@ -55,12 +55,11 @@ from analysis.navigation.planner import (
     Ego,
     Neighbor,
     PlannerConfig,
-    Road,
+    PlannerRoad,
     Scene,
     evaluate,
 )
 from analysis.navigation.scores import NeighborScores, ScoreError, scores_from_histories
-from analysis.tracks import lane_centre, lane_of
 
 __all__ = [
     "HIGH_RISK_TYPES",
@@ -395,8 +394,8 @@ def run_episode(
         seed=cfg.seed,
     )
     dt = files.step_s
-    lw = layout.lane_width_m
-    road = Road(lanes=cfg.lanes, lane_width=lw, speed_limit=layout.speed_limit)
+    lw = layout.lane_width
+    road = PlannerRoad(lanes=cfg.lanes, lane_width=lw, speed_limit=layout.speed_limit)
     v_des = layout.speed_limit
     rng = np.random.default_rng([cfg.seed, ord(cfg.situation)])
     window = int(round(cfg.score_window_s / dt))
@@ -470,7 +469,7 @@ def run_episode(
             "",
             -1,
             float(ego_x + el / 2),
-            -float(lane_centre(cfg.ego_lane, lw)),
+            -float(road.lane_centre(cfg.ego_lane)),
             angle=90.0,
             keepRoute=1,
         )
@@ -517,7 +516,7 @@ def run_episode(
         ls.vehicle.setSpeedMode("ego", 0)
         ls.vehicle.setMaxSpeed("ego", 1.5 * v_des)  # the planner's own cap applies from now
         ego_y = -fy + el / 2 * math.sin(h)
-        lane_now = int(lane_of(ego_y, lw, cfg.lanes))
+        lane_now = int(road.lane_of(ego_y))
         ego = Ego(
             x=float(fx - el / 2 * math.cos(h)),
             y=float(ego_y),
@@ -672,8 +671,8 @@ def run_episode(
                 length=el,
                 width=ew,
             )
-            new_lane = int(lane_of(ego.y, lw, cfg.lanes))
-            if new_lane != ego_lane and abs(ego.y - float(lane_centre(new_lane, lw))) < lw / 4:
+            new_lane = int(road.lane_of(ego.y))
+            if new_lane != ego_lane and abs(ego.y - float(road.lane_centre(new_lane))) < lw / 4:
                 lane_changes += 1  # counted once the centre is well inside the new lane
                 ego_lane = new_lane
             fxe = ego.x + el / 2 * math.cos(ego.heading)

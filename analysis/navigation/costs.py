@@ -26,14 +26,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.road import DEFAULT_BESIDE_BAND, PLACE_AHEAD, PLACE_BEHIND, PLACE_BESIDE, Road
+
 __all__ = [
     "CostWeights",
     "ProximityParams",
     "attention_weight",
     "autonovi_proximity",
+    "cost_field",
     "effective_distance",
     "proximity_integrals",
-    "relative_place",
     "risk_weight",
     "smoothness_route_speed",
     "tdbm_proximity",
@@ -41,10 +43,6 @@ __all__ = [
     "PLACE_BEHIND",
     "PLACE_BESIDE",
 ]
-
-#: Codes of :func:`relative_place`: the neighbour is ahead (the ego *follows* it), behind (the
-#: ego *precedes* it) or beside.
-PLACE_AHEAD, PLACE_BEHIND, PLACE_BESIDE = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -100,7 +98,8 @@ class ProximityParams:
         κ [1], weight of lateral offsets in the effective distance.
     beside_band : float
         [m] a neighbour in another lane within ±``beside_band`` longitudinally is *beside*
-        (``adjacent`` attention); otherwise ahead/behind by the sign of ``dx``.
+        (``adjacent`` attention); otherwise ahead/behind by the sign of ``dx``
+        (:meth:`analysis.road.Road.relative_place`).
     risk_scale : float
         [1] scale σ of the risk weight ``ρ = 1 / (1 + exp(S_TDBM / σ))``.
     paper_literal : bool
@@ -110,7 +109,7 @@ class ProximityParams:
     d_t: float = 15.0
     d_t2: float = 35.0
     lateral_scale: float = 5.0
-    beside_band: float = 6.0
+    beside_band: float = DEFAULT_BESIDE_BAND
     risk_scale: float = 1.0
     paper_literal: bool = False
 
@@ -181,18 +180,6 @@ def tdbm_proximity(
     return weight * (b_far * far + (b_r - b_far) * near)
 
 
-def relative_place(
-    dx: np.ndarray, dy: np.ndarray, *, lane_width: float, beside_band: float
-) -> np.ndarray:
-    """:data:`PLACE_AHEAD`, :data:`PLACE_BEHIND` or :data:`PLACE_BESIDE` of each neighbour.
-
-    ``dx, dy`` = neighbour minus ego [m]. Beside = at least half a lane over and within
-    ±``beside_band`` along the road; otherwise ahead (dx > 0) or behind.
-    """
-    beside = (np.abs(dy) >= 0.5 * lane_width) & (np.abs(dx) <= beside_band)
-    return np.where(beside, PLACE_BESIDE, np.where(dx > 0, PLACE_AHEAD, PLACE_BEHIND))
-
-
 def proximity_integrals(
     ex: np.ndarray,
     ey: np.ndarray,
@@ -202,7 +189,7 @@ def proximity_integrals(
     far_weight: np.ndarray | None,
     *,
     dt: float,
-    lane_width: float,
+    road: Road,
     params: ProximityParams,
     f_vehicle: float | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -220,6 +207,8 @@ def proximity_integrals(
         form; None skips the TDBM cost.
     far_weight : ndarray of shape (N,) or None
         ``ρ · B_far`` (``S · B_far`` when paper-literal).
+    road : Road
+        Its lane width decides the place rule (:meth:`analysis.road.Road.relative_place`).
     f_vehicle : float or None
         AutonoVi's factor; None skips the AutonoVi cost.
 
@@ -269,10 +258,9 @@ def proximity_integrals(
         nn = rest // t
         dn = d.ravel()[flat].astype(np.float64)
         dxn = dx.ravel()[flat]
-        beside = (np.abs(dys.ravel()[flat]) >= 0.5 * kappa * lane_width) & (
-            np.abs(dxn) <= params.beside_band
-        )
-        place = np.where(beside, PLACE_BESIDE, np.where(dxn > 0, PLACE_AHEAD, PLACE_BEHIND))
+        # the place of the gathered near subset only, with dy recovered from κ·dy
+        dyn = dys.ravel()[flat].astype(np.float64) / kappa
+        place = road.relative_place(dxn, dyn, beside_band=params.beside_band)
         b_r = place_weights[nn, place]
         far = far_weight[nn]
         if params.paper_literal:
@@ -282,6 +270,63 @@ def proximity_integrals(
             contrib = (b_r - far) * ((params.d_t - dn) / params.d_t)
         total += np.bincount(kk, weights=contrib, minlength=k)
     return dt * total, autonovi
+
+
+def cost_field(
+    px: np.ndarray,
+    py: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    place_weights: np.ndarray,
+    far_weight: np.ndarray,
+    *,
+    road: Road,
+    params: ProximityParams = ProximityParams(),
+) -> np.ndarray:
+    """TDBM proximity ``Σ_n c(n)`` [1] with the ego centre at each point ``(px, py)``, now.
+
+    The field the kernel :func:`proximity_integrals` integrates along a candidate: at the ego
+    positions of a candidate, ``dt`` times the sum of this field over the steps is the kernel's
+    TDBM cost of that candidate (tests/analysis/test_navigation_costs.py checks it). Written
+    plainly in float64 from :func:`effective_distance`, :meth:`Road.relative_place` and
+    :func:`tdbm_proximity`, it is also the reference the optimised kernel is tested against;
+    the episode clip draws it as the cost map (paper Fig. 5).
+
+    Parameters
+    ----------
+    px, py : ndarray of shape (G,)
+        Road points [m] where the ego centre would be.
+    nx, ny : ndarray of shape (N,)
+        Neighbour centres [m].
+    place_weights, far_weight : ndarray of shape (N, 3), (N,)
+        As for :func:`proximity_integrals` (``ρ · B_r`` for ahead/behind/beside, ``ρ · B_far``;
+        S-scaled raw attentions when ``params.paper_literal``).
+    road : Road
+    params : ProximityParams
+
+    Returns
+    -------
+    ndarray of shape (G,)
+    """
+    px, py = np.asarray(px, dtype=np.float64), np.asarray(py, dtype=np.float64)
+    nx, ny = np.asarray(nx, dtype=np.float64), np.asarray(ny, dtype=np.float64)
+    if len(nx) == 0:
+        return np.zeros(len(px))
+    dx = nx[None, :] - px[:, None]
+    dy = ny[None, :] - py[:, None]
+    d = effective_distance(dx, dy, params.lateral_scale)
+    place = road.relative_place(dx, dy, beside_band=params.beside_band)
+    b_r = np.asarray(place_weights, dtype=np.float64)[np.arange(len(nx))[None, :], place]
+    c = tdbm_proximity(
+        d,
+        b_r,
+        np.asarray(far_weight, dtype=np.float64)[None, :],
+        1.0,  # ρ (or S) is already in the weights
+        d_t=params.d_t,
+        d_t2=params.d_t2,
+        paper_literal=params.paper_literal,
+    )
+    return c.sum(axis=1)
 
 
 def smoothness_route_speed(

@@ -34,7 +34,7 @@ from analysis.navigation.costs import (
     smoothness_route_speed,
 )
 from analysis.navigation.scores import NeighborScores
-from analysis.tracks import lane_centre, lane_of
+from analysis.road import DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH, Road
 
 __all__ = [
     "POLICIES",
@@ -42,7 +42,7 @@ __all__ = [
     "Evaluation",
     "Neighbor",
     "PlannerConfig",
-    "Road",
+    "PlannerRoad",
     "Scene",
     "evaluate",
 ]
@@ -56,25 +56,26 @@ _BLOCK = 1_000_000
 
 
 @dataclass(frozen=True)
-class Road:
-    """A straight multi-lane road.
+class PlannerRoad(Road):
+    """The :class:`analysis.road.Road` a scene is planned on, with what the route adds.
 
     Attributes
     ----------
-    lanes : int
-        Number of lanes (1 = leftmost).
-    lane_width : float
-        [m].
+    lanes, lane_width
+        As :class:`analysis.road.Road` (1 = leftmost; [m]).
     speed_limit : float or None
         [m/s]; the desired speed when the ego gives none.
     route_lane : int or None
         Lane the route wants the ego in (AutonoVi's route deviation); None = any lane.
     """
 
-    lanes: int
-    lane_width: float = 3.7
     speed_limit: float | None = None
     route_lane: int | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.route_lane is not None and not 1 <= self.route_lane <= self.lanes:
+            raise ValueError(f"`route_lane` must be in 1..{self.lanes}; got {self.route_lane}")
 
 
 @dataclass(frozen=True)
@@ -91,8 +92,8 @@ class Ego:
     accel: float = 0.0
     steer: float = 0.0
     desired_speed: float | None = None
-    length: float = 4.8
-    width: float = 1.9
+    length: float = DEFAULT_VEHICLE_LENGTH
+    width: float = DEFAULT_VEHICLE_WIDTH
 
 
 @dataclass(frozen=True)
@@ -106,8 +107,8 @@ class Neighbor:
     speed: float
     heading: float = 0.0
     lane: int | None = None
-    length: float = 4.8
-    width: float = 1.9
+    length: float = DEFAULT_VEHICLE_LENGTH
+    width: float = DEFAULT_VEHICLE_WIDTH
     scores: NeighborScores | None = None
 
 
@@ -115,7 +116,7 @@ class Neighbor:
 class Scene:
     """One planning instant."""
 
-    road: Road
+    road: PlannerRoad
     ego: Ego
     neighbors: Sequence[Neighbor] = ()
     horizon_s: float = 3.0
@@ -218,7 +219,7 @@ def evaluate(
     if unknown or not policies:
         raise SceneError(f"policies must be a non-empty subset of {POLICIES}; got {list(policies)}")
     road, ego, dt = scene.road, scene.ego, scene.dt
-    lane = ego.lane if ego.lane is not None else int(lane_of(ego.y, road.lane_width, road.lanes))
+    lane = ego.lane if ego.lane is not None else int(road.lane_of(ego.y))
     if controls is None:
         cands = sample_candidates(
             x=ego.x,
@@ -226,8 +227,7 @@ def evaluate(
             heading=ego.heading,
             speed=ego.speed,
             lane=lane,
-            lanes=road.lanes,
-            lane_width=road.lane_width,
+            road=road,
             horizon_s=scene.horizon_s,
             dt=dt,
             ego_width=ego.width,
@@ -245,8 +245,7 @@ def evaluate(
             heading=ego.heading,
             speed=ego.speed,
             lane=lane,
-            lanes=road.lanes,
-            lane_width=road.lane_width,
+            road=road,
             dt=dt,
             ego_width=ego.width,
             bicycle=config.bicycle,
@@ -316,7 +315,7 @@ def evaluate(
                 place_w,
                 far_w,
                 dt=dt,
-                lane_width=road.lane_width,
+                road=road,
                 params=prox,
                 f_vehicle=f_vehicle,
             )
@@ -327,9 +326,9 @@ def evaluate(
     prox_tdbm *= config.weights.proximity
 
     if road.route_lane is not None:
-        y_ref = np.full(k, float(lane_centre(road.route_lane, road.lane_width)))
+        y_ref = np.full(k, float(road.lane_centre(road.route_lane)))
     else:
-        y_ref = lane_centre(cands.end_lane, road.lane_width)
+        y_ref = road.lane_centre(cands.end_lane)
     v_des = ego.desired_speed
     if v_des is None:
         v_des = road.speed_limit if road.speed_limit is not None else ego.speed

@@ -25,7 +25,7 @@ import pandas as pd
 
 from analysis.errors import MappingError, ScoreError, TrackDataError
 from analysis.keys import ATTENTION_KEYS, FEATURE_SETS
-from analysis.tracks import lane_of
+from analysis.road import DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH, Road
 
 if TYPE_CHECKING:  # the mapping package is imported only by the paths that score
     from analysis.mapping.record import Fit
@@ -49,9 +49,6 @@ INTEGRAL_FEATURES: tuple[str, ...] = ("v_nei", "s_center")
 #: the sample traffic (the clip length), and fits on clips of that length. Integral features
 #: of a history of another length are rescaled to it.
 REFERENCE_WINDOW_S = 15.0
-
-#: Size assumed for a vehicle whose history comes without one [m] (a mid-size car).
-DEFAULT_LENGTH_M, DEFAULT_WIDTH_M = 4.8, 1.9
 
 
 @dataclass(frozen=True)
@@ -189,6 +186,7 @@ def histories_to_tracks(
         if not step > 0:
             raise ScoreError("history times must increase")
         fps = 1.0 / step
+    road = Road(lanes=lanes, lane_width=lane_width)
     parts = []
     for i, h in enumerate(histories):  # one small table per neighbour, not a hot path
         frames = np.round(h[:, 0] * fps).astype(np.int64)
@@ -203,9 +201,9 @@ def histories_to_tracks(
                     "y": h[:, 2],
                     "speed": h[:, 3],
                     "accel": 0.0,
-                    "lane": lane_of(h[:, 2], lane_width, lanes),
-                    "length": DEFAULT_LENGTH_M if lengths is None else float(lengths[i]),
-                    "width": DEFAULT_WIDTH_M if widths is None else float(widths[i]),
+                    "lane": road.lane_of(h[:, 2]),
+                    "length": DEFAULT_VEHICLE_LENGTH if lengths is None else float(lengths[i]),
+                    "width": DEFAULT_VEHICLE_WIDTH if widths is None else float(widths[i]),
                     "preceding": 0,
                     "following": 0,
                 }
@@ -226,8 +224,8 @@ def scores_from_histories(
     lanes: int,
     lengths: Sequence[float] | None = None,
     widths: Sequence[float] | None = None,
-    ego_length: float = DEFAULT_LENGTH_M,
-    ego_width: float = DEFAULT_WIDTH_M,
+    ego_length: float = DEFAULT_VEHICLE_LENGTH,
+    ego_width: float = DEFAULT_VEHICLE_WIDTH,
     reference_window_s: float | None = REFERENCE_WINDOW_S,
     feature_params: Any = None,
 ) -> list[NeighborScores]:
@@ -250,7 +248,8 @@ def scores_from_histories(
     lane_width, lanes
         Road geometry [m], [-] (lane ids from ``y``).
     lengths, widths : sequence of float, optional
-        The neighbours' sizes [m] (default 4.8 × 1.9).
+        The neighbours' sizes [m] (default :data:`analysis.road.DEFAULT_VEHICLE_LENGTH` ×
+        :data:`~analysis.road.DEFAULT_VEHICLE_WIDTH`).
     ego_length, ego_width : float
         The ego's size [m].
     reference_window_s : float or None, default 15
@@ -275,8 +274,8 @@ def scores_from_histories(
     histories = [np.asarray(h, dtype=np.float64) for h in neighbors]
     if not histories:
         return []
-    sizes_l = list(lengths) if lengths is not None else [DEFAULT_LENGTH_M] * len(histories)
-    sizes_w = list(widths) if widths is not None else [DEFAULT_WIDTH_M] * len(histories)
+    sizes_l = list(lengths) if lengths is not None else [DEFAULT_VEHICLE_LENGTH] * len(histories)
+    sizes_w = list(widths) if widths is not None else [DEFAULT_VEHICLE_WIDTH] * len(histories)
     if ego is not None:
         histories.append(np.asarray(ego, dtype=np.float64))
         sizes_l.append(ego_length)

@@ -54,7 +54,7 @@ class LaneFrame:
         Reference-line samples in map coordinates [m].
     s : ndarray of shape (n,)
         Arc length of each sample along the chain [m].
-    inner, outer : ndarray of shape (n_lanes, n)
+    inner, outer : ndarray of shape (lanes, n)
         Signed lateral offset (+ left of the reference line) of each driving lane's inner
         (left) and outer (right) boundary at each sample [m]; equal where a lane has no width.
     roads : tuple of str
@@ -72,7 +72,7 @@ class LaneFrame:
     lane_ids: tuple[tuple[int, ...], ...]
 
     @property
-    def n_lanes(self) -> int:
+    def lanes(self) -> int:
         return int(self.inner.shape[0])
 
     @property
@@ -116,7 +116,7 @@ class LaneFrame:
     def boundaries(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Inner and outer boundary offsets of every lane at arc lengths ``s`` [m].
 
-        Returns arrays of shape (n_lanes, len(s)); beyond the chain's ends they are held at
+        Returns arrays of shape (lanes, len(s)); beyond the chain's ends they are held at
         the end values.
         """
         inner = np.stack([np.interp(s, self.s, row) for row in self.inner])
@@ -199,7 +199,7 @@ def _build(path: str) -> LaneFrame:
     outer_parts: list[np.ndarray] = []
     lane_ids: list[tuple[int, ...]] = []
     offset = 0.0
-    n_lanes = None
+    driving_lanes = None
     for rid in chain:
         road = roads[rid]
         if len(road.lane_sections) == 0:
@@ -215,12 +215,12 @@ def _build(path: str) -> LaneFrame:
                     f"road {rid} has no right-hand driving lane; expected right-hand traffic",
                     source=path,
                 )
-            if n_lanes is None:
-                n_lanes = len(driving)
-            elif len(driving) != n_lanes:
+            if driving_lanes is None:
+                driving_lanes = len(driving)
+            elif len(driving) != driving_lanes:
                 raise TrackDataError(
                     f"road {rid} has {len(driving)} right-hand driving lanes, the road before "
-                    f"it {n_lanes}; lanes must continue one to one",
+                    f"it {driving_lanes}; lanes must continue one to one",
                     source=path,
                 )
             if lane_ids:

@@ -41,6 +41,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.readers._text import open_text
+from analysis.road import centre_to_front
 from analysis.tracks import TrackDataError, Tracks, from_frame
 
 __all__ = [
@@ -328,9 +329,7 @@ def read_risee(path: str | Path, *, map_path: str | Path | None = None) -> list[
         width = table[f"{group}_SizeY(M)"].to_numpy()[rows]
         yaw = table[f"{group}_RotZ(R)"].to_numpy()[rows]
         types[vid] = str(table[f"{group}_Type"].iloc[rows[0]])
-        s_front, _ = lane_frame.project(
-            cx + 0.5 * length * np.cos(yaw), cy + 0.5 * length * np.sin(yaw)
-        )
+        s_front, _ = lane_frame.project(*centre_to_front(cx, cy, length, yaw))
         _, lane, y_road, inside = lane_frame.road_coordinates(cx, cy)
         if not inside.all():
             s_c, t_c = lane_frame.project(cx, cy)

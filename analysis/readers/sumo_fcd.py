@@ -6,8 +6,8 @@ Each ``<timestep time="...">`` holds ``<vehicle id x y angle speed [acceleration
 
 Road frame (DESIGN §3), for a straight section:
 
-- with ``geometry`` (:class:`analysis.simulation.geometry.RoadGeometry`, e.g. from
-  :func:`analysis.simulation.write_scenario` or ``RoadGeometry.from_net``) the conversion is
+- with ``geometry`` (:class:`analysis.simulation.geometry.SumoRoad`, e.g. from
+  :func:`analysis.simulation.write_scenario` or ``SumoRoad.from_net``) the conversion is
   exact (:func:`analysis.simulation.geometry.sumo_to_road`);
 - without it the geometry is estimated from the file: the direction of travel is the mean
   heading; ``x`` is measured from the smallest front-bumper position along it; the lane width
@@ -35,10 +35,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from analysis.road import front_to_centre
 from analysis.tracks import CANONICAL_COLUMNS, TrackDataError, Tracks, from_frame
 
 if TYPE_CHECKING:
-    from analysis.simulation.geometry import RoadGeometry
+    from analysis.simulation.geometry import SumoRoad
 
 __all__ = ["read_sumo_fcd"]
 
@@ -143,27 +144,28 @@ def _open(path: Path):  # noqa: ANN202 - a binary file object
 
 def _estimate_geometry(
     X: np.ndarray, Y: np.ndarray, angle: np.ndarray, length: np.ndarray, lanes: list[str]
-) -> RoadGeometry:
+) -> SumoRoad:
     """Straight-road geometry from the data themselves (see the module docstring)."""
-    from analysis.simulation.geometry import RoadGeometry
+    from analysis.simulation.geometry import SumoRoad
 
     a = np.radians(angle)
     mean = np.array([np.sin(a).mean(), np.cos(a).mean()])
     u = mean / np.hypot(*mean)
     n = np.array([-u[1], u[0]])
     along = X * u[0] + Y * u[1]
-    cx, cy = X - length / 2 * np.sin(a), Y - length / 2 * np.cos(a)
+    # SUMO's navigational angle a is the heading π/2 - a of the (X, Y) frame
+    cx, cy = front_to_centre(X, Y, length, np.pi / 2 - a)
     lateral = cx * n[0] + cy * n[1]  # positive = left
     lane_ids = pd.Series(lanes, dtype=object)
     edge = lane_ids.str.rpartition("_")[0]
     index = pd.to_numeric(lane_ids.str.rpartition("_")[2], errors="coerce")
     usable = (lane_ids != "") & ~lane_ids.str.startswith(":") & index.notna()
-    width, left, n_lanes = SUMO_DEFAULT_LANE_WIDTH, float(lateral.max()), 1
+    width, left, lanes_count = SUMO_DEFAULT_LANE_WIDTH, float(lateral.max()), 1
     if usable.any():
         top = index[usable].groupby(edge[usable]).transform("max")
         lane_no = (top - index[usable] + 1).astype(int)
         med = pd.Series(lateral[usable.to_numpy()]).groupby(lane_no.to_numpy()).median()
-        n_lanes = int(top.max() + 1)
+        lanes_count = int(top.max() + 1)
         if len(med) >= 2:
             # lateral median falls by one lane width per lane to the right
             fitted = float(-np.polyfit(med.index.to_numpy(float), med.to_numpy(), 1)[0])
@@ -173,22 +175,22 @@ def _estimate_geometry(
         left = float(np.mean(med.to_numpy() + (med.index.to_numpy() - 0.5) * width))
     else:
         left = float(lateral.max()) + width / 2
-        n_lanes = int(np.floor((left - lateral.min()) / width)) + 1
+        lanes_count = int(np.floor((left - lateral.min()) / width)) + 1
     origin = along.min() * u + left * n
-    return RoadGeometry(
+    return SumoRoad(
         origin_x=float(origin[0]),
         origin_y=float(origin[1]),
         angle_deg=float(np.degrees(np.arctan2(u[0], u[1]))),
         lane_width=width,
-        lanes=max(n_lanes, 1),
-        length=float(np.ptp(along)),
+        lanes=max(lanes_count, 1),
+        length_m=float(np.ptp(along)),
     )
 
 
 def read_sumo_fcd(
     path: str | Path,
     *,
-    geometry: RoadGeometry | None = None,
+    geometry: SumoRoad | None = None,
     sizes: Mapping[str, tuple[float, float]] | None = None,
 ) -> list[Tracks]:
     """Read a SUMO FCD XML file (``.gz`` accepted) into one :class:`Tracks`.
@@ -196,7 +198,7 @@ def read_sumo_fcd(
     Parameters
     ----------
     path : str or Path
-    geometry : RoadGeometry, optional
+    geometry : SumoRoad, optional
         The section's geometry for an exact conversion; estimated from the file when None.
     sizes : mapping, optional
         ``(length, width)`` [m] per SUMO vehicle type id (the FCD ``type`` attribute), used where

@@ -22,7 +22,7 @@ from analysis.simulation.drivers import (
     Weave,
     parse_mix,
 )
-from analysis.simulation.geometry import RoadGeometry, road_to_sumo, sumo_to_road
+from analysis.simulation.geometry import SumoRoad, road_to_sumo, sumo_to_road
 from analysis.simulation.run import (
     SimulationResult,
     WeavingController,
@@ -54,10 +54,10 @@ __all__ = [
     "DriverType",
     "FreewayLayout",
     "PlacedVehicle",
-    "RoadGeometry",
     "ScenarioFiles",
     "SimulationError",
     "SimulationResult",
+    "SumoRoad",
     "Weave",
     "WeavingController",
     "find_sumo_binary",

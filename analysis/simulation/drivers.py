@@ -32,6 +32,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from types import MappingProxyType
 
+from analysis.road import DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH
+
 __all__ = [
     "DEFAULT_MIX",
     "DRIVER_TYPES",
@@ -81,8 +83,8 @@ class DriverType:
     lc_sigma: float
     lat_alignment: str
     max_speed_lat: float
-    length: float = 4.8
-    width: float = 1.9
+    length: float = DEFAULT_VEHICLE_LENGTH
+    width: float = DEFAULT_VEHICLE_WIDTH
     color: str = "0.7,0.7,0.7"
     weave: Weave | None = None
     #: further SUMO ``<vType>`` attributes as (name, value) pairs, written verbatim

@@ -1,4 +1,5 @@
-"""SUMO coordinates <-> the canonical road frame (DESIGN §3) for a straight road section.
+"""SUMO coordinates <-> the canonical road frame (DESIGN §3) for a straight road section:
+:class:`SumoRoad`, an :class:`analysis.road.Road` placed in SUMO's network coordinates.
 
 SUMO gives a vehicle's position as the centre of its *front bumper* in network coordinates
 ``(X, Y)`` [m] and its heading as a navigational angle ``a`` [deg] (0 = north = +Y, 90 = east =
@@ -10,9 +11,11 @@ With the travel direction ``u = (sin θ, cos θ)`` of the section (θ its SUMO a
 normal ``n = (-u_Y, u_X)`` and ``O`` the point on the road's left edge at the section start:
 
 - ``x = (P_front - O) · u``
-- ``P_centre = P_front - (length / 2) (sin a, cos a)``
+- ``P_centre = P_front - (length / 2) (sin a, cos a)`` (:func:`analysis.road.front_to_centre`
+  with the heading ``π/2 - a`` of the SUMO frame)
 - ``y = -(P_centre - O) · n``  (distance to the right of the left edge)
-- ``lane = floor(y / lane_width) + 1``, clipped to ``1..lanes`` — the lane holding the vehicle's
+- ``lane = floor(y / lane_width) + 1``, clipped to ``1..lanes`` (:meth:`analysis.road.Road.lane_of`)
+  — the lane holding the vehicle's
   centre, the same rule SUMO's sublane model uses; it numbers lanes from the left on every edge
   (an auxiliary lane on the right becomes lane ``lanes``), and needs no lane ids, so internal
   junction lanes need no special case.
@@ -28,35 +31,32 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis.tracks import lane_of
+from analysis.road import Road, centre_to_front, front_to_centre
 
-__all__ = ["RoadGeometry", "road_to_sumo", "same_lane_neighbours", "sumo_to_road"]
+__all__ = ["SumoRoad", "road_to_sumo", "same_lane_neighbours", "sumo_to_road"]
 
 
-@dataclass(frozen=True)
-class RoadGeometry:
-    """Where the straight recorded section lies in SUMO's network coordinates.
+@dataclass(frozen=True, kw_only=True)
+class SumoRoad(Road):
+    """A :class:`analysis.road.Road` (the straight recorded section) placed in SUMO's network
+    coordinates.
 
     Attributes
     ----------
+    lanes, lane_width
+        As :class:`analysis.road.Road`; ``lanes`` counts an auxiliary (on-ramp) lane.
     origin_x, origin_y : float
         SUMO coordinates of the road's left edge at the section start [m].
     angle_deg : float
         SUMO navigational angle of the direction of travel [deg] (90 = +X).
-    lane_width : float
-        Width of every lane [m].
-    lanes : int
-        Number of lanes across the section, counting an auxiliary (on-ramp) lane.
-    length : float
+    length_m : float
         Length of the recorded section [m].
     """
 
     origin_x: float
     origin_y: float
     angle_deg: float
-    lane_width: float
-    lanes: int
-    length: float
+    length_m: float
 
     @property
     def direction(self) -> np.ndarray:
@@ -73,9 +73,7 @@ class RoadGeometry:
         return np.array([-u[1], u[0]])
 
     @classmethod
-    def from_net(
-        cls, net_path: str | Path, *, edges: tuple[str, ...] = ("section",)
-    ) -> RoadGeometry:
+    def from_net(cls, net_path: str | Path, *, edges: tuple[str, ...] = ("section",)) -> SumoRoad:
         """Read the geometry from a SUMO ``.net.xml``: the named edges form the straight section.
 
         The first edge's leftmost lane gives the origin and direction; the widest edge gives the
@@ -109,7 +107,7 @@ class RoadGeometry:
             angle_deg=float(math.degrees(math.atan2(u[0], u[1]))),
             lane_width=width,
             lanes=lanes,
-            length=length,
+            length_m=length,
         )
 
 
@@ -118,7 +116,7 @@ def sumo_to_road(
     y: np.ndarray,
     angle_deg: np.ndarray,
     length: np.ndarray | float,
-    geometry: RoadGeometry,
+    geometry: SumoRoad,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Convert SUMO front-bumper positions to road-frame ``(x, y, lane)``.
 
@@ -130,7 +128,7 @@ def sumo_to_road(
         SUMO navigational heading of each vehicle [deg].
     length : ndarray of shape (n,) or float
         Vehicle length [m] (to move from the front bumper to the centre laterally).
-    geometry : RoadGeometry
+    geometry : SumoRoad
 
     Returns
     -------
@@ -141,12 +139,12 @@ def sumo_to_road(
     u, n = geometry.direction, geometry.left_normal
     px = np.asarray(x, dtype=float) - geometry.origin_x
     py = np.asarray(y, dtype=float) - geometry.origin_y
-    a = np.radians(np.asarray(angle_deg, dtype=float))
-    half = np.asarray(length, dtype=float) / 2.0
-    cx, cy = px - half * np.sin(a), py - half * np.cos(a)
+    # SUMO's navigational angle a is the mathematical heading π/2 - a of the (X, Y) frame
+    heading = np.radians(90.0 - np.asarray(angle_deg, dtype=float))
+    cx, cy = front_to_centre(px, py, length, heading)
     x_road = px * u[0] + py * u[1]
     y_road = -(cx * n[0] + cy * n[1])
-    lane = lane_of(y_road, geometry.lane_width, geometry.lanes)
+    lane = geometry.lane_of(y_road)
     return x_road, y_road, lane
 
 
@@ -155,7 +153,7 @@ def road_to_sumo(
     y: np.ndarray,
     heading_rad: np.ndarray | float,
     length: np.ndarray | float,
-    geometry: RoadGeometry,
+    geometry: SumoRoad,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inverse of :func:`sumo_to_road`: road ``(x, y, heading)`` to SUMO ``(X, Y, angle)``.
 
@@ -167,7 +165,7 @@ def road_to_sumo(
         (towards smaller ``y``).
     length : ndarray or float
         Vehicle length [m].
-    geometry : RoadGeometry
+    geometry : SumoRoad
 
     Returns
     -------
@@ -176,15 +174,15 @@ def road_to_sumo(
     """
     u, n = geometry.direction, geometry.left_normal
     h = np.asarray(heading_rad, dtype=float)
-    half = np.asarray(length, dtype=float) / 2.0
     # heading vector in SUMO coordinates: cos h along u, sin h to the left
     hx = np.cos(h) * u[0] + np.sin(h) * n[0]
     hy = np.cos(h) * u[1] + np.sin(h) * n[1]
-    # centre along travel is x - half cos h; the centre is -y along the left normal
-    along = np.asarray(x, dtype=float) - half * np.cos(h)
+    # the centre along travel (the front bumper's x is half a length ahead of it along the
+    # heading); the centre is -y along the left normal
+    along, _ = front_to_centre(x, 0.0, length, h)
     cx = geometry.origin_x + along * u[0] - np.asarray(y, dtype=float) * n[0]
     cy = geometry.origin_y + along * u[1] - np.asarray(y, dtype=float) * n[1]
-    fx, fy = cx + half * hx, cy + half * hy
+    fx, fy = centre_to_front(cx, cy, length, np.arctan2(hy, hx))
     angle = np.degrees(np.arctan2(hx, hy)) % 360.0
     return fx, fy, angle
 

@@ -26,8 +26,9 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from analysis.errors import SimulationError
+from analysis.road import Road
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, DriverType, parse_mix
-from analysis.simulation.geometry import RoadGeometry
+from analysis.simulation.geometry import SumoRoad
 
 __all__ = [
     "FreewayLayout",
@@ -40,17 +41,17 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class FreewayLayout:
-    """Geometry of the straight freeway.
+class FreewayLayout(Road):
+    """Geometry of the straight freeway: an :class:`analysis.road.Road` with its extent.
 
     Attributes
     ----------
     lanes : int
         Through lanes (I-80: 5 plus an auxiliary lane).
+    lane_width : float
+        Lane width [m] (:data:`analysis.road.DEFAULT_LANE_WIDTH`; 12 ft = 3.66 m on I-80).
     length_m : float
         Recorded section length [m] (I-80 study area: about 500 m).
-    lane_width_m : float
-        Lane width [m] (12 ft = 3.66 m on I-80).
     approach_m : float
         Unrecorded road before the section where vehicles enter and settle [m].
     exit_m : float
@@ -65,7 +66,6 @@ class FreewayLayout:
 
     lanes: int = 5
     length_m: float = 500.0
-    lane_width_m: float = 3.7
     approach_m: float = 300.0
     exit_m: float = 150.0
     speed_limit: float = 29.06
@@ -73,9 +73,8 @@ class FreewayLayout:
     ramp_merge_m: float = 200.0
 
     def __post_init__(self) -> None:
-        if self.lanes < 1:
-            raise ValueError(f"`lanes` must be >= 1; got {self.lanes}")
-        for name in ("length_m", "lane_width_m", "approach_m", "exit_m", "speed_limit"):
+        super().__post_init__()
+        for name in ("length_m", "approach_m", "exit_m", "speed_limit"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"`{name}` must be > 0; got {getattr(self, name)}")
         if self.on_ramp and not 0 < self.ramp_merge_m < self.length_m:
@@ -131,7 +130,7 @@ class ScenarioFiles:
     routes: Path
     extra_routes: Path | None
     config: Path
-    geometry: RoadGeometry
+    geometry: SumoRoad
     layout: FreewayLayout
     step_s: float
     lateral_resolution_m: float
@@ -169,7 +168,7 @@ def _xml_element(tag: str, attrs: Mapping[str, object], indent: str = "    ") ->
 
 
 def _write_network(directory: Path, layout: FreewayLayout) -> Path:
-    n, w, v = layout.lanes, layout.lane_width_m, layout.speed_limit
+    n, w, v = layout.lanes, layout.lane_width, layout.speed_limit
     start_x = layout.ramp_merge_m if layout.on_ramp else 0.0
     nodes = [
         ("in", -layout.approach_m, 0.0),
@@ -326,7 +325,7 @@ def write_scenario(
         raise ValueError(f"`end_s` must be > 0; got {end_s}")
     if not 0 < step_s <= 1:
         raise ValueError(f"`step_s` must be in (0, 1]; got {step_s}")
-    if not 0 < lateral_resolution_m <= layout.lane_width_m:
+    if not 0 < lateral_resolution_m <= layout.lane_width:
         raise ValueError(
             f"`lateral_resolution_m` must be in (0, lane width]; got {lateral_resolution_m}"
         )
@@ -420,13 +419,13 @@ def write_scenario(
     )
     # netconvert trims edges back by the junction sizes, so the section's edges do not start
     # exactly at X = 0; the layout itself is exact: left edge on Y = 0, travel along +X
-    geometry = RoadGeometry(
+    geometry = SumoRoad(
         origin_x=0.0,
         origin_y=0.0,
         angle_deg=90.0,
-        lane_width=layout.lane_width_m,
+        lane_width=layout.lane_width,
         lanes=layout.total_lanes,
-        length=layout.length_m,
+        length_m=layout.length_m,
     )
     return ScenarioFiles(
         directory=directory,

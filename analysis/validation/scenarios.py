@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.keys import FEATURE_SETS
+from analysis.road import front_to_centre
 from analysis.tracks import TrackDataError, Tracks
 
 __all__ = [
@@ -105,7 +106,9 @@ def most_interacting_actor(tracks: Tracks, ego_id: int) -> tuple[int | None, flo
     both = others.merge(ego, on="frame", suffixes=("", "_ego"), how="inner")
     if both.empty:
         return None, float("nan")
-    dx = np.abs((both["x"] - both["length"] / 2) - (both["x_ego"] - both["length_ego"] / 2))
+    x_c, _ = front_to_centre(both["x"].to_numpy(), 0.0, both["length"].to_numpy())
+    x_c_ego, _ = front_to_centre(both["x_ego"].to_numpy(), 0.0, both["length_ego"].to_numpy())
+    dx = np.abs(x_c - x_c_ego)
     gx = np.maximum(dx - (both["length"] + both["length_ego"]) / 2, 0.0)
     gy = np.maximum(
         np.abs(both["y"] - both["y_ego"]) - (both["width"] + both["width_ego"]) / 2, 0.0

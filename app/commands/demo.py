@@ -53,10 +53,11 @@ def _features(tracks: Tracks, out_dir: Path) -> pd.DataFrame:
 
 
 def _render(tracks: Tracks, out_dir: Path, n: int, workers: int | None) -> Path:
-    from renderer.clips import render_clips
+    from renderer.clips import ClipsSettings, render_clips
 
     clips_dir = out_dir / "clips"
-    manifest = render_clips([tracks], clips_dir, n=n, seconds=15.0, workers=workers, seed=0)
+    settings = ClipsSettings.of(n=n, seconds=15.0, workers=workers, seed=0)
+    manifest = render_clips([tracks], clips_dir, settings)
     typer.echo(f"{n} clips -> {clips_dir} (manifest {manifest.name})")
     return clips_dir
 

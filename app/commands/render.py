@@ -152,7 +152,7 @@ def register(cli: typer.Typer) -> None:
                 raise ValueError(f"--px-per-m must be > 0 pixels per metre; got {px_per_m:g}")
             # OpenCV and PyAV load here, not when any other command starts.
             from analysis.readers import read_tracks
-            from renderer.clips import render_clips
+            from renderer.clips import ClipsSettings, render_clips
 
             sites: list[Tracks] = []
             for path in tracks:
@@ -172,9 +172,7 @@ def register(cli: typer.Typer) -> None:
                     if bar is not None:
                         bar(done, total, clip_id, skipped)
 
-                manifest = render_clips(
-                    sites,
-                    out,
+                settings = ClipsSettings.of(
                     n=(12 if n is None else n) if select.strip() == "diverse" else n,
                     seconds=seconds,
                     fps=fps,
@@ -184,8 +182,9 @@ def register(cli: typer.Typer) -> None:
                     seed=seed,
                     px_per_m=px_per_m,
                     scheduler=scheduler,
-                    on_plan=on_plan,
-                    on_progress=on_progress,
+                )
+                manifest = render_clips(
+                    sites, out, settings, on_plan=on_plan, on_progress=on_progress
                 )
             typer.echo(
                 f"{counts['rendered']} rendered, {counts['skipped']} already present -> {manifest}"

@@ -29,14 +29,14 @@ from analysis.navigation import (
     Neighbor,
     NeighborScores,
     PlannerConfig,
-    Road,
+    PlannerRoad,
     Scene,
     ScoreError,
     evaluate,
     scores_from_features,
     scores_from_histories,
 )
-from analysis.tracks import lane_centre
+from analysis.road import DEFAULT_LANE_WIDTH, DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH, Road
 
 if TYPE_CHECKING:  # imported when a model is first needed (start-up time)
     from analysis.mapping.record import Fit
@@ -83,7 +83,7 @@ class _Model(BaseModel):
 
 class RoadIn(_Model):
     lanes: int = Field(ge=1, le=12)
-    lane_width: float = Field(3.7, ge=2.0, le=6.0)
+    lane_width: float = Field(DEFAULT_LANE_WIDTH, ge=2.0, le=6.0)
     speed_limit: float | None = Field(None, gt=0, le=100, description="[m/s]")
     route_lane: int | None = Field(None, ge=1, le=12)
 
@@ -97,8 +97,8 @@ class EgoIn(_Model):
     accel: float = Field(0.0, ge=-20, le=20)
     steer: float = Field(0.0, ge=-1, le=1)
     desired_speed: float | None = Field(None, gt=0, le=100)
-    length: float = Field(4.8, gt=0, le=30)
-    width: float = Field(1.9, gt=0, le=5)
+    length: float = Field(DEFAULT_VEHICLE_LENGTH, gt=0, le=30)
+    width: float = Field(DEFAULT_VEHICLE_WIDTH, gt=0, le=5)
     history: list[tuple[float, float, float, float]] | None = Field(
         None,
         max_length=LIMITS.history_points,
@@ -137,8 +137,8 @@ class NeighborIn(_Model):
     speed: float = Field(ge=0, le=100)
     heading: float = Field(0.0, ge=-math.pi, le=math.pi)
     lane: int | None = None
-    length: float = Field(4.8, gt=0, le=30)
-    width: float = Field(1.9, gt=0, le=5)
+    length: float = Field(DEFAULT_VEHICLE_LENGTH, gt=0, le=30)
+    width: float = Field(DEFAULT_VEHICLE_WIDTH, gt=0, le=5)
     scores: ScoresIn | None = None
     features: dict[str, float | None] | None = None
     history: list[tuple[float, float, float, float]] | None = Field(
@@ -194,7 +194,8 @@ class SceneIn(_Model):
         if self.ego.lane is not None:
             if self.ego.lane > self.road.lanes:
                 raise ValueError(f"ego.lane {self.ego.lane} > road.lanes {self.road.lanes}")
-            off = abs(self.ego.y - float(lane_centre(self.ego.lane, self.road.lane_width)))
+            road = Road(lanes=self.road.lanes, lane_width=self.road.lane_width)
+            off = abs(self.ego.y - float(road.lane_centre(self.ego.lane)))
             if off > self.road.lane_width:
                 raise ValueError(f"ego.lane {self.ego.lane} is more than a lane from ego.y")
         if self.road.route_lane is not None and self.road.route_lane > self.road.lanes:
@@ -358,7 +359,7 @@ def evaluate_scene(
                 "`history` for every neighbour (or ask for cost 'autonovi')",
             )
     scene = Scene(
-        road=Road(
+        road=PlannerRoad(
             lanes=s.road.lanes,
             lane_width=s.road.lane_width,
             speed_limit=s.road.speed_limit,

@@ -7,7 +7,9 @@ import pytest
 
 from analysis.navigation.bicycle import BicycleParams, rollout, saturated_speed
 from analysis.navigation.candidates import sample_candidates
-from analysis.tracks import lane_centre
+from analysis.road import Road
+
+ROAD3, ROAD2 = Road(lanes=3, lane_width=3.7), Road(lanes=2, lane_width=3.7)
 
 
 def test_straight_constant_acceleration_matches_closed_form() -> None:
@@ -43,18 +45,17 @@ def test_speed_saturates_at_zero_and_resumes() -> None:
 def test_lane_change_candidate_lands_in_the_target_lane() -> None:
     c = sample_candidates(
         x=0.0,
-        y=lane_centre(2, 3.7),
+        y=float(ROAD3.lane_centre(2)),
         heading=0.0,
         speed=25.0,
         lane=2,
-        lanes=3,
-        lane_width=3.7,
+        road=ROAD3,
         horizon_s=5.0,
     )
     i = c.ids.index("left/T=3.0/a=+0.0")
     t = np.arange(c.states.y.shape[1]) * 0.1
     after = t >= 3.05
-    np.testing.assert_allclose(c.states.y[i, after], lane_centre(1, 3.7), atol=0.05)
+    np.testing.assert_allclose(c.states.y[i, after], ROAD3.lane_centre(1), atol=0.05)
     assert c.end_lane[i] == 1 and c.lane_offset[i] == -1
     assert abs(c.states.psi[i, -1]) < 1e-2  # straight again
     # minimum-jerk lane change peaks at 10/sqrt(3)·Δy/T² lateral acceleration
@@ -65,7 +66,7 @@ def test_lane_change_candidate_lands_in_the_target_lane() -> None:
 
 def test_sampler_never_leaves_the_road() -> None:
     c = sample_candidates(
-        x=0.0, y=lane_centre(1, 3.7), heading=0.0, speed=25.0, lane=1, lanes=2, lane_width=3.7
+        x=0.0, y=float(ROAD2.lane_centre(1)), heading=0.0, speed=25.0, lane=1, road=ROAD2
     )
     assert not any(i.startswith("left") for i in c.ids)
     assert set(c.end_lane.tolist()) <= {1, 2}

@@ -12,24 +12,26 @@ from analysis.navigation import (
     Neighbor,
     NeighborScores,
     PlannerConfig,
+    PlannerRoad,
     ProximityParams,
-    Road,
     Scene,
     evaluate,
 )
-from analysis.tracks import lane_centre
 
 #: An aggressive driver: low safety score, high attention from every place.
 AGGRESSIVE = NeighborScores(s_tdbm=-5.0, attention=(1.5, 1.5, 1.5, 0.5))
 #: A careful driver: high safety score, little attention needed.
 CAREFUL = NeighborScores(s_tdbm=4.0, attention=(-1.0, -1.0, -1.0, -1.5))
 LW = 3.7
+ROAD = PlannerRoad(lanes=3, lane_width=LW)
 
 
 def three_lane_scene(*neighbors: Neighbor, lane: int = 2, speed: float = 25.0) -> Scene:
     return Scene(
-        road=Road(lanes=3, lane_width=LW),
-        ego=Ego(x=0.0, y=float(lane_centre(lane, LW)), speed=speed, lane=lane, desired_speed=speed),
+        road=ROAD,
+        ego=Ego(
+            x=0.0, y=float(ROAD.lane_centre(lane)), speed=speed, lane=lane, desired_speed=speed
+        ),
         neighbors=neighbors,
     )
 
@@ -38,7 +40,7 @@ def car(
     x: float, lane: int, scores: NeighborScores, speed: float = 25.0, nid: str = "7"
 ) -> Neighbor:
     return Neighbor(
-        id=nid, x=x, y=float(lane_centre(lane, LW)), speed=speed, lane=lane, scores=scores
+        id=nid, x=x, y=float(ROAD.lane_centre(lane)), speed=speed, lane=lane, scores=scores
     )
 
 
@@ -155,7 +157,7 @@ def test_best_candidate_never_collides(nbrs, ego_speed) -> None:  # type: ignore
             Neighbor(
                 id=str(i),
                 x=x,
-                y=float(lane_centre(lane, LW)) + off,
+                y=float(ROAD.lane_centre(lane)) + off,
                 speed=v,
                 scores=NeighborScores(s_tdbm=s, attention=(1.0, 0.5, 0.0, -0.5)),
             )

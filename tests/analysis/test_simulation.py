@@ -19,7 +19,7 @@ from analysis.simulation import (
     DRIVER_TYPES,
     SAMPLE_TRAFFIC,
     SAMPLE_TRAFFIC_TYPES,
-    RoadGeometry,
+    SumoRoad,
     parse_mix,
     read_driver_types,
     road_to_sumo,
@@ -186,8 +186,8 @@ def test_read_driver_types_rejects_duplicates(tmp_path: Path) -> None:
         read_driver_types(p)
 
 
-GEOMETRY = RoadGeometry(
-    origin_x=0.0, origin_y=0.0, angle_deg=90.0, lane_width=3.7, lanes=5, length=500.0
+GEOMETRY = SumoRoad(
+    origin_x=0.0, origin_y=0.0, angle_deg=90.0, lane_width=3.7, lanes=5, length_m=500.0
 )
 
 
@@ -203,8 +203,8 @@ def test_sumo_to_road_on_the_freeway_by_hand() -> None:
 
 def test_road_to_sumo_inverts_sumo_to_road_on_a_rotated_road() -> None:
     rng = np.random.default_rng(0)
-    g = RoadGeometry(origin_x=12.0, origin_y=-40.0, angle_deg=33.0, lane_width=3.5, lanes=4,
-                     length=300.0)  # fmt: skip
+    g = SumoRoad(origin_x=12.0, origin_y=-40.0, angle_deg=33.0, lane_width=3.5, lanes=4,
+                     length_m=300.0)  # fmt: skip
     x = rng.uniform(0, 300, 50)
     y = rng.uniform(0, 14, 50)
     heading = rng.uniform(-0.2, 0.2, 50)

@@ -21,7 +21,7 @@ from analysis.simulation import (
     DRIVER_TYPES,
     FreewayLayout,
     PlacedVehicle,
-    RoadGeometry,
+    SumoRoad,
     find_sumo_binary,
     read_driver_types,
     run_scenario,
@@ -59,10 +59,10 @@ def _sha(path: Path) -> str:
 def test_network_lanes_match_the_road_geometry(tmp_path: Path) -> None:
     files = write_scenario(tmp_path, layout=FreewayLayout(lanes=4, length_m=300.0), end_s=10)
     # SUMO's own lane shapes: read them back from the net netconvert wrote
-    g = RoadGeometry.from_net(files.net)
+    g = SumoRoad.from_net(files.net)
     assert g.lanes == 4 and g.lane_width == pytest.approx(3.7)
     assert (g.origin_x, g.origin_y, g.angle_deg) == pytest.approx((0.0, 0.0, 90.0))
-    assert g.length == pytest.approx(300.0)
+    assert g.length_m == pytest.approx(300.0)
     assert files.geometry == g
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from analysis.readers import read_tracks
 from analysis.readers.sumo_fcd import read_sumo_fcd
-from analysis.simulation.geometry import RoadGeometry
+from analysis.simulation.geometry import SumoRoad
 from analysis.tracks import TrackDataError
 
 # A 3-lane road along +X, left edge on Y = 0, lanes 3.2 m wide (SUMO's default), so SUMO lane
@@ -52,8 +52,8 @@ def _write(tmp_path: Path, text: str, name: str = "run.fcd.xml") -> Path:
 
 
 def test_fcd_with_geometry_gives_exact_road_frame(tmp_path: Path) -> None:
-    geometry = RoadGeometry(
-        origin_x=0.0, origin_y=0.0, angle_deg=90.0, lane_width=3.2, lanes=3, length=100.0
+    geometry = SumoRoad(
+        origin_x=0.0, origin_y=0.0, angle_deg=90.0, lane_width=3.2, lanes=3, length_m=100.0
     )
     (tr,) = read_sumo_fcd(_write(tmp_path, FCD), geometry=geometry)
     d = tr.data
@@ -102,7 +102,7 @@ def test_fcd_heading_moves_centre_laterally(tmp_path: Path) -> None:
         '<fcd-export><timestep time="0.00"><vehicle id="c" x="10" y="-3" angle="60" speed="5"'
         ' length="4" width="2"/></timestep></fcd-export>'
     )
-    g = RoadGeometry(origin_x=0.0, origin_y=0.0, angle_deg=90.0, lane_width=3.5, lanes=2, length=50)
+    g = SumoRoad(origin_x=0.0, origin_y=0.0, angle_deg=90.0, lane_width=3.5, lanes=2, length_m=50)
     (tr,) = read_sumo_fcd(_write(tmp_path, text), geometry=g)
     row = tr.data.iloc[0]
     assert row["x"] == pytest.approx(10.0)

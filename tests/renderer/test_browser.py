@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 from analysis.tracks import Tracks
-from renderer.clips import render_clips
+from renderer.clips import ClipsSettings, render_clips
 
 pytestmark = pytest.mark.browser
 
@@ -45,7 +45,7 @@ class QuietHandler(SimpleHTTPRequestHandler):
 def served_clip(traffic_tracks: Tracks, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     out = tmp_path_factory.mktemp("served")
     manifest = render_clips(
-        [traffic_tracks], out, n=1, seconds=SECONDS, fps=FPS, size=SIZE, workers=1
+        [traffic_tracks], out, ClipsSettings.of(n=1, seconds=SECONDS, fps=FPS, size=SIZE, workers=1)
     )
     clip = json.loads(manifest.read_text())["clips"][0]
     (out / "recorder.js").write_text(RECORDER_JS)

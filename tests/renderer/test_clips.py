@@ -18,7 +18,7 @@ from clipfactory import box_centre, decode, red_mask, top_level_boxes
 from analysis.features import compute_features
 from analysis.keys import FEATURE_SETS
 from analysis.tracks import Tracks
-from renderer.clips import plan_clips, render_clips
+from renderer.clips import ClipsSettings, RenderSettings, plan_clips, render_clips
 from renderer.manifest import SCHEMA_PATH
 from renderer.select import SelectionError
 
@@ -29,9 +29,8 @@ SECONDS, FPS, SIZE = 3.0, 30, (320, 180)
 def rendered(traffic_tracks: Tracks, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("clips")
     # Two worker processes: the parallel path is the one users run.
-    return render_clips(
-        [traffic_tracks], out, n=4, seconds=SECONDS, fps=FPS, size=SIZE, workers=2, seed=0
-    )
+    settings = ClipsSettings.of(n=4, seconds=SECONDS, fps=FPS, size=SIZE, workers=2, seed=0)
+    return render_clips([traffic_tracks], out, settings)
 
 
 def clips_of(manifest_path: Path) -> list[dict]:
@@ -131,12 +130,7 @@ def test_rerun_skips_finished_clips_and_redoes_missing_ones(
         render_clips(
             [traffic_tracks],
             out,
-            n=4,
-            seconds=SECONDS,
-            fps=FPS,
-            size=SIZE,
-            workers=1,
-            seed=0,
+            ClipsSettings.of(n=4, seconds=SECONDS, fps=FPS, size=SIZE, workers=1, seed=0),
             on_progress=lambda done, total, cid, skipped: events.append((cid, skipped)),
         )
 
@@ -159,14 +153,13 @@ def test_changed_pixel_settings_rerender_instead_of_skipping(
     traffic_tracks: Tracks, tmp_path: Path
 ) -> None:
     kwargs = {"n": 1, "seconds": 2.0, "fps": FPS, "workers": 1, "seed": 0}
-    render_clips([traffic_tracks], tmp_path, size=(160, 96), **kwargs)
+    render_clips([traffic_tracks], tmp_path, ClipsSettings.of(size=(160, 96), **kwargs))
     events: list[bool] = []
     path = render_clips(
         [traffic_tracks],
         tmp_path,
-        size=(192, 108),
+        ClipsSettings.of(size=(192, 108), **kwargs),
         on_progress=lambda d, t, c, skipped: events.append(skipped),
-        **kwargs,
     )
     assert events == [False]
     clip = clips_of(path)[0]
@@ -227,12 +220,14 @@ def test_clips_render_as_dask_tasks_on_a_local_cluster(
         path = render_clips(
             [traffic_tracks],
             tmp_path,
-            n=2,
-            seconds=2.0,
-            fps=FPS,
-            size=(160, 96),
-            seed=1,
-            scheduler=cluster.scheduler_address,
+            ClipsSettings.of(
+                n=2,
+                seconds=2.0,
+                fps=FPS,
+                size=(160, 96),
+                seed=1,
+                scheduler=cluster.scheduler_address,
+            ),
         )
     clips = clips_of(path)
     assert len(clips) == 2
@@ -266,7 +261,14 @@ def test_real_ngsim_clip_without_lateral_or_size_data(ngsim_csv: Path, tmp_path:
     (tracks,) = read_tracks(ngsim_csv)
     assert not tracks.has_lateral and not tracks.has_size
     path = render_clips(
-        [tracks], tmp_path, n=1, select="all", seconds=3.0, fps=FPS, size=SIZE, workers=1
+        [tracks],
+        tmp_path,
+        ClipsSettings(
+            n=1,
+            select="all",
+            workers=1,
+            pixels=RenderSettings(seconds=3.0, fps=FPS, width=SIZE[0], height=SIZE[1]),
+        ),
     )
     (clip,) = clips_of(path)
     assert clip["features"]["j_l"] is None and clip["features"]["s_center"] is None
@@ -275,4 +277,4 @@ def test_real_ngsim_clip_without_lateral_or_size_data(ngsim_csv: Path, tmp_path:
     points = np.array([box_centre(red_mask(f)) for f in frames])
     assert np.abs(points - clip["target_px"]).max() <= 2.0
     settings = json.loads(path.read_text())["renderer"]["settings"]
-    assert settings["roads"][0]["n_lanes"] == 6 and settings["roads"][0]["lane_width"] == 3.7
+    assert settings["roads"][0]["lanes"] == 6 and settings["roads"][0]["lane_width"] == 3.7

@@ -11,11 +11,11 @@ from renderer.camera import Camera
 from renderer.clips import RenderSettings, clip_frames
 from renderer.draw import Boxes, FramePainter, Style, box_corners
 from renderer.poses import row_poses
-from renderer.road import RoadGeometry, road_from_tracks
+from renderer.road import RoadSection, road_from_tracks
 
 PPM = 8.0
 CAM = Camera(480, 270, PPM)  # anchor (239.5, 134.5); view x +-30 m around the target
-ROAD = RoadGeometry(n_lanes=3, lane_width=3.7, x_start=0.0, x_end=1000.0)
+ROAD = RoadSection(lanes=3, lane_width=3.7, x_start=0.0, x_end=1000.0)
 VIEW = (100.0, 5.55)  # target centre: lane 2
 
 
@@ -124,7 +124,7 @@ def test_dashes_move_with_the_road() -> None:
 
 
 def test_nothing_is_drawn_outside_the_recorded_section() -> None:
-    road = RoadGeometry(n_lanes=3, lane_width=3.7, x_start=90.0, x_end=1000.0)
+    road = RoadSection(lanes=3, lane_width=3.7, x_start=90.0, x_end=1000.0)
     style = Style()
     image = FramePainter(road, CAM, style).draw(
         *VIEW, boxes((100.0, 5.55, 0.0), (85.0, 1.85, 0.0), (91.0, 9.25, 0.0)), target=0

@@ -7,11 +7,12 @@ import pandas as pd
 import pytest
 from clipfactory import LANE_WIDTH, SECTION_END, traffic
 
+from analysis.road import DEFAULT_VEHICLE_LENGTH
 from analysis.tracks import from_frame
 from renderer.camera import Camera
 from renderer.interpolate import interpolate_motion
 from renderer.poses import row_poses
-from renderer.road import DEFAULT_LENGTH, RoadGeometry, lane_centres, road_from_tracks
+from renderer.road import RoadSection, lane_centres, road_from_tracks
 
 
 def test_camera_followed_point_maps_to_anchor_and_round_trips() -> None:
@@ -33,12 +34,12 @@ def test_camera_rejects_odd_size() -> None:
 
 def test_road_from_handmade_traffic() -> None:
     road = road_from_tracks(traffic())
-    assert road.n_lanes == 3
+    assert road.lanes == 3
     assert road.lane_width == pytest.approx(LANE_WIDTH, abs=0.05)
     # Vehicles enter at x = 0 (first sample within one step of 0) and leave when the front
     # passes SECTION_END, so the rear is then about one length short of it.
     assert 0.0 <= road.x_start < 3.0
-    assert SECTION_END - 13.0 < road.x_end <= SECTION_END - DEFAULT_LENGTH + 1.0
+    assert SECTION_END - 13.0 < road.x_end <= SECTION_END - DEFAULT_VEHICLE_LENGTH + 1.0
 
 
 def test_road_without_lateral_data_uses_default_lane_width() -> None:
@@ -47,7 +48,7 @@ def test_road_without_lateral_data_uses_default_lane_width() -> None:
     tracks = from_frame(df, fps=10.0, source="no-lateral")
     assert not tracks.has_lateral
     road = road_from_tracks(tracks)
-    assert road.lane_width == 3.7 and road.n_lanes == 3
+    assert road.lane_width == 3.7 and road.lanes == 3
     poses = row_poses(tracks, road)
     # Cars sit on lane centres (away from lane changes) and point along the road there.
     steady = tracks.data["vehicle_id"].isin([1, 2, 3])
@@ -121,16 +122,16 @@ def test_interpolation_takes_the_short_way_round_for_heading() -> None:
 
 
 def test_road_geometry_rejects_nonsense() -> None:
-    with pytest.raises(ValueError, match="n_lanes"):
-        RoadGeometry(n_lanes=0, lane_width=3.7)
+    with pytest.raises(ValueError, match="lanes"):
+        RoadSection(lanes=0, lane_width=3.7)
     with pytest.raises(ValueError, match="lane_width"):
-        RoadGeometry(n_lanes=2, lane_width=0.0)
+        RoadSection(lanes=2, lane_width=0.0)
     with pytest.raises(ValueError, match="x_end"):
-        RoadGeometry(n_lanes=2, lane_width=3.7, x_start=10.0, x_end=5.0)
+        RoadSection(lanes=2, lane_width=3.7, x_start=10.0, x_end=5.0)
 
 
 def test_road_lines_and_lane_centres_sit_at_multiples_of_the_lane_width() -> None:
-    road = RoadGeometry(n_lanes=3, lane_width=3.5)
+    road = RoadSection(lanes=3, lane_width=3.5)
     assert road.width == pytest.approx(10.5)
     assert np.allclose(road.edges, [0.0, 10.5])
     assert np.allclose(road.lane_lines, [3.5, 7.0])
@@ -157,12 +158,13 @@ def test_lane_change_without_lateral_data_is_drawn_as_a_ramp() -> None:
         }
     )
     tracks = from_frame(df, fps=10.0, source="lane-change")
-    road = RoadGeometry(n_lanes=2, lane_width=3.7)
+    road = RoadSection(lanes=2, lane_width=3.7)
     poses = row_poses(tracks, road, lane_change_s=3.0)
-    cy = poses["cy"].to_numpy() + 2.25 * np.sin(poses["heading"].to_numpy())  # front centre
+    # back to the front bumper, where the lane centre is: half the default length
+    cy = poses["cy"].to_numpy() + 2.4 * np.sin(poses["heading"].to_numpy())
     # Lane centres 1.85 m and 5.55 m; the 3 s moving average ramps between them from
     # frame 35 to frame 64, monotonically, and the heading turns right (positive) meanwhile.
     assert np.allclose(cy[:35], 1.85) and np.allclose(cy[65:], 5.55)
     assert (np.diff(cy) >= -1e-12).all()
     assert (poses["heading"].to_numpy()[40:60] > 0).all()
-    assert np.allclose(poses["length"], 4.5) and np.allclose(poses["width"], 1.8)
+    assert np.allclose(poses["length"], 4.8) and np.allclose(poses["width"], 1.9)

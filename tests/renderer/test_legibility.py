@@ -16,11 +16,11 @@ import pytest
 from clipfactory import box_centre, decode, red_mask
 
 from analysis.readers import read_tracks
-from renderer.clips import render_clips
+from renderer.clips import ClipsSettings, render_clips
 from renderer.draw import Style
 from renderer.framing import MAX_PX_PER_M, MIN_PX_PER_M, study_px_per_m, target_anchor
 from renderer.poses import row_poses
-from renderer.road import RoadGeometry, road_from_tracks
+from renderer.road import RoadSection, road_from_tracks
 
 SAMPLE = Path(__file__).resolve().parents[2] / "analysis" / "data" / "sample_traffic.txt.gz"
 WEAVER = 55  # a SUMO "weaving" driver (sample_traffic.types.csv), whole in view for 6 s
@@ -32,7 +32,7 @@ def clip(tmp_path_factory: pytest.TempPathFactory) -> dict:
     (tracks,) = read_tracks(SAMPLE)
     out = tmp_path_factory.mktemp("legible")
     manifest_path = render_clips(
-        [tracks], out, n=1, select=f"ids:{WEAVER}", seconds=SECONDS, workers=1
+        [tracks], out, ClipsSettings.of(n=1, select=f"ids:{WEAVER}", seconds=SECONDS, workers=1)
     )
     manifest = json.loads(manifest_path.read_text())
     (entry,) = manifest["clips"]
@@ -124,19 +124,19 @@ def test_windscreen_marks_the_front_of_the_target(clip: dict) -> None:
 
 
 def test_study_scale_is_chosen_from_the_widest_road_and_bounded() -> None:
-    five, six = RoadGeometry(5, 3.7), RoadGeometry(6, 3.7)
+    five, six = RoadSection(5, 3.7), RoadSection(6, 3.7)
     # 0.8 of 540 px over 5 x 3.7 m + two 1.5 m shoulders = 20.09 -> 20.0 (half-pixel steps).
     assert study_px_per_m([five], 540, verge_m=1.5) == 20.0
     # Two sites, one scale: the six-lane road decides (432 / 25.2 = 17.1 -> 17.0).
     assert study_px_per_m([five, six], 540, verge_m=1.5) == 17.0
-    assert study_px_per_m([RoadGeometry(1, 3.7)], 540, verge_m=1.5) == MAX_PX_PER_M
-    assert study_px_per_m([RoadGeometry(12, 3.7)], 540, verge_m=1.5) == MIN_PX_PER_M
+    assert study_px_per_m([RoadSection(1, 3.7)], 540, verge_m=1.5) == MAX_PX_PER_M
+    assert study_px_per_m([RoadSection(12, 3.7)], 540, verge_m=1.5) == MIN_PX_PER_M
     with pytest.raises(ValueError, match="roads"):
         study_px_per_m([], 540, verge_m=1.5)
 
 
 def test_target_row_centres_the_road_for_a_car_in_any_lane() -> None:
-    road = RoadGeometry(6, 3.7)  # 22.2 m: at 17 px/m it nearly fills 540 px
+    road = RoadSection(6, 3.7)  # 22.2 m: at 17 px/m it nearly fills 540 px
     for lane in (1, 3, 6):
         cy = np.full(10, (lane - 0.5) * 3.7) + np.linspace(-0.3, 0.3, 10)  # weaving about it
         u, v = target_anchor(road, cy, width=960, height=540, px_per_m=17.0, target_width_m=1.8)
@@ -145,7 +145,7 @@ def test_target_row_centres_the_road_for_a_car_in_any_lane() -> None:
         centre_row = v + (road.width / 2 - cy.mean()) * 17.0
         assert centre_row == pytest.approx(269.5, abs=0.125), lane
     # A road far wider than the frame: the target stays whole inside the frame.
-    wide = RoadGeometry(20, 3.7)
+    wide = RoadSection(20, 3.7)
     _, v = target_anchor(
         wide, np.array([1.85]), width=960, height=540, px_per_m=17.0, target_width_m=1.8
     )

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from clipfactory import traffic
 
-from renderer.road import RoadGeometry, road_from_tracks
+from renderer.road import RoadSection, road_from_tracks
 from renderer.select import (
     STRATIFY_KEYS,
     SelectionError,
@@ -113,7 +113,7 @@ def test_candidate_windows_keep_the_target_whole_inside_the_section() -> None:
 
 def test_no_candidate_when_the_section_is_shorter_than_the_window() -> None:
     tracks = traffic()
-    road = RoadGeometry(n_lanes=3, lane_width=3.7, x_start=100.0, x_end=120.0)
+    road = RoadSection(lanes=3, lane_width=3.7, x_start=100.0, x_end=120.0)
     assert len(candidate_windows(tracks, road, seconds=3.0, stride_s=3.0)) == 0
 
 
