@@ -137,7 +137,7 @@ class FeatureParams:
     lane_width : float, default :data:`analysis.road.DEFAULT_LANE_WIDTH` (3.7)
         Lane width used to place cars laterally (on their lane centre) for distances when a
         source has no lateral position [m]. Spelled as the road's own ``lane_width`` (the road
-        vocabulary has no unit suffix: docs/design.md, "Names").
+        vocabulary has no unit suffix: docs/road.md, "Names").
     lane_centres_m : tuple of (lane, y) pairs, optional
         Configured lane-centre geometry [m from the left edge]; by default each lane's centre
         is the median ``y`` of all cars in it.

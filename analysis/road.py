@@ -1,6 +1,6 @@
 """The one road and vehicle vocabulary every layer shares (numpy only: cheap to import).
 
-Road frame (docs/design.md, DESIGN §3): ``x`` [m] along the direction of travel, ``y`` [m] from
+Road frame (docs/road.md; DESIGN §3): ``x`` [m] along the direction of travel, ``y`` [m] from
 the road's LEFT edge (so ``+y`` is to the driver's right), lanes numbered 1 = leftmost, lane
 ``k`` spanning ``y`` in ``[(k - 1) w, k w)`` for lane width ``w``.
 
@@ -14,7 +14,7 @@ the road's LEFT edge (so ``+y`` is to the driver's right), lanes numbered 1 = le
   planner works with vehicle *centres*. :func:`front_to_centre` and :func:`centre_to_front` are
   the one place that converts.
 
-Names follow one rule (docs/design.md, "Names"): the road and vehicle vocabulary is spelled as
+Names follow one rule (docs/road.md, "Names"): the road and vehicle vocabulary is spelled as
 in the canonical table and the DESIGN §10 payloads — ``lanes`` (a count), ``lane_width``,
 ``length``, ``width``, ``x``, ``y`` — with no unit suffix; everything else that carries a unit
 and is not such a name ends in it (``length_m``, ``horizon_s``).
@@ -44,7 +44,7 @@ __all__ = [
 DEFAULT_LANE_WIDTH = 3.7
 #: Vehicle size [m] wherever a source or a caller gives none: a mid-size passenger car. The
 #: simulated traffic's SUMO vehicle types and the planner already used 4.8 × 1.9 m, so a planner
-#: scene, the simulation it came from and the clip of it agree (docs/design.md, "Defaults").
+#: scene, the simulation it came from and the clip of it agree (docs/road.md, "Defaults").
 DEFAULT_VEHICLE_LENGTH = 4.8
 DEFAULT_VEHICLE_WIDTH = 1.9
 #: [m] a neighbour at least half a lane over is *beside* within this distance along the road:

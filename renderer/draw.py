@@ -82,7 +82,7 @@ class Boxes:
     ----------
     cx, cy : ndarray
         Centre of each rectangle [m] (note: the canonical table's ``x`` is the *front* bumper;
-        the centre is ``x - length / 2 * cos(heading)``).
+        :func:`analysis.road.front_to_centre` gives the centre).
     length, width : ndarray
         Size [m].
     heading : ndarray
