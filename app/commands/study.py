@@ -119,7 +119,7 @@ def run_study(
     )
     from app.db import upgrade
     from app.services.simulate import simulate_raters
-    from renderer.clips import render_clips
+    from renderer.clips import ClipsSettings, render_clips
 
     out.mkdir(parents=True, exist_ok=True)
     traffic_file = out / "traffic.txt.gz"
@@ -136,7 +136,9 @@ def run_study(
 
     clips_dir = out / "clips"
     render_clips(
-        [result.tracks], clips_dir, n=clips, seconds=15.0, workers=render_workers, seed=seed
+        [result.tracks],
+        clips_dir,
+        ClipsSettings.of(n=clips, seconds=15.0, workers=render_workers, seed=seed),
     )
     typer.echo(f"clips: {clips} -> {clips_dir}")
 
