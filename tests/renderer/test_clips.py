@@ -3,6 +3,7 @@ manifest matches its schema and the trajectory core, reruns skip finished clips.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -278,3 +279,18 @@ def test_real_ngsim_clip_without_lateral_or_size_data(ngsim_csv: Path, tmp_path:
     assert np.abs(points - clip["target_px"]).max() <= 2.0
     settings = json.loads(path.read_text())["renderer"]["settings"]
     assert settings["roads"][0]["lanes"] == 6 and settings["roads"][0]["lane_width"] == 3.7
+
+
+def test_clips_settings_from_the_command_lines_terms() -> None:
+    """``ClipsSettings.of`` maps size and scale onto the pixel settings; a given scale turns the
+    study's own scale off, none keeps it on; the object is frozen."""
+    given = ClipsSettings.of(size=(320, 180), px_per_m=12.0, fps=25, seconds=4.0, n=3, seed=7)
+    assert (given.pixels.width, given.pixels.height, given.pixels.px_per_m) == (320, 180, 12.0)
+    assert (given.pixels.fps, given.pixels.seconds, given.n, given.seed) == (25, 4.0, 3, 7)
+    assert given.study_scale is False
+    default = ClipsSettings.of()
+    assert default.study_scale is True and default == ClipsSettings()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        default.n = 5  # type: ignore[misc]
+    with pytest.raises(ValueError, match="fps"):
+        ClipsSettings.of(fps=0)
