@@ -1,6 +1,6 @@
 """The clip manifest ``DIR/manifest.json``: build, validate against the committed schema, write.
 
-The format is the contract in HELPERS.md (DESIGN §5); ``renderer/manifest.schema.json`` states
+The format is the contract of DESIGN §5.4; ``renderer/manifest.schema.json`` states
 it as a JSON Schema, and every manifest is validated against it before it is written.
 """
 

@@ -1,4 +1,4 @@
-"""Clips enter the database from a renderer manifest (``DIR/manifest.json``, HELPERS contract).
+"""Clips enter the database from a renderer manifest (``DIR/manifest.json``, DESIGN §5.4).
 
 Import is one transaction: either every clip of the manifest is stored or none is, and a bad
 entry gives a :class:`ManifestError` naming the file, the clip and the field.
