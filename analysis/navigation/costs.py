@@ -102,6 +102,9 @@ class ProximityParams:
         (:meth:`analysis.road.Road.relative_place`).
     risk_scale : float
         [1] scale σ of the risk weight ``ρ = 1 / (1 + exp(S_TDBM / σ))``.
+    autonovi_scale : float
+        [m] distance scale λ of AutonoVi's ``F exp(-d / λ)``; 1 m is the original form (the
+        closed loop's tuning may lengthen it, so the baseline is not blind beyond 5 m).
     paper_literal : bool
         Evaluate the paper's printed formula instead (see module docstring).
     """
@@ -111,13 +114,14 @@ class ProximityParams:
     lateral_scale: float = 5.0
     beside_band: float = DEFAULT_BESIDE_BAND
     risk_scale: float = 1.0
+    autonovi_scale: float = 1.0
     paper_literal: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 < self.d_t < self.d_t2:
             raise ValueError(f"need 0 < d_t < d_t2; got d_t={self.d_t}, d_t2={self.d_t2}")
-        if self.lateral_scale <= 0 or self.risk_scale <= 0:
-            raise ValueError("`lateral_scale` and `risk_scale` must be > 0")
+        if self.lateral_scale <= 0 or self.risk_scale <= 0 or self.autonovi_scale <= 0:
+            raise ValueError("`lateral_scale`, `risk_scale` and `autonovi_scale` must be > 0")
 
 
 def risk_weight(s_tdbm: np.ndarray | float, scale: float = 1.0) -> np.ndarray:
@@ -139,9 +143,9 @@ def effective_distance(dx: np.ndarray, dy: np.ndarray, lateral_scale: float) -> 
     return np.sqrt(dx * dx + (lateral_scale * dy) ** 2)
 
 
-def autonovi_proximity(d: np.ndarray, f_vehicle: float) -> np.ndarray:
-    """AutonoVi's ``F_vehicle · exp(-d)``, ``d`` [m]."""
-    return f_vehicle * np.exp(-np.asarray(d, dtype=np.float64))
+def autonovi_proximity(d: np.ndarray, f_vehicle: float, scale: float = 1.0) -> np.ndarray:
+    """AutonoVi's ``F_vehicle · exp(-d / scale)``, ``d`` and ``scale`` [m]."""
+    return f_vehicle * np.exp(-np.asarray(d, dtype=np.float64) / scale)
 
 
 def tdbm_proximity(
@@ -236,7 +240,7 @@ def proximity_integrals(
     if f_vehicle is not None:
         # float32 exp over the whole block: SIMD, ~1 ns per element; per-candidate sums of
         # n·t ≤ 6000 terms keep float32's relative error near 1e-6
-        e = np.negative(d)
+        e = np.multiply(d, f32(-1.0 / params.autonovi_scale))
         np.exp(e, out=e)
         autonovi = f_vehicle * dt * e.reshape(k, -1).sum(axis=1).astype(np.float64)
     if place_weights is None or far_weight is None:

@@ -1,27 +1,54 @@
-"""``tdbm navigate``: the closed-loop comparison of the AutonoVi and TDBM costs in SUMO (§7)."""
+"""``tdbm navigate``: the closed-loop experiment of issue #11 in SUMO (docs/navigation.md).
+
+``tdbm navigate --situation all --policy all --seeds 50 --seed-offset 1000 --model PATH
+--workers 2 --out DIR`` runs every episode (resumable), then writes ``DIR/episodes.csv``,
+``DIR/summary.json`` (means with bootstrap intervals, paired differences, targets),
+``DIR/summary.csv``, ``DIR/summary.md`` and one clip per situation. ``--tune`` runs the grid
+search of the policies' weights on training seeds instead and writes the weights file.
+"""
 
 from __future__ import annotations
 
-import tempfile
-from dataclasses import asdict
+import json
+import sys
+import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 import typer
 
-from app.commands.common import fail, progress
+from app.commands.common import fail
 
-if TYPE_CHECKING:
-    import pandas as pd
+__all__ = ["load_model", "register", "run_navigation"]
 
-__all__ = ["register", "run_navigation"]
+HELD_OUT_OFFSET = 1000
 
 
-def _fit(model: str) -> Any:
-    from analysis.mapping import paper_2018
+def load_model(model: str) -> Any:
+    """The fit named by ``--model``: ``paper-2018``, a fit JSON file (as ``POST /api/v1/fits``
+    stores it), or ``latest`` / a fit id from the database.
+
+    Raises
+    ------
+    ValueError
+        Naming the model and what is wrong.
+    """
+    from analysis.mapping import Fit, MappingError, paper_2018
 
     if model == "paper-2018":
         return paper_2018()
+    path = Path(model)
+    if path.suffix == ".json" or path.is_file():
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--model {model}: cannot read a fit JSON ({exc})") from None
+        if isinstance(doc, dict) and "result" in doc and "model" not in doc:
+            doc = doc["result"]  # a stored row's wrapper
+        try:
+            return Fit.from_dict(doc)
+        except (MappingError, KeyError, TypeError) as exc:
+            raise ValueError(f"--model {model}: not a fit ({exc})") from None
     from sqlalchemy.orm import Session
 
     from app.db import make_engine
@@ -38,120 +65,231 @@ def _fit(model: str) -> Any:
         engine.dispose()
 
 
+def _printer(total: int) -> Any:
+    state = {"n": 0, "t0": time.monotonic()}
+
+    def show(row: dict[str, Any]) -> None:
+        state["n"] += 1
+        err = f" FAILED: {row['error']}" if "error" in row else ""
+        el = time.monotonic() - state["t0"]
+        print(
+            f"[{state['n']}/{total} {el:6.0f}s] {row['situation']} {row['policy']} seed "
+            f"{row['seed']}: exposure {row.get('exposure_high_risk_s', float('nan')):.1f} s{err}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return show
+
+
 def run_navigation(
     *,
     situations: list[str],
     policies: list[str],
     seeds: list[int],
     out: Path,
-    duration_s: float = 30.0,
-    scores: str = "online",
     model: str = "paper-2018",
+    weights: str = "tuned",
+    workers: int = 1,
+    duration_s: float | None = None,
     clips: bool = True,
-) -> pd.DataFrame:
-    """Run every episode, write ``episodes.csv``, ``summary.csv``, ``summary.md`` (and one
-    clip per situation under ``clips/``) into ``out``; return the summary."""
-    import pandas as pd
+    n_boot: int = 2000,
+) -> dict[str, Any]:
+    """Run the episodes (resuming ``out/episodes.csv``) and write the summary files; return
+    the summary."""
+    from dataclasses import replace
 
-    from analysis.navigation.closed_loop import (
-        EpisodeConfig,
-        run_episode,
-        summarise,
-        summary_markdown,
-    )
+    from analysis.navigation.closed_loop import EpisodeConfig
+    from analysis.navigation.closed_loop.report import cells_frame, summary_markdown
+    from analysis.navigation.closed_loop.runner import run_episodes
+    from analysis.navigation.closed_loop.stats import summarise, targets
+    from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, load_tuned
 
-    fit = _fit(model)
-    out.mkdir(parents=True, exist_ok=True)
+    fit = load_model(model)
+    tuned_from = None
+    if weights == "default":
+        from analysis.navigation.closed_loop import PolicyWeights
+
+        table = {p: PolicyWeights() for p in ("base", *policies)}
+    else:
+        path = DEFAULT_TUNED_PATH if weights == "tuned" else Path(weights)
+        if not path.exists():
+            raise ValueError(f"--weights {weights}: {path} does not exist (run --tune first)")
+        table = load_tuned(path)
+        doc = json.loads(path.read_text())
+        tuned_from = {"file": str(path), "training_seeds": doc["training_seeds"],
+                      "created": doc["created"], "model": doc["model"]}  # fmt: skip
+        overlap = sorted(set(seeds) & set(doc["training_seeds"]))
+        if overlap:
+            raise ValueError(
+                f"seeds {overlap[:5]} were used to tune {path.name}: evaluate on held-out "
+                f"seeds (e.g. --seed-offset {HELD_OUT_OFFSET})"
+            )
+    tpl = EpisodeConfig(situation="a", policy="autonovi", seed=0)
+    if duration_s is not None:
+        tpl = replace(tpl, duration_s=duration_s)
     configs = [
-        EpisodeConfig(situation=s, policy=p, seed=k, duration_s=duration_s, scores=scores)
+        replace(tpl, situation=s, policy=p, seed=k, weights=table[p])
         for s in situations
-        for k in seeds
         for p in policies
+        for k in seeds
     ]
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="tdbm-navigate-") as work:
-        for cfg in progress(configs, total=len(configs), description="episodes"):
-            res = run_episode(cfg, workdir=work, fit=fit)
-            rows.append({**{k: v for k, v in asdict(cfg).items() if k != "record"}, **res.metrics})
-        episodes = pd.DataFrame(rows)
-        episodes.to_csv(out / "episodes.csv", index=False, float_format="%.4g")
-        summary = summarise(episodes)
-        summary.to_csv(out / "summary.csv", index=False, float_format="%.4g")
-        header = (
-            f"Closed loop, {len(seeds)} seeds ({seeds[0]}..{seeds[-1]}), {duration_s:g} s "
-            f"controlled per episode, scores {scores}, model {model}.\n\n"
-        )
-        (out / "summary.md").write_text(header + summary_markdown(summary))
-        if clips:
-            try:
-                from renderer.costmap import render_episode_clip
-            except ImportError as exc:  # the renderer's drawing API is a sibling module
-                typer.echo(f"warning: no clips ({exc})", err=True)
-            else:
-                for s in situations:
-                    cfg = EpisodeConfig(
-                        situation=s,
-                        policy="tdbm",
-                        seed=seeds[0],
-                        duration_s=duration_s,
-                        scores=scores,
-                        record=True,
-                    )
-                    res = run_episode(cfg, workdir=work, fit=fit)
-                    path = render_episode_clip(res, out / "clips" / f"situation_{s}.mp4")
-                    typer.echo(f"clip: {path}")
+    out.mkdir(parents=True, exist_ok=True)
+    episodes = run_episodes(
+        configs, fit=fit, workers=workers, out_csv=out / "episodes.csv",
+        progress=_printer(len(configs)),
+    )  # fmt: skip
+    summary = summarise(episodes, n_boot=n_boot, seed=0)
+    summary["settings"] = {
+        "situations": situations,
+        "policies": policies,
+        "seeds": [min(seeds), max(seeds)],
+        "n_seeds": len(seeds),
+        "model": model,
+        "model_feature_set": getattr(fit, "feature_set", None),
+        "weights": tuned_from or "defaults (untuned)",
+        "duration_s": tpl.duration_s,
+        "warmup_s": tpl.warmup_s,
+        "preroll_s": tpl.preroll_s,
+    }
+    summary["targets"] = targets(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    cells_frame(summary).to_csv(out / "summary.csv", index=False, float_format="%.6g")
+    header = (
+        f"Closed loop, seeds {min(seeds)}..{max(seeds)} ({len(seeds)} per situation × policy), "
+        f"{tpl.duration_s:g} s controlled per episode, model {model}, weights "
+        f"{'tuned on seeds ' + str(tuned_from['training_seeds']) if tuned_from else 'default'}."
+        "\n"
+    )
+    (out / "summary.md").write_text(summary_markdown(summary, header=header))
+    if clips:
+        _clips(situations, seeds[0], tpl, table, fit, out)
     return summary
+
+
+def _clips(situations: list[str], seed: int, tpl: Any, table: Any, fit: Any, out: Path) -> None:
+    """One recorded tdbm-online episode per situation as a clip (the costs and routes)."""
+    from dataclasses import replace
+
+    from analysis.navigation.closed_loop import run_episode
+
+    try:
+        from renderer.costmap import render_episode_clip
+    except ImportError as exc:  # the renderer's drawing API is a sibling package
+        typer.echo(f"warning: no clips ({exc})", err=True)
+        return
+    for s in situations:
+        cfg = replace(
+            tpl, situation=s, policy="tdbm-online", seed=seed, weights=table["tdbm-online"],
+            record=True,
+        )  # fmt: skip
+        res = run_episode(cfg, fit=fit)
+        path = render_episode_clip(res, out / "clips" / f"situation_{s}.mp4")
+        typer.echo(f"clip: {path}")
+
+
+def _choices(value: str, allowed: tuple[str, ...], option: str) -> list[str]:
+    got = list(allowed) if value == "all" else [v.strip() for v in value.split(",") if v.strip()]
+    bad = [v for v in got if v not in allowed]
+    if bad or not got:
+        fail(f"{option} must be {', '.join(allowed)} or all (comma-separated); got {value!r}")
+    return got
 
 
 def register(cli: typer.Typer) -> None:
     @cli.command("navigate")
     def navigate(
         situation: Annotated[
-            str, typer.Option(help="a (weaver ahead), b (tailgater), c (dense slow traffic) or all")
-        ] = "all",
-        policy: Annotated[str, typer.Option(help="autonovi, tdbm or both")] = "both",
-        seeds: Annotated[
-            int,
-            typer.Option(min=1, max=1000, help="episodes per situation and policy (seeds 0..N-1)"),
-        ] = 20,
-        out: Annotated[
-            Path, typer.Option(help="folder for the CSV/Markdown tables and clips")
-        ] = Path("navigation"),
-        duration: Annotated[
-            float, typer.Option(min=1.0, max=600.0, help="controlled seconds per episode")
-        ] = 30.0,
-        scores: Annotated[
             str,
             typer.Option(
-                help="online (each neighbour's last 15 s) or by-type (model median per driver type)"
-            ),
-        ] = "online",
-        model: Annotated[str, typer.Option(help="paper-2018, latest or a fit id")] = "paper-2018",
+                help="a (lane switcher), b (tailgater), c (dense, braking leader), "
+                "d (cut-in), comma-separated, or all"
+            ),  # fmt: skip
+        ] = "all",
+        policy: Annotated[
+            str,
+            typer.Option(
+                help="autonovi, tdbm-blind, tdbm-online, tdbm-oracle, comma-separated, or all"
+            ),  # fmt: skip
+        ] = "all",
+        seeds: Annotated[int, typer.Option(min=1, max=1000, help="seeds per cell")] = 50,
+        seed_offset: Annotated[
+            int,
+            typer.Option(min=0, help="first seed (held-out seeds start at 1000; tuning uses 0..)"),
+        ] = HELD_OUT_OFFSET,
+        model: Annotated[
+            str, typer.Option(help="paper-2018, a fit JSON path, latest or a fit id")
+        ] = "paper-2018",
+        weights: Annotated[
+            str,
+            typer.Option(help="tuned (the committed file), default (untuned) or a weights JSON"),
+        ] = "tuned",
+        workers: Annotated[int, typer.Option(min=1, max=64, help="processes")] = 1,
+        out: Annotated[Path, typer.Option(help="output folder")] = Path("navigation"),
+        duration: Annotated[
+            float | None, typer.Option(min=1.0, max=600.0, help="controlled seconds per episode")
+        ] = None,
         clips: Annotated[bool, typer.Option(help="render one clip per situation")] = True,
+        bootstrap: Annotated[int, typer.Option(min=100, help="bootstrap resamples")] = 2000,
+        tune: Annotated[
+            bool,
+            typer.Option(
+                help="grid-search the policies' weights on the seeds instead; writes "
+                "--weights (default: the committed file)"
+            ),  # fmt: skip
+        ] = False,
     ) -> None:
-        """Closed-loop comparison of AutonoVi's and TDBM's proximity cost in SUMO (paper §V)."""
-        sits = ["a", "b", "c"] if situation == "all" else [situation]
-        pols = ["autonovi", "tdbm"] if policy == "both" else [policy]
-        if any(s not in ("a", "b", "c") for s in sits):
-            fail(f"--situation must be a, b, c or all; got {situation!r}")
-        if any(p not in ("autonovi", "tdbm") for p in pols):
-            fail(f"--policy must be autonovi, tdbm or both; got {policy!r}")
-        if scores not in ("online", "by-type"):
-            fail(f"--scores must be online or by-type; got {scores!r}")
+        """Closed-loop comparison of AutonoVi and TDBM (blind, online, oracle) in SUMO."""
+        from analysis.navigation.closed_loop import POLICIES, SITUATIONS
         from analysis.simulation import SimulationError
 
+        sits = _choices(situation, tuple(SITUATIONS), "--situation")
+        pols = _choices(policy, POLICIES, "--policy")
+        seed_list = list(range(seed_offset, seed_offset + seeds))
         try:
-            summary = run_navigation(
-                situations=sits,
-                policies=pols,
-                seeds=list(range(seeds)),
-                out=out,
-                duration_s=duration,
-                scores=scores,
-                model=model,
-                clips=clips,
-            )
+            if tune:
+                _tune(sits, seed_list, model, weights, workers, out, duration)
+                return
+            run_navigation(
+                situations=sits, policies=pols, seeds=seed_list, out=out, model=model,
+                weights=weights, workers=workers, duration_s=duration, clips=clips,
+                n_boot=bootstrap,
+            )  # fmt: skip
         except (SimulationError, ValueError) as exc:
             fail(str(exc))
         typer.echo((out / "summary.md").read_text())
-        del summary
+
+
+def _tune(
+    sits: list[str],
+    seeds: list[int],
+    model: str,
+    weights: str,
+    workers: int,
+    out: Path,
+    duration: float | None,
+) -> None:
+    from dataclasses import replace
+
+    from analysis.navigation.closed_loop import EpisodeConfig
+    from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, grid_points, tune
+
+    if any(s >= HELD_OUT_OFFSET for s in seeds):
+        raise ValueError(
+            f"tuning seeds must be training seeds below {HELD_OUT_OFFSET}; got "
+            f"{seeds[0]}..{seeds[-1]} (use --seed-offset 0)"
+        )
+    target = DEFAULT_TUNED_PATH if weights in ("tuned", "default") else Path(weights)
+    tpl = EpisodeConfig(situation="a", policy="base", seed=0)
+    if duration is not None:
+        tpl = replace(tpl, duration_s=duration)
+    total = len(sits) * len(seeds) * (1 + 3 * len(grid_points("autonovi")))
+    out.mkdir(parents=True, exist_ok=True)
+    doc = tune(
+        seeds=seeds, situations=sits, fit=load_model(model), model=model, workers=workers,
+        work_csv=out / "tuning_episodes.csv", out_json=target, template=tpl,
+        progress=_printer(total),
+    )  # fmt: skip
+    for p, entry in doc["policies"].items():
+        typer.echo(f"{p}: {entry['weights']}")
+    typer.echo(f"weights: {target}")

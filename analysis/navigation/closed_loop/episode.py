@@ -1,0 +1,181 @@
+"""One closed-loop episode, driven through :func:`analysis.simulation.run.run_scenario`.
+
+The episode is a small state machine in ``run_scenario``'s ``on_step`` hook (called after
+every SUMO step and after the weaving commands):
+
+1. ``warmup``: the ambient traffic (Poisson flows of the default mix, seeded) runs.
+2. ``insert``: the scene is placed (:func:`.scene.place_scene`); once SUMO has inserted every
+   placed vehicle the ego is moved to its place relative to them.
+3. ``preroll``: SUMO drives the ego (in its lane, capped at the desired speed) so that every
+   neighbour has a history and the situation forms; the scene's script already runs.
+4. ``control``: the planner drives the ego every step (:class:`.control.Controller`) and the
+   metrics accumulate (:mod:`.metrics`).
+5. ``done``: the remaining ``tail_s`` of SUMO time pass unmeasured.
+
+``libsumo`` is imported only when an episode runs (the ``sim`` extra).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from analysis.navigation.closed_loop.config import EpisodeConfig, planner_config
+from analysis.navigation.closed_loop.control import Controller, Frame
+from analysis.navigation.closed_loop.scene import (
+    EGO_ID,
+    SceneScript,
+    ego_place_x,
+    move_ego,
+    place_scene,
+)
+from analysis.navigation.planner import PlannerConfig, Road
+
+__all__ = ["EpisodeResult", "run_episode"]
+
+
+@dataclass
+class EpisodeResult:
+    """Metrics of one episode (``metrics``) and, when recorded, its frames."""
+
+    config: EpisodeConfig
+    metrics: dict[str, float]
+    frames: list[Frame] = field(default_factory=list)
+
+
+def _situation_code(situation: str) -> int:
+    return ord(situation)
+
+
+def run_episode(
+    cfg: EpisodeConfig,
+    *,
+    fit: Any = None,
+    workdir: str | Path | None = None,
+    planner: PlannerConfig | None = None,
+) -> EpisodeResult:
+    """Run one episode in libsumo and measure it (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : EpisodeConfig
+    fit : analysis.mapping.Fit, optional
+        Model of ``tdbm-online`` and ``tdbm-oracle``; default ``paper_2018()``.
+    workdir : path, optional
+        Where the scenario files are written (a temporary folder when None).
+    planner : PlannerConfig, optional
+        Base planner settings; the policy's weights are put on top (:func:`planner_config`).
+
+    Raises
+    ------
+    analysis.simulation.SimulationError
+        When SUMO is missing or fails, the scene could not be placed or the ego left the road.
+    """
+    from analysis.simulation import FreewayLayout, SimulationError, write_scenario
+    from analysis.simulation.run import run_scenario
+
+    if fit is None:
+        from analysis.mapping import paper_2018
+
+        fit = paper_2018()
+    layout = FreewayLayout(lanes=cfg.lanes, length_m=cfg.road_length_m)
+    pcfg = planner_config(cfg, planner)
+    # the ego keeps to the speed limit (+5 %), like AutonoVi's traffic rules
+    pcfg = replace(
+        pcfg, bicycle=replace(pcfg.bicycle, max_speed=cfg.max_speed_factor * layout.speed_limit)
+    )
+    sp = cfg.scene
+    dt = 0.1
+    end_s = (
+        cfg.warmup_s + (sp.insert_wait_steps + 2) * dt + cfg.preroll_s + cfg.duration_s + cfg.tail_s
+    )
+    with tempfile.TemporaryDirectory(prefix="tdbm-episode-") as tmp:
+        files = write_scenario(
+            Path(workdir if workdir is not None else tmp)
+            / f"{cfg.situation}-{cfg.policy}-seed{cfg.seed}",
+            layout=layout,
+            demand_vphpl=cfg.demand_vphpl,
+            end_s=end_s,
+            seed=cfg.seed,
+            step_s=dt,
+        )
+        lw = layout.lane_width_m
+        road = Road(lanes=cfg.lanes, lane_width=lw, speed_limit=layout.speed_limit)
+        v_des = layout.speed_limit
+        rng = np.random.default_rng([cfg.seed, _situation_code(cfg.situation)])
+        ctl = Controller(cfg, pcfg, files.geometry, road, fit, dt, v_des)
+        n_control = int(round(cfg.duration_s / dt))
+        state: dict[str, Any] = {"phase": "warmup", "wait": 0}
+        script: list[SceneScript] = []
+
+        def on_step(ls: Any, t: float) -> None:
+            phase = state["phase"]
+            if phase == "done":
+                return
+            if phase == "warmup":
+                if t >= cfg.warmup_s - 1e-9:
+                    state["placement"] = place_scene(ls, cfg, rng)
+                    state["phase"] = "insert"
+                return
+            present = set(ls.vehicle.getIDList())
+            if phase == "insert":
+                placed = state["placement"].vehicles
+                if not set(placed) <= present:
+                    state["wait"] += 1
+                    if state["wait"] > sp.insert_wait_steps:
+                        missing = sorted(set(placed) - present)
+                        raise SimulationError(
+                            f"SUMO could not insert {missing} (situation {cfg.situation}, "
+                            f"seed {cfg.seed})"
+                        )
+                    return
+                ctl.observe(ls, t)
+                sc = SceneScript(cfg, rng, state["placement"], ctl.vehicle_state, ctl.vehicle_y, lw)
+                sc.after_insertion(ls, t, v_des)
+                script.append(sc)
+                front = {v: ctl.vehicle_state(v)[0] for v in placed if v != EGO_ID}
+                lengths = {v: ctl.sizes[v][0] for v in placed}
+                x = ego_place_x(cfg, rng, front, lengths, ctl.sizes[EGO_ID][0])
+                move_ego(ls, x, cfg.ego_lane, ctl.sizes[EGO_ID][0], files.geometry, lw)
+                ls.vehicle.setLaneChangeMode(EGO_ID, 0)
+                # SUMO derives a moved vehicle's speed from the distance moved in the step:
+                # pin the speed for that step, then hand it back to SUMO's car following,
+                # capped at the desired speed (after a moveToXY SUMO no longer applies the
+                # lane's limit to it)
+                ls.vehicle.setSpeed(EGO_ID, sp.ego_start_speed)
+                ls.vehicle.setMaxSpeed(EGO_ID, v_des)
+                state["phase"] = "settle"
+                return
+            if EGO_ID not in present:
+                raise SimulationError(f"the ego left the simulation at t = {t:.1f} s")
+            ctl.observe(ls, t)
+            if phase == "settle":
+                ls.vehicle.setSpeed(EGO_ID, -1)
+                state["phase"] = "preroll"
+                state["preroll_end"] = t + cfg.preroll_s
+                return
+            sc = script[0]
+            control = phase == "control"
+            sc.update(ls, t, ctl.ego_state(), control)
+            if phase == "preroll":
+                if t >= state["preroll_end"] - 1e-9:
+                    ctl.take_over(ls, t)
+                    state["phase"] = "control"
+                    ctl.step(ls, t)
+                return
+            if ctl.k >= n_control:
+                state["phase"] = "done"
+                return
+            ctl.step(ls, t)
+
+        run_scenario(files, record_from_s=end_s - dt, record_to_s=end_s, on_step=on_step)
+    if ctl.k < n_control:
+        raise SimulationError(
+            f"episode {cfg.situation}/{cfg.policy}/seed {cfg.seed}: only {ctl.k} of "
+            f"{n_control} controlled steps ran"
+        )
+    return EpisodeResult(config=cfg, metrics=ctl.metrics.result(), frames=ctl.frames)

@@ -1,0 +1,136 @@
+"""The Markdown tables of a summary (:func:`.stats.summarise`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from analysis.navigation.closed_loop.config import POLICIES
+from analysis.navigation.closed_loop.stats import targets
+
+__all__ = ["cells_frame", "summary_markdown"]
+
+#: Columns of the per-situation table: (metric, header, decimals).
+TABLE: tuple[tuple[str, str, int], ...] = (
+    ("exposure_high_risk_s", "exposure to high-risk [s]", 1),
+    ("collisions", "collisions / episode", 2),
+    ("min_ttc_s", "min TTC [s] (cap 10)", 1),
+    ("tet3_high_risk_s", "TET3 high-risk [s]", 2),
+    ("tit3_high_risk_s2", "TIT3 high-risk [s²]", 2),
+    ("time_within_dt_s", "within d_t of high-risk [s]", 1),
+    ("max_drac_mps2", "max DRAC [m/s²]", 2),
+    ("mean_speed_mps", "mean speed [m/s]", 2),
+    ("lane_changes", "lane changes", 2),
+    ("comfortable", "comfort pass rate", 2),
+)
+
+#: Paired comparisons shown: (policy, reference, what it measures).
+PAIRS: tuple[tuple[str, str, str], ...] = (
+    ("tdbm-online", "autonovi", "the method vs the baseline"),
+    ("tdbm-online", "tdbm-blind", "identification (same cost, scores vs none)"),
+    ("tdbm-blind", "autonovi", "the cost's shape (no identification)"),
+    ("tdbm-oracle", "autonovi", "upper bound vs the baseline"),
+    ("tdbm-oracle", "tdbm-blind", "upper bound of identification"),
+)
+
+
+def _f(v: Any, nd: int) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "—"
+    return f"{v:.{nd}f}"
+
+
+def cells_frame(summary: dict[str, Any]) -> pd.DataFrame:
+    """The per-cell means and intervals as a flat table (``summary.csv``)."""
+    return pd.DataFrame(summary["cells"])
+
+
+def summary_markdown(summary: dict[str, Any], *, header: str = "") -> str:
+    """Per-situation tables, paired differences, oracle recovery, exposure shares, targets."""
+    cells = {(c["situation"], c["policy"], c["metric"]): c for c in summary["cells"]}
+    paired = {
+        (c["situation"], c["policy"], c["reference"], c["metric"]): c for c in summary["paired"]
+    }
+    sits = sorted({c["situation"] for c in summary["cells"]})
+    pols = [p for p in ("base", *POLICIES) if any(c["policy"] == p for c in summary["cells"])]
+    lines = [header] if header else []
+    lines.append("Mean over seeds [95 % bootstrap interval].\n")
+    for sit in sits:
+        lines.append(f"**Situation {sit}**\n")
+        lines.append("| policy | seeds | " + " | ".join(h for _, h, _ in TABLE) + " |")
+        lines.append("|---" * (len(TABLE) + 2) + "|")
+        for p in pols:
+            row = [p]
+            n = None
+            for m, _, nd in TABLE:
+                c = cells.get((sit, p, m))
+                if c is None:
+                    row.append("—")
+                    continue
+                n = c["n"]
+                row.append(f"{_f(c['mean'], nd)} [{_f(c['ci_low'], nd)}, {_f(c['ci_high'], nd)}]")
+            if n is None:
+                continue
+            lines.append(f"| {row[0]} | {n} | " + " | ".join(row[1:]) + " |")
+        lines.append("")
+    lines.append(
+        "**Paired differences of exposure_high_risk_s** (policy − reference over the same "
+        "seeds: mean [95 % CI]; relative change of the means [95 % CI])\n"
+    )
+    lines.append("| situation | comparison | measures | n | difference [s] | relative change |")
+    lines.append("|---|---|---|---|---|---|")
+    for sit in sits:
+        for p, ref, what in PAIRS:
+            c = paired.get((sit, p, ref, "exposure_high_risk_s"))
+            if c is None:
+                continue
+            rel = (
+                f"{_f(100 * c['rel'], 0)} % [{_f(100 * c['rel_low'], 0)}, "
+                f"{_f(100 * c['rel_high'], 0)}]"
+                if np.isfinite(c["rel"])
+                else "—"
+            )
+            lines.append(
+                f"| {sit} | {p} − {ref} | {what} | {c['n']} | {_f(c['diff'], 2)} "
+                f"[{_f(c['diff_low'], 2)}, {_f(c['diff_high'], 2)}] | {rel} |"
+            )
+    lines.append("")
+    if summary["oracle_recovery"]:
+        lines.append(
+            "**Share of the oracle's exposure reduction that tdbm-online achieves** "
+            "((ref − online) / (ref − oracle), of the means)\n"
+        )
+        lines.append("| situation | reference | recovery [95 % CI] |")
+        lines.append("|---|---|---|")
+        for r in summary["oracle_recovery"]:
+            lines.append(
+                f"| {r['situation']} | {r['reference']} | {_f(r['recovery'], 2)} "
+                f"[{_f(r['ci_low'], 2)}, {_f(r['ci_high'], 2)}] |"
+            )
+        lines.append("")
+    lines.append("**Seeds in which the ego is exposed** (exposure_high_risk_s > 0)\n")
+    lines.append("| situation | " + " | ".join(pols) + " |")
+    lines.append("|---" * (len(pols) + 1) + "|")
+    ex = {(e["situation"], e["policy"]): e for e in summary["exposed"]}
+    for sit in sits:
+        vals = []
+        for p in pols:
+            e = ex.get((sit, p))
+            vals.append("—" if e is None else f"{e['seeds_exposed']}/{e['n']}")
+        lines.append(f"| {sit} | " + " | ".join(vals) + " |")
+    lines.append("")
+    tg = targets(summary)
+    if tg:
+        lines.append("**Targets of issue #11 (tdbm-online)**\n")
+        lines.append("| situation | target | value | met |")
+        lines.append("|---|---|---|---|")
+        for t in tg:
+            v = t["value"]
+            # collisions are a count; the others are relative changes or shares
+            shown = _f(v, 0) if t["target"] == "0 collisions" else _f(100 * v, 1) + " %"
+            lines.append(f"| {t['situation']} | {t['target']} | {shown} | "
+                         f"{'met' if t['met'] else 'NOT met'} |")  # fmt: skip
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,160 @@
+"""Many episodes across processes, into a resumable ``episodes.csv``.
+
+libsumo runs one simulation per process, so episodes run in a
+:class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start method (a fresh
+interpreter per worker: no libsumo state is inherited). Each worker loads the model once
+(passed pickled to its initializer). An episode's randomness comes from its own seed only
+(SUMO's seed and ``default_rng([seed, situation])``), so a row does not depend on the worker
+that ran it or on the order; rows are written sorted by situation, policy and seed, so the
+file is the same for any worker count.
+
+Resuming: rows already in the output file with the same ``config_key`` (a digest of every
+setting but situation, policy and seed, :meth:`EpisodeConfig.key`) are kept and not re-run.
+Each finished episode is appended at once, so an interrupted run loses at most the episodes
+in flight; the file is rewritten sorted at the end.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from analysis.navigation.closed_loop.config import EpisodeConfig
+
+__all__ = ["ORDER", "episode_row", "read_episodes", "run_episodes"]
+
+#: Row order of ``episodes.csv``.
+ORDER: tuple[str, ...] = ("situation", "policy", "seed")
+
+_FIT: Any = None
+
+
+def episode_row(cfg: EpisodeConfig, metrics: dict[str, float]) -> dict[str, Any]:
+    """One ``episodes.csv`` row: the config's columns, then the metrics."""
+    return {**cfg.row(), **metrics}
+
+
+def _init(fit: Any) -> None:
+    global _FIT
+    _FIT = fit
+
+
+def _run_one(cfg: EpisodeConfig) -> dict[str, Any]:
+    from analysis.navigation.closed_loop.episode import run_episode
+    from analysis.simulation import SimulationError
+
+    try:
+        res = run_episode(cfg, fit=_FIT)
+    except SimulationError as exc:
+        return {**cfg.row(), "error": str(exc)}
+    return episode_row(cfg, res.metrics)
+
+
+def read_episodes(path: str | Path) -> pd.DataFrame:
+    """An ``episodes.csv`` (situation read as text: ``a``…``d``)."""
+    return pd.read_csv(
+        path,
+        dtype={"situation": str, "policy": str, "config_key": str},
+        float_precision="round_trip",  # the rows are rewritten: keep every float exact
+    )
+
+
+def _sorted(df: pd.DataFrame) -> pd.DataFrame:
+    return df.sort_values(list(ORDER), kind="mergesort").reset_index(drop=True)
+
+
+def run_episodes(
+    configs: Sequence[EpisodeConfig],
+    *,
+    fit: Any,
+    workers: int = 1,
+    out_csv: str | Path | None = None,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> pd.DataFrame:
+    """Run every config not already in ``out_csv``; return all rows of these configs, sorted.
+
+    Parameters
+    ----------
+    configs : sequence of EpisodeConfig
+    fit : analysis.mapping.Fit
+        The model of ``tdbm-online`` / ``tdbm-oracle``.
+    workers : int
+        Processes (1 = run in this process).
+    out_csv : path, optional
+        Results file, read to resume and appended to as episodes finish.
+    progress : callable, optional
+        Called with each finished row (also rows that failed, with an ``error`` column).
+
+    Raises
+    ------
+    analysis.simulation.SimulationError
+        If an episode failed (after the others have finished and been saved).
+    """
+    from analysis.simulation import SimulationError
+
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1; got {workers}")
+    out = Path(out_csv) if out_csv is not None else None
+    have = read_episodes(out) if out is not None and out.exists() else pd.DataFrame()
+    done: set[tuple[str, str, int, str]] = set()
+    if len(have):
+        done = {
+            (str(r.situation), str(r.policy), int(r.seed), str(r.config_key))
+            for r in have.itertuples()
+        }
+    todo = [c for c in configs if (c.situation, c.policy, c.seed, c.key()) not in done]
+    new_rows: list[dict[str, Any]] = []
+    errors: list[str] = []
+
+    def finished(row: dict[str, Any]) -> None:
+        if "error" in row:
+            errors.append(f"{row['situation']}/{row['policy']}/seed {row['seed']}: {row['error']}")
+        else:
+            new_rows.append(row)
+            if out is not None:
+                frame = pd.DataFrame([row])
+                if not out.exists() or out.stat().st_size == 0:
+                    out.parent.mkdir(parents=True, exist_ok=True)
+                    frame.to_csv(out, index=False)
+                else:
+                    cols = list(pd.read_csv(out, nrows=0).columns)  # the header only
+                    frame.reindex(columns=cols).to_csv(out, mode="a", header=False, index=False)
+        if progress is not None:
+            progress(row)
+
+    if workers == 1:
+        _init(fit)
+        for c in todo:  # whole SUMO runs, one at a time in this process
+            finished(_run_one(c))
+    elif todo:
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_init, initargs=(fit,)
+        ) as pool:
+            pending: set[Future[dict[str, Any]]] = {pool.submit(_run_one, c) for c in todo}
+            while pending:
+                ready, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in ready:
+                    finished(f.result())
+    rows = (
+        pd.concat([have, pd.DataFrame(new_rows)], ignore_index=True)
+        if len(have)
+        else (pd.DataFrame(new_rows))
+    )
+    if out is not None and len(rows):
+        _sorted(rows).to_csv(out, index=False)
+    if errors:
+        raise SimulationError(f"{len(errors)} episode(s) failed: " + "; ".join(errors[:5]))
+    if not len(rows):
+        return rows
+    keys = {(c.situation, c.policy, c.seed, c.key()) for c in configs}
+    mask = [
+        (str(r.situation), str(r.policy), int(r.seed), str(r.config_key)) in keys
+        for r in rows.itertuples()
+    ]
+    return _sorted(rows[mask])

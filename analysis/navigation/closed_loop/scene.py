@@ -1,0 +1,274 @@
+"""Scene placement and the situations' scripts (docs/navigation.md, "Situations").
+
+Placement (once, after the ambient warm-up): the road around the ego's insertion point is
+cleared, the situation's vehicles and the ego are inserted, and once SUMO has inserted them the
+ego is moved to its place *relative to where they actually are* (SUMO delays an insertion
+until the spot is safe). The scripts then command the risky car every step:
+
+(a) the *lane switcher* (weaving or aggressive by seed) starts 15-25 m ahead in the ego's lane
+    at 85 % of the ego's desired speed and switches between the ego's lane and one
+    neighbouring lane (drawn by seed) every 3-5 s: whenever the ego follows or passes it, it
+    comes back across the ego's lane at a short gap. Following far behind it costs speed (it is
+    slower); the conflict-free way past is the lane *not* in its pair.
+(b) the *tailgater*: an aggressive car 8-12 m behind in the ego's lane with Krauss headway
+    0.25 s and standstill gap 0.5 m (the type's own 0.6 s would sit 18 m back) that never
+    changes lanes: it stays on the ego's bumper until the ego gives way.
+(c) *dense slow traffic*: a car in every lane 30-45 m ahead, all capped at 15 m/s; the one in
+    the ego's lane is risky (weaving or aggressive by seed) and alternates between surging to
+    19 m/s for 2.5-4 s and braking hard (6 m/s²) to 8 m/s for 1-2 s, so its mean speed stays
+    near the others' and a follower meets closing speeds of ~10 m/s: keeping a longer
+    headway behind it does not remove the conflict, queueing behind a careful car does.
+(d) the *cut-in*: an aggressive car 10-20 m behind in a neighbouring lane (drawn by seed) is
+    held at the ego's speed during the pre-roll, then drives 5 m/s faster; once its rear is
+    3-8 m ahead of the ego's front it changes into the ego's lane, if the ego is next to it,
+    and brakes 5 m/s below the ego's speed for 2 s. An ego that moved to the far lane, or
+    kept a long gap ahead, avoids it.
+
+Every draw comes from the episode's generator (seeded by the episode's seed and situation).
+Lane numbers are the road frame's (1 = leftmost); SUMO lane indices count from the right.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from analysis.navigation.closed_loop.config import EpisodeConfig
+from analysis.simulation.geometry import RoadGeometry, road_to_sumo
+from analysis.tracks import lane_centre
+
+__all__ = ["RISKY_ID", "EGO_ID", "Placement", "SceneScript", "place_scene"]
+
+RISKY_ID = "risky"
+EGO_ID = "ego"
+
+
+@dataclass
+class Placement:
+    """The vehicles a scene inserted ({id: driver type}) and the draws it made."""
+
+    vehicles: dict[str, str]
+    risky_lane: int
+    draws: dict[str, float] = field(default_factory=dict)
+
+
+def _sumo_lane(lane: int, lanes: int) -> int:
+    return lanes - lane
+
+
+def place_scene(ls: Any, cfg: EpisodeConfig, rng: np.random.Generator) -> Placement:
+    """Clear the road around ``cfg.ego_x_m`` and insert the situation's vehicles and the ego."""
+    sp = cfg.scene
+    x0 = cfg.ego_x_m
+    for v in ls.vehicle.getIDList():
+        x, _ = ls.vehicle.getPosition(v)
+        if x0 - sp.clear_behind_m <= x <= x0 + sp.clear_ahead_m:
+            # the simulation subscribed every vehicle: a removed one must leave the
+            # subscriptions first, or the next step asks for it
+            ls.vehicle.unsubscribe(v)
+            ls.vehicle.remove(v)
+    ls.route.add("from_section", ["section", "exit"])
+    placed: dict[str, str] = {}
+    speed = sp.ego_start_speed
+
+    def add(vid: str, vtype: str, lane: int, x: float, v: float) -> None:
+        ls.vehicle.add(
+            vid,
+            "from_section",
+            typeID=vtype,
+            depart="now",
+            departLane=str(_sumo_lane(lane, cfg.lanes)),
+            departPos=f"{x:.2f}",
+            departSpeed=f"{v:.2f}",
+        )
+        placed[vid] = vtype
+
+    neighbours = [ln for ln in (cfg.ego_lane - 1, cfg.ego_lane + 1) if 1 <= ln <= cfg.lanes]
+    risky_lane = cfg.ego_lane
+    draws: dict[str, float] = {}
+    if cfg.situation == "a":
+        kind = "weaving" if rng.random() < sp.a_weaving_share else "aggressive"
+        other = int(neighbours[int(rng.integers(len(neighbours)))])
+        draws["other_lane"] = other
+        add(RISKY_ID, kind, cfg.ego_lane, x0 + 25.0, speed * sp.a_speed_factor)
+    elif cfg.situation == "b":
+        add(RISKY_ID, "aggressive", cfg.ego_lane, x0 - sp.b_insert_back_m, speed)
+    elif cfg.situation == "c":
+        kind = "weaving" if rng.random() < sp.c_weaving_share else "aggressive"
+        for lane in range(1, cfg.lanes + 1):
+            vid = RISKY_ID if lane == cfg.ego_lane else f"slow{lane}"
+            add(vid, kind if vid == RISKY_ID else "careful", lane, x0 + rng.uniform(*sp.c_ahead_m),
+                sp.c_slow_speed)  # fmt: skip
+    else:
+        risky_lane = int(neighbours[int(rng.integers(len(neighbours)))])
+        add(RISKY_ID, "aggressive", risky_lane, x0 - rng.uniform(*sp.d_behind_m), speed)
+    # the ego goes in last, well behind; it is moved to its place once the others are in
+    add(EGO_ID, "ego", cfg.ego_lane, x0 - sp.ego_insert_back_m, speed)
+    return Placement(vehicles=placed, risky_lane=risky_lane, draws=draws)
+
+
+def ego_place_x(
+    cfg: EpisodeConfig,
+    rng: np.random.Generator,
+    front_x: dict[str, float],
+    lengths: dict[str, float],
+    ego_length: float,
+) -> float:
+    """The ego's front-bumper ``x`` [m] relative to the placed vehicles' front bumpers."""
+    sp = cfg.scene
+    r = front_x.get(RISKY_ID)
+    if cfg.situation == "a":
+        assert r is not None
+        return r - lengths[RISKY_ID] - rng.uniform(*sp.a_gap_m)
+    if cfg.situation == "b":
+        assert r is not None
+        return r + rng.uniform(*sp.b_gap_m) + ego_length
+    if cfg.situation == "c":
+        rear = min(x - lengths[v] for v, x in front_x.items() if v != EGO_ID)
+        return rear - rng.uniform(*sp.c_ego_gap_m)
+    assert r is not None
+    return r + rng.uniform(*sp.d_behind_m) + ego_length
+
+
+def move_ego(
+    ls: Any, x_front: float, lane: int, length: float, geometry: RoadGeometry, lane_width: float
+) -> None:
+    """One-off move of the (still SUMO-driven) ego to ``x_front`` in ``lane``."""
+    fx, fy, ang = road_to_sumo(
+        np.array([x_front]), np.array([float(lane_centre(lane, lane_width))]), 0.0, length,
+        geometry,
+    )  # fmt: skip
+    ls.vehicle.moveToXY(EGO_ID, "", -1, float(np.ravel(fx)[0]), float(np.ravel(fy)[0]),
+                        angle=float(np.ravel(ang)[0]),
+                        keepRoute=1)  # fmt: skip
+
+
+class SceneScript:
+    """Commands the situation's risky car every step (see module docstring).
+
+    ``update(ls, t, ego)`` is called after every SUMO step from the placement on, with the
+    ego's front-bumper ``x``, lane and speed (``ego = (x_front, lane, speed)``) and whether the
+    planner is in control yet.
+    """
+
+    def __init__(
+        self,
+        cfg: EpisodeConfig,
+        rng: np.random.Generator,
+        placement: Placement,
+        lane_of_vehicle: Callable[[str], tuple[float, int, float]],
+        lane_y: Callable[[str], float],
+        lane_width: float,
+    ) -> None:
+        self.cfg = cfg
+        self.sp = cfg.scene
+        self.rng = rng
+        self.placement = placement
+        self.lane_of_vehicle = lane_of_vehicle  # id -> (front x, lane, length)
+        self.lane_y = lane_y  # id -> centre y [m]
+        self.lane_width = lane_width
+        self.cut_gap = 0.0
+        self.next_s = np.inf
+        self.state = "start"
+        self.target_lane = cfg.ego_lane
+        self.until_s = np.inf
+
+    def after_insertion(self, ls: Any, t: float, v_desired: float) -> None:
+        """Settings once SUMO has inserted the scene's vehicles."""
+        sp, cfg = self.sp, self.cfg
+        if cfg.situation == "a":
+            ls.vehicle.setMaxSpeed(RISKY_ID, v_desired * sp.a_speed_factor)
+            ls.vehicle.setLaneChangeMode(RISKY_ID, sp.scripted_lc_mode)
+            self.next_s = t + self.rng.uniform(*sp.a_first_switch_s)
+        elif cfg.situation == "b":
+            ls.vehicle.setLaneChangeMode(RISKY_ID, 0)
+            ls.vehicle.setTau(RISKY_ID, sp.b_tau_s)
+            ls.vehicle.setMinGap(RISKY_ID, sp.b_min_gap_m)
+        elif cfg.situation == "c":
+            for v in self.placement.vehicles:
+                if v != "ego":
+                    ls.vehicle.setMaxSpeed(v, sp.c_slow_speed)
+            ls.vehicle.setMaxSpeed(RISKY_ID, sp.c_surge_speed)
+            ls.vehicle.setDecel(RISKY_ID, sp.c_brake_decel)
+            ls.vehicle.setLaneChangeMode(RISKY_ID, sp.scripted_lc_mode)
+            self.state = "brake"
+            self.next_s = t  # starts with a surge
+        else:
+            ls.vehicle.setLaneChangeMode(RISKY_ID, sp.scripted_lc_mode)
+            ls.vehicle.setMaxSpeedLat(RISKY_ID, sp.d_max_speed_lat)
+            self.state = "hold"
+
+    def update(self, ls: Any, t: float, ego: tuple[float, int, float], control: bool) -> None:
+        if RISKY_ID not in ls.vehicle.getIDList():
+            return
+        sp, cfg = self.sp, self.cfg
+        if cfg.situation == "a":
+            if t >= self.next_s:
+                other = int(self.placement.draws["other_lane"])
+                self.target_lane = other if self.target_lane == cfg.ego_lane else cfg.ego_lane
+                self.next_s = t + self.rng.uniform(*sp.a_switch_period_s)
+            self._steer(ls)
+        elif cfg.situation == "c" and t >= self.next_s:
+            if self.state == "brake":
+                self.state = "surge"
+                ls.vehicle.setSpeed(RISKY_ID, sp.c_surge_speed)
+                self.next_s = t + self.rng.uniform(*sp.c_surge_s)
+            else:
+                self.state = "brake"
+                ls.vehicle.setSpeed(RISKY_ID, sp.c_brake_speed)
+                self.next_s = t + self.rng.uniform(*sp.c_brake_s)
+        elif cfg.situation == "d":
+            self._cut_in(ls, t, ego, control)
+
+    def _lateral(self) -> float:
+        """The risky car's lateral offset from its target lane's centre [m] (road frame)."""
+        y = self.lane_y(RISKY_ID)
+        return y - float(lane_centre(self.target_lane, self.lane_width))
+
+    def _settled(self) -> bool:
+        return abs(self._lateral()) < self.sp.settled_m
+
+    def _steer(self, ls: Any) -> None:
+        """Move the risky car towards its target lane's centre (until it is within
+        ``settled_m``). ``changeSublane`` is commanded after the weaving controller's own
+        command of the step, so it overrides the weave while the car crosses; SUMO carries it
+        out at the car's ``maxSpeedLat``. SUMO's lateral offsets are positive to the left, the
+        road frame's ``y`` to the right."""
+        off = self._lateral()
+        if abs(off) >= self.sp.settled_m:
+            ls.vehicle.changeSublane(RISKY_ID, off)
+
+    def _cut_in(self, ls: Any, t: float, ego: tuple[float, int, float], control: bool) -> None:
+        sp = self.sp
+        ego_x, ego_lane, ego_v = ego
+        rx, rlane, rlen = self.lane_of_vehicle(RISKY_ID)
+        if self.state == "hold":
+            ls.vehicle.setMaxSpeed(RISKY_ID, max(ego_v, 1.0))
+            if control:
+                self.state = "pass"
+                self.cut_gap = self.rng.uniform(*sp.d_cut_gap_m)
+        if self.state == "pass":
+            ls.vehicle.setMaxSpeed(RISKY_ID, ego_v + sp.d_speed_gain)
+            # it starts across early enough to arrive at the cut gap (it gains on the ego while
+            # it crosses)
+            lead = sp.d_speed_gain * sp.d_cross_s
+            if rx - rlen + lead >= ego_x + self.cut_gap:
+                if abs(rlane - ego_lane) == 1:
+                    self.target_lane = ego_lane
+                    self.state = "cutting"
+                else:  # the ego is not next to it: nothing to cut into
+                    self.state = "done"
+                    ls.vehicle.setMaxSpeed(RISKY_ID, ego_v + sp.d_speed_gain)
+        if self.state in ("cutting", "braking"):
+            self._steer(ls)  # until it is settled in the ego's lane
+        if self.state == "cutting" and rlane == self.target_lane:
+            # brakes as soon as its centre is in the ego's lane
+            ls.vehicle.setMaxSpeed(RISKY_ID, max(ego_v - sp.d_brake_speed_drop, 1.0))
+            self.state = "braking"
+            self.until_s = t + sp.d_brake_s
+        elif self.state == "braking" and t >= self.until_s:
+            ls.vehicle.setMaxSpeed(RISKY_ID, ego_v + sp.d_speed_gain)
+            self.state = "done"
