@@ -1,22 +1,25 @@
-"""A short closed-loop episode in SUMO per policy, and its rendered clip (needs the sim extra)."""
+"""Short closed-loop episodes in real SUMO (needs the sim extra): tdbm-online with a model
+fitted here by the repo's own fitting code, worker-count independence, and the clip."""
 
 from __future__ import annotations
 
 import importlib.util
 import os
+import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
-from analysis.navigation.closed_loop import (
-    EpisodeConfig,
-    run_episode,
-    summarise,
-    summary_markdown,
-)
+from analysis.navigation.closed_loop import EpisodeConfig, run_episode
+from analysis.navigation.closed_loop.runner import read_episodes, run_episodes
 
 pytestmark = pytest.mark.sumo
+
+#: Short episodes: a few seconds of simulated time each.
+SHORT = {"duration_s": 8.0, "warmup_s": 20.0, "preroll_s": 6.0}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -28,58 +31,115 @@ def _need_libsumo() -> None:
 
 
 @pytest.fixture(scope="module")
-def tailgater_episodes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
-    work = tmp_path_factory.mktemp("sumo")
-    out = {}
-    for policy in ("autonovi", "tdbm"):
-        cfg = EpisodeConfig(
-            situation="b",
-            policy=policy,
-            seed=2,
-            duration_s=8.0,
-            warmup_s=30.0,
-            scores="by-type",
-            record=policy == "tdbm",
+def style_fit():  # type: ignore[no-untyped-def]
+    """A real fit (analysis.mapping.fit_tdbm, extended features) of simulated raters who
+    perceive each sample-traffic clip's driver type: aggressive/weaving rated unsafe, careful
+    and timid safe, with per-rater bias and noise. Not the oracle: the planner then scores
+    each neighbour from its own online history through this model."""
+    from analysis.features import compute_features
+    from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, NEGATIVE_BEHAVIORS
+    from analysis.mapping import FitParams, fit_tdbm
+    from analysis.readers import read_tracks
+    from analysis.simulation import SAMPLE_TRAFFIC, SAMPLE_TRAFFIC_TYPES, read_driver_types
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        feats = compute_features(
+            read_tracks(SAMPLE_TRAFFIC)[0], window_s=15.0, feature_set="extended"
         )
-        out[policy] = run_episode(cfg, workdir=work)
+    kinds = read_driver_types(SAMPLE_TRAFFIC_TYPES)[["vehicle_id", "driver_type"]]
+    clips = feats.merge(kinds, on="vehicle_id")
+    clips["clip_id"] = [
+        f"v{v}-f{f}" for v, f in zip(clips.vehicle_id, clips.start_frame, strict=True)
+    ]
+    clips = clips.groupby("driver_type", group_keys=False).head(40).reset_index(drop=True)
+    style = clips["driver_type"].map({"aggressive": 2.0, "weaving": 1.5, "careful": -1.0,
+                                      "timid": -1.5}).to_numpy()  # fmt: skip
+    rng = np.random.default_rng(11)
+    rows = []
+    for rater in range(40):
+        bias = rng.normal(0.0, 0.3)
+        for i in rng.choice(len(clips), size=40, replace=False):
+            r = {"participant_id": f"r{rater}", "clip_id": clips.clip_id[i]}
+            for k in BEHAVIOR_KEYS:
+                sign = 1.0 if k in NEGATIVE_BEHAVIORS else -1.0
+                r[k] = int(np.clip(np.rint(sign * style[i] + bias + rng.normal(0, 0.8)), -3, 3))
+            for k in ATTENTION_KEYS:
+                r[k] = int(np.clip(np.rint(0.6 * style[i] + rng.normal(0, 0.7)), -2, 2))
+            rows.append(r)
+    used = ("thw_lt1", "thw_mean", "v_avg", "acc_lat_rms", "s_center_rate")
+    params = FitParams(
+        feature_set="extended", behavior_features=used, attention_features=used, n_boot=0
+    )
+    return fit_tdbm(pd.DataFrame(rows), clips, params)
+
+
+@pytest.fixture(scope="module")
+def tailgater(style_fit):  # type: ignore[no-untyped-def]
+    out = {}
+    for policy in ("autonovi", "tdbm-online"):
+        cfg = EpisodeConfig(
+            situation="b", policy=policy, seed=2, record=policy == "tdbm-online", **SHORT
+        )
+        out[policy] = run_episode(cfg, fit=style_fit)
     return out
 
 
-def test_tailgater_arises_and_only_tdbm_gives_way(tailgater_episodes) -> None:  # type: ignore[no-untyped-def]
-    auto, tdbm = tailgater_episodes["autonovi"], tailgater_episodes["tdbm"]
-    for res in (auto, tdbm):
-        m = res.metrics
-        assert m["collisions"] == 0
-        assert 20.0 < m["mean_speed_mps"] < 31.0
-        assert m["min_gap_high_risk_m"] > 0  # the tailgater was in the ego's lane ...
-        assert m["min_gap_high_risk_m"] < 12.0  # ... and close: the situation arose
-    # AutonoVi ignores who is behind: the tailgater stays within d_t the whole episode
-    assert auto.metrics["time_near_high_risk_s"] == pytest.approx(8.0, abs=0.11)
+def test_online_scores_from_a_fitted_model_identify_the_tailgater(tailgater, style_fit) -> None:  # type: ignore[no-untyped-def]
+    auto, online = tailgater["autonovi"], tailgater["tdbm-online"]
+    for res in (auto, online):
+        assert res.metrics["collisions"] == 0
+        assert 20.0 < res.metrics["mean_speed_mps"] < 31.0
+    # the situation arose: AutonoVi (default weights) keeps the tailgater on its bumper, at a
+    # headway under 1 s, the whole episode
+    assert auto.metrics["exposure_high_risk_s"] == pytest.approx(8.0, abs=0.11)
     assert auto.metrics["lane_changes"] == 0
-    # TDBM gives way: it changes lane and spends less time near the risky driver
-    assert tdbm.metrics["lane_changes"] >= 1
-    assert tdbm.metrics["time_near_high_risk_s"] < auto.metrics["time_near_high_risk_s"] - 2.0
+    # the fitted model, applied to the tailgater's own online history (the road around the
+    # ego is cleared, so it is the only neighbour in view), rates it clearly risky: risk weight
+    # rho = 1 / (1 + exp(S)) above 0.9 (neutral scores give 0.5) in every recorded step,
+    # while the same model rates the sample traffic's careful drivers safe (S > 0, rho < 0.5)
+    from analysis.navigation.closed_loop import type_scores
+
+    rho = [dict(zip(f.ids, f.risk, strict=True)).get("risky", np.nan) for f in online.frames]
+    assert np.isfinite(rho).all() and min(rho) > 0.9
+    assert (
+        type_scores(style_fit)["careful"].s_tdbm > 0 > type_scores(style_fit)["aggressive"].s_tdbm
+    )
+    # ... so tdbm-online gives way and is exposed far less than AutonoVi
+    assert online.metrics["lane_changes"] >= 1
+    assert online.metrics["exposure_high_risk_s"] < auto.metrics["exposure_high_risk_s"] - 3.0
 
 
-def test_summary_table_has_one_row_per_situation_and_policy(tailgater_episodes) -> None:  # type: ignore[no-untyped-def]
-    import pandas as pd
-
-    rows = [
-        {"situation": "b", "policy": p, "seed": 2, **r.metrics}
-        for p, r in tailgater_episodes.items()
+def test_results_do_not_depend_on_the_worker_count(style_fit, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    short = {**SHORT, "duration_s": 3.0}
+    configs = [
+        EpisodeConfig(situation="d", policy="tdbm-online", seed=5, **short),
+        EpisodeConfig(situation="a", policy="autonovi", seed=6, **short),
     ]
-    summary = summarise(pd.DataFrame(rows))
-    assert list(summary["policy"]) == ["autonovi", "tdbm"]
-    md = summary_markdown(summary)
-    assert md.count("\n| b |") == 2
+    one = run_episodes(configs, fit=style_fit, workers=1, out_csv=tmp_path / "w1.csv")
+    two = run_episodes(configs, fit=style_fit, workers=2, out_csv=tmp_path / "w2.csv")
+    assert len(one) == 2
+    assert list(one["situation"]) == ["a", "d"]  # sorted rows
+    pd.testing.assert_frame_equal(one, two)
+    assert (tmp_path / "w1.csv").read_bytes() == (tmp_path / "w2.csv").read_bytes()
+    # resuming: nothing left to run, the same rows come back
+    calls: list[object] = []
+    again = run_episodes(configs, fit=style_fit, workers=1, out_csv=tmp_path / "w1.csv",
+                         progress=calls.append)  # fmt: skip
+    assert calls == []
+    pd.testing.assert_frame_equal(again, read_episodes(tmp_path / "w1.csv"))
+    # another setting is another config key: it is run, not mixed up with the stored rows
+    longer = [replace(configs[0], duration_s=3.5)]
+    run_episodes(longer, fit=style_fit, workers=1, out_csv=tmp_path / "w1.csv")
+    assert len(read_episodes(tmp_path / "w1.csv")) == 3
 
 
-def test_episode_clip_is_h264_with_one_frame_per_step(tailgater_episodes, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_episode_clip_is_h264_with_one_frame_per_step(tailgater, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     import av
 
     from renderer.costmap import render_episode_clip
 
-    res = tailgater_episodes["tdbm"]
+    res = tailgater["tdbm-online"]
     assert len(res.frames) == 80  # 8 s at 0.1 s
     path = render_episode_clip(res, tmp_path / "b.mp4")
     with av.open(str(path)) as c:

@@ -100,13 +100,15 @@ class SceneParams:
     #: the ego is inserted this far behind the scene, then moved to its place
     ego_insert_back_m: float = 80.0
     ego_start_speed: float = 27.0
-    # (a) the lane switcher: starts ahead in the ego's lane, switches between the ego's lane
-    # and one neighbouring lane (drawn per seed) every switch period, at a capped speed
+    # (a) the lane switcher: starts ahead in the ego's lane, moves between the ego's lane and
+    # one neighbouring lane (drawn per seed) every switch period, at a capped speed, into the
+    # lane of an ego approaching within the cut range behind it
     a_gap_m: tuple[float, float] = (15.0, 25.0)
     a_speed_factor: float = 0.85
     a_switch_period_s: tuple[float, float] = (3.0, 5.0)
     a_first_switch_s: tuple[float, float] = (1.0, 3.0)
     a_weaving_share: float = 0.5
+    a_cut_range_m: float = 30.0
     # (b) the tailgater: Krauss headway and standstill gap of a real tailgater, no lane changes
     b_gap_m: tuple[float, float] = (8.0, 12.0)
     b_tau_s: float = 0.25

@@ -57,10 +57,11 @@ def _run_one(cfg: EpisodeConfig) -> dict[str, Any]:
 
 def read_episodes(path: str | Path) -> pd.DataFrame:
     """An ``episodes.csv`` (situation read as text: ``a``…``d``)."""
+    # rewritten rows must keep every digit: pandas >= 3 parses floats exactly by default
+    # (and deprecates the option), older pandas needs "round_trip"
+    exact = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
     return pd.read_csv(
-        path,
-        dtype={"situation": str, "policy": str, "config_key": str},
-        float_precision="round_trip",  # the rows are rewritten: keep every float exact
+        path, dtype={"situation": str, "policy": str, "config_key": str}, **exact
     )
 
 

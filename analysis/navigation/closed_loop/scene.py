@@ -6,10 +6,11 @@ ego is moved to its place *relative to where they actually are* (SUMO delays an 
 until the spot is safe). The scripts then command the risky car every step:
 
 (a) the *lane switcher* (weaving or aggressive by seed) starts 15-25 m ahead in the ego's lane
-    at 85 % of the ego's desired speed and switches between the ego's lane and one
-    neighbouring lane (drawn by seed) every 3-5 s: whenever the ego follows or passes it, it
-    comes back across the ego's lane at a short gap. Following far behind it costs speed (it is
-    slower); the conflict-free way past is the lane *not* in its pair.
+    at 85 % of the ego's desired speed and moves between two lanes, the ego's and one
+    neighbouring lane (drawn by seed), every 3-5 s: into the lane of an ego approaching within
+    30 m behind it in either of its lanes (cutting across in front of it), else to the pair's
+    other lane. Following far behind it costs speed (it is slower); the conflict-free way past
+    is the lane *not* in its pair.
 (b) the *tailgater*: an aggressive car 8-12 m behind in the ego's lane with Krauss headway
     0.25 s and standstill gap 0.5 m (the type's own 0.6 s would sit 18 m back) that never
     changes lanes: it stays on the ego's bumper until the ego gives way.
@@ -207,8 +208,7 @@ class SceneScript:
         sp, cfg = self.sp, self.cfg
         if cfg.situation == "a":
             if t >= self.next_s:
-                other = int(self.placement.draws["other_lane"])
-                self.target_lane = other if self.target_lane == cfg.ego_lane else cfg.ego_lane
+                self.target_lane = self._next_lane(ego)
                 self.next_s = t + self.rng.uniform(*sp.a_switch_period_s)
             self._steer(ls)
         elif cfg.situation == "c" and t >= self.next_s:
@@ -222,6 +222,18 @@ class SceneScript:
                 self.next_s = t + self.rng.uniform(*sp.c_brake_s)
         elif cfg.situation == "d":
             self._cut_in(ls, t, ego, control)
+
+    def _next_lane(self, ego: tuple[float, int, float]) -> int:
+        """(a): the lane switcher's next lane in its pair {ego's start lane, other}: the lane of
+        an ego approaching behind it in the pair (it cuts across in front of it), else the
+        pair's other lane."""
+        pair = (self.cfg.ego_lane, int(self.placement.draws["other_lane"]))
+        ego_x, ego_lane, _ = ego
+        rx, _, rlen = self.lane_of_vehicle(RISKY_ID)
+        behind = 0.0 <= (rx - rlen) - ego_x <= self.sp.a_cut_range_m
+        if ego_lane in pair and behind:
+            return ego_lane
+        return pair[1] if self.target_lane == pair[0] else pair[0]
 
     def _lateral(self) -> float:
         """The risky car's lateral offset from its target lane's centre [m] (road frame)."""
