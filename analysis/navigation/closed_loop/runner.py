@@ -60,9 +60,7 @@ def read_episodes(path: str | Path) -> pd.DataFrame:
     # rewritten rows must keep every digit: pandas >= 3 parses floats exactly by default
     # (and deprecates the option), older pandas needs "round_trip"
     exact = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
-    return pd.read_csv(
-        path, dtype={"situation": str, "policy": str, "config_key": str}, **exact
-    )
+    return pd.read_csv(path, dtype={"situation": str, "policy": str, "config_key": str}, **exact)
 
 
 def _sorted(df: pd.DataFrame) -> pd.DataFrame:
