@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 from pathlib import Path
 
@@ -13,10 +14,19 @@ from typer.testing import CliRunner
 from app.cli import cli
 
 
-def test_bad_situation_is_a_one_line_error() -> None:
+def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
     r = CliRunner().invoke(cli, ["navigate", "--situation", "x", "--out", "/tmp/unused"])
     assert r.exit_code == 2
-    assert "--situation must be a, b, c or all" in r.output
+    assert "--situation must be a, b, c, d or all" in r.output
+    r = CliRunner().invoke(cli, ["navigate", "--policy", "tdbm", "--out", "/tmp/unused"])
+    assert r.exit_code == 2 and "--policy must be autonovi, tdbm-blind" in r.output
+    bad = tmp_path / "fit.json"
+    bad.write_text("{not json")
+    r = CliRunner().invoke(cli, ["navigate", "--model", str(bad), "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "cannot read a fit JSON" in r.output
+    # tuning on held-out seeds is refused
+    r = CliRunner().invoke(cli, ["navigate", "--tune", "--seeds", "2", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "training seeds below 1000" in r.output
 
 
 @pytest.mark.sumo
@@ -26,30 +36,31 @@ def test_navigate_writes_episodes_summary_and_markdown(tmp_path: Path) -> None:
             pytest.fail("libsumo is required in CI (the `sim` extra)")
         pytest.skip("libsumo is not installed")
     out = tmp_path / "nav"
-    r = CliRunner().invoke(
-        cli,
-        [
-            "navigate",
-            "--situation",
-            "a",
-            "--policy",
-            "both",
-            "--seeds",
-            "2",
-            "--duration",
-            "3",
-            "--scores",
-            "by-type",
-            "--no-clips",
-            "--out",
-            str(out),
-        ],
-    )
+    args = [
+        "navigate", "--situation", "a", "--policy", "autonovi,tdbm-blind", "--seeds", "2",
+        "--seed-offset", "1000", "--duration", "3", "--weights", "default", "--no-clips",
+        "--workers", "2", "--bootstrap", "200", "--out", str(out),
+    ]  # fmt: skip
+    r = CliRunner().invoke(cli, args)
     assert r.exit_code == 0, r.output
     episodes = pd.read_csv(out / "episodes.csv")
-    assert len(episodes) == 4  # 1 situation × 2 seeds × 2 policies
-    assert set(episodes["policy"]) == {"autonovi", "tdbm"}
-    summary = pd.read_csv(out / "summary.csv")
-    assert list(summary["seeds"]) == [2, 2]
+    assert len(episodes) == 4  # 1 situation × 2 policies × 2 seeds
+    assert list(episodes["policy"]) == ["autonovi"] * 2 + ["tdbm-blind"] * 2
+    assert list(episodes["seed"]) == [1000, 1001, 1000, 1001]
+    need = "collisions min_ttc_s tet3_high_risk_s tit3_high_risk_s2 exposure_high_risk_s"
+    need += " time_within_dt_s mean_speed_mps lane_changes"
+    assert set(need.split()) <= set(episodes.columns)
+    summary = json.loads((out / "summary.json").read_text())
+    cell = next(
+        c for c in summary["cells"]
+        if c["policy"] == "autonovi" and c["metric"] == "exposure_high_risk_s"
+    )  # fmt: skip
+    assert cell["n"] == 2
+    assert cell["mean"] == pytest.approx(episodes["exposure_high_risk_s"][:2].mean())
+    assert any(p["reference"] == "autonovi" for p in summary["paired"])
     md = (out / "summary.md").read_text()
-    assert "| a | autonovi | 2 |" in md and "| a | tdbm | 2 |" in md
+    assert "| autonovi | 2 |" in md and "| tdbm-blind | 2 |" in md
+    # a second run finds every episode done and rewrites the same rows
+    before = (out / "episodes.csv").read_bytes()
+    assert CliRunner().invoke(cli, args).exit_code == 0
+    assert (out / "episodes.csv").read_bytes() == before
