@@ -38,7 +38,7 @@ def _episode(conflicts: list[Conflicts], v: float | np.ndarray = 25.0) -> dict[s
 
 
 def _c(**kw: object) -> Conflicts:
-    base = dict(
+    base: dict[str, object] = dict(
         lead_gap=np.inf, lead_speed=np.nan, lead_high_risk=False, follow_gap=np.inf,
         follow_speed=np.nan, follow_high_risk=False, min_distance_high_risk=np.inf, overlap=False,
     )  # fmt: skip

@@ -8,6 +8,7 @@ import os
 import warnings
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -19,7 +20,7 @@ from analysis.navigation.closed_loop.runner import read_episodes, run_episodes
 pytestmark = pytest.mark.sumo
 
 #: Short episodes: a few seconds of simulated time each.
-SHORT = {"duration_s": 8.0, "warmup_s": 20.0, "preroll_s": 6.0}
+SHORT: dict[str, Any] = {"duration_s": 8.0, "warmup_s": 20.0, "preroll_s": 6.0}
 
 
 @pytest.fixture(scope="module", autouse=True)
