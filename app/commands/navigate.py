@@ -139,7 +139,11 @@ def run_navigation(
         configs, fit=fit, workers=workers, out_csv=out / "episodes.csv",
         progress=_printer(len(configs)),
     )  # fmt: skip
+    failures = list(episodes.attrs.get("failures", []))
+    for f in failures:
+        typer.echo(f"warning: episode failed (not stored; a rerun retries it): {f}", err=True)
     summary = summarise(episodes, n_boot=n_boot, seed=0)
+    summary["failed_episodes"] = failures
     summary["settings"] = {
         "situations": situations,
         "policies": policies,

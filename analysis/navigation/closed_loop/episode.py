@@ -29,6 +29,7 @@ from analysis.navigation.closed_loop.control import Controller, Frame
 from analysis.navigation.closed_loop.scene import (
     EGO_ID,
     SceneScript,
+    clear_stretch,
     ego_place_x,
     move_ego,
     place_scene,
@@ -126,7 +127,14 @@ def run_episode(
                 placed = state["placement"].vehicles
                 if not set(placed) <= present:
                     state["wait"] += 1
-                    if state["wait"] > sp.insert_wait_steps:
+                    if state["wait"] > sp.insert_wait_steps and not state.get("recleared"):
+                        # SUMO waits until an insertion spot is safe; traffic flowing in from
+                        # behind may have filled the cleared stretch meanwhile: clear it once
+                        # more and wait at most what the tail leaves (the end time is fixed)
+                        clear_stretch(ls, cfg, keep=set(placed))
+                        state["recleared"] = True
+                        state["wait"] = sp.insert_wait_steps - int(round(cfg.tail_s / dt)) + 1
+                    elif state["wait"] > sp.insert_wait_steps:
                         missing = sorted(set(placed) - present)
                         raise SimulationError(
                             f"SUMO could not insert {missing} (situation {cfg.situation}, "

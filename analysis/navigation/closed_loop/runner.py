@@ -89,13 +89,14 @@ def run_episodes(
     progress : callable, optional
         Called with each finished row (also rows that failed, with an ``error`` column).
 
-    Raises
-    ------
-    analysis.simulation.SimulationError
-        If an episode failed (after the others have finished and been saved).
+    Returns
+    -------
+    DataFrame
+        The rows, sorted; ``attrs["failures"]`` lists the episodes that failed (SUMO could
+        not place the scene, ...) as ``"situation/policy/seed N: reason"``: they are not
+        stored, so a rerun tries them again, and the paired statistics use the seeds both
+        policies have.
     """
-    from analysis.simulation import SimulationError
-
     if workers < 1:
         raise ValueError(f"workers must be >= 1; got {workers}")
     out = Path(out_csv) if out_csv is not None else None
@@ -147,13 +148,14 @@ def run_episodes(
     )
     if out is not None and len(rows):
         _sorted(rows).to_csv(out, index=False)
-    if errors:
-        raise SimulationError(f"{len(errors)} episode(s) failed: " + "; ".join(errors[:5]))
     if not len(rows):
+        rows.attrs["failures"] = errors
         return rows
     keys = {(c.situation, c.policy, c.seed, c.key()) for c in configs}
     mask = [
         (str(r.situation), str(r.policy), int(r.seed), str(r.config_key)) in keys
         for r in rows.itertuples()
     ]
-    return _sorted(rows[mask])
+    got = _sorted(rows[mask])
+    got.attrs["failures"] = errors
+    return got

@@ -41,7 +41,7 @@ from analysis.navigation.closed_loop.config import EpisodeConfig
 from analysis.simulation.geometry import RoadGeometry, road_to_sumo
 from analysis.tracks import lane_centre
 
-__all__ = ["RISKY_ID", "EGO_ID", "Placement", "SceneScript", "place_scene"]
+__all__ = ["EGO_ID", "RISKY_ID", "Placement", "SceneScript", "clear_stretch", "place_scene"]
 
 RISKY_ID = "risky"
 EGO_ID = "ego"
@@ -60,17 +60,28 @@ def _sumo_lane(lane: int, lanes: int) -> int:
     return lanes - lane
 
 
-def place_scene(ls: Any, cfg: EpisodeConfig, rng: np.random.Generator) -> Placement:
-    """Clear the road around ``cfg.ego_x_m`` and insert the situation's vehicles and the ego."""
-    sp = cfg.scene
-    x0 = cfg.ego_x_m
+def clear_stretch(
+    ls: Any, cfg: EpisodeConfig, keep: frozenset[str] | set[str] = frozenset()
+) -> None:
+    """Remove every vehicle but ``keep`` from ``clear_behind_m`` behind to ``clear_ahead_m``
+    ahead of the ego's insertion point."""
+    sp, x0 = cfg.scene, cfg.ego_x_m
     for v in ls.vehicle.getIDList():
+        if v in keep:
+            continue
         x, _ = ls.vehicle.getPosition(v)
         if x0 - sp.clear_behind_m <= x <= x0 + sp.clear_ahead_m:
             # the simulation subscribed every vehicle: a removed one must leave the
             # subscriptions first, or the next step asks for it
             ls.vehicle.unsubscribe(v)
             ls.vehicle.remove(v)
+
+
+def place_scene(ls: Any, cfg: EpisodeConfig, rng: np.random.Generator) -> Placement:
+    """Clear the road around ``cfg.ego_x_m`` and insert the situation's vehicles and the ego."""
+    sp = cfg.scene
+    x0 = cfg.ego_x_m
+    clear_stretch(ls, cfg)
     ls.route.add("from_section", ["section", "exit"])
     placed: dict[str, str] = {}
     speed = sp.ego_start_speed

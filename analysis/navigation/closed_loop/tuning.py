@@ -168,6 +168,7 @@ def tune(
             str(k): float(v) for k, v in base.groupby("situation")["mean_speed_mps"].mean().items()
         },
         "policies": chosen,
+        "failed_episodes": list(rows.attrs.get("failures", [])),
     }
     out = Path(out_json)
     out.parent.mkdir(parents=True, exist_ok=True)
