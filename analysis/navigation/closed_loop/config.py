@@ -98,7 +98,7 @@ class SceneParams:
     #: SUMO inserts a vehicle only where it is safe: wait this many steps at most
     insert_wait_steps: int = 20
     #: the ego is inserted this far behind the scene, then moved to its place
-    ego_insert_back_m: float = 80.0
+    ego_insert_back_m: float = 40.0
     ego_start_speed: float = 27.0
     # (a) the lane switcher: starts ahead in the ego's lane, moves between the ego's lane and
     # one neighbouring lane (drawn per seed) every switch period, at a capped speed, into the
@@ -114,21 +114,21 @@ class SceneParams:
     b_tau_s: float = 0.25
     b_min_gap_m: float = 0.5
     b_insert_back_m: float = 15.0
-    # (c) a slow car in every lane; the one in the ego's lane is risky and alternates between
-    # surging and braking hard, so its mean speed stays near the others'
+    # (c) a slow car in every lane; the one in the ego's lane is risky, alternates between
+    # surging and braking hard, and follows the ego into another lane as its leader
     c_slow_speed: float = 15.0
     c_ahead_m: tuple[float, float] = (30.0, 45.0)
     c_ego_gap_m: tuple[float, float] = (45.0, 60.0)
     c_surge_speed: float = 19.0
     c_surge_s: tuple[float, float] = (2.5, 4.0)
-    c_brake_speed: float = 8.0
+    c_brake_speed: float = 4.0
     c_brake_s: tuple[float, float] = (1.0, 2.0)
     c_brake_decel: float = 6.0
     c_weaving_share: float = 0.5
     # (d) the cut-in: an aggressive car in a neighbouring lane behind the ego, held at the
-    # ego's speed during the pre-roll, then released faster; once its rear is the cut gap
-    # ahead of the ego's front it changes into the ego's lane (if the ego is next to it) and
-    # brakes for a moment
+    # ego's speed during the pre-roll, then released faster; it keeps to a lane next to the
+    # ego's while it passes, and once its rear is the cut gap ahead of the ego's front it
+    # changes into the ego's lane and brakes for a moment
     d_behind_m: tuple[float, float] = (10.0, 20.0)
     d_speed_gain: float = 5.0
     d_cut_gap_m: tuple[float, float] = (3.0, 8.0)

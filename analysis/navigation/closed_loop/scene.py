@@ -15,15 +15,16 @@ until the spot is safe). The scripts then command the risky car every step:
     0.25 s and standstill gap 0.5 m (the type's own 0.6 s would sit 18 m back) that never
     changes lanes: it stays on the ego's bumper until the ego gives way.
 (c) *dense slow traffic*: a car in every lane 30-45 m ahead, all capped at 15 m/s; the one in
-    the ego's lane is risky (weaving or aggressive by seed) and alternates between surging to
-    19 m/s for 2.5-4 s and braking hard (6 m/s²) to 8 m/s for 1-2 s, so its mean speed stays
-    near the others' and a follower meets closing speeds of ~10 m/s: keeping a longer
-    headway behind it does not remove the conflict, queueing behind a careful car does.
+    the ego's lane is risky (weaving or aggressive by seed), alternates between surging to
+    19 m/s for 2.5-4 s and braking hard (6 m/s²) to 4 m/s for 1-2 s, so a follower meets
+    closing speeds up to 15 m/s, and stays the ego's leader: once the ego has moved to another
+    lane it moves across in front of it. Neither a longer headway nor a lane change removes
+    the conflict for long; queueing far back does, at a cost in speed.
 (d) the *cut-in*: an aggressive car 10-20 m behind in a neighbouring lane (drawn by seed) is
-    held at the ego's speed during the pre-roll, then drives 5 m/s faster; once its rear is
-    3-8 m ahead of the ego's front it changes into the ego's lane, if the ego is next to it,
-    and brakes 5 m/s below the ego's speed for 2 s. An ego that moved to the far lane, or
-    kept a long gap ahead, avoids it.
+    held at the ego's speed during the pre-roll, then drives 5 m/s faster in a lane next to the
+    ego's (it follows the ego across); once its rear is 3-8 m ahead of the ego's front it
+    changes into the ego's lane and brakes 5 m/s below the ego's speed for 2 s. Moving away
+    does not avoid it; yielding (dropping back as it comes) does.
 
 Every draw comes from the episode's generator (seeded by the episode's seed and situation).
 Lane numbers are the road frame's (1 = leftmost); SUMO lane indices count from the right.
@@ -112,8 +113,8 @@ def place_scene(ls: Any, cfg: EpisodeConfig, rng: np.random.Generator) -> Placem
         kind = "weaving" if rng.random() < sp.c_weaving_share else "aggressive"
         for lane in range(1, cfg.lanes + 1):
             vid = RISKY_ID if lane == cfg.ego_lane else f"slow{lane}"
-            add(vid, kind if vid == RISKY_ID else "careful", lane, x0 + rng.uniform(*sp.c_ahead_m),
-                sp.c_slow_speed)  # fmt: skip
+            x = x0 + rng.uniform(*sp.c_ahead_m)
+            add(vid, kind if vid == RISKY_ID else "careful", lane, x, sp.c_slow_speed)
     else:
         risky_lane = int(neighbours[int(rng.integers(len(neighbours)))])
         add(RISKY_ID, "aggressive", risky_lane, x0 - rng.uniform(*sp.d_behind_m), speed)
@@ -222,15 +223,23 @@ class SceneScript:
                 self.target_lane = self._next_lane(ego)
                 self.next_s = t + self.rng.uniform(*sp.a_switch_period_s)
             self._steer(ls)
-        elif cfg.situation == "c" and t >= self.next_s:
-            if self.state == "brake":
-                self.state = "surge"
-                ls.vehicle.setSpeed(RISKY_ID, sp.c_surge_speed)
-                self.next_s = t + self.rng.uniform(*sp.c_surge_s)
-            else:
-                self.state = "brake"
-                ls.vehicle.setSpeed(RISKY_ID, sp.c_brake_speed)
-                self.next_s = t + self.rng.uniform(*sp.c_brake_s)
+        elif cfg.situation == "c":
+            if t >= self.next_s:
+                if self.state == "brake":
+                    self.state = "surge"
+                    ls.vehicle.setSpeed(RISKY_ID, sp.c_surge_speed)
+                    self.next_s = t + self.rng.uniform(*sp.c_surge_s)
+                else:
+                    self.state = "brake"
+                    ls.vehicle.setSpeed(RISKY_ID, sp.c_brake_speed)
+                    self.next_s = t + self.rng.uniform(*sp.c_brake_s)
+            # it stays the ego's leader: once the ego is in another lane, and it is ahead of
+            # the ego, it moves across into that lane too
+            ego_x, ego_lane, _ = ego
+            rx, _, rlen = self.lane_of_vehicle(RISKY_ID)
+            if control and ego_lane != self.target_lane and rx - rlen > ego_x:
+                self.target_lane = ego_lane
+            self._steer(ls)
         elif cfg.situation == "d":
             self._cut_in(ls, t, ego, control)
 
@@ -275,16 +284,17 @@ class SceneScript:
                 self.cut_gap = self.rng.uniform(*sp.d_cut_gap_m)
         if self.state == "pass":
             ls.vehicle.setMaxSpeed(RISKY_ID, ego_v + sp.d_speed_gain)
+            # it passes in a lane next to the ego's, wherever the ego goes
+            if abs(self.target_lane - ego_lane) != 1:
+                side = [ln for ln in (ego_lane - 1, ego_lane + 1) if 1 <= ln <= self.cfg.lanes]
+                self.target_lane = min(side, key=lambda ln: abs(ln - rlane))
+            self._steer(ls)
             # it starts across early enough to arrive at the cut gap (it gains on the ego while
             # it crosses)
             lead = sp.d_speed_gain * sp.d_cross_s
-            if rx - rlen + lead >= ego_x + self.cut_gap:
-                if abs(rlane - ego_lane) == 1:
-                    self.target_lane = ego_lane
-                    self.state = "cutting"
-                else:  # the ego is not next to it: nothing to cut into
-                    self.state = "done"
-                    ls.vehicle.setMaxSpeed(RISKY_ID, ego_v + sp.d_speed_gain)
+            if rx - rlen + lead >= ego_x + self.cut_gap and abs(rlane - ego_lane) == 1:
+                self.target_lane = ego_lane
+                self.state = "cutting"
         if self.state in ("cutting", "braking"):
             self._steer(ls)  # until it is settled in the ego's lane
         if self.state == "cutting" and rlane == self.target_lane:
