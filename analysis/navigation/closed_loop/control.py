@@ -17,7 +17,6 @@ vehicle its SUMO type's median model scores (:func:`type_scores`).
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -33,10 +32,10 @@ from analysis.navigation.closed_loop.metrics import (
     step_conflicts,
 )
 from analysis.navigation.costs import attention_weight, risk_weight
-from analysis.navigation.planner import Ego, Neighbor, PlannerConfig, Road, Scene, evaluate
+from analysis.navigation.planner import Ego, Neighbor, PlannerConfig, PlannerRoad, Scene, evaluate
 from analysis.navigation.scores import NeighborScores, ScoreError, scores_from_histories
-from analysis.simulation.geometry import RoadGeometry, road_to_sumo, sumo_to_road
-from analysis.tracks import lane_of
+from analysis.road import centre_to_front, front_to_centre
+from analysis.simulation.geometry import SumoRoad, road_to_sumo, sumo_to_road
 
 __all__ = ["NEUTRAL", "Controller", "Frame", "Observation", "online_scores", "type_scores"]
 
@@ -154,9 +153,9 @@ class Controller:
     cfg : EpisodeConfig
     planner : PlannerConfig
         The policy's planner settings (:func:`.config.planner_config`).
-    geometry : RoadGeometry
+    geometry : SumoRoad
         The scenario's road (SUMO <-> road frame).
-    road : Road
+    road : PlannerRoad
     fit : analysis.mapping.Fit
         The model of ``tdbm-online`` / ``tdbm-oracle`` (and of the recorded clip's scores).
     dt : float
@@ -167,8 +166,8 @@ class Controller:
         self,
         cfg: EpisodeConfig,
         planner: PlannerConfig,
-        geometry: RoadGeometry,
-        road: Road,
+        geometry: SumoRoad,
+        road: PlannerRoad,
         fit: Any,
         dt: float,
         v_desired: float,
@@ -216,7 +215,7 @@ class Controller:
         # SUMO's angle is clockwise from north; the road frame's heading is positive towards
         # +y (to the right of travel), i.e. clockwise as well
         psi = np.radians(ang - self.geometry.angle_deg)
-        xc = xf - ln / 2 * np.cos(psi)
+        xc, _ = front_to_centre(xf, np.zeros_like(xf), ln, psi)
         for i, v in enumerate(every):  # per-vehicle ring buffers of [t, x_front, y, v]
             if v == "ego" and self.ego is not None:
                 continue  # the planner's own state is the ego's history (below)
@@ -225,8 +224,9 @@ class Controller:
             )
         if self.ego is not None:
             e = self.ego
+            fx, _ = centre_to_front(e.x, e.y, e.length, e.heading)
             self.hist.setdefault("ego", deque(maxlen=self.window)).append(
-                (t, e.x + e.length / 2 * math.cos(e.heading), e.y, e.speed)
+                (t, float(fx), e.y, e.speed)
             )
         n = len(ids)
         obs = Observation(
@@ -243,7 +243,7 @@ class Controller:
         """(front x [m], lane, length [m]) of a vehicle in the last observation."""
         assert self.obs is not None
         i = self.obs.ids.index(vid)
-        lane = int(lane_of(self.obs.y[i], self.road.lane_width, self.road.lanes))
+        lane = int(self.road.lane_of(self.obs.y[i]))
         return float(self.obs.x_front[i]), lane, float(self.obs.length[i])
 
     def vehicle_y(self, vid: str) -> float:
@@ -255,12 +255,12 @@ class Controller:
         """(front x [m], lane, speed [m/s]) of the ego now."""
         if self.ego is not None:
             e = self.ego
-            x, y, v = e.x + e.length / 2, e.y, e.speed
+            x, y, v = float(centre_to_front(e.x, e.y, e.length, e.heading)[0]), e.y, e.speed
         else:
             assert self._ego_sumo is not None
             x, y, _, v = self._ego_sumo
-            x += self.sizes["ego"][0] / 2
-        return x, int(lane_of(y, self.road.lane_width, self.road.lanes)), v
+            x = float(centre_to_front(x, y, self.sizes["ego"][0], 0.0)[0])
+        return x, int(self.road.lane_of(y)), v
 
     # --- taking over --------------------------------------------------------------------------
     def take_over(self, ls: Any, t: float) -> None:
@@ -271,7 +271,7 @@ class Controller:
         ls.vehicle.setSpeedMode("ego", 0)
         ls.vehicle.setLaneChangeMode("ego", 0)
         ls.vehicle.setMaxSpeed("ego", 1.5 * self.v_desired)  # the planner's own cap applies
-        lane = int(lane_of(y, self.road.lane_width, self.road.lanes))
+        lane = int(self.road.lane_of(y))
         self.ego = Ego(
             x=x, y=y, speed=v, heading=psi, lane=lane, desired_speed=self.v_desired,
             length=el, width=ew,
@@ -362,10 +362,10 @@ class Controller:
         )  # fmt: skip
         e = self.ego
         # the road frame's heading is positive to the right; road_to_sumo's to the left
+        front_x, _ = centre_to_front(e.x, e.y, e.length, e.heading)
         fx, fy, ang = road_to_sumo(
-            np.array([e.x + e.length / 2 * math.cos(e.heading)]), np.array([e.y]), -e.heading,
-            e.length, self.geometry,
-        )  # fmt: skip
+            np.array([front_x]), np.array([e.y]), -e.heading, e.length, self.geometry
+        )
         ls.vehicle.moveToXY("ego", "", -1, float(np.ravel(fx)[0]), float(np.ravel(fy)[0]),
                         angle=float(np.ravel(ang)[0]),
                             keepRoute=2)  # fmt: skip

@@ -34,7 +34,7 @@ from analysis.navigation.closed_loop.scene import (
     move_ego,
     place_scene,
 )
-from analysis.navigation.planner import PlannerConfig, Road
+from analysis.navigation.planner import PlannerConfig, PlannerRoad
 
 __all__ = ["EpisodeResult", "run_episode"]
 
@@ -104,8 +104,8 @@ def run_episode(
             seed=cfg.seed,
             step_s=dt,
         )
-        lw = layout.lane_width_m
-        road = Road(lanes=cfg.lanes, lane_width=lw, speed_limit=layout.speed_limit)
+        lw = layout.lane_width
+        road = PlannerRoad(lanes=cfg.lanes, lane_width=lw, speed_limit=layout.speed_limit)
         v_des = layout.speed_limit
         rng = np.random.default_rng([cfg.seed, _situation_code(cfg.situation)])
         ctl = Controller(cfg, pcfg, files.geometry, road, fit, dt, v_des)
@@ -148,7 +148,7 @@ def run_episode(
                 front = {v: ctl.vehicle_state(v)[0] for v in placed if v != EGO_ID}
                 lengths = {v: ctl.sizes[v][0] for v in placed}
                 x = ego_place_x(cfg, rng, front, lengths, ctl.sizes[EGO_ID][0])
-                move_ego(ls, x, cfg.ego_lane, ctl.sizes[EGO_ID][0], files.geometry, lw)
+                move_ego(ls, x, cfg.ego_lane, ctl.sizes[EGO_ID][0], files.geometry)
                 ls.vehicle.setLaneChangeMode(EGO_ID, 0)
                 # SUMO derives a moved vehicle's speed from the distance moved in the step:
                 # pin the speed for that step, then hand it back to SUMO's car following,

@@ -43,7 +43,7 @@ from scipy.signal import savgol_filter
 
 from analysis.navigation.closed_loop.config import MetricParams
 from analysis.navigation.costs import effective_distance
-from analysis.tracks import lane_centre, lane_of
+from analysis.road import Road
 
 __all__ = [
     "Conflicts",
@@ -128,8 +128,9 @@ def count_lane_changes(y: np.ndarray, lane_width: float, lanes: int) -> int:
     y = np.asarray(y, dtype=np.float64)
     if y.size == 0:
         return 0
-    lane = lane_of(y, lane_width, lanes)
-    settled = lane[np.abs(y - lane_centre(lane, lane_width)) < lane_width / 4]
+    road = Road(lanes=lanes, lane_width=lane_width)
+    lane = road.lane_of(y)
+    settled = lane[np.abs(y - road.lane_centre(lane)) < lane_width / 4]
     # the settled lanes in order: a change is a step between consecutive settled lanes (and
     # from the starting lane to the first settled one)
     seq = np.r_[lane[0], settled]

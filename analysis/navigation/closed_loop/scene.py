@@ -39,8 +39,8 @@ from typing import Any
 import numpy as np
 
 from analysis.navigation.closed_loop.config import EpisodeConfig
-from analysis.simulation.geometry import RoadGeometry, road_to_sumo
-from analysis.tracks import lane_centre
+from analysis.road import Road
+from analysis.simulation.geometry import SumoRoad, road_to_sumo
 
 __all__ = ["EGO_ID", "RISKY_ID", "Placement", "SceneScript", "clear_stretch", "place_scene"]
 
@@ -146,12 +146,10 @@ def ego_place_x(
     return r + rng.uniform(*sp.d_behind_m) + ego_length
 
 
-def move_ego(
-    ls: Any, x_front: float, lane: int, length: float, geometry: RoadGeometry, lane_width: float
-) -> None:
+def move_ego(ls: Any, x_front: float, lane: int, length: float, geometry: SumoRoad) -> None:
     """One-off move of the (still SUMO-driven) ego to ``x_front`` in ``lane``."""
     fx, fy, ang = road_to_sumo(
-        np.array([x_front]), np.array([float(lane_centre(lane, lane_width))]), 0.0, length,
+        np.array([x_front]), np.array([float(geometry.lane_centre(lane))]), 0.0, length,
         geometry,
     )  # fmt: skip
     ls.vehicle.moveToXY(EGO_ID, "", -1, float(np.ravel(fx)[0]), float(np.ravel(fy)[0]),
@@ -182,7 +180,7 @@ class SceneScript:
         self.placement = placement
         self.lane_of_vehicle = lane_of_vehicle  # id -> (front x, lane, length)
         self.lane_y = lane_y  # id -> centre y [m]
-        self.lane_width = lane_width
+        self.road = Road(lanes=cfg.lanes, lane_width=lane_width)
         self.cut_gap = 0.0
         self.next_s = np.inf
         self.state = "start"
@@ -258,7 +256,7 @@ class SceneScript:
     def _lateral(self) -> float:
         """The risky car's lateral offset from its target lane's centre [m] (road frame)."""
         y = self.lane_y(RISKY_ID)
-        return y - float(lane_centre(self.target_lane, self.lane_width))
+        return y - float(self.road.lane_centre(self.target_lane))
 
     def _settled(self) -> bool:
         return abs(self._lateral()) < self.sp.settled_m
