@@ -25,7 +25,7 @@ def _rows(points: dict[tuple[float, float], tuple[float, float]]) -> pd.DataFram
 
 
 def test_same_budget_for_every_policy() -> None:
-    assert len(grid_points("autonovi")) == len(grid_points("tdbm-online")) == 9
+    assert len(grid_points("autonovi")) == len(grid_points("tdbm-online")) == 20
     assert grid_points("tdbm-blind") == grid_points("tdbm-online")
     assert {tuple(g) for g in GRIDS.values()} == {("f_vehicle", "autonovi_scale_m"),
                                                   ("proximity", "d_t")}  # fmt: skip

@@ -1,6 +1,6 @@
 """Fair tuning: the same grid search, with the same budget, of every policy's free weights.
 
-Each tuned policy (:data:`.config.TUNED_POLICIES`) has two free weights and a 3 × 3 grid
+Each tuned policy (:data:`.config.TUNED_POLICIES`) has two free weights and a 4 × 5 grid
 (:data:`GRIDS`): AutonoVi its ``F`` and distance scale ``λ``; the TDBM cost its weight ``w`` and
 near threshold ``d_t`` (``d_t2 = d_t + 20 m``). Every grid point runs on the same TRAINING
 seeds and situations (disjoint from the held-out seeds of the evaluation). The chosen point
@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
 from itertools import product
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -39,6 +39,9 @@ from analysis.navigation.closed_loop.config import (
     PolicyWeights,
 )
 from analysis.navigation.closed_loop.runner import run_episodes
+
+if TYPE_CHECKING:
+    from analysis.mapping import Fit
 
 __all__ = [
     "COLLISION_PENALTY_S",
@@ -53,10 +56,17 @@ __all__ = [
 #: The committed tuned weights.
 DEFAULT_TUNED_PATH = Path(__file__).resolve().parents[1] / "data" / "tuned_weights.json"
 
-#: Grids of the free weights (3 × 3 points per policy: the same budget for each).
+#: Grids of the free weights, 4 × 5 = 20 points per policy: the same budget for each. A first
+#: 3 × 3 grid (F 10/50/250, λ 1/3/6 m; w 6/12/24, d_t 10/15/25 m; the file
+#: ``tuned_weights_3x3.json``) chose points on its edges for every policy (AutonoVi λ = 6 m,
+#: blind d_t = 10 m, online w = 24 and d_t = 25 m), so each axis was extended past the edges
+#: that bound, before any evaluation of the extended grid.
 GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
-    "autonovi": {"f_vehicle": (10.0, 50.0, 250.0), "autonovi_scale_m": (1.0, 3.0, 6.0)},
-    "tdbm": {"proximity": (6.0, 12.0, 24.0), "d_t": (10.0, 15.0, 25.0)},
+    "autonovi": {
+        "f_vehicle": (10.0, 50.0, 250.0, 1250.0),
+        "autonovi_scale_m": (1.0, 3.0, 6.0, 12.0, 24.0),
+    },
+    "tdbm": {"proximity": (6.0, 12.0, 24.0, 48.0), "d_t": (5.0, 10.0, 15.0, 25.0, 40.0)},
 }
 
 #: One collision costs as much as this much exposure [s].
@@ -113,7 +123,7 @@ def tune(
     *,
     seeds: Sequence[int],
     situations: Sequence[str],
-    fit: Any,
+    fit: Fit,
     model: str,
     workers: int,
     work_csv: str | Path,
