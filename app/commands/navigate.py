@@ -13,26 +13,31 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from analysis.errors import InputError
 from app.commands.common import fail
+
+if TYPE_CHECKING:
+    from analysis.mapping import Fit
 
 __all__ = ["load_model", "register", "run_navigation"]
 
 HELD_OUT_OFFSET = 1000
 
 
-def load_model(model: str) -> Any:
+def load_model(model: str) -> Fit:
     """The fit named by ``--model``: ``paper-2018``, a fit JSON file (as ``POST /api/v1/fits``
     stores it), or ``latest`` / a fit id from the database.
 
     Raises
     ------
-    ValueError
+    InputError
         Naming the model and what is wrong.
     """
+    from analysis.errors import InputError
     from analysis.mapping import Fit, MappingError, paper_2018
 
     if model == "paper-2018":
@@ -42,25 +47,25 @@ def load_model(model: str) -> Any:
         try:
             doc = json.loads(path.read_text())
         except (OSError, ValueError) as exc:
-            raise ValueError(f"--model {model}: cannot read a fit JSON ({exc})") from None
+            raise InputError(f"--model {model}: cannot read a fit JSON ({exc})") from None
         if isinstance(doc, dict) and "result" in doc and "model" not in doc:
             doc = doc["result"]  # a stored row's wrapper
         try:
             return Fit.from_dict(doc)
         except (MappingError, KeyError, TypeError) as exc:
-            raise ValueError(f"--model {model}: not a fit ({exc})") from None
+            raise InputError(f"--model {model}: not a fit ({exc})") from None
     from sqlalchemy.orm import Session
 
     from app.db import make_engine
-    from app.services.planner import PlannerError, load_fit
+    from app.services.planner import PLANNER_ERRORS, load_fit
     from app.settings import get_settings
 
     engine = make_engine(get_settings().database_url)
     try:
         with Session(engine) as session:
             return load_fit(session, int(model) if model.isdigit() else model)
-    except PlannerError as exc:
-        raise ValueError(f"--model {model}: {exc.detail}") from None
+    except PLANNER_ERRORS as exc:
+        raise InputError(f"--model {model}: {exc}") from None
     finally:
         engine.dispose()
 
@@ -114,14 +119,14 @@ def run_navigation(
     else:
         path = DEFAULT_TUNED_PATH if weights == "tuned" else Path(weights)
         if not path.exists():
-            raise ValueError(f"--weights {weights}: {path} does not exist (run --tune first)")
+            raise InputError(f"--weights {weights}: {path} does not exist (run --tune first)")
         table = load_tuned(path)
         doc = json.loads(path.read_text())
         tuned_from = {"file": str(path), "training_seeds": doc["training_seeds"],
                       "created": doc["created"], "model": doc["model"]}  # fmt: skip
         overlap = sorted(set(seeds) & set(doc["training_seeds"]))
         if overlap:
-            raise ValueError(
+            raise InputError(
                 f"seeds {overlap[:5]} were used to tune {path.name}: evaluate on held-out "
                 f"seeds (e.g. --seed-offset {HELD_OUT_OFFSET})"
             )
@@ -244,8 +249,8 @@ def register(cli: typer.Typer) -> None:
         ] = False,
     ) -> None:
         """Closed-loop comparison of AutonoVi and TDBM (blind, online, oracle) in SUMO."""
+        from analysis.errors import TdbmError
         from analysis.navigation.closed_loop import POLICIES, SITUATIONS
-        from analysis.simulation import SimulationError
 
         sits = _choices(situation, tuple(SITUATIONS), "--situation")
         pols = _choices(policy, POLICIES, "--policy")
@@ -259,7 +264,7 @@ def register(cli: typer.Typer) -> None:
                 weights=weights, workers=workers, duration_s=duration, clips=clips,
                 n_boot=bootstrap,
             )  # fmt: skip
-        except (SimulationError, ValueError) as exc:
+        except TdbmError as exc:  # SimulationError (SUMO) and every InputError
             fail(str(exc))
         typer.echo((out / "summary.md").read_text())
 
@@ -279,7 +284,7 @@ def _tune(
     from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, grid_points, tune
 
     if any(s >= HELD_OUT_OFFSET for s in seeds):
-        raise ValueError(
+        raise InputError(
             f"tuning seeds must be training seeds below {HELD_OUT_OFFSET}; got "
             f"{seeds[0]}..{seeds[-1]} (use --seed-offset 0)"
         )

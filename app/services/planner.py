@@ -73,8 +73,6 @@ LIMITS = Limits()
 
 #: Every error the planner service raises on purpose (``except PLANNER_ERRORS``).
 PLANNER_ERRORS = (PayloadError, WorkLimitError, FitNotFoundError)
-#: The old name of :data:`PLANNER_ERRORS`, while app/commands/navigate.py still catches it.
-PlannerError = PLANNER_ERRORS
 
 
 class _Model(BaseModel):

@@ -25,6 +25,7 @@ import json
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+from analysis.errors import InputError
 from analysis.navigation.costs import CostWeights, ProximityParams
 from analysis.navigation.planner import PlannerConfig
 
@@ -241,16 +242,16 @@ class EpisodeConfig:
 
     def __post_init__(self) -> None:
         if self.situation not in SITUATIONS:
-            raise ValueError(
+            raise InputError(
                 f"situation must be one of {sorted(SITUATIONS)}; got {self.situation!r}"
             )
         if self.policy not in ALL_POLICIES:
-            raise ValueError(f"policy must be one of {ALL_POLICIES}; got {self.policy!r}")
+            raise InputError(f"policy must be one of {ALL_POLICIES}; got {self.policy!r}")
         if not 1 <= self.ego_lane <= self.lanes:
-            raise ValueError(f"ego_lane must be in 1..{self.lanes}; got {self.ego_lane}")
+            raise InputError(f"ego_lane must be in 1..{self.lanes}; got {self.ego_lane}")
         for name in ("duration_s", "warmup_s", "preroll_s", "score_every_s"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0; got {getattr(self, name)}")
+                raise InputError(f"{name} must be > 0; got {getattr(self, name)}")
 
     @property
     def scores(self) -> str:

@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -37,6 +37,9 @@ from analysis.navigation.scores import NeighborScores, ScoreError, scores_from_h
 from analysis.road import centre_to_front, front_to_centre
 from analysis.simulation.geometry import SumoRoad, road_to_sumo, sumo_to_road
 
+if TYPE_CHECKING:
+    from analysis.mapping import Fit
+
 __all__ = ["NEUTRAL", "Controller", "Frame", "Observation", "online_scores", "type_scores"]
 
 NEUTRAL = NeighborScores(s_tdbm=0.0, attention=(0.0, 0.0, 0.0, 0.0), source="neutral")
@@ -45,7 +48,7 @@ _TYPE_SCORES: dict[int, dict[str, NeighborScores]] = {}
 
 
 def online_scores(
-    fit: Any,
+    fit: Fit,
     hist: Mapping[str, Sequence[tuple[float, float, float, float]]],
     sizes: Mapping[str, tuple[float, float]],
     scored: Sequence[str],
@@ -76,7 +79,7 @@ def online_scores(
     return dict(zip(scored, got, strict=True))
 
 
-def type_scores(fit: Any) -> dict[str, NeighborScores]:
+def type_scores(fit: Fit) -> dict[str, NeighborScores]:
     """Median model scores per SUMO driver type over the sample traffic's 15-s windows
     (features of the fit's own feature set)."""
     key = id(fit)
@@ -168,7 +171,7 @@ class Controller:
         planner: PlannerConfig,
         geometry: SumoRoad,
         road: PlannerRoad,
-        fit: Any,
+        fit: Fit,
         dt: float,
         v_desired: float,
     ) -> None:

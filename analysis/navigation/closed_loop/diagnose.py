@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -20,10 +20,13 @@ from analysis.navigation.closed_loop.config import SITUATIONS, EpisodeConfig
 from analysis.navigation.closed_loop.episode import run_episode
 from analysis.navigation.closed_loop.scene import RISKY_ID
 
+if TYPE_CHECKING:
+    from analysis.mapping import Fit
+
 __all__ = ["risky_scores"]
 
 
-def risky_scores(fit: Any, seeds: list[int], weights: Any) -> pd.DataFrame:
+def risky_scores(fit: Fit, seeds: list[int], weights: Any) -> pd.DataFrame:
     """One row per situation × seed: the risky car's type, its median ρ and the median ρ of
     careful/timid neighbours over the controlled steps."""
     rows = []

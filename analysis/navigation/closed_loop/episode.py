@@ -20,7 +20,7 @@ from __future__ import annotations
 import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from analysis.navigation.closed_loop.scene import (
     place_scene,
 )
 from analysis.navigation.planner import PlannerConfig, PlannerRoad
+
+if TYPE_CHECKING:
+    from analysis.mapping import Fit
 
 __all__ = ["EpisodeResult", "run_episode"]
 
@@ -55,7 +58,7 @@ def _situation_code(situation: str) -> int:
 def run_episode(
     cfg: EpisodeConfig,
     *,
-    fit: Any = None,
+    fit: Fit | None = None,
     workdir: str | Path | None = None,
     planner: PlannerConfig | None = None,
 ) -> EpisodeResult:

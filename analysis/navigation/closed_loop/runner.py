@@ -20,11 +20,14 @@ import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
 from analysis.navigation.closed_loop.config import EpisodeConfig
+
+if TYPE_CHECKING:
+    from analysis.mapping import Fit
 
 __all__ = ["ORDER", "episode_row", "read_episodes", "run_episodes"]
 
@@ -39,7 +42,7 @@ def episode_row(cfg: EpisodeConfig, metrics: dict[str, float]) -> dict[str, Any]
     return {**cfg.row(), **metrics}
 
 
-def _init(fit: Any) -> None:
+def _init(fit: Fit) -> None:
     global _FIT
     _FIT = fit
 
@@ -70,7 +73,7 @@ def _sorted(df: pd.DataFrame) -> pd.DataFrame:
 def run_episodes(
     configs: Sequence[EpisodeConfig],
     *,
-    fit: Any,
+    fit: Fit,
     workers: int = 1,
     out_csv: str | Path | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
