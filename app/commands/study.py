@@ -54,7 +54,7 @@ def _wait_until_up(url: str, proc: subprocess.Popen[bytes], timeout_s: float) ->
         if proc.poll() is not None:
             fail(f"study: the server exited with code {proc.returncode} before answering", code=1)
         try:
-            if httpx.get(f"{url}/docs", timeout=2.0).status_code == 200:
+            if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
                 return
         except httpx.HTTPError:
             pass
