@@ -1,7 +1,7 @@
 """Adaptive against balanced clip assignment, by simulation (issue #15, docs/survey.md).
 
     .venv/bin/python bench/assignment.py [--seeds 20] [--seed-offset 100] [--clips 300]
-                                         [--sweep 1.5,2,2.5,3,inf]
+                                         [--sweep 1.5,2,2.5,3,inf] [--raters model|type]
 
 A study is simulated participant by participant. Each participant gets ``--per`` clips from a
 pool of ``--clips`` 15-s windows of the SUMO sample traffic, by the balanced rule (lowest load)
@@ -10,11 +10,21 @@ or the adaptive rule, both the functions the survey calls
 participants the behaviour map ``B_behavior`` (the paper's five behaviour features) is refitted
 by OLS and its participant-bootstrap 95% intervals are computed, as a fit does.
 
-Raters answer from a known model: the paper-2018 behaviour scores of the clip, plus a per-rater
-bias per behaviour (N(0, 0.5²)), plus noise (N(0, 0.8²)), rounded and clipped to −3…3. About
-one clip in twenty scores beyond the scale, so ratings saturate there as real ratings do. The
-truth a fit should recover is each clip's *expected* rating, computed exactly (the rounding and
-clipping make it a non-linear function of the model's score).
+Raters (``--raters``):
+
+* ``model`` (default): a known model, the paper-2018 behaviour scores of the clip, plus a
+  per-rater bias per behaviour (N(0, 0.5²)), plus noise (N(0, 0.8²)), rounded and clipped to
+  −3…3. About one clip in twenty scores beyond the scale, so ratings saturate there as real
+  ratings do. The linear map the fit uses is then the right model.
+* ``type``: the style-perceiving raters of ``tdbm simulate-raters --answer-from type``
+  (:mod:`analysis.simulation.perception`): each window's driver type and parameters, a rater's
+  scale use, bias and noise, and 10 % inattentive raters answering at random (kept: this bench
+  has no attention checks). The linear map on the paper's features is then a misspecified
+  model, as it is with real raters.
+
+The truth a fit should recover is each clip's *expected* rating, computed exactly for ``model``
+(the rounding and clipping make it a non-linear function of the model's score) and by
+Gauss–Hermite quadrature over the raters' scale use and bias for ``type``.
 
 Reported over ``--seeds`` seeds starting at ``--seed-offset`` (the pool is fixed; raters, noise
 and the rules' random keys vary with the seed). The rule's defaults were chosen with
@@ -40,6 +50,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from scipy.stats import norm
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,6 +70,7 @@ from analysis.mapping.bootstrap import (  # noqa: E402
     percentile_interval,
 )
 from analysis.mapping.regression import grouped_cv_residuals, ols  # noqa: E402
+from analysis.simulation.perception import PerceptionModel, Rater, draw_raters  # noqa: E402
 
 TRACKS = REPO / "analysis" / "data" / "sample_traffic.txt.gz"
 #: The paper's behaviour features, held fixed so the comparison is about the design alone.
@@ -68,7 +80,7 @@ RATER_NOISE_SD = 0.8
 SCALE = np.arange(-3, 4)
 
 
-def clip_pool(n_clips: int, seed: int = 12345) -> np.ndarray:
+def clip_pool(n_clips: int, seed: int = 12345) -> pd.DataFrame:
     """Raw features of ``n_clips`` 15-s windows of the sample traffic (a fixed pool)."""
     from analysis.features import compute_features
     from analysis.readers import read_tracks
@@ -88,18 +100,60 @@ def expected_rating(score: np.ndarray, sd: float) -> np.ndarray:
     return (np.diff(cdf, axis=-1) * SCALE).sum(axis=-1)
 
 
+def type_style(pool: pd.DataFrame, model: PerceptionModel) -> np.ndarray:
+    """The perception model's noise-free behaviour ratings of each window's driver."""
+    from analysis.simulation import SAMPLE_TRAFFIC_TYPES, read_driver_types
+    from analysis.simulation.perception import expected_ratings
+
+    table = expected_ratings(read_driver_types(SAMPLE_TRAFFIC_TYPES), model)
+    return table.loc[pool["vehicle_id"].to_numpy(), list(BEHAVIOR_KEYS)].to_numpy(float)
+
+
+def type_truth(style: np.ndarray, model: PerceptionModel, nodes: int = 24) -> np.ndarray:
+    """E[rating] of a random rater of ``--raters type``: attentive raters' expectation over scale
+    use (log-normal) and bias (normal) by Gauss–Hermite quadrature; inattentive raters answer
+    uniformly on −3…3, whose mean is 0."""
+    x, w = np.polynomial.hermite_e.hermegauss(nodes)  # weight exp(−x²/2)
+    w = w / w.sum()
+    total = np.zeros_like(style)
+    for xs, ws in zip(x, w, strict=True):
+        scale = np.exp(model.scale_use_sd * xs)
+        for xb, wb in zip(x, w, strict=True):
+            total += ws * wb * expected_rating(scale * style + model.bias_sd * xb, model.noise_sd)
+    return (1.0 - model.inattentive_share) * total
+
+
 @dataclass(frozen=True)
 class Study:
     """What every simulated study shares."""
 
     design: np.ndarray  # (n_clips, 6) scaled behaviour features + intercept
-    scores: np.ndarray  # (n_clips, 6) the known model's latent scores
+    scores: np.ndarray  # (n_clips, 6) the raters' latent scores (model: the known model's)
     truth: np.ndarray  # (n_clips, 6) expected ratings
     per: int
     step: int
     max_participants: int
     equal_budgets: tuple[int, ...]
     n_boot: int
+    #: None: ``--raters model``; else the perception model of ``--raters type``
+    perception: PerceptionModel | None = None
+
+
+def _rate(
+    study: Study, chosen: np.ndarray, rater: Rater | None, rng: np.random.Generator
+) -> np.ndarray:
+    """One participant's ratings of the clips ``chosen`` (behaviours, −3…3); ``rater`` is the
+    participant's style under ``--raters type``, None under ``--raters model``."""
+    if rater is None:
+        bias = rng.normal(0.0, RATER_BIAS_SD, size=6)
+        noise = rng.normal(0.0, RATER_NOISE_SD, size=(chosen.size, 6))
+        return np.clip(np.rint(study.scores[chosen] + bias + noise), -3, 3)
+    if rater.inattentive:
+        return rng.integers(-3, 4, size=(chosen.size, 6)).astype(float)
+    assert study.perception is not None
+    noise = rng.normal(0.0, study.perception.noise_sd, size=(chosen.size, 6))
+    latent = rater.scale_use * study.scores[chosen] + rater.behavior_bias + noise
+    return np.clip(np.rint(latent), -3, 3)
 
 
 @dataclass
@@ -119,6 +173,11 @@ def simulate(study: Study, rule: AdaptiveRule | None, seed: int) -> Trace:
     ratings: list[np.ndarray] = []
     raters: list[np.ndarray] = []
     budgets, widths, loco, vs_truth = [], [], {}, {}
+    styles = (
+        None
+        if study.perception is None
+        else draw_raters(study.max_participants, seed=seed, model=study.perception)
+    )
     for p in range(study.max_participants):  # participants arrive one after the other
         own = np.random.default_rng([seed, p])  # the participant's own seed, as in the survey
         if rule is None:
@@ -126,9 +185,7 @@ def simulate(study: Study, rule: AdaptiveRule | None, seed: int) -> Trace:
         else:
             chosen = choose_adaptive(study.design, loads, study.per, rule, own)
         loads[chosen] += 1
-        bias = rng.normal(0.0, RATER_BIAS_SD, size=6)
-        noise = rng.normal(0.0, RATER_NOISE_SD, size=(chosen.size, 6))
-        ratings.append(np.clip(np.rint(study.scores[chosen] + bias + noise), -3, 3))
+        ratings.append(_rate(study, chosen, None if styles is None else styles[p], rng))
         clips.append(chosen)
         raters.append(np.full(chosen.size, p))
         if (p + 1) % study.step:
@@ -231,6 +288,12 @@ def main(argv: list[str] | None = None) -> None:
         default=1.0,
         help="multiply the known model's scores (0.5: almost no rating saturates)",
     )
+    ap.add_argument(
+        "--raters",
+        choices=("model", "type"),
+        default="model",
+        help="model: the known model plus bias and noise; type: style-perceiving raters",
+    )
     args = ap.parse_args(argv)
     rule = AdaptiveRule(
         random_share=args.random_share,
@@ -241,12 +304,19 @@ def main(argv: list[str] | None = None) -> None:
 
     t0 = time.perf_counter()
     pool = clip_pool(args.clips)
-    scores = predict(paper_2018(), pool).behavior[list(BEHAVIOR_KEYS)].to_numpy(float)
-    scores = scores * args.score_scale
+    perception = PerceptionModel() if args.raters == "type" else None
+    if perception is None:
+        scores = predict(paper_2018(), pool).behavior[list(BEHAVIOR_KEYS)].to_numpy(float)
+        scores = scores * args.score_scale
+        truth = expected_rating(scores, float(np.hypot(RATER_BIAS_SD, RATER_NOISE_SD)))
+    else:
+        scores = type_style(pool, perception)
+        truth = type_truth(scores, perception)
     study = Study(
         design=design_rows(pool[list(BEHAVIOR_FEATURES)].to_numpy(float), BEHAVIOR_FEATURES),
         scores=scores,
-        truth=expected_rating(scores, float(np.hypot(RATER_BIAS_SD, RATER_NOISE_SD))),
+        truth=truth,
+        perception=perception,
         per=args.per,
         step=args.step,
         max_participants=args.max_ratings // args.per,
@@ -268,8 +338,15 @@ def main(argv: list[str] | None = None) -> None:
         f"pool {args.clips} clips ({100 * saturated:.0f}% with a latent score beyond ±3), "
         f"{args.per} clips per participant, seeds {seeds.start}–{seeds.stop - 1}, a refit "
         f"every {args.step * args.per} ratings, {args.n_boot} bootstrap replicates; raters: "
-        f"known model × {args.score_scale} + bias sd {RATER_BIAS_SD} + noise sd "
-        f"{RATER_NOISE_SD}; {elapsed:.0f} s"
+        + (
+            f"known model × {args.score_scale} + bias sd {RATER_BIAS_SD} + noise sd "
+            f"{RATER_NOISE_SD}"
+            if perception is None
+            else "style-perceiving (analysis.simulation.perception defaults: bias sd "
+            f"{perception.bias_sd}, scale-use sd {perception.scale_use_sd}, noise sd "
+            f"{perception.noise_sd}, {100 * perception.inattentive_share:.0f}% inattentive)"
+        )
+        + f"; {elapsed:.0f} s"
     )
     for r, traces in adaptive.items():
         label = (
