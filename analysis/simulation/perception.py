@@ -212,10 +212,10 @@ def expected_ratings(types: pd.DataFrame, model: PerceptionModel | None = None) 
     Returns a DataFrame indexed by ``vehicle_id`` with the columns :data:`RATING_KEYS`.
     """
     model = model or PerceptionModel()
-    style = latent_style(types, model).to_numpy()
+    style = latent_style(types, model)
     w = np.array([model.loadings[k] for k in RATING_KEYS])  # (10, 3)
-    values = w[:, 0] + style @ w[:, 1:].T
-    return pd.DataFrame(values, index=latent_style(types, model).index, columns=RATING_KEYS)
+    values = w[:, 0] + style.to_numpy() @ w[:, 1:].T
+    return pd.DataFrame(values, index=style.index, columns=RATING_KEYS)
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,9 @@ that needs them (``tests/app/test_cli_startup.py`` checks it).
 
 from __future__ import annotations
 
+import subprocess
 import sys
+import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from typing import NoReturn, TypeVar
@@ -17,7 +19,7 @@ import typer
 
 from analysis.errors import TdbmError
 
-__all__ = ["cli_errors", "fail", "progress"]
+__all__ = ["cli_errors", "fail", "progress", "wait_until_up"]
 
 T = TypeVar("T")
 
@@ -57,3 +59,23 @@ def progress(items: Iterable[T], *, total: int, description: str) -> Iterator[T]
         for item in items:
             yield item
             bar.advance(task)
+
+
+def wait_until_up(
+    url: str, *, timeout_s: float, process: subprocess.Popen[bytes] | None = None
+) -> bool:
+    """Poll ``url``/healthz until the app answers 200 (True), ``timeout_s`` passes or
+    ``process`` (the server, when this command started it) exits (False)."""
+    import httpx
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if process is not None and process.poll() is not None:
+            return False
+        try:
+            if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
+                return True
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.3)
+    return False

@@ -18,13 +18,12 @@ from __future__ import annotations
 import os
 import secrets
 import threading
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from app.commands.common import cli_errors
+from app.commands.common import cli_errors, wait_until_up
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -62,27 +61,13 @@ def _render(tracks: Tracks, out_dir: Path, n: int, workers: int | None) -> Path:
     return clips_dir
 
 
-def _wait_until_up(url: str, timeout_s: float = 120.0) -> bool:
-    import httpx
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{url}/docs", timeout=2.0).status_code == 200:
-                return True
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.5)
-    return False
-
-
 def _rate_and_fit(url: str, token: str, raters: int) -> None:
     """Simulated participants take the survey, then the model is refitted (runs in a thread)."""
     import httpx
 
     from app.services.simulate import RaterSimulationError, simulate_raters
 
-    if not _wait_until_up(url):
+    if not wait_until_up(url, timeout_s=120.0):
         typer.echo("demo: the server did not come up; no simulated raters", err=True)
         return
     try:

@@ -26,13 +26,12 @@ import secrets
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from app.commands.common import cli_errors, fail
+from app.commands.common import cli_errors, fail, wait_until_up
 
 __all__ = ["register", "FIT_FILES"]
 
@@ -44,22 +43,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _wait_until_up(url: str, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
-    import httpx
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            fail(f"study: the server exited with code {proc.returncode} before answering", code=1)
-        try:
-            if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    fail(f"study: the server at {url} did not answer within {timeout_s:.0f} s", code=1)
 
 
 #: Rate twins of the integral features: over clips of one length each is the other times a
@@ -165,7 +148,13 @@ def run_study(
         stderr=log,
     )
     try:
-        _wait_until_up(url, server, timeout_s=120.0)
+        if not wait_until_up(url, timeout_s=120.0, process=server):
+            if server.poll() is not None:
+                fail(
+                    f"study: the server exited with code {server.returncode} before answering",
+                    code=1,
+                )
+            fail(f"study: the server at {url} did not answer within 120 s", code=1)
         report = simulate_raters(
             url,
             raters,

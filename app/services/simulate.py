@@ -185,11 +185,18 @@ def answer_seed(seed: int, index: int, clip_id: str) -> list[int]:
 def _type_answers(
     clips: list[dict[str, Any]],
     types: pd.DataFrame,
-    perception: PerceptionModel,
+    perception: PerceptionModel | None,
     participants: int,
     seed: int,
 ) -> AnswerFn:
-    from analysis.simulation.perception import answer, draw_raters, expected_ratings
+    from analysis.simulation.perception import (
+        PerceptionModel,
+        answer,
+        draw_raters,
+        expected_ratings,
+    )
+
+    perception = perception or PerceptionModel()
 
     expected = expected_ratings(types, perception)
     targets: dict[str, int] = {}
@@ -281,9 +288,7 @@ def simulate_raters(
         else:
             assert types is not None
             try:
-                answers = _type_answers(
-                    clips, types, perception or _default_perception(), participants, seed
-                )
+                answers = _type_answers(clips, types, perception, participants, seed)
             except ValueError as exc:
                 raise RaterSimulationError(f"driver types: {exc}") from None
         durations = {c["clip_id"]: float(c["duration_s"]) for c in clips}
@@ -299,9 +304,3 @@ def simulate_raters(
         completed=sum(done for _, _, done in results),
         participant_ids=[pid for pid, _, _ in results],
     )
-
-
-def _default_perception() -> PerceptionModel:
-    from analysis.simulation.perception import PerceptionModel
-
-    return PerceptionModel()
