@@ -109,13 +109,20 @@ class HeavyPool:
         Heavy requests that may wait for a process; more get :class:`HeavyBusyError`.
     wait_s : float
         Longest wait for a process [s].
+    run_s : float
+        Longest run of one request's work [s]; past it the request gets
+        :class:`HeavyBusyError` (a 503). The process cannot be stopped mid-job, so the job keeps
+        its slot until it ends and the pool never runs more than ``workers`` jobs.
     """
 
-    def __init__(self, database_url: str, *, workers: int, queue: int, wait_s: float) -> None:
+    def __init__(
+        self, database_url: str, *, workers: int, queue: int, wait_s: float, run_s: float
+    ) -> None:
         self.database_url = database_url
         self.workers = workers
         self.capacity = workers + queue
         self.wait_s = wait_s
+        self.run_s = run_s
         self.inside = 0
         self._running: asyncio.Semaphore | None = None
 
@@ -158,10 +165,21 @@ class HeavyPool:
             raise HeavyBusyError(
                 f"no worker for heavy requests became free within {self.wait_s:g} s"
             ) from None
+        running = self._running
         try:
-            return await asyncio.wrap_future(self._pool().submit(fn, *args))
+            job = self._pool().submit(fn, *args)
+        except BrokenProcessPool:
+            running.release()
+            raise HeavyBusyError("a worker for heavy requests stopped; please retry") from None
+        # The slot is freed when the job ends, not when the request stops waiting for it.
+        loop = asyncio.get_running_loop()
+        job.add_done_callback(lambda _: loop.call_soon_threadsafe(running.release))
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(job), self.run_s)
+        except TimeoutError:
+            raise HeavyBusyError(
+                f"the heavy request ran longer than {self.run_s:g} s; please retry later"
+            ) from None
         except BrokenProcessPool:
             # A worker died (killed, out of memory): the next request gets a fresh pool.
             raise HeavyBusyError("a worker for heavy requests stopped; please retry") from None
-        finally:
-            self._running.release()

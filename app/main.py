@@ -285,6 +285,7 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
         workers=settings.heavy_workers,
         queue=settings.heavy_queue,
         wait_s=settings.queue_timeout_s,
+        run_s=settings.heavy_timeout_s,
     )
 
     @asynccontextmanager
