@@ -281,6 +281,7 @@ def _tune(
     from dataclasses import replace
 
     from analysis.navigation.closed_loop import EpisodeConfig
+    from analysis.navigation.closed_loop.config import TUNED_POLICIES
     from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, grid_points, tune
 
     if any(s >= HELD_OUT_OFFSET for s in seeds):
@@ -292,7 +293,7 @@ def _tune(
     tpl = EpisodeConfig(situation="a", policy="base", seed=0)
     if duration is not None:
         tpl = replace(tpl, duration_s=duration)
-    total = len(sits) * len(seeds) * (1 + 3 * len(grid_points("autonovi")))
+    total = len(sits) * len(seeds) * (1 + sum(len(grid_points(p)) for p in TUNED_POLICIES))
     out.mkdir(parents=True, exist_ok=True)
     doc = tune(
         seeds=seeds, situations=sits, fit=load_model(model), model=model, workers=workers,

@@ -167,17 +167,17 @@ def test_events_lane_changes_and_histogram() -> None:
 
 def test_comfort_bounds_nuplan() -> None:
     t = np.arange(100) * DT
-    steady = comfort(t * 25, np.zeros(100), np.zeros(100), np.full(100, 25.0), DT, P)
+    steady = comfort(np.zeros(100), np.full(100, 25.0), DT, P)
     assert steady["comfortable"] == 1.0 and steady["max_lon_accel_mps2"] == pytest.approx(0.0)
     # braking at 5 m/s² exceeds nuPlan's -4.05 m/s²
     v = np.maximum(25.0 - 5.0 * t, 0.0)
-    hard = comfort(np.cumsum(v) * DT, np.zeros(100), np.zeros(100), v, DT, P)
+    hard = comfort(np.zeros(100), v, DT, P)
     assert hard["comfortable"] == 0.0 and hard["min_lon_accel_mps2"] == pytest.approx(
         -5.0, abs=0.01
     )
     # constant 2 m/s² acceleration is comfortable (≤ 2.40) and its savgol derivative is exact
     v2 = 10.0 + 2.0 * t
-    ok = comfort(np.cumsum(v2) * DT, np.zeros(100), np.zeros(100), v2, DT, P)
+    ok = comfort(np.zeros(100), v2, DT, P)
     assert ok["comfortable"] == 1.0 and ok["max_lon_accel_mps2"] == pytest.approx(2.0)
 
 

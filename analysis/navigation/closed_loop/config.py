@@ -158,8 +158,8 @@ class MetricParams:
     #: time-headway threshold of the headway shares [s]
     headway_s: float = 1.0
     #: "time within d_t" of high-risk drivers uses this fixed d_t [m], whatever the tuning
-    d_t: float = 15.0
-    lateral_scale: float = 5.0
+    d_t: float = ProximityParams().d_t
+    lateral_scale: float = ProximityParams().lateral_scale
     #: a reported minimum TTC is capped here [s] (= never closing within this time)
     ttc_cap_s: float = 10.0
     #: TTC histogram bin edges [s] (seconds per bin, the last bin open-ended)

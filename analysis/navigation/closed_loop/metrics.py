@@ -214,15 +214,11 @@ def step_conflicts(
     )
 
 
-def comfort(
-    x: np.ndarray, y: np.ndarray, psi: np.ndarray, v: np.ndarray, dt: float, p: MetricParams
-) -> dict[str, float]:
+def comfort(psi: np.ndarray, v: np.ndarray, dt: float, p: MetricParams) -> dict[str, float]:
     """Largest comfort quantities of an ego trace and whether all are within nuPlan's bounds.
 
-    ``psi`` [rad] heading, ``v`` [m/s] speed at each step; ``x``, ``y`` are unused by the
-    bounds but kept in the signature so the trace is passed whole.
+    ``psi`` [rad] heading, ``v`` [m/s] speed at each step.
     """
-    del x, y
     v = np.asarray(v, dtype=np.float64)
     psi = np.unwrap(np.asarray(psi, dtype=np.float64))
     w = p.savgol_window
@@ -330,7 +326,7 @@ def episode_metrics(
     out["duration_controlled_s"] = duration
     for lo, secs in zip(p.ttc_bins_s, ttc_histogram(ttc_all, p.ttc_bins_s, dt), strict=True):
         out[f"ttc_hist_ge{lo:g}_s"] = float(secs)
-    out.update(comfort(ego_x, ego_y, ego_psi, ev, dt, p))
+    out.update(comfort(ego_psi, ev, dt, p))
     return out
 
 

@@ -53,7 +53,6 @@ class Placement:
     """The vehicles a scene inserted ({id: driver type}) and the draws it made."""
 
     vehicles: dict[str, str]
-    risky_lane: int
     draws: dict[str, float] = field(default_factory=dict)
 
 
@@ -120,7 +119,7 @@ def place_scene(ls: Any, cfg: EpisodeConfig, rng: np.random.Generator) -> Placem
         add(RISKY_ID, "aggressive", risky_lane, x0 - rng.uniform(*sp.d_behind_m), speed)
     # the ego goes in last, well behind; it is moved to its place once the others are in
     add(EGO_ID, "ego", cfg.ego_lane, x0 - sp.ego_insert_back_m, speed)
-    return Placement(vehicles=placed, risky_lane=risky_lane, draws=draws)
+    return Placement(vehicles=placed, draws=draws)
 
 
 def ego_place_x(
@@ -257,9 +256,6 @@ class SceneScript:
         """The risky car's lateral offset from its target lane's centre [m] (road frame)."""
         y = self.lane_y(RISKY_ID)
         return y - float(self.road.lane_centre(self.target_lane))
-
-    def _settled(self) -> bool:
-        return abs(self._lateral()) < self.sp.settled_m
 
     def _steer(self, ls: Any) -> None:
         """Move the risky car towards its target lane's centre (until it is within

@@ -194,7 +194,7 @@ def summarise(
                         {"situation": sit, "policy": p, "reference": ref, "metric": m,
                          "n": int(len(both)), **r}
                     )  # fmt: skip
-            if {"tdbm-online", "tdbm-oracle"} <= set(policies) and ref != "tdbm-oracle":
+            if {"tdbm-online", "tdbm-oracle"} <= set(policies):
                 recovery.append(_recovery(ep, sit, ref, n_boot, seed, level))
     return {
         "level": level,
