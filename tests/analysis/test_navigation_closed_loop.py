@@ -158,3 +158,31 @@ def test_episode_clip_is_h264_with_one_frame_per_step(tailgater, tmp_path: Path)
     behind = first[h // 2 - 10 : h // 2 + 10, int(w * 0.35) - 200 : int(w * 0.35) - 120]
     ahead = first[h // 2 - 10 : h // 2 + 10, w - 100 : w - 20]
     assert np.abs(behind - ahead).mean() > 10
+
+
+@pytest.mark.parametrize(("situation", "seed"), [("a", 1), ("c", 3), ("d", 3)])
+def test_the_other_situations_expose_the_tuned_baseline(situation: str, seed: int) -> None:
+    """Requirement 6 on one short episode each: with its tuned weights, AutonoVi's ego meets the
+    scripted risky car (exposure > 0), so the situation measures something."""
+    from analysis.navigation.closed_loop.tuning import load_tuned
+
+    cfg = EpisodeConfig(
+        situation=situation, policy="autonovi", seed=seed, weights=load_tuned()["autonovi"],
+        **SHORT,
+    )  # fmt: skip
+    res = run_episode(cfg)
+    assert res.metrics["exposure_high_risk_s"] > 0.0
+    assert res.metrics["mean_speed_mps"] > 10.0
+
+
+def test_oracle_scores_are_the_types_median_scores(style_fit) -> None:  # type: ignore[no-untyped-def]
+    """tdbm-oracle gives the tailgater (type aggressive) exactly the risk weight of its type's
+    median score, ρ = 1 / (1 + exp(S)), in every recorded step."""
+    from analysis.navigation.closed_loop import type_scores
+
+    cfg = EpisodeConfig(situation="b", policy="tdbm-oracle", seed=2, record=True, **SHORT)
+    res = run_episode(cfg, fit=style_fit)
+    rho = np.array([dict(zip(f.ids, f.risk, strict=True)).get("risky", np.nan) for f in res.frames])
+    want = 1.0 / (1.0 + np.exp(type_scores(style_fit)["aggressive"].s_tdbm))
+    assert np.isfinite(rho).all()
+    np.testing.assert_allclose(rho, want, rtol=1e-12)
