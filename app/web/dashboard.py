@@ -73,7 +73,15 @@ def dashboard(
 ) -> Response:
     presented = bearer_token(request)
     login = None if presented is not None else admin_session(request, session)
-    if not (presented is not None and is_admin_token(request, presented)) and login is None:
+    if presented is not None:
+        # A token in the header is guarded as on the researcher API: a client over its failure
+        # limit gets 429 and a wrong token counts (the login page itself stays reachable; its
+        # form is guarded on submission).
+        check_auth_allowed(request)
+        if not is_admin_token(request, presented):
+            record_auth_failure(request)
+            return _login_page(request, 401)
+    if presented is None and login is None:
         return _login_page(request, 401)
     if key not in (*BEHAVIOR_KEYS, *ATTENTION_KEYS):
         key = "aggressive"

@@ -229,6 +229,21 @@ def test_failed_authentications_are_limited_per_client(
         assert researcher.get("/api/v1/clips", headers=admin_headers).status_code == 429
 
 
+def test_wrong_bearer_tokens_on_the_dashboard_count_as_failures(
+    make_settings: Any, imported_clips: list[str], admin_headers: dict[str, str]
+) -> None:
+    app = create_app(make_settings(auth_failures_limit="3/minute"))
+    wrong = {"Authorization": "Bearer " + "w" * 40}
+    with TestClient(app, base_url=SITE, client=("203.0.113.9", 4000)) as attacker:
+        assert [attacker.get("/dashboard", headers=wrong).status_code for _ in range(3)] == [
+            401
+        ] * 3
+        assert attacker.get("/dashboard", headers=admin_headers).status_code == 429
+        assert attacker.get("/api/v1/clips", headers=admin_headers).status_code == 429
+    with TestClient(app, base_url=SITE, client=("198.51.100.9", 4000)) as researcher:
+        assert researcher.get("/dashboard", headers=admin_headers).status_code == 200
+
+
 @pytest.mark.parametrize(
     ("path", "limit"),
     [
