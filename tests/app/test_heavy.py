@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import operator
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -30,7 +31,10 @@ def test_a_job_over_the_run_limit_is_a_busy_error_and_keeps_its_slot(tmp_path: P
         result = await pool.run(operator.mul, 6, 7)
         return result, timed_out, time.monotonic() - t0
 
-    result, timed_out, total = asyncio.run(scenario())
+    # A loop of its own in a thread of its own: other tests (Playwright's sync API) may leave
+    # an event loop running in this thread, where asyncio.run refuses to start.
+    with ThreadPoolExecutor(1) as thread:
+        result, timed_out, total = thread.submit(lambda: asyncio.run(scenario())).result()
     assert result == 42
     assert 1.0 <= timed_out < 2.5
     assert total >= 3.0
