@@ -6,12 +6,14 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 # ffmpeg libraries come with the PyAV wheel; nothing else native is needed to serve.
 WORKDIR /srv/tdbm
 COPY pyproject.toml README.md alembic.ini ./
+COPY requirements ./requirements
 COPY analysis ./analysis
 COPY renderer ./renderer
 COPY app ./app
 COPY migrations ./migrations
 COPY static ./static
-RUN pip install . && useradd --system --home /srv/tdbm tdbm
+# the releases CI tested (docs/install.md)
+RUN pip install -c requirements/lock.txt . && useradd --system --home /srv/tdbm tdbm
 USER tdbm
 
 EXPOSE 8000

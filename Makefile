@@ -9,14 +9,32 @@ AXE := tests/node_modules/axe-core/axe.min.js
 
 .PHONY: install demo test lint bench sample clean
 
-# Idempotent: reinstalls only when pyproject.toml changed since the last install.
+# The locked releases (docs/install.md): a fresh clone installs what CI tested.
+LOCK := requirements/lock.txt
+PIP_VERSION := 26.3.1
+UV_VERSION := 0.13.15
+
+.PHONY: lock
+
+# Idempotent: reinstalls only when pyproject.toml or the lock changed since the last install.
+# The lock is a constraints file: every package, SUMO's included, comes at its locked release.
 install: $(STAMP) $(AXE)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test,sim,scale]"
+	$(BIN)/python -m pip install --quiet pip==$(PIP_VERSION)
+	$(BIN)/python -m pip install --quiet -c $(LOCK) -e ".[test,sim,scale]"
+	$(BIN)/tdbm doctor
 	touch $(STAMP)
+
+# Re-resolve the lock from pyproject.toml's ranges (newest releases that satisfy them), with
+# uv at a pinned release; then `make install` and `make test`, and commit both files together.
+lock:
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet uv==$(UV_VERSION)
+	$(BIN)/uv pip compile pyproject.toml --extra test --extra sim --extra scale \
+	  --python-version 3.11 --python-platform x86_64-unknown-linux-gnu \
+	  --no-emit-package tdbm --custom-compile-command "make lock" -o $(LOCK)
 
 $(AXE): tests/package.json tests/package-lock.json
 	@if command -v npm >/dev/null 2>&1; then \

@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "demo",
     "validate",
     "study",
+    "doctor",
 )
 
 cli = typer.Typer(

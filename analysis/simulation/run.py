@@ -29,6 +29,7 @@ import pandas as pd
 
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, Weave
 from analysis.simulation.geometry import same_lane_neighbours, sumo_to_road
+from analysis.simulation.release import sumo_release
 from analysis.simulation.scenario import (
     FreewayLayout,
     ScenarioFiles,
@@ -60,10 +61,13 @@ class SimulationResult:
         One row per recorded vehicle: ``vehicle_id``, ``sumo_id``, ``driver_type``,
         ``depart_s``, then the type's parameters (:meth:`DriverType.as_record`) and, for
         weaving vehicles, their drawn ``weave_period_s`` and ``weave_phase_rad``.
+    sumo_release : str
+        The SUMO release that ran it (:func:`analysis.simulation.release.sumo_release`).
     """
 
     tracks: Tracks
     vehicles: pd.DataFrame
+    sumo_release: str
 
 
 class WeavingController:
@@ -165,6 +169,8 @@ def run_scenario(
         )
     ls = _import_libsumo()
     from libsumo import constants as tc
+
+    release = sumo_release()  # refuses a mix of two releases before anything runs
 
     vars_ = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION)
     types = {**DRIVER_TYPES, EGO_TYPE.name: EGO_TYPE}
@@ -280,7 +286,7 @@ def run_scenario(
         rec["weave_phase_rad"] = round(phase, 4)
         rows.append(rec)
     vehicles = pd.DataFrame(rows).drop(columns=["name"], errors="ignore")
-    return SimulationResult(tracks=tracks, vehicles=vehicles)
+    return SimulationResult(tracks=tracks, vehicles=vehicles, sumo_release=release)
 
 
 def simulate_traffic(

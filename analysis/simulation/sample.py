@@ -2,13 +2,17 @@
 
 ``FILE.txt.gz`` holds the tracks in the NGSIM 18-column layout in feet (written by
 :func:`analysis.readers.ngsim.write_ngsim_txt`, read back by :func:`analysis.readers.read_tracks`);
-``FILE.types.csv`` beside it holds, per vehicle, the driver type and its SUMO parameters. Nothing
-here imports SUMO: the committed sample is read on machines without it.
+``FILE.types.csv`` beside it holds, per vehicle, the driver type and its SUMO parameters, and
+``FILE.meta.json`` how it was made: the SUMO release and the settings. Nothing here imports SUMO:
+the committed sample is read on machines without it.
 """
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -18,10 +22,12 @@ from analysis.tracks import TrackDataError, Tracks
 __all__ = [
     "SAMPLE_MINUTES",
     "SAMPLE_SEED",
-    "SAMPLE_SUMO_VERSION",
     "SAMPLE_TRAFFIC",
+    "SAMPLE_TRAFFIC_META",
     "SAMPLE_TRAFFIC_TYPES",
+    "meta_path",
     "read_driver_types",
+    "read_traffic_meta",
     "types_path",
     "write_traffic",
 ]
@@ -31,8 +37,8 @@ _DATA = Path(__file__).resolve().parents[1] / "data"
 SAMPLE_TRAFFIC = _DATA / "sample_traffic.txt.gz"
 #: Its driver types.
 SAMPLE_TRAFFIC_TYPES = _DATA / "sample_traffic.types.csv"
-#: The SUMO release that wrote the committed sample (other releases may move cars differently).
-SAMPLE_SUMO_VERSION = "1.28.0"
+#: How it was made: the SUMO release and the settings (:func:`read_traffic_meta`).
+SAMPLE_TRAFFIC_META = _DATA / "sample_traffic.meta.json"
 #: How it was made: ``tdbm simulate-traffic --out FILE --minutes 8 --seed 0``, defaults otherwise.
 SAMPLE_MINUTES = 8.0
 SAMPLE_SEED = 0
@@ -49,8 +55,23 @@ def types_path(tracks_path: str | Path) -> Path:
     return p.with_name(name + ".types.csv")
 
 
-def write_traffic(tracks: Tracks, vehicles: pd.DataFrame, path: str | Path) -> tuple[Path, Path]:
+def meta_path(tracks_path: str | Path) -> Path:
+    """``FILE.meta.json`` for ``FILE.txt.gz`` (the same stems as :func:`types_path`)."""
+    tpath = types_path(tracks_path)
+    return tpath.with_name(tpath.name.removesuffix(".types.csv") + ".meta.json")
+
+
+def write_traffic(
+    tracks: Tracks,
+    vehicles: pd.DataFrame,
+    path: str | Path,
+    *,
+    meta: Mapping[str, Any] | None = None,
+) -> tuple[Path, Path]:
     """Write tracks as NGSIM text (``.gz`` compresses) and the types table beside it.
+
+    ``meta`` (JSON-ready: ``sumo_release`` and the settings that made the traffic) goes to
+    ``FILE.meta.json``; sorted keys and no time stamp, so one seed gives identical files.
 
     Returns
     -------
@@ -63,7 +84,29 @@ def write_traffic(tracks: Tracks, vehicles: pd.DataFrame, path: str | Path) -> t
     vehicles.sort_values("vehicle_id").to_csv(
         tpath, index=False, float_format="%.6g", lineterminator="\n"
     )
+    if meta is not None:
+        meta_path(path).write_text(json.dumps(dict(meta), indent=1, sort_keys=True) + "\n")
     return path, tpath
+
+
+def read_traffic_meta(tracks_path: str | Path) -> dict[str, Any]:
+    """``FILE.meta.json`` of a traffic file, or ``{}`` when it has none (older files).
+
+    Raises
+    ------
+    TrackDataError
+        If the file is there but is not a JSON object.
+    """
+    p = meta_path(tracks_path)
+    if not p.is_file():
+        return {}
+    try:
+        doc = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise TrackDataError(f"not JSON: {exc}", source=str(p)) from None
+    if not isinstance(doc, dict):
+        raise TrackDataError("not a JSON object", source=str(p))
+    return doc
 
 
 def read_driver_types(path: str | Path) -> pd.DataFrame:

@@ -106,7 +106,7 @@ def run_navigation(
 
     from analysis.navigation.closed_loop import EpisodeConfig
     from analysis.navigation.closed_loop.report import cells_frame, summary_markdown
-    from analysis.navigation.closed_loop.runner import run_episodes
+    from analysis.navigation.closed_loop.runner import releases_of, run_episodes
     from analysis.navigation.closed_loop.stats import summarise, targets
     from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, load_tuned
 
@@ -156,6 +156,7 @@ def run_navigation(
         "n_seeds": len(seeds),
         "model": model,
         "model_feature_set": getattr(fit, "feature_set", None),
+        "sumo_release": releases_of(episodes),
         "weights": tuned_from or "defaults (untuned)",
         "duration_s": tpl.duration_s,
         "warmup_s": tpl.warmup_s,
@@ -167,8 +168,8 @@ def run_navigation(
     header = (
         f"Closed loop, seeds {min(seeds)}..{max(seeds)} ({len(seeds)} per situation × policy), "
         f"{tpl.duration_s:g} s controlled per episode, model {model}, weights "
-        f"{'tuned on seeds ' + str(tuned_from['training_seeds']) if tuned_from else 'default'}."
-        "\n"
+        f"{'tuned on seeds ' + str(tuned_from['training_seeds']) if tuned_from else 'default'}, "
+        f"SUMO {summary['settings']['sumo_release']}.\n"
     )
     (out / "summary.md").write_text(summary_markdown(summary, header=header))
     if clips:

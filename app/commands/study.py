@@ -113,7 +113,12 @@ def run_study(
         mix=parse_mix(DEFAULT_MIX),
         seed=seed,
     )
-    tracks_file, types_file = write_traffic(result.tracks, result.vehicles, traffic_file)
+    simulator = {"sumo_release": result.sumo_release}
+    tracks_file, types_file = write_traffic(
+        result.tracks, result.vehicles, traffic_file,
+        meta={**simulator, "settings": {"minutes": minutes, "lanes": lanes,
+                                        "demand_vphpl": demand_vphpl, "seed": seed}},
+    )  # fmt: skip
     counts = result.vehicles["driver_type"].value_counts().sort_index().to_dict()
     typer.echo(f"traffic: {result.tracks.n_vehicles} vehicles {counts} -> {tracks_file}")
 
@@ -195,7 +200,8 @@ def run_study(
         for feature_set, body in bodies.items():
             fit = post_fit(body)
             path = out / FIT_FILES[feature_set]
-            path.write_text(json.dumps(fit, indent=1, sort_keys=True))
+            # the §10 payload plus the simulator that made the rated traffic (loaders ignore it)
+            path.write_text(json.dumps({**fit, "simulator": simulator}, indent=1, sort_keys=True))
             fits[feature_set] = {
                 "id": fit["id"],
                 "path": str(path),
@@ -219,6 +225,7 @@ def run_study(
         log.close()
     study = {
         "seed": seed,
+        "simulator": simulator,
         "traffic": {
             "file": str(tracks_file),
             "types": str(types_file),

@@ -37,7 +37,8 @@ def simulate_traffic_command(
 ) -> None:
     """Simulate freeway traffic of known driver types in SUMO and write it in NGSIM format.
 
-    Also writes FILE.types.csv (vehicle_id, driver_type, SUMO parameters) beside the tracks.
+    Also writes FILE.types.csv (vehicle_id, driver_type, SUMO parameters) and FILE.meta.json
+    (the SUMO release and these settings) beside the tracks.
     """
     from analysis.simulation import (
         DEFAULT_MIX,
@@ -71,11 +72,19 @@ def simulate_traffic_command(
             )  # fmt: skip
     except (SimulationError, ValueError) as err:
         fail(str(err), code=1)
-    tracks_file, types_file = write_traffic(result.tracks, result.vehicles, out)
+    meta = {
+        "sumo_release": result.sumo_release,
+        "settings": {
+            "minutes": minutes, "lanes": lanes, "length_m": length_m,
+            "mix": dict(shares), "demand_vphpl": demand, "seed": seed,
+            "on_ramp": on_ramp, "warmup_s": warmup_s, "lateral_resolution_m": lateral_resolution,
+        },
+    }  # fmt: skip
+    tracks_file, types_file = write_traffic(result.tracks, result.vehicles, out, meta=meta)
     counts = result.vehicles["driver_type"].value_counts().sort_index()
     typer.echo(
         f"wrote {tracks_file} ({result.tracks.n_vehicles} vehicles, {len(result.tracks)} rows, "
-        f"{tracks_file.stat().st_size} bytes) and {types_file}; "
+        f"{tracks_file.stat().st_size} bytes) and {types_file}, SUMO {result.sumo_release}; "
         + ", ".join(f"{k}={v}" for k, v in counts.items())
     )
 

@@ -172,38 +172,31 @@ def test_sumo_fcd_output_matches_the_in_process_recording(tmp_path: Path) -> Non
     assert (m["lane_fcd"] == m["lane"]).mean() > 0.999
 
 
-def test_documented_command_regenerates_the_committed_sample(tmp_path: Path) -> None:
-    import libsumo
+def test_installed_sumo_is_the_one_locked_release() -> None:
+    from analysis.simulation.release import EXPECTED_SUMO_RELEASE, installed_sumo_release
 
-    from analysis.simulation.figures import mann_whitney_auc, window_features
+    found = installed_sumo_release()
+    assert found.consistent, found.describe()
+    assert found.release == EXPECTED_SUMO_RELEASE, found.describe()
+
+
+def test_documented_command_regenerates_the_committed_sample(tmp_path: Path) -> None:
+    from analysis.simulation.release import EXPECTED_SUMO_RELEASE
     from analysis.simulation.sample import (
         SAMPLE_MINUTES,
         SAMPLE_SEED,
-        SAMPLE_SUMO_VERSION,
         SAMPLE_TRAFFIC,
         SAMPLE_TRAFFIC_TYPES,
+        read_traffic_meta,
     )
 
+    # the sample names the release that wrote it; byte identity holds for that release only
+    assert read_traffic_meta(SAMPLE_TRAFFIC)["sumo_release"] == EXPECTED_SUMO_RELEASE
     r = simulate_traffic(minutes=SAMPLE_MINUTES, seed=SAMPLE_SEED)
+    assert r.sumo_release == EXPECTED_SUMO_RELEASE
     out, types = write_traffic(r.tracks, r.vehicles, tmp_path / "sample_traffic.txt.gz")
-    running = libsumo.getVersion()[1].split()[-1]
-    if running == SAMPLE_SUMO_VERSION:
-        assert _sha(out) == _sha(SAMPLE_TRAFFIC)
-        assert _sha(types) == _sha(SAMPLE_TRAFFIC_TYPES)
-        return
-    # another SUMO release moves cars differently: the types must still separate
-    t = window_features(r.tracks, r.vehicles, window_s=10.0)
-    for feature, a, b in [
-        ("j_l", "weaving", "careful"),
-        ("s_center", "weaving", "careful"),
-        ("v_avg", "aggressive", "timid"),
-        ("v_nei", "aggressive", "timid"),
-    ]:
-        auc = mann_whitney_auc(
-            t.loc[t["driver_type"] == a, feature], t.loc[t["driver_type"] == b, feature]
-        )
-        print(f"SUMO {running}: AUC {feature} {a} > {b}: {auc:.3f}")
-        assert auc >= 0.9
+    assert _sha(out) == _sha(SAMPLE_TRAFFIC)
+    assert _sha(types) == _sha(SAMPLE_TRAFFIC_TYPES)
 
 
 def test_on_step_hook_drives_a_placed_ego(tmp_path: Path) -> None:

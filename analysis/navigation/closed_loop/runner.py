@@ -12,6 +12,10 @@ Resuming: rows already in the output file with the same ``config_key`` (a digest
 setting but situation, policy and seed, :meth:`EpisodeConfig.key`) are kept and not re-run.
 Each finished episode is appended at once, so an interrupted run loses at most the episodes
 in flight; the file is rewritten sorted at the end.
+
+Every row names the SUMO release that ran it (``sumo_release``). A file whose rows name another
+release (or none: files from before the column) is refused rather than resumed: two releases
+are two simulations, and a table mixing them would differ silently from either.
 """
 
 from __future__ import annotations
@@ -24,12 +28,21 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.navigation.closed_loop.config import EpisodeConfig
+from analysis.simulation.release import sumo_release
 
 if TYPE_CHECKING:
     from analysis.mapping import Fit
 
-__all__ = ["ORDER", "episode_row", "read_episodes", "run_episodes"]
+__all__ = [
+    "ORDER",
+    "check_same_release",
+    "episode_row",
+    "read_episodes",
+    "releases_of",
+    "run_episodes",
+]
 
 #: Row order of ``episodes.csv``.
 ORDER: tuple[str, ...] = ("situation", "policy", "seed")
@@ -37,9 +50,27 @@ ORDER: tuple[str, ...] = ("situation", "policy", "seed")
 _FIT: Any = None
 
 
-def episode_row(cfg: EpisodeConfig, metrics: dict[str, float]) -> dict[str, Any]:
-    """One ``episodes.csv`` row: the config's columns, then the metrics."""
-    return {**cfg.row(), **metrics}
+def episode_row(cfg: EpisodeConfig, metrics: dict[str, float], *, release: str) -> dict[str, Any]:
+    """One ``episodes.csv`` row: the config's columns, the SUMO release, then the metrics."""
+    return {**cfg.row(), "sumo_release": release, **metrics}
+
+
+def releases_of(episodes: pd.DataFrame) -> str:
+    """The SUMO release the rows name (``"unrecorded"`` for files from before the column)."""
+    if "sumo_release" not in episodes.columns or not len(episodes):
+        return "unrecorded"
+    return ", ".join(sorted({str(v) for v in episodes["sumo_release"]}))
+
+
+def check_same_release(have: pd.DataFrame, path: Path, release: str) -> None:
+    """Refuse to resume ``path`` when its rows were made with another SUMO release."""
+    found = releases_of(have)
+    if found != release:
+        raise InputError(
+            f"{path}: its episodes were run with SUMO {found} and this is "
+            f"SUMO {release}; two releases simulate differently, so they are not resumed into "
+            f"one table: write to a new --out"
+        )
 
 
 def _init(fit: Fit) -> None:
@@ -55,7 +86,7 @@ def _run_one(cfg: EpisodeConfig) -> dict[str, Any]:
         res = run_episode(cfg, fit=_FIT)
     except SimulationError as exc:
         return {**cfg.row(), "error": str(exc)}
-    return episode_row(cfg, res.metrics)
+    return episode_row(cfg, res.metrics, release=sumo_release())
 
 
 def read_episodes(path: str | Path) -> pd.DataFrame:
@@ -106,6 +137,8 @@ def run_episodes(
     have = read_episodes(out) if out is not None and out.exists() else pd.DataFrame()
     done: set[tuple[str, str, int, str]] = set()
     if len(have):
+        assert out is not None
+        check_same_release(have, out, sumo_release())
         done = {
             (str(r.situation), str(r.policy), int(r.seed), str(r.config_key))
             for r in have.itertuples()

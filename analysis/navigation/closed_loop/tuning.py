@@ -38,7 +38,7 @@ from analysis.navigation.closed_loop.config import (
     EpisodeConfig,
     PolicyWeights,
 )
-from analysis.navigation.closed_loop.runner import run_episodes
+from analysis.navigation.closed_loop.runner import releases_of, run_episodes
 
 if TYPE_CHECKING:
     from analysis.mapping import Fit
@@ -161,6 +161,7 @@ def tune(
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "training_seeds": [int(s) for s in seeds],
         "situations": list(situations),
+        "sumo_release": releases_of(rows),
         "model": model,
         "objective": (
             f"mean exposure_high_risk_s + {COLLISION_PENALTY_S:g} x mean collisions over the "
