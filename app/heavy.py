@@ -28,7 +28,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
@@ -149,11 +149,11 @@ class HeavyPool:
                 )
             return executor
 
-    def prewarm(self) -> None:
-        """Start the worker processes now rather than on the first heavy request."""
+    def prewarm(self) -> list[Future[Any]]:
+        """Start the worker processes now rather than on the first heavy request; the futures
+        finish once each process is up (the server does not wait for them)."""
         pool = self._pool()
-        for _ in range(self.workers):
-            pool.submit(_ping)
+        return [pool.submit(_ping) for _ in range(self.workers)]
 
     async def run(self, fn: Callable[..., T], /, *args: Any) -> T:
         """``fn(*args)`` in a worker process; ``fn`` and its arguments must pickle."""

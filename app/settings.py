@@ -75,6 +75,15 @@ class Settings(BaseSettings):
         description="An unrated assignment counts towards a clip's load for this long after "
         "its participant started [h]; abandoned sessions stop blocking clips after that.",
     )
+    assignment_seed: int | None = Field(
+        default=None,
+        ge=0,
+        le=2**63 - 1,
+        description="Simulated studies and tests only: participant k's assignment seed and id "
+        "derive from this and k (the k-th participant stored), so a study whose participants "
+        "arrive one at a time is the same study on every run. Unset with real participants: "
+        "their ids would be predictable.",
+    )
     # Clip assignment (docs/survey.md, "Adaptive assignment"). Balanced spreads ratings evenly;
     # adaptive spends them where they most sharpen the fitted map, and assumes its form.
     assignment: Literal["balanced", "adaptive"] = Field(

@@ -471,24 +471,15 @@ def render_clip(task: _Task) -> str:
 
 def _render_on_dask(tasks: list[_Task], scheduler: str, finished: Callable[[str], None]) -> None:
     """Render ``tasks`` as Dask tasks on the cluster at ``scheduler``, reporting each finish."""
-    from distributed import Client, LocalCluster
     from distributed import as_completed as dask_completed
 
-    # "local", as for `tdbm features --scheduler`: a LocalCluster of one process per core.
-    cluster = (
-        LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None)
-        if scheduler == "local"
-        else None
-    )
-    try:
-        with Client(cluster if cluster is not None else scheduler) as client:
-            # pure=False: two clips are never "the same computation" to Dask's cache.
-            futures = client.map(render_clip, tasks, pure=False)
-            for fut in dask_completed(futures):
-                finished(fut.result())
-    finally:
-        if cluster is not None:
-            cluster.close()
+    from analysis.cluster import dask_client
+
+    with dask_client(scheduler) as client:
+        # pure=False: two clips are never "the same computation" to Dask's cache.
+        futures = client.map(render_clip, tasks, pure=False)
+        for fut in dask_completed(futures):
+            finished(fut.result())
 
 
 def _road_json(road: RoadSection) -> dict[str, int | float | None]:

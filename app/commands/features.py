@@ -107,16 +107,10 @@ def features_table_on_cluster(
     feature_set: str = DEFAULT_FEATURE_SET,
 ) -> pd.DataFrame:
     """The same table, computed as Dask tasks (``scheduler``: ``local`` or an address)."""
-    from distributed import Client, LocalCluster
-
+    from analysis.cluster import dask_client
     from analysis.scale import features_on_cluster
 
-    if scheduler == "local":
-        cluster = LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
-    else:
-        cluster, client = None, Client(scheduler, timeout="10s")
-    try:
+    with dask_client(scheduler) as client:
         sites = features_on_cluster(
             [str(p) for p in paths],
             client=client,
@@ -126,10 +120,6 @@ def features_table_on_cluster(
             partition_s=partition_s,
             feature_set=feature_set,
         )
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
     by_name = {str(p): p for p in paths}
     results = []
     for site in sites:

@@ -99,6 +99,7 @@ def run_navigation(
     duration_s: float | None = None,
     clips: bool = True,
     n_boot: int = 2000,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """Run the episodes (resuming ``out/episodes.csv``) and write the summary files; return
     the summary."""
@@ -142,7 +143,7 @@ def run_navigation(
     out.mkdir(parents=True, exist_ok=True)
     episodes = run_episodes(
         configs, fit=fit, workers=workers, out_csv=out / "episodes.csv",
-        progress=_printer(len(configs)),
+        progress=_printer(len(configs)), scheduler=scheduler,
     )  # fmt: skip
     failures = list(episodes.attrs.get("failures", []))
     for f in failures:
@@ -235,6 +236,13 @@ def register(cli: typer.Typer) -> None:
             typer.Option(help="tuned (the committed file), default (untuned) or a weights JSON"),
         ] = "tuned",
         workers: Annotated[int, typer.Option(min=1, max=64, help="processes")] = 1,
+        scheduler: Annotated[
+            str | None,
+            typer.Option(
+                help="run the episodes as Dask tasks: 'local' (a LocalCluster) or a scheduler "
+                "address (tcp://host:8786); --workers is then unused"
+            ),
+        ] = None,
         out: Annotated[Path, typer.Option(help="output folder")] = Path("navigation"),
         duration: Annotated[
             float | None, typer.Option(min=1.0, max=600.0, help="controlled seconds per episode")
@@ -258,12 +266,12 @@ def register(cli: typer.Typer) -> None:
         seed_list = list(range(seed_offset, seed_offset + seeds))
         try:
             if tune:
-                _tune(sits, seed_list, model, weights, workers, out, duration)
+                _tune(sits, seed_list, model, weights, workers, out, duration, scheduler)
                 return
             run_navigation(
                 situations=sits, policies=pols, seeds=seed_list, out=out, model=model,
                 weights=weights, workers=workers, duration_s=duration, clips=clips,
-                n_boot=bootstrap,
+                n_boot=bootstrap, scheduler=scheduler,
             )  # fmt: skip
         except TdbmError as exc:  # SimulationError (SUMO) and every InputError
             fail(str(exc))
@@ -278,6 +286,7 @@ def _tune(
     workers: int,
     out: Path,
     duration: float | None,
+    scheduler: str | None,
 ) -> None:
     from dataclasses import replace
 
@@ -299,7 +308,7 @@ def _tune(
     doc = tune(
         seeds=seeds, situations=sits, fit=load_model(model), model=model, workers=workers,
         work_csv=out / "tuning_episodes.csv", out_json=target, template=tpl,
-        progress=_printer(total),
+        progress=_printer(total), scheduler=scheduler,
     )  # fmt: skip
     for p, entry in doc["policies"].items():
         typer.echo(f"{p}: {entry['weights']}")

@@ -16,6 +16,11 @@
 Writes ``DIR/fit_paper.json`` and ``DIR/fit_extended.json`` (the stored fit payloads, which
 ``tdbm navigate --model PATH`` and :func:`analysis.mapping.Fit.from_dict` read) and
 ``DIR/study.json`` (what was run and the fit ids), and prints the fit ids.
+
+One ``--seed``, one study: the traffic, the clips and the raters' answers are seeded, the server
+derives participant k's assignment seed and id from the seed and k (``TDBM_ASSIGNMENT_SEED``),
+and the raters take the survey one after another, so every run stores the same responses and
+makes the same fits (only ``created_at`` differs).
 """
 
 from __future__ import annotations
@@ -144,6 +149,8 @@ def run_study(
         "TDBM_CLIPS_DIR": str(clips_dir.resolve()),
         "TDBM_CLIPS_PER_PARTICIPANT": str(clips_per_participant),
         "TDBM_ATTENTION_CHECKS": str(attention_checks),
+        # participant k's assignment seed and id follow from the study seed and k ...
+        "TDBM_ASSIGNMENT_SEED": str(seed),
     }
     log = (out / "server.log").open("wb")
     server = subprocess.Popen(
@@ -167,6 +174,9 @@ def run_study(
             answer_from="type",
             types=read_driver_types(types_file),
             seed=seed,
+            # ... and raters arrive one at a time, so k, the loads each one sees and hence
+            # every assignment are the same on every run: one seed, one study, one fit
+            workers=1,
         )
         typer.echo(
             f"raters: {report.participants} participants stored {report.responses} responses "

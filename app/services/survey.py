@@ -42,6 +42,7 @@ platform's per-attempt id together with the participant's id (Prolific ``SESSION
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import secrets
 from dataclasses import dataclass
@@ -287,6 +288,24 @@ def balanced_choice(loads: dict[str, int], n: int, rng: np.random.Generator) -> 
     return [chosen[i] for i in rng.permutation(len(chosen))]
 
 
+def seeded_identity(assignment_seed: int, ordinal: int) -> tuple[int, str]:
+    """The assignment seed and participant id of the ``ordinal``-th participant (0-based) of a
+    seeded study (``TDBM_ASSIGNMENT_SEED``): a digest of both, so neither depends on the clock,
+    the process or the other participants."""
+    digest = hashlib.sha256(f"tdbm-participant:{assignment_seed}:{ordinal}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") >> 1, digest[8:20].hex()
+
+
+def _new_identity(session: Session, settings: Settings, seed: int | None) -> tuple[int, str]:
+    """A new participant's (seed, id): given seed or random, unless the study is seeded."""
+    if settings.assignment_seed is None:
+        return (secrets.randbits(63) if seed is None else seed), secrets.token_hex(12)
+    # inside the write transaction and the assignment lock, so the count is this arrival's
+    ordinal = session.scalar(select(func.count()).select_from(Participant)) or 0
+    derived_seed, participant_id = seeded_identity(settings.assignment_seed, int(ordinal))
+    return (derived_seed if seed is None else seed), participant_id
+
+
 def create_participant(
     session: Session,
     settings: Settings,
@@ -314,12 +333,11 @@ def create_participant(
     if not loads:
         session.rollback()
         raise NoClipsError("no clips have been imported yet (tdbm clips import DIR/manifest.json)")
-    seed = secrets.randbits(63) if seed is None else seed
+    seed, participant_id = _new_identity(session, settings, seed)
     rng = np.random.default_rng(seed)
     chosen, mode = choose_clips(session, settings, loads, rng)
     n_checks = min(settings.attention_checks, len(chosen))
     check_positions = set((rng.choice(len(chosen), n_checks, replace=False) + 1).tolist())
-    participant_id = secrets.token_hex(12)
     token = f"{participant_id}.{secrets.token_urlsafe(24)}"
     now = utcnow()
     participant = Participant(

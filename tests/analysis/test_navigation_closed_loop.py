@@ -16,6 +16,7 @@ import pytest
 
 from analysis.navigation.closed_loop import EpisodeConfig, run_episode
 from analysis.navigation.closed_loop.runner import read_episodes, run_episodes
+from analysis.simulation.release import sumo_release
 
 pytestmark = pytest.mark.sumo
 
@@ -133,6 +134,20 @@ def test_results_do_not_depend_on_the_worker_count(style_fit, tmp_path: Path) ->
     longer = [replace(configs[0], duration_s=3.5)]
     run_episodes(longer, fit=style_fit, workers=1, out_csv=tmp_path / "w1.csv")
     assert len(read_episodes(tmp_path / "w1.csv")) == 3
+
+
+def test_a_dask_cluster_writes_the_same_episodes_file(style_fit, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    pytest.importorskip("distributed")
+    short = {**SHORT, "duration_s": 3.0}
+    configs = [
+        EpisodeConfig(situation="d", policy="tdbm-online", seed=5, **short),
+        EpisodeConfig(situation="a", policy="autonovi", seed=6, **short),
+    ]
+    here = run_episodes(configs, fit=style_fit, workers=1, out_csv=tmp_path / "here.csv")
+    dask = run_episodes(configs, fit=style_fit, scheduler="local", out_csv=tmp_path / "dask.csv")
+    pd.testing.assert_frame_equal(here, dask)
+    assert (tmp_path / "here.csv").read_bytes() == (tmp_path / "dask.csv").read_bytes()
+    assert set(dask["sumo_release"]) == {sumo_release()}
 
 
 def test_episode_clip_is_h264_with_one_frame_per_step(tailgater, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

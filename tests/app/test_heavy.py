@@ -20,9 +20,13 @@ def test_a_job_over_the_run_limit_is_a_busy_error_and_keeps_its_slot(tmp_path: P
     url = f"sqlite:///{tmp_path / 'heavy.db'}"
     upgrade(url)  # the workers open an engine on it
     pool = HeavyPool(url, workers=1, queue=1, wait_s=30.0, run_s=1.0)
+    # the process is up before the 1 s limit applies: spawning it (imports and all) may take
+    # longer than that on a loaded machine
+    for started in pool.prewarm():
+        started.result(timeout=120)
 
     async def scenario() -> tuple[int, float, float]:
-        assert await pool.run(operator.add, 2, 3) == 5  # the process is up (spawned, warm)
+        assert await pool.run(operator.add, 2, 3) == 5  # the process is warm
         t0 = time.monotonic()
         with pytest.raises(HeavyBusyError, match="longer than 1 s"):
             await pool.run(time.sleep, 3.0)

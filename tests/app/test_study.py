@@ -63,3 +63,41 @@ def test_study_simulate_end_to_end(tmp_path: Path) -> None:
     assert not any(RATE_TWINS.get(k) in chosen for k in chosen)
     for fit in (paper, extended):
         assert Fit.from_dict(fit).feature_set == fit["feature_set"]
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_one_seed_gives_the_same_study_and_the_same_fits(tmp_path: Path) -> None:
+    pytest.importorskip("libsumo")
+    from app.cli import cli
+    from app.services.survey import seeded_identity
+
+    def run(name: str) -> tuple[dict[str, object], list[tuple[object, ...]]]:
+        out = tmp_path / name
+        args = ["study", "simulate", "--out", str(out), "--minutes", "1", "--clips", "12"]
+        args += ["--raters", "14", "--clips-per-participant", "6", "--seed", "5"]
+        args += ["--n-boot", "20", "--extended-threshold", "-1.0", "--workers", "2"]
+        result = CliRunner().invoke(cli, args)
+        assert result.exit_code == 0, result.output
+        fits = {}
+        for name_ in ("fit_paper.json", "fit_extended.json"):
+            fit = json.loads((out / name_).read_text())
+            fit.pop("created_at")
+            fits[name_] = fit
+        with sqlite3.connect(out / "study.db") as db:
+            rows = db.execute(
+                "SELECT r.participant_id, r.clip_id, r.aggressive, r.far, p.seed "
+                "FROM responses r JOIN participants p ON p.id = r.participant_id ORDER BY r.id"
+            ).fetchall()
+        return fits, rows
+
+    fits_1, rows_1 = run("first")
+    fits_2, rows_2 = run("second")
+    assert rows_1 == rows_2
+    assert fits_1 == fits_2
+    # participant k's id and seed are the documented digest of (seed, k)
+    first_ids = list(dict.fromkeys(r[0] for r in rows_1))
+    for k, pid in enumerate(first_ids[:3]):
+        seed, expected_id = seeded_identity(5, k)
+        assert pid == expected_id
+        assert next(r[4] for r in rows_1 if r[0] == pid) == seed

@@ -2,8 +2,10 @@
 
 libsumo runs one simulation per process, so episodes run in a
 :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start method (a fresh
-interpreter per worker: no libsumo state is inherited). Each worker loads the model once
-(passed pickled to its initializer). An episode's randomness comes from its own seed only
+interpreter per worker: no libsumo state is inherited), or as Dask tasks on the single-threaded
+worker processes of a cluster (``scheduler``: an address, or ``"local"`` for a LocalCluster,
+:mod:`analysis.cluster`). Each worker gets the model once (pickled to the pool's initializer, or
+scattered to every Dask worker). An episode's randomness comes from its own seed only
 (SUMO's seed and ``default_rng([seed, situation])``), so a row does not depend on the worker
 that ran it or on the order; rows are written sorted by situation, policy and seed, so the
 file is the same for any worker count.
@@ -78,15 +80,35 @@ def _init(fit: Fit) -> None:
     _FIT = fit
 
 
-def _run_one(cfg: EpisodeConfig) -> dict[str, Any]:
+def _run_one(cfg: EpisodeConfig, fit: Fit | None = None) -> dict[str, Any]:
     from analysis.navigation.closed_loop.episode import run_episode
     from analysis.simulation import SimulationError
 
     try:
-        res = run_episode(cfg, fit=_FIT)
+        res = run_episode(cfg, fit=_FIT if fit is None else fit)
     except SimulationError as exc:
         return {**cfg.row(), "error": str(exc)}
     return episode_row(cfg, res.metrics, release=sumo_release())
+
+
+def _run_on_dask(
+    todo: Sequence[EpisodeConfig],
+    fit: Fit,
+    scheduler: str,
+    finished: Callable[[dict[str, Any]], None],
+) -> None:
+    """Run ``todo`` as Dask tasks, reporting each row as it finishes (in any order: the file is
+    sorted at the end, so it is the same for any scheduler)."""
+    from distributed import as_completed
+
+    from analysis.cluster import dask_client
+
+    with dask_client(scheduler) as client:
+        shared_fit = client.scatter(fit, broadcast=True)
+        # pure=False: two episodes are never "the same computation" to Dask's cache
+        futures = client.map(_run_one, list(todo), fit=shared_fit, pure=False)
+        for future in as_completed(futures):
+            finished(future.result())
 
 
 def read_episodes(path: str | Path) -> pd.DataFrame:
@@ -108,6 +130,7 @@ def run_episodes(
     workers: int = 1,
     out_csv: str | Path | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    scheduler: str | None = None,
 ) -> pd.DataFrame:
     """Run every config not already in ``out_csv``; return all rows of these configs, sorted.
 
@@ -117,11 +140,13 @@ def run_episodes(
     fit : analysis.mapping.Fit
         The model of ``tdbm-online`` / ``tdbm-oracle``.
     workers : int
-        Processes (1 = run in this process).
+        Processes (1 = run in this process); ignored with ``scheduler``.
     out_csv : path, optional
         Results file, read to resume and appended to as episodes finish.
     progress : callable, optional
         Called with each finished row (also rows that failed, with an ``error`` column).
+    scheduler : str, optional
+        Run as Dask tasks on the cluster at this address, or on a LocalCluster (``"local"``).
 
     Returns
     -------
@@ -163,7 +188,10 @@ def run_episodes(
         if progress is not None:
             progress(row)
 
-    if workers == 1:
+    if scheduler is not None:
+        if todo:
+            _run_on_dask(todo, fit, scheduler, finished)
+    elif workers == 1:
         _init(fit)
         for c in todo:  # whole SUMO runs, one at a time in this process
             finished(_run_one(c))

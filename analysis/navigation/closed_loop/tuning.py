@@ -131,9 +131,11 @@ def tune(
     policies: Sequence[str] = TUNED_POLICIES,
     template: EpisodeConfig | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """Run the grid search on the training ``seeds`` and write the chosen weights to
-    ``out_json`` (every episode goes to ``work_csv``, resumable)."""
+    ``out_json`` (every episode goes to ``work_csv``, resumable; ``workers`` processes, or Dask
+    tasks with ``scheduler``, as :func:`run_episodes`)."""
     tpl = template or EpisodeConfig(situation="a", policy="base", seed=0)
     configs: list[EpisodeConfig] = []
     for sit in situations:
@@ -145,7 +147,9 @@ def tune(
             for sit in situations:
                 for s in seeds:
                     configs.append(replace(tpl, situation=sit, policy=p, seed=s, weights=w))
-    rows = run_episodes(configs, fit=fit, workers=workers, out_csv=work_csv, progress=progress)
+    rows = run_episodes(
+        configs, fit=fit, workers=workers, out_csv=work_csv, progress=progress, scheduler=scheduler
+    )
     base = rows[rows.policy == "base"]
     chosen: dict[str, Any] = {}
     for p in policies:
