@@ -24,6 +24,20 @@ slow random drift of a few decimetres, not a sustained side-to-side motion. The 
 therefore also carries a :class:`Weave` (amplitude, period, noise): the simulation commands the
 weaving vehicles' lateral offset every step through ``vehicle.changeSublane`` so that it follows
 ``A sin(2 pi t / P + phase)`` plus a smoothed random walk (see :mod:`analysis.simulation.run`).
+
+Four more types carry the behaviours the closed loop's situations need, so that those situations
+only place drivers and what the drivers do comes from their type, as it does in any traffic they
+appear in: the *tailgater* (SUMO's ``tau`` and ``minGap``), the *cutter* (SUMO's gap acceptance
+``lcAssertive``, ``lcPushy`` and ``minGapLat``, plus a brake check after it moves in), the
+*brake checker* (speed surging and brake-checking a close follower) and the *lane switcher*
+(lane changes back and forth). What SUMO's parameters cannot give is a
+:class:`~analysis.simulation.behaviours.Surge`, :class:`~analysis.simulation.behaviours.BrakeCheck`
+or :class:`~analysis.simulation.behaviours.LaneSwitch` of the type, commanded for every vehicle of
+it by :class:`~analysis.simulation.behaviours.BehaviourController`.
+
+The committed sample traffic keeps the four original types (:data:`DEFAULT_MIX`); the simulated
+study draws from :data:`STUDY_MIX`, which holds all eight, so raters see every behaviour the
+closed loop tests.
 """
 
 from __future__ import annotations
@@ -33,11 +47,13 @@ from dataclasses import asdict, dataclass
 from types import MappingProxyType
 
 from analysis.road import DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH
+from analysis.simulation.behaviours import BrakeCheck, LaneSwitch, Surge
 
 __all__ = [
     "DEFAULT_MIX",
     "DRIVER_TYPES",
     "EGO_TYPE",
+    "STUDY_MIX",
     "DriverType",
     "Weave",
     "parse_mix",
@@ -87,6 +103,9 @@ class DriverType:
     width: float = DEFAULT_VEHICLE_WIDTH
     color: str = "0.7,0.7,0.7"
     weave: Weave | None = None
+    surge: Surge | None = None
+    brake_check: BrakeCheck | None = None
+    lane_switch: LaneSwitch | None = None
     #: further SUMO ``<vType>`` attributes as (name, value) pairs, written verbatim
     sumo_extra: tuple[tuple[str, str], ...] = ()
 
@@ -119,14 +138,32 @@ class DriverType:
 
     def as_record(self) -> dict[str, object]:
         """Flat parameters for the ``.types.csv`` file (no ``reason``; weave flattened)."""
-        skip = {"reason", "weave", "color", "sumo_extra"}
+        skip = {"reason", "weave", "color", "sumo_extra", "surge", "brake_check", "lane_switch"}
         rec = {k: v for k, v in asdict(self).items() if k not in skip}
         rec["sumo_extra"] = " ".join(f"{k}={v}" for k, v in self.sumo_extra)
         rec["weave_amplitude_m"] = self.weave.amplitude_m if self.weave else 0.0
         rec["weave_period_min_s"] = self.weave.period_s[0] if self.weave else 0.0
         rec["weave_period_max_s"] = self.weave.period_s[1] if self.weave else 0.0
         rec["weave_noise_m"] = self.weave.noise_m if self.weave else 0.0
-        return rec
+        return {**rec, **self._behaviour_record()}
+
+    def _behaviour_record(self) -> dict[str, float]:
+        """The behaviours' parameters, 0 where the type has none (columns of ``.types.csv``)."""
+        s, b, w = self.surge, self.brake_check, self.lane_switch
+        return {
+            "surge_high_factor": s.high_factor if s else 0.0,
+            "surge_low_factor": s.low_factor if s else 0.0,
+            "surge_hold_min_s": s.hold_s[0] if s else 0.0,
+            "surge_hold_max_s": s.hold_s[1] if s else 0.0,
+            "surge_decel": s.decel if s else 0.0,
+            "brake_check_headway_s": b.trigger_headway_s if b else 0.0,
+            "brake_check_decel": b.decel if b else 0.0,
+            "brake_check_drop_mps": b.speed_drop_mps if b else 0.0,
+            "brake_check_hold_s": b.hold_s if b else 0.0,
+            "brake_check_rate_per_min": b.rate_per_min if b else 0.0,
+            "lane_switch_period_min_s": w.period_s[0] if w else 0.0,
+            "lane_switch_period_max_s": w.period_s[1] if w else 0.0,
+        }
 
 
 #: The four driver types of the sample traffic, by name.
@@ -231,6 +268,126 @@ DRIVER_TYPES: Mapping[str, DriverType] = MappingProxyType(
                 color="1,0.8,0",
                 weave=Weave(amplitude_m=0.7, period_s=(3.0, 6.0), noise_m=0.15),
             ),
+            DriverType(
+                name="tailgater",
+                reason=(
+                    "follows at a 0.3 s headway with a 0.5 m standstill gap and wants 15 % over "
+                    "the limit, so it closes up on whoever is ahead of it and stays there: it "
+                    "never changes lanes to go faster (it pushes instead), little cooperation"
+                ),
+                tau=0.3,
+                accel=3.0,
+                decel=6.0,
+                sigma=0.2,
+                speed_factor=1.15,
+                speed_dev=0.05,
+                min_gap=0.5,
+                lc_assertive=1.5,
+                lc_speed_gain=0.0,
+                lc_cooperative=0.2,
+                lc_keep_right=0.2,
+                lc_sigma=0.0,
+                lat_alignment="center",
+                max_speed_lat=1.0,
+                color="0.9,0.3,0.6",
+            ),
+            DriverType(
+                name="cutter",
+                reason=(
+                    "cuts in at small gaps: very assertive (lcAssertive 10 accepts a tenth of "
+                    "the usual gap), pushy sideways (lcPushy 1, 0.3 m lateral gap), no "
+                    "cooperation, eager for speed (20 % over the limit, looks 5 s ahead, "
+                    "overtakes on the right), and brakes (5 m/s², 5 m/s off for 2 s) when the "
+                    "car behind is within 1 s, as it is right after a cut-in"
+                ),
+                tau=0.6,
+                accel=3.5,
+                decel=6.0,
+                sigma=0.2,
+                speed_factor=1.2,
+                speed_dev=0.05,
+                min_gap=1.0,
+                lc_assertive=10.0,
+                lc_speed_gain=10.0,
+                lc_cooperative=0.0,
+                lc_keep_right=0.0,
+                lc_sigma=0.0,
+                lat_alignment="center",
+                max_speed_lat=2.0,
+                color="0.8,0.1,0.1",
+                brake_check=BrakeCheck(
+                    trigger_headway_s=1.0,
+                    decel=5.0,
+                    speed_drop_mps=5.0,
+                    hold_s=2.0,
+                    rate_per_min=30.0,
+                    cooldown_s=10.0,
+                ),  # fmt: skip
+                sumo_extra=(
+                    ("lcSpeedGainLookahead", "5"),
+                    ("lcOvertakeRight", "1"),
+                    ("lcPushy", "1"),
+                    ("minGapLat", "0.3"),
+                ),
+            ),
+            DriverType(
+                name="brake_checker",
+                reason=(
+                    "surges and slows for no reason (its desired speed alternates between "
+                    "120 % and 80 % of its own every 3-6 s) and brake-checks: with a follower "
+                    "within 1.2 s it brakes at 6 m/s² by 8 m/s and holds that for 1.5 s, at "
+                    "most every 8 s; a short headway otherwise"
+                ),
+                tau=0.8,
+                accel=3.5,
+                decel=6.0,
+                sigma=0.4,
+                speed_factor=1.05,
+                speed_dev=0.05,
+                min_gap=1.5,
+                lc_assertive=1.5,
+                lc_speed_gain=1.0,
+                lc_cooperative=0.3,
+                lc_keep_right=0.5,
+                lc_sigma=0.0,
+                lat_alignment="center",
+                max_speed_lat=1.0,
+                color="0.7,0.2,0.9",
+                surge=Surge(high_factor=1.2, low_factor=0.8, hold_s=(3.0, 6.0)),
+                brake_check=BrakeCheck(
+                    trigger_headway_s=1.2,
+                    decel=6.0,
+                    speed_drop_mps=8.0,
+                    hold_s=1.5,
+                    rate_per_min=12.0,
+                    cooldown_s=8.0,
+                ),  # fmt: skip
+            ),
+            DriverType(
+                name="lane_switcher",
+                reason=(
+                    "switches lanes back and forth: asks for a lane change to a neighbouring "
+                    "lane every 3-5 s (SUMO carries it out when its safety rules allow), "
+                    "assertive enough (lcAssertive 2) to take moderate gaps, little "
+                    "cooperation, a little over the limit"
+                ),
+                tau=1.0,
+                accel=2.6,
+                decel=4.5,
+                sigma=0.4,
+                speed_factor=1.05,
+                speed_dev=0.05,
+                min_gap=2.0,
+                lc_assertive=2.0,
+                lc_speed_gain=2.0,
+                lc_cooperative=0.3,
+                lc_keep_right=0.0,
+                lc_sigma=0.2,
+                lat_alignment="center",
+                max_speed_lat=1.5,
+                color="1,0.5,0",
+                lane_switch=LaneSwitch(period_s=(3.0, 5.0)),
+            ),
         )
     }
 )
@@ -257,9 +414,24 @@ EGO_TYPE = DriverType(
     color="1,0,0",
 )
 
-#: Share of each type in the default traffic mix (``--mix``).
+#: Share of each type in the default traffic mix (``--mix``), the committed sample's.
 DEFAULT_MIX: Mapping[str, float] = MappingProxyType(
     {"aggressive": 0.15, "careful": 0.55, "timid": 0.15, "weaving": 0.15}
+)
+
+#: The simulated study's mix: every type, so raters see every behaviour the closed loop tests;
+#: a third of the drivers are of a high-risk type, as in the default mix.
+STUDY_MIX: Mapping[str, float] = MappingProxyType(
+    {
+        "aggressive": 0.06,
+        "careful": 0.5,
+        "timid": 0.15,
+        "weaving": 0.06,
+        "tailgater": 0.06,
+        "cutter": 0.06,
+        "brake_checker": 0.06,
+        "lane_switcher": 0.05,
+    }
 )
 
 

@@ -12,7 +12,22 @@ ground truth's perception model; it never reads a trajectory, a feature or a fit
 - ``erratic``: how unpredictable it is (weaving, drifting, random braking); high for weaving
   drivers.
 
-Each type has a base style (:attr:`PerceptionModel.base_style`), and the driver's own
+Each type has a base style (:attr:`PerceptionModel.base_style`), stated per behaviour:
+
+===============  ===========  =========  ==================================================
+type             aggression   erratic    why
+===============  ===========  =========  ==================================================
+aggressive       1.6          0.4        tailgates, speeds, forces lane changes
+weaving          0.1          1.6        drifts side to side: unpredictable, not pushy
+careful          −0.3         −0.4       SUMO's ordinary driver
+timid            −1.5         −0.3       hangs back, slow
+tailgater        1.5          0.1        sits on the bumper of whoever is ahead: pushy, steady
+cutter           1.8          0.7        forces into small gaps and brakes: the most hostile
+brake_checker    1.2          1.4        surges, slows and brakes at a close follower
+lane_switcher    0.6          1.5        changes lanes back and forth: unpredictable
+===============  ===========  =========  ==================================================
+
+and the driver's own
 parameters shift it away from its type's nominal values (:data:`analysis.simulation.drivers.
 DRIVER_TYPES`), so two drivers of one type are not perceived as identical:
 
@@ -96,6 +111,10 @@ class PerceptionModel:
                 "weaving": (0.1, 1.6),
                 "careful": (-0.3, -0.4),
                 "timid": (-1.5, -0.3),
+                "tailgater": (1.5, 0.1),
+                "cutter": (1.8, 0.7),
+                "brake_checker": (1.2, 1.4),
+                "lane_switcher": (0.6, 1.5),
             }
         )
     )

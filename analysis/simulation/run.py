@@ -11,6 +11,10 @@ count. ``vehicle_id`` numbers vehicles 1, 2, ... in the order SUMO inserts them;
 ``t / step`` with ``t`` SUMO's label of the state (the time the step started, as in SUMO's FCD
 output), so a vehicle departing at ``t`` appears first in frame ``t / step``.
 
+Every step, after SUMO's own step, the weaving controller commands the weaving vehicles and the
+behaviour controller (:mod:`analysis.simulation.behaviours`) the surging, brake-checking and
+lane-switching ones, wherever the run is (sample traffic, study clips, closed loop).
+
 ``libsumo`` is imported inside the functions so that importing :mod:`analysis.simulation`
 never needs SUMO (the committed sample is read without it).
 """
@@ -27,6 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.simulation.behaviours import BehaviourController
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, Weave
 from analysis.simulation.geometry import same_lane_neighbours, sumo_to_road
 from analysis.simulation.release import sumo_release
@@ -182,6 +187,7 @@ def run_scenario(
     except Exception as err:  # libsumo raises its own TraCIException / FatalSumoError
         raise SimulationError(f"SUMO failed to start on {files.config}: {err}") from None
     weaver = WeavingController(ls, seed=files.seed, step_s=files.step_s)
+    behaviours = BehaviourController(ls, seed=files.seed, step_s=files.step_s)
     numbers: dict[str, int] = {}
     info: dict[str, tuple[str, float, float, float, float]] = {}
     cols: dict[str, list[float]] = {k: [] for k in ("num", "frame", "X", "Y", "a", "v", "acc")}
@@ -209,8 +215,11 @@ def run_scenario(
                 weave = types[tname].weave if tname in types else None
                 if weave is not None:
                     weaver.add(v, numbers[v], weave)
+                if tname in types:
+                    behaviours.add(v, numbers[v], types[tname], t)
             results = ls.vehicle.getAllSubscriptionResults()
             weaver.update(t, set(results))
+            behaviours.update(t, set(results))
             if on_step is not None:
                 on_step(ls, t)
             if t < record_from_s - 1e-9:
