@@ -1,6 +1,8 @@
 """``tdbm study simulate``: the whole study, simulated, through the platform's real components.
 
-1. **Traffic with types**: SUMO freeway traffic of the default driver mix
+1. **Traffic with types**: SUMO freeway traffic of the study's driver mix (all eight types,
+   :data:`analysis.simulation.drivers.STUDY_MIX`, so raters see every behaviour the closed loop
+   tests)
    (:func:`analysis.simulation.simulate_traffic`), written as NGSIM text plus ``.types.csv``;
 2. **diverse clips** of it (:func:`renderer.clips.render_clips`, ``select="diverse"``), each
    carrying the paper's and the extended features in its manifest;
@@ -98,13 +100,13 @@ def run_study(
     import httpx
 
     from analysis.simulation import (
-        DEFAULT_MIX,
         FreewayLayout,
         parse_mix,
         read_driver_types,
         simulate_traffic,
         write_traffic,
     )
+    from analysis.simulation.drivers import STUDY_MIX
     from app.db import upgrade
     from app.services.simulate import simulate_raters
     from renderer.clips import ClipsSettings, render_clips
@@ -115,7 +117,7 @@ def run_study(
         minutes=minutes,
         layout=FreewayLayout(lanes=lanes),
         demand_vphpl=demand_vphpl,
-        mix=parse_mix(DEFAULT_MIX),
+        mix=parse_mix(STUDY_MIX),
         seed=seed,
     )
     simulator = {"sumo_release": result.sumo_release}

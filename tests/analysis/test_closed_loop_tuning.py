@@ -5,11 +5,25 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.navigation.closed_loop import EpisodeConfig, PolicyWeights, planner_config
-from analysis.navigation.closed_loop.tuning import GRIDS, choose, grid_points, load_tuned
+from analysis.navigation.closed_loop import (
+    TUNED_POLICIES,
+    EpisodeConfig,
+    PolicyWeights,
+    planner_config,
+)
+from analysis.navigation.closed_loop.tuning import (
+    GRIDS,
+    choose,
+    edge_axis,
+    extend_axis,
+    grid_points,
+    load_tuned,
+    search,
+)
 
 
 def _rows(points: dict[tuple[float, float], tuple[float, float]]) -> pd.DataFrame:
@@ -72,3 +86,45 @@ def test_weights_file_round_trip_and_planner_settings(tmp_path: Path) -> None:
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(ValueError, match="not a tuned-weights file"):
         load_tuned(tmp_path / "bad.json")
+
+
+def test_an_edge_choice_extends_its_axis_by_the_geometric_step() -> None:
+    grid = {"f_vehicle": (10.0, 50.0, 250.0, 1250.0), "autonovi_scale_m": (1.0, 3.0, 6.0)}
+    assert edge_axis({"f_vehicle": 250.0, "autonovi_scale_m": 3.0}, grid) is None
+    assert edge_axis({"f_vehicle": 1250.0, "autonovi_scale_m": 3.0}, grid) == ("f_vehicle", "high")
+    assert edge_axis({"f_vehicle": 50.0, "autonovi_scale_m": 1.0}, grid) == (
+        "autonovi_scale_m", "low",
+    )  # fmt: skip
+    assert extend_axis(grid["f_vehicle"], "high") == (10.0, 50.0, 250.0, 1250.0, 6250.0)
+    assert extend_axis(grid["f_vehicle"], "low") == (2.0, 10.0, 50.0, 250.0, 1250.0)
+
+
+def test_the_search_extends_until_its_choice_is_interior() -> None:
+    # exposure is least at F = 6250 and scale 6 m (an analytic bowl in log F): the starting
+    # grid's best F, 1250, is its edge, so the axis grows to 6250 and then 31250, where 6250
+    # is interior; the scale's best, 6, is interior from the start
+    base = pd.DataFrame({"situation": ["a", "b"], "mean_speed_mps": [28.0, 28.0]})
+    ran: list[list[dict[str, float]]] = []
+
+    def run_points(points: list[dict[str, float]]) -> pd.DataFrame:
+        ran.append(points)
+        bowl = {
+            (p["f_vehicle"], p["autonovi_scale_m"]): (
+                (np.log(p["f_vehicle"] / 6250.0)) ** 2 + (np.log(p["autonovi_scale_m"] / 6.0)) ** 2,
+                28.0,
+            )
+            for p in points
+        }
+        return _rows(bowl)
+
+    entry = search("autonovi", base, run_points)
+    assert entry["weights"]["f_vehicle"] == 6250.0
+    assert entry["weights"]["autonovi_scale_m"] == 6.0
+    assert entry["interior"] is True
+    assert [e["axis"] for e in entry["extensions"]] == ["f_vehicle", "f_vehicle"]
+    assert entry["search_grid"]["f_vehicle"][-2:] == [6250.0, 31250.0]
+    assert len(ran) == 3
+
+
+def test_every_policy_is_tuned_the_oracle_on_its_own() -> None:
+    assert set(TUNED_POLICIES) == {"autonovi", "tdbm-blind", "tdbm-online", "tdbm-oracle"}

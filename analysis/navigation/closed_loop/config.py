@@ -53,9 +53,9 @@ SITUATIONS: dict[str, str] = {
 POLICIES: tuple[str, ...] = ("autonovi", "tdbm-blind", "tdbm-online", "tdbm-oracle")
 ALL_POLICIES: tuple[str, ...] = ("base", *POLICIES)
 
-#: Policies whose weights the tuning chooses; the oracle reuses tdbm-online's (same cost, same
-#: model, only the scores' source differs), so its gain over online is the scores' alone.
-TUNED_POLICIES: tuple[str, ...] = ("autonovi", "tdbm-blind", "tdbm-online")
+#: Policies whose weights the tuning chooses, each on its own grid search (the oracle included:
+#: an upper bound tuned with another policy's weights would understate it).
+TUNED_POLICIES: tuple[str, ...] = ("autonovi", "tdbm-blind", "tdbm-online", "tdbm-oracle")
 
 #: Ground-truth driver types counted as high-risk in the metrics.
 HIGH_RISK_TYPES: frozenset[str] = frozenset({"aggressive", "weaving"})

@@ -11,8 +11,14 @@ minimises
 over the training episodes, subject to the policy's mean speed being ≥ 95 % of ``base``'s (the
 planner without any proximity cost) in *every* situation; ties go to the smaller weights.
 If no point meets the speed constraint the point with the best worst-situation speed ratio is
-taken (and the file says so). ``tdbm-oracle`` uses ``tdbm-online``'s weights: the same cost
-and model, only the scores' source differs.
+taken (and the file says so). ``tdbm-oracle`` is tuned on its own, like every other policy: an
+upper bound tuned with someone else's weights would understate what identification could give.
+
+A chosen point on an edge of its grid is not tuned: the optimum may lie past it. So while a
+policy's chosen point lies on an edge of an axis, that axis gets one more value past the edge
+(the geometric step of the two values next to it: 1250 after 250 and 1250, 2 before 10 and 50)
+and the new points run on the same seeds; at most :data:`MAX_EXTENSIONS` times per policy. The
+file records each policy's final grid, its extensions and whether the choice is interior.
 
 The result is written as JSON (``analysis/navigation/data/tuned_weights.json``): the chosen
 weights, every grid point's numbers, the training seeds, the grid, the episode settings, the
@@ -23,7 +29,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, replace
 from itertools import product
 from pathlib import Path
@@ -47,9 +53,13 @@ __all__ = [
     "COLLISION_PENALTY_S",
     "DEFAULT_TUNED_PATH",
     "GRIDS",
+    "MAX_EXTENSIONS",
     "SPEED_RATIO",
     "choose",
+    "edge_axis",
+    "extend_axis",
     "load_tuned",
+    "search",
     "tune",
 ]
 
@@ -73,17 +83,42 @@ GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
 COLLISION_PENALTY_S = 100.0
 #: Least mean speed, relative to ``base``'s, in every situation.
 SPEED_RATIO = 0.95
+#: Most extensions of one policy's grid past its edges.
+MAX_EXTENSIONS = 4
 
 
 def _grid(policy: str) -> dict[str, tuple[float, ...]]:
     return GRIDS["autonovi" if policy == "autonovi" else "tdbm"]
 
 
-def grid_points(policy: str) -> list[dict[str, float]]:
-    """Every grid point of ``policy`` as {weight name: value}."""
-    g = _grid(policy)
+def grid_points(
+    policy: str, grid: Mapping[str, Sequence[float]] | None = None
+) -> list[dict[str, float]]:
+    """Every point of ``grid`` (default: ``policy``'s starting grid) as {weight name: value}."""
+    g = _grid(policy) if grid is None else grid
     names = list(g)
     return [dict(zip(names, vals, strict=True)) for vals in product(*(g[n] for n in names))]
+
+
+def edge_axis(
+    weights: Mapping[str, float], grid: Mapping[str, Sequence[float]]
+) -> tuple[str, str] | None:
+    """The first axis whose lowest or highest value the chosen ``weights`` take, with the side
+    (``"low"`` / ``"high"``), or None when the choice is interior on every axis."""
+    for name, values in grid.items():
+        if weights[name] == max(values):
+            return name, "high"
+        if weights[name] == min(values):
+            return name, "low"
+    return None
+
+
+def extend_axis(values: Sequence[float], side: str) -> tuple[float, ...]:
+    """``values`` with one more past ``side``: the geometric step of the two values next to it."""
+    v = sorted(values)
+    if side == "high":
+        return (*v, v[-1] * v[-1] / v[-2])
+    return (v[0] * v[0] / v[1], *v)
 
 
 def choose(
@@ -119,6 +154,38 @@ def choose(
     return {n: best[n] for n in names}, table, bool(feasible)
 
 
+def search(
+    policy: str,
+    base: pd.DataFrame,
+    run_points: Callable[[list[dict[str, float]]], pd.DataFrame],
+) -> dict[str, Any]:
+    """One policy's grid search, extended past the edges it chooses (module docstring).
+
+    ``run_points(points)`` returns the training rows of those grid points (with every earlier
+    point's, as a resumed :func:`run_episodes` does). Returns the policy's entry of the weights
+    file, plus ``failures``: the episodes that failed.
+    """
+    grid = {n: tuple(v) for n, v in _grid(policy).items()}
+    extensions: list[dict[str, Any]] = []
+    while True:
+        rows = run_points(grid_points(policy, grid))
+        weights, table, feasible = choose(rows, base, policy)
+        edge = edge_axis(weights, grid)
+        if edge is None or len(extensions) >= MAX_EXTENSIONS:
+            break
+        grid[edge[0]] = extend_axis(grid[edge[0]], edge[1])
+        extensions.append({"axis": edge[0], "side": edge[1], "values": list(grid[edge[0]])})
+    return {
+        "weights": asdict(replace(PolicyWeights(), **weights)),
+        "meets_speed_constraint": feasible,
+        "interior": edge is None,
+        "search_grid": {n: list(v) for n, v in grid.items()},
+        "extensions": extensions,
+        "grid": table,
+        "failures": list(rows.attrs.get("failures", [])),
+    }
+
+
 def tune(
     *,
     seeds: Sequence[int],
@@ -137,35 +204,37 @@ def tune(
     ``out_json`` (every episode goes to ``work_csv``, resumable; ``workers`` processes, or Dask
     tasks with ``scheduler``, as :func:`run_episodes`)."""
     tpl = template or EpisodeConfig(situation="a", policy="base", seed=0)
-    configs: list[EpisodeConfig] = []
-    for sit in situations:
-        for s in seeds:
-            configs.append(replace(tpl, situation=sit, policy="base", seed=s))
-    for p in policies:
-        for point in grid_points(p):
-            w = replace(PolicyWeights(), **point)
-            for sit in situations:
-                for s in seeds:
-                    configs.append(replace(tpl, situation=sit, policy=p, seed=s, weights=w))
-    rows = run_episodes(
-        configs, fit=fit, workers=workers, out_csv=work_csv, progress=progress, scheduler=scheduler
-    )
-    base = rows[rows.policy == "base"]
+
+    def episodes(policy: str, points: list[dict[str, float]]) -> list[EpisodeConfig]:
+        return [
+            replace(tpl, situation=sit, policy=policy, seed=s,
+                    weights=replace(PolicyWeights(), **point))
+            for point in points
+            for sit in situations
+            for s in seeds
+        ]  # fmt: skip
+
+    def run(configs: list[EpisodeConfig]) -> pd.DataFrame:
+        return run_episodes(
+            configs, fit=fit, workers=workers, out_csv=work_csv, progress=progress,
+            scheduler=scheduler,
+        )  # fmt: skip
+
+    base = run(episodes("base", [{}]))
+    failures = list(base.attrs.get("failures", []))
     chosen: dict[str, Any] = {}
     for p in policies:
-        weights, table, feasible = choose(rows[rows.policy == p], base, p)
-        full = asdict(replace(PolicyWeights(), **weights))
-        chosen[p] = {"weights": full, "meets_speed_constraint": feasible, "grid": table}
-    if "tdbm-online" in chosen:
-        chosen["tdbm-oracle"] = {
-            "weights": chosen["tdbm-online"]["weights"],
-            "from": "tdbm-online (same cost and model; only the scores' source differs)",
-        }
+
+        def run_points(points: list[dict[str, float]], policy: str = p) -> pd.DataFrame:
+            return run(episodes(policy, points))
+
+        chosen[p] = search(p, base, run_points)
+        failures += chosen[p].pop("failures")
     doc = {
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "training_seeds": [int(s) for s in seeds],
         "situations": list(situations),
-        "sumo_release": releases_of(rows),
+        "sumo_release": releases_of(base),
         "model": model,
         "objective": (
             f"mean exposure_high_risk_s + {COLLISION_PENALTY_S:g} x mean collisions over the "
@@ -183,7 +252,7 @@ def tune(
             str(k): float(v) for k, v in base.groupby("situation")["mean_speed_mps"].mean().items()
         },
         "policies": chosen,
-        "failed_episodes": list(rows.attrs.get("failures", [])),
+        "failed_episodes": failures,
     }
     out = Path(out_json)
     out.parent.mkdir(parents=True, exist_ok=True)
