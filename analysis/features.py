@@ -197,6 +197,10 @@ class FrameQuantities:
     ttc: np.ndarray | None = None  # time to collision with the leader, capped [s], NaN no leader
     brake_onset: np.ndarray | None = None  # bool: a hard-braking run starts at this row
     d_nei: np.ndarray | None = None  # gap between outlines to the nearest vehicle [m], NaN alone
+    ttc2d: np.ndarray | None = None  # first outline contact with any other car, capped [s]
+    act: np.ndarray | None = None  # anticipated collision time, capped [s], NaN alone
+    drac: np.ndarray | None = None  # deceleration rate to avoid the crash [m/s²], NaN alone
+    brake_follower: np.ndarray | None = None  # bool: a hard-braking onset, follower within 1 s
 
 
 def _speed(tracks: Tracks, vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
@@ -613,6 +617,11 @@ def frame_quantities(
             ay=kin.ay if tracks.has_lateral else np.full(len(x), np.nan),
         )
         extra["d_nei"] = d_nei
+        extra.update(
+            _interaction(tracks, frame, x_centre, y_dist, speed, kin.vx, kin.vy, length, leader)
+        )
+        assert extra["thw"] is not None and extra["brake_onset"] is not None
+        extra["brake_follower"] = _follower_close(leader, extra["thw"]) & extra["brake_onset"]
     return FrameQuantities(
         speed=speed,
         leader=leader,
@@ -631,6 +640,38 @@ def frame_quantities(
         span=kin.span,
         **extra,
     )
+
+
+def _interaction(
+    tracks: Tracks,
+    frame: np.ndarray,
+    x_centre: np.ndarray,
+    y: np.ndarray,
+    speed: np.ndarray,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    length: np.ndarray,
+    leader: np.ndarray,
+) -> dict[str, np.ndarray | None]:
+    """2-D TTC, ACT and DRAC of every row (:mod:`analysis.interaction`)."""
+    from analysis.interaction import interaction_measures
+
+    # A track too short for the filter has no smoothed velocity: its recorded speed, along x.
+    vx = np.where(np.isfinite(vx), vx, speed)
+    vy = vy if tracks.has_lateral else np.zeros(len(vx))  # cars on nominal lane centres
+    out = interaction_measures(
+        frame, x_centre, y, vx, vy, length, tracks.data["width"].to_numpy(), cap=TTC_CAP_S
+    )
+    return {"ttc2d": out["ttc2d"], "act": out["act"], "drac": out["drac"]}
+
+
+def _follower_close(leader: np.ndarray, thw: np.ndarray) -> np.ndarray:
+    """Rows whose follower (the car that has this row as its leader) is within
+    :data:`THW_SHORT_S` of time headway behind it."""
+    close = np.zeros(len(leader), dtype=bool)
+    follows = (leader >= 0) & (np.nan_to_num(thw, nan=np.inf) < THW_SHORT_S)
+    close[leader[follows]] = True
+    return close
 
 
 def _is_extended(feature_set: str) -> bool:
@@ -901,7 +942,8 @@ def _aggregate_extended(
 ) -> dict[str, np.ndarray]:
     """The extended keys of each window (definitions in ``docs/trajectory_core.md``)."""
     assert q.thw is not None and q.ttc is not None and q.ax is not None and q.ay is not None
-    assert q.brake_onset is not None and q.d_nei is not None
+    assert q.brake_onset is not None and q.d_nei is not None and q.ttc2d is not None
+    assert q.act is not None and q.drac is not None and q.brake_follower is not None
     minutes = duration / 60.0
     thw_mean, _ = mean_where(q.thw)
     mean_ax = mean_all(q.ax)
@@ -921,6 +963,11 @@ def _aggregate_extended(
         "s_center_rate": s_center / duration,
         "s_front_min": _segment_min(q.gap_front, lo, hi),
         "d_nei_min": _segment_min(q.d_nei, lo, hi),
+        "ttc2d_min": _segment_min(q.ttc2d, lo, hi),
+        "tet2d3": time_share(np.nan_to_num(q.ttc2d, nan=np.inf) < TTC_CRITICAL_S),
+        "act_min": _segment_min(q.act, lo, hi),
+        "drac_max": -_segment_min(-q.drac, lo, hi),
+        "brake_follower_rate": _segment_sum(q.brake_follower.astype(np.float64), lo, hi) / minutes,
     }
 
 

@@ -12,6 +12,8 @@ __all__ = [
     "EXTENDED_KEYS",
     "FEATURE_KEYS",
     "FEATURE_SETS",
+    "FEATURE_TRANSFORMS",
+    "TRANSFORMS",
     "NEGATIVE_BEHAVIORS",
     "feature_keys",
 ]
@@ -48,7 +50,32 @@ EXTENDED_KEYS: tuple[str, ...] = (
     "s_center_rate",
     "s_front_min",
     "d_nei_min",
+    "ttc2d_min",
+    "tet2d3",
+    "act_min",
+    "drac_max",
+    "brake_follower_rate",
 )
+
+#: The transforms a feature may pass through before its percentile scaling.
+TRANSFORMS: tuple[str, ...] = ("linear", "inverse", "log")
+
+#: The transform of each feature before the p5-p95 scaling, wherever it enters a model
+#: (docs/mapping.md, "Transforms"); keys not listed are ``linear``. Exports keep raw values.
+#: ``inverse``: time to collision and headway, as perceived risk grows with 1/TTC and 1/THW
+#: (looming, Lee 1976; Kondoh et al. 2008; Kiefer et al. 2005), and "no leader" is then 0.
+#: ``log``: closest gaps and distances, whose metres matter less the larger they are.
+#: The paper's ten stay linear (a fit on the paper set is the paper's method, and
+#: ``paper-2018`` is applied as published).
+FEATURE_TRANSFORMS: dict[str, str] = {
+    "thw_mean": "inverse",
+    "thw_min": "inverse",
+    "ttc_min": "inverse",
+    "ttc2d_min": "inverse",
+    "act_min": "inverse",
+    "s_front_min": "log",
+    "d_nei_min": "log",
+}
 
 #: Named feature sets: ``paper`` (the default everywhere, and the set of ``paper-2018``) and
 #: ``extended`` (the paper's ten first, in the same order, then :data:`EXTENDED_KEYS`).

@@ -23,6 +23,7 @@ from analysis.mapping.bootstrap import (
 from analysis.mapping.errors import MappingError
 from analysis.mapping.lasso import lasso_convergence_grouped, select_features
 from analysis.mapping.pca import behavior_pca, pca_scores
+from analysis.mapping.penalised import fit_penalised
 from analysis.mapping.record import (
     TARGET_KEYS,
     BootstrapSummary,
@@ -33,7 +34,12 @@ from analysis.mapping.record import (
 )
 from analysis.mapping.regression import add_intercept, grouped_cv_residuals, loocv_residuals, ols
 from analysis.mapping.reliability import krippendorff_alpha_interval
-from analysis.mapping.scaling import apply_scaling, percentile_scaling
+from analysis.mapping.scaling import (
+    SCALED_CLIP,
+    apply_scaling,
+    declared_transforms,
+    percentile_scaling,
+)
 
 __all__ = ["NAN_TREATMENT", "RATING_RANGES", "fit_tdbm", "validate_inputs"]
 
@@ -228,14 +234,16 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
     n, n_clips = y.shape[0], raw_clip.shape[0]
     _check_targets(y)
 
-    scaling = percentile_scaling(raw_clip, keys)
+    transforms = declared_transforms(keys) if params.transforms == "declared" else {}
+    clip = SCALED_CLIP if params.transforms == "declared" else None
+    scaling = percentile_scaling(raw_clip, keys, transforms=transforms)
 
     # Lasso on every feature that can be scaled; the rest never enter (null in the payload).
     usable = [k for k in keys if np.isfinite(scaling[k].span) and scaling[k].span > 0]
     log10_alpha = np.full((len(TARGET_KEYS), len(keys)), np.nan)
     if usable:
         cols = [keys.index(k) for k in usable]
-        x_clip = apply_scaling(raw_clip[:, cols], usable, scaling)
+        x_clip = apply_scaling(raw_clip[:, cols], usable, scaling, clip=clip)
         counts = np.bincount(clip_code, minlength=n_clips).astype(float)
         y_sums = np.zeros((n_clips, y.shape[1]))
         np.add.at(y_sums, clip_code, y)
@@ -266,29 +274,24 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
 
     def scaled(chosen: tuple[str, ...]) -> np.ndarray:
         cols = [keys.index(k) for k in chosen]
-        return apply_scaling(raw_clip[:, cols], chosen, scaling)[clip_code]
+        return apply_scaling(raw_clip[:, cols], chosen, scaling, clip=clip)
 
-    xb, xa = scaled(b_feats), scaled(a_feats)
+    xb_clip, xa_clip = scaled(b_feats), scaled(a_feats)
+    xb, xa = xb_clip[clip_code], xa_clip[clip_code]
     yb, ya = y[:, :nb], y[:, nb:]
     pca = behavior_pca(yb)
     pc1 = pca_scores(yb, pca)[:, :1]
-    # S_TDBM shares the behaviour design: one factorisation fits the six behaviours and PC1.
-    fit_bs = ols(xb, np.hstack([yb, pc1]), names=list(b_feats))
-    fit_a = ols(xa, ya, names=list(a_feats))
-    loo = np.hstack([loocv_residuals(fit_bs)[:, :nb], loocv_residuals(fit_a)])
-    loco = np.hstack(
-        [
-            grouped_cv_residuals(xb, fit_bs, clip_code)[:, :nb],
-            grouped_cv_residuals(xa, fit_a, clip_code),
-        ]
-    )
-    coef_b, coef_s = fit_bs.coef[:nb], fit_bs.coef[nb:]
+    if params.method == "lasso_ols":
+        maps = _ols_maps(xb, xa, yb, ya, pc1, clip_code, b_feats, a_feats)
+    else:
+        maps = _penalised_maps(params, xb_clip, xa_clip, yb, ya, pc1, clip_code)
+    coef_b, coef_s, coef_a, loo, loco, penalty = maps
 
     # Integer codes (hash-based factorize): sorting 1e5 id strings would cost more than the fit.
     participants, participant_ids = pd.factorize(responses["participant_id"])
     n_participants = int(participant_ids.size)
     boot = None
-    if params.n_boot > 0:
+    if params.n_boot > 0 and params.method == "lasso_ols":
         boot = _bootstrap(xb, yb, xa, ya, participants, params)
 
     alpha = krippendorff_alpha_interval(y, clip_code)
@@ -302,9 +305,10 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
     return Fit(
         model="fit",
         feature_set=params.feature_set,
+        scaled_clip=clip,
         scaling={k: scaling[k] for k in keys},
         behavior=LinearMap(b_feats, BEHAVIOR_KEYS, coef_b),
-        attention=LinearMap(a_feats, ATTENTION_KEYS, fit_a.coef),
+        attention=LinearMap(a_feats, ATTENTION_KEYS, coef_a),
         s_tdbm=LinearMap(b_feats, ("s_tdbm",), coef_s),
         explained_variance_ratio=pca.explained_variance_ratio,
         pc1_loadings={k: float(v) for k, v in zip(BEHAVIOR_KEYS, pca.components[0], strict=True)},
@@ -318,7 +322,9 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
             }
             for i, t in enumerate(TARGET_KEYS)
         },
-        loocv_mae=dict(zip(TARGET_KEYS, np.abs(loo).mean(axis=0).tolist(), strict=True)),
+        loocv_mae=None
+        if loo is None
+        else dict(zip(TARGET_KEYS, np.abs(loo).mean(axis=0).tolist(), strict=True)),
         loco_mae=dict(zip(TARGET_KEYS, np.abs(loco).mean(axis=0).tolist(), strict=True)),
         bootstrap=boot,
         reliability={
@@ -337,8 +343,65 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
         notes={
             "nan_treatment": NAN_TREATMENT,
             "scaling": "p5/p95 over the rated clips, each clip once",
+            **penalty,
         },
     )
+
+
+_Maps = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, dict[str, Any]]
+
+
+def _ols_maps(
+    xb: np.ndarray,
+    xa: np.ndarray,
+    yb: np.ndarray,
+    ya: np.ndarray,
+    pc1: np.ndarray,
+    clip_code: np.ndarray,
+    b_feats: tuple[str, ...],
+    a_feats: tuple[str, ...],
+) -> _Maps:
+    """The paper's OLS maps: (behaviour, S_TDBM, attention coefficients, LOO, LOCO, notes)."""
+    nb = yb.shape[1]
+    # S_TDBM shares the behaviour design: one factorisation fits the six behaviours and PC1.
+    fit_bs = ols(xb, np.hstack([yb, pc1]), names=list(b_feats))
+    fit_a = ols(xa, ya, names=list(a_feats))
+    loo = np.hstack([loocv_residuals(fit_bs)[:, :nb], loocv_residuals(fit_a)])
+    loco = np.hstack(
+        [
+            grouped_cv_residuals(xb, fit_bs, clip_code)[:, :nb],
+            grouped_cv_residuals(xa, fit_a, clip_code),
+        ]
+    )
+    return fit_bs.coef[:nb], fit_bs.coef[nb:], fit_a.coef, loo, loco, {}
+
+
+def _penalised_maps(
+    params: FitParams,
+    xb_clip: np.ndarray,
+    xa_clip: np.ndarray,
+    yb: np.ndarray,
+    ya: np.ndarray,
+    pc1: np.ndarray,
+    clip_code: np.ndarray,
+) -> _Maps:
+    """Ridge or elastic-net maps, one penalty search per map (:mod:`.penalised`)."""
+    fits = {
+        name: fit_penalised(params.method, x, y, clip_code, seed=params.seed)
+        for name, x, y in (
+            ("behavior", xb_clip, yb),
+            ("s_tdbm", xb_clip, pc1),
+            ("attention", xa_clip, ya),
+        )
+    }
+    b, s, a = fits["behavior"], fits["s_tdbm"], fits["attention"]
+    loo = None if b.loo is None or a.loo is None else np.hstack([b.loo, a.loo])
+    notes = {
+        "penalty": {name: f.penalty for name, f in fits.items()},
+        "bootstrap": "not computed for penalised maps (a percentile bootstrap of shrunk "
+        "coefficients at a fixed penalty does not give their sampling intervals)",
+    }
+    return b.coef, s.coef, a.coef, loo, np.hstack([b.loco, a.loco]), notes
 
 
 def _bootstrap(

@@ -165,7 +165,8 @@ def rebase(fit: Fit, clip_features: pd.DataFrame, *, source: str) -> Fit:
     if missing:
         raise MappingError(f"clip features lack column(s) {missing} that the model uses")
     values = clip_features.loc[:, list(used)].to_numpy(float)
-    scaling = percentile_scaling(values, used)
+    transforms = {k: fit.scaling[k].transform for k in used if k in fit.scaling}
+    scaling = percentile_scaling(values, used, transforms=transforms)
     apply_scaling(values, used, scaling)  # refuses constant or undefined features
     out = Fit.from_dict(fit.to_dict())
     out.scaling = scaling
@@ -215,8 +216,11 @@ def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Pr
         raw = frame.loc[:, list(used)].astype(float).to_numpy()
     except (TypeError, ValueError) as exc:
         raise MappingError(f"features must be numeric: {exc}") from None
-    scaled = pd.DataFrame(apply_scaling(raw, used, fit.scaling), columns=list(used))
-    missing = np.isnan(raw)
+    scaled = pd.DataFrame(
+        apply_scaling(raw, used, fit.scaling, clip=fit.scaled_clip), columns=list(used)
+    )
+    # An inverse feature's NaN is 0 (no leader: no looming), a value, not an imputation.
+    missing = np.isnan(raw) & np.array([fit.scaling[k].transform != "inverse" for k in used])
     imputed = tuple(
         tuple(k for k, gone in zip(used, row, strict=True) if gone) for row in missing.tolist()
     )

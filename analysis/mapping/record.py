@@ -21,6 +21,7 @@ from analysis.mapping.errors import MappingError
 from analysis.mapping.scaling import FeatureScaling
 
 __all__ = [
+    "METHODS",
     "PAPER_ATTENTION_FEATURES",
     "check_feature_set",
     "PAPER_BEHAVIOR_FEATURES",
@@ -39,6 +40,12 @@ TARGET_KEYS: tuple[str, ...] = BEHAVIOR_KEYS + ATTENTION_KEYS
 
 #: Paper §IV-C: the behaviour set chosen from Fig. 4 and used in eqs. 6 and 8.
 PAPER_BEHAVIOR_FEATURES: tuple[str, ...] = ("s_center", "v_nei", "s_front", "v_avg", "j_l")
+#: Mapping methods (docs/mapping.md, "Methods"): the paper's Lasso selection + OLS, and ridge
+#: and elastic net on the same features with their penalty chosen by inner grouped CV.
+METHODS: tuple[str, ...] = ("lasso_ols", "ridge", "elastic_net")
+#: Feature transforms of a fit: each key's declared one, or every key linear (the old scaling).
+TRANSFORM_CHOICES: tuple[str, ...] = ("declared", "linear")
+
 #: Paper §IV-C: the attention set used in eq. 7.
 PAPER_ATTENTION_FEATURES: tuple[str, ...] = ("s_center", "v_nei", "v_avg")
 
@@ -101,6 +108,14 @@ class FitParams:
         Seed of the bootstrap's random generator.
     level : float
         Coverage of the bootstrap percentile intervals, in (0, 1).
+    method : {"lasso_ols", "ridge", "elastic_net"}
+        How the maps are fitted on their features: OLS (the paper's), or ridge or elastic net
+        with the penalty chosen by an inner cross-validation grouped by clip.
+    transforms : {"declared", "linear"}
+        ``declared``: each feature's transform (:data:`analysis.keys.FEATURE_TRANSFORMS`)
+        before the scaling, and scaled values clipped to
+        :data:`analysis.mapping.scaling.SCALED_CLIP`; ``linear``: neither (fits made before
+        transforms existed load as this).
     """
 
     behavior_features: tuple[str, ...] | None = PAPER_BEHAVIOR_FEATURES
@@ -112,9 +127,17 @@ class FitParams:
     seed: int = 0
     level: float = 0.95
     feature_set: str = DEFAULT_FEATURE_SET
+    method: str = "lasso_ols"
+    transforms: str = "declared"
 
     def __post_init__(self) -> None:
         check_feature_set(self.feature_set)
+        if self.method not in METHODS:
+            raise MappingError(f"method must be one of {list(METHODS)}; got {self.method!r}")
+        if self.transforms not in TRANSFORM_CHOICES:
+            raise MappingError(
+                f"transforms must be one of {list(TRANSFORM_CHOICES)}; got {self.transforms!r}"
+            )
         object.__setattr__(
             self,
             "behavior_features",
@@ -150,10 +173,14 @@ class FitParams:
             "seed": self.seed,
             "level": self.level,
             "feature_set": self.feature_set,
+            "method": self.method,
+            "transforms": self.transforms,
         }
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> FitParams:
+    def from_dict(cls, data: Mapping[str, Any], *, stored: bool = False) -> FitParams:
+        """Parameters from a request (``stored=False``) or from a stored fit (``True``: a fit
+        made before methods and transforms existed was Lasso + OLS on linear features)."""
         known = set(cls.__dataclass_fields__)
         unknown = sorted(set(data) - known)
         if unknown:
@@ -161,6 +188,9 @@ class FitParams:
                 f"unknown fit parameter(s) {unknown}; expected some of {sorted(known)}"
             )
         kwargs = dict(data)
+        if stored:
+            kwargs.setdefault("method", "lasso_ols")
+            kwargs.setdefault("transforms", "linear")
         for name in ("behavior_features", "attention_features"):
             if name in kwargs and kwargs[name] is not None:
                 if isinstance(kwargs[name], str) or not isinstance(kwargs[name], Sequence):
@@ -353,9 +383,18 @@ class Fit:
     figures: list[str] = field(default_factory=list)
     notes: dict[str, Any] = field(default_factory=dict)
     feature_set: str = DEFAULT_FEATURE_SET
+    #: Range the scaled features are clipped to before the maps; None: not clipped.
+    scaled_clip: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         keys = check_feature_set(self.feature_set)
+        if self.scaled_clip is not None:
+            lo, hi = (float(v) for v in self.scaled_clip)
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                raise MappingError(
+                    f"scaled_clip must be [low, high] with low < high; got {list(self.scaled_clip)}"
+                )
+            self.scaled_clip = (lo, hi)
         for linear in (self.behavior, self.attention, self.s_tdbm):
             outside = [f for f in linear.features if f not in keys]
             if outside:
@@ -391,6 +430,8 @@ class Fit:
             "response_id_min": self.response_id_min,
             "response_id_max": self.response_id_max,
             "scaling": {k: s.to_dict() for k, s in self.scaling.items()},
+            "transforms": {k: s.transform for k, s in self.scaling.items()},
+            "scaled_clip": None if self.scaled_clip is None else list(self.scaled_clip),
             "lasso_log10_alpha": self.lasso_log10_alpha,
             "behavior": {
                 "features": list(self.behavior.features),
@@ -456,6 +497,9 @@ class Fit:
         evr = pca.get("explained_variance_ratio")
         boot = data.get("bootstrap")
         params = data.get("params")
+        clip = data.get("scaled_clip")
+        if clip is not None and (isinstance(clip, str) or len(clip) != 2):
+            raise MappingError(f"scaled_clip must be [low, high] or null; got {clip!r}")
         return cls(
             model=str(data.get("model", "fit")),
             feature_set=data.get("feature_set", DEFAULT_FEATURE_SET),
@@ -474,7 +518,8 @@ class Fit:
             loco_mae=data.get("loco_mae"),
             bootstrap=None if boot is None else BootstrapSummary.from_dict(boot),
             reliability=data.get("reliability"),
-            params=None if params is None else FitParams.from_dict(params),
+            params=None if params is None else FitParams.from_dict(params, stored=True),
+            scaled_clip=None if clip is None else (clip[0], clip[1]),
             id=data.get("id"),
             created_at=data.get("created_at"),
             n_responses=data.get("n_responses"),

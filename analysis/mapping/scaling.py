@@ -19,6 +19,20 @@ predicting, is:
 
 The imputation values are stored with the scaling (``fill``), so a prediction made later with
 the fit's scaling treats NaN exactly as the fit did.
+
+Transforms. Before the percentile scaling each feature passes through its transform
+(:data:`analysis.keys.FEATURE_TRANSFORMS`, recorded per feature as ``transform``):
+
+* ``linear``: the raw value;
+* ``inverse``: ``1 / max(f, INVERSE_FLOOR_S)`` for times to collision and headways; NaN (no
+  leader, no other car) is 0, the inverse of an infinite time, so it needs no imputation;
+* ``log``: ``ln(max(f, LOG_FLOOR_M))`` for gaps and distances; NaN stays NaN and is imputed by
+  the rule above (p95 of the logs: "far").
+
+``p5``, ``p95`` and ``fill`` are then in the transformed unit (1/s, ln m). A scaling without a
+``transform`` (every fit made before transforms existed, and ``paper-2018``) is linear.
+Scaled values may be clipped to a range stated by the fit (:data:`SCALED_CLIP`), so one
+extreme window cannot move a score without bound.
 """
 
 from __future__ import annotations
@@ -28,14 +42,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.keys import FEATURE_TRANSFORMS, TRANSFORMS
 from analysis.mapping.errors import MappingError
 
 __all__ = [
     "FILL_P95_FEATURES",
+    "INVERSE_FLOOR_S",
+    "LOG_FLOOR_M",
+    "SCALED_CLIP",
     "FeatureScaling",
     "apply_scaling",
+    "declared_transforms",
     "percentile_scaling",
+    "transform_values",
 ]
+
+#: Floor of an ``inverse`` feature [s]: a zero headway or TTC gives 1/0.1 s = 10 /s, not inf.
+INVERSE_FLOOR_S = 0.1
+#: Floor of a ``log`` feature [m]: touching or overlapping outlines give ln 0.1 m.
+LOG_FLOOR_M = 0.1
+#: Range of scaled values in fits made with transforms: one p5-p95 span beyond either end.
+SCALED_CLIP: tuple[float, float] = (-1.0, 2.0)
 
 #: Features whose NaN means "as large as it gets" and is imputed with p95 (scaled 1.0).
 FILL_P95_FEATURES: frozenset[str] = frozenset(
@@ -61,6 +88,13 @@ class FeatureScaling:
     p95: float
     fill: float
     fill_rule: str
+    transform: str = "linear"
+
+    def __post_init__(self) -> None:
+        if self.transform not in TRANSFORMS:
+            raise MappingError(
+                f"transform must be one of {list(TRANSFORMS)}; got {self.transform!r}"
+            )
 
     @property
     def span(self) -> float:
@@ -73,6 +107,7 @@ class FeatureScaling:
             "p95": _num_or_none(self.p95),
             "fill": _num_or_none(self.fill),
             "fill_rule": self.fill_rule,
+            "transform": self.transform,
         }
 
     @classmethod
@@ -87,11 +122,41 @@ class FeatureScaling:
         if np.isnan(fill):
             # Older payloads (or the bare §10 shape) carry only p5/p95: fall back to the rule.
             fill = p95 if rule == "p95" else 0.5 * (p5 + p95)
-        return cls(p5=p5, p95=p95, fill=fill, fill_rule=rule)
+        transform = str(data.get("transform", "linear"))  # older fits: linear
+        if transform not in TRANSFORMS:
+            raise MappingError(
+                f"scaling of {feature!r}: transform must be one of {list(TRANSFORMS)}; "
+                f"got {transform!r}"
+            )
+        return cls(p5=p5, p95=p95, fill=fill, fill_rule=rule, transform=transform)
+
+
+def declared_transforms(keys: Sequence[str]) -> dict[str, str]:
+    """The declared transform of each key (:data:`analysis.keys.FEATURE_TRANSFORMS`)."""
+    return {k: FEATURE_TRANSFORMS.get(k, "linear") for k in keys}
+
+
+def transform_values(values: np.ndarray, transforms: Sequence[str]) -> np.ndarray:
+    """Columns of raw ``values`` through their transforms (module docstring), shape kept."""
+    x = np.array(values, dtype=float)
+    for j, name in enumerate(transforms):
+        if name == "inverse":
+            col = x[:, j]
+            x[:, j] = np.where(np.isnan(col), 0.0, 1.0 / np.maximum(col, INVERSE_FLOOR_S))
+        elif name == "log":
+            x[:, j] = np.log(np.maximum(x[:, j], LOG_FLOOR_M))  # NaN stays NaN
+        elif name != "linear":
+            raise MappingError(f"unknown transform {name!r}; expected one of {list(TRANSFORMS)}")
+    return x
 
 
 def percentile_scaling(
-    values: np.ndarray, keys: Sequence[str], *, lower: float = 5.0, upper: float = 95.0
+    values: np.ndarray,
+    keys: Sequence[str],
+    *,
+    lower: float = 5.0,
+    upper: float = 95.0,
+    transforms: dict[str, str] | None = None,
 ) -> dict[str, FeatureScaling]:
     """Per-feature percentile scaling from a set of reference clips.
 
@@ -103,6 +168,9 @@ def percentile_scaling(
         Feature keys naming the columns (``analysis.keys.FEATURE_KEYS`` order or any subset).
     lower, upper : float
         Percentiles [%] that map to 0 and 1.
+    transforms : dict of str to str, optional
+        Transform per key (missing keys: ``linear``); the percentiles are of the transformed
+        values. Default: every key linear.
 
     Returns
     -------
@@ -114,6 +182,8 @@ def percentile_scaling(
     x = np.asarray(values, dtype=float)
     if x.ndim != 2 or x.shape[1] != len(keys):
         raise MappingError(f"values must have shape (n_clips, {len(keys)}); got {x.shape}")
+    names = [(transforms or {}).get(k, "linear") for k in keys]
+    x = transform_values(x, names)
     defined = ~np.isnan(x)
     has_any = defined.any(axis=0)
     # nanpercentile warns on all-NaN columns; compute those as NaN explicitly instead.
@@ -124,14 +194,20 @@ def percentile_scaling(
     for j, key in enumerate(keys):
         rule = "p95" if key in FILL_P95_FEATURES else "median"
         fill = p[2, j] if rule == "p95" else p[1, j]
-        out[key] = FeatureScaling(p5=p[0, j], p95=p[2, j], fill=fill, fill_rule=rule)
+        out[key] = FeatureScaling(
+            p5=p[0, j], p95=p[2, j], fill=fill, fill_rule=rule, transform=names[j]
+        )
     return out
 
 
 def apply_scaling(
-    values: np.ndarray, keys: Sequence[str], scaling: dict[str, FeatureScaling]
+    values: np.ndarray,
+    keys: Sequence[str],
+    scaling: dict[str, FeatureScaling],
+    *,
+    clip: tuple[float, float] | None = None,
 ) -> np.ndarray:
-    """Impute NaN and scale raw features with ``(f - p5) / (p95 - p5)``.
+    """Transform, impute NaN and scale raw features with ``(f - p5) / (p95 - p5)``.
 
     Parameters
     ----------
@@ -140,11 +216,14 @@ def apply_scaling(
     keys : sequence of str, length n_features
         Feature keys naming the columns; each must be in ``scaling``.
     scaling : dict of str to FeatureScaling
+        Each key's transform, percentiles and fill value.
+    clip : (low, high), optional
+        Range the scaled values are clipped to; None: not clipped.
 
     Returns
     -------
     ndarray of shape (n_samples, n_features)
-        Scaled features (dimensionless; 0 at p5, 1 at p95; not clipped).
+        Scaled features (dimensionless; 0 at p5, 1 at p95).
 
     Raises
     ------
@@ -169,8 +248,12 @@ def apply_scaling(
             f"feature(s) {constant} are constant over the rated clips (p5 == p95), "
             "so they cannot be scaled or regressed on"
         )
+    x = transform_values(x, [scaling[k].transform for k in keys])
     x = np.where(np.isnan(x), fill[None, :], x)
-    return (x - p5[None, :]) / span[None, :]
+    scaled = (x - p5[None, :]) / span[None, :]
+    if clip is not None:
+        scaled = np.clip(scaled, clip[0], clip[1])
+    return scaled
 
 
 def _num_or_none(value: float) -> float | None:

@@ -4,7 +4,8 @@ Vehicles are rectangles (length along the heading, width across) grown by a safe
 The ego rectangle is rotated by its heading along the candidate; its axis-aligned extent
 ``L/2·|cos psi| + W/2·|sin psi|`` (along x) and ``L/2·|sin psi| + W/2·|cos psi|`` (along y) is a
 conservative bound of the rotated box, so the test never misses an overlap. Neighbours keep their
-given heading (0 = along the lane).
+given heading (0 = along the lane). The overlap test is :func:`analysis.geometry.boxes_overlap`,
+which the 2-D interaction features share.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from analysis.geometry import boxes_overlap
 
 __all__ = ["CollisionParams", "Predicted", "predict_constant_velocity", "first_collision"]
 
@@ -145,8 +148,8 @@ def first_collision(
     half_y = 0.5 * (ego_length * s + ego_width * c)
     reach_x = half_x[:, None, :] + (0.5 * nbrs.length + params.margin_long)[None, :, None]
     reach_y = half_y[:, None, :] + (0.5 * nbrs.width + params.margin_lat)[None, :, None]
-    hit = (np.abs(nbrs.x[None, :, :] - ex[:, None, :]) < reach_x) & (
-        np.abs(nbrs.y[None, :, :] - ey[:, None, :]) < reach_y
+    hit = boxes_overlap(
+        nbrs.x[None, :, :] - ex[:, None, :], nbrs.y[None, :, :] - ey[:, None, :], reach_x, reach_y
     )
     if params.headway_s > 0 and ev is not None:
         t = np.arange(steps) * dt
@@ -159,5 +162,5 @@ def first_collision(
             & (np.abs(nbrs.y[None, :, :] - ey[:, None, :]) < reach_y)
         )
         hit |= ahead_hit
-    any_hit = hit.any(axis=1)  # (K, T+1)
+    any_hit = np.any(hit, axis=1)  # (K, T+1)
     return np.where(any_hit.any(axis=1), any_hit.argmax(axis=1), -1)
