@@ -23,11 +23,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from analysis.mapping.scaling import apply_scaling, percentile_scaling
+from analysis.mapping.record import METHODS
+from analysis.mapping.scaling import (
+    SCALED_CLIP,
+    apply_scaling,
+    declared_transforms,
+    percentile_scaling,
+)
 
 __all__ = [
     "FoldFit",
@@ -80,8 +87,11 @@ def lasso_ols_oof(
     *,
     inner_splits: int = 5,
     seed: int = 0,
+    method: str = "lasso_ols",
+    transformed: bool = False,
 ) -> tuple[np.ndarray, list[FoldFit]]:
-    """Out-of-fold predictions of Lasso selection + OLS, everything refitted per fold.
+    """Out-of-fold predictions of Lasso selection + OLS (or ridge, or elastic net), everything
+    refitted per fold.
 
     Parameters
     ----------
@@ -95,6 +105,14 @@ def lasso_ols_oof(
     groups : ndarray of shape (n,)
         Group of each row (inner folds split by group too).
     folds : sequence of (train, test) index arrays
+    method : {"lasso_ols", "ridge", "elastic_net"}
+        ``lasso_ols``: the selection then OLS above. ``ridge`` / ``elastic_net``: all usable
+        features, the penalty (and the elastic net's mixing ratio) chosen by the same inner
+        grouped cross-validation, no refit (the penalised fit is the model).
+    transformed : bool
+        Apply each feature's declared transform before the scaling and clip the scaled values
+        to :data:`~analysis.mapping.scaling.SCALED_CLIP` (:mod:`analysis.mapping.scaling`);
+        False: linear and unclipped, as the mapping scaled before transforms existed.
     """
     from sklearn.linear_model import LassoCV
 
@@ -103,11 +121,24 @@ def lasso_ols_oof(
     pred = np.full(len(y), np.nan)
     fits = []
     for train, test in folds:
-        usable, x_train, x_test = _scaled(raw[train], raw[test], keys)
+        usable, x_train, x_test = _scaled(raw[train], raw[test], keys, transformed=transformed)
         names = [keys[j] for j in usable]
         w, yt = weights[train], y[train]
         selected: list[int] = []
         alpha = float("nan")
+        if method != "lasso_ols" and x_train.shape[1]:
+            inner = outer_folds(groups[train], inner_splits)
+            fit = _penalised(method, x_train, yt, w, inner)
+            pred[test] = fit.predict(x_test)
+            fits.append(
+                FoldFit(
+                    selected=tuple(n for n, c in zip(names, fit.coef_, strict=True) if c != 0),
+                    alpha=float(fit.alpha_),
+                    coef=tuple(float(c) for c in fit.coef_),
+                    intercept=float(fit.intercept_),
+                )
+            )
+            continue
         if x_train.shape[1]:
             inner = outer_folds(groups[train], inner_splits)
             model = LassoCV(cv=inner, max_iter=100_000, random_state=seed)
@@ -129,6 +160,26 @@ def lasso_ols_oof(
             )
         )
     return pred, fits
+
+
+def _penalised(
+    method: str,
+    x: np.ndarray,
+    y: np.ndarray,
+    w: np.ndarray,
+    inner: list[tuple[np.ndarray, np.ndarray]],
+) -> Any:
+    """A fitted ``RidgeCV`` or ``ElasticNetCV`` (penalty from the inner grouped folds)."""
+    from sklearn.linear_model import ElasticNetCV, RidgeCV
+
+    from analysis.mapping.penalised import ALPHAS, L1_RATIOS
+
+    if method == "ridge":
+        return RidgeCV(alphas=ALPHAS, cv=inner).fit(x, y, sample_weight=w)
+    if method == "elastic_net":
+        search = ElasticNetCV(l1_ratio=list(L1_RATIOS), cv=inner, max_iter=100_000)
+        return search.fit(x, y, sample_weight=w)
+    raise ValueError(f"method must be one of {list(METHODS)}; got {method!r}")
 
 
 def ols_oof(
@@ -156,23 +207,26 @@ def rule_key(column: str) -> str:
 
 
 def _scaled(
-    train: np.ndarray, test: np.ndarray, columns: Sequence[str]
+    train: np.ndarray, test: np.ndarray, columns: Sequence[str], *, transformed: bool = False
 ) -> tuple[list[int], np.ndarray, np.ndarray]:
     """Columns usable in this fold and both parts scaled with the training part's scaling.
 
     Each column is scaled on its own training percentiles and imputed by its feature's rule
-    (:mod:`analysis.mapping.scaling`); columns undefined or constant in training are dropped.
+    (:mod:`analysis.mapping.scaling`), after its declared transform when ``transformed`` (and
+    then clipped); columns undefined or constant in training are dropped.
     """
     usable, x_train, x_test = [], [], []
+    clip = SCALED_CLIP if transformed else None
     for j, name in enumerate(columns):
         key = [rule_key(name)]
-        scaling = percentile_scaling(train[:, [j]], key)
+        transforms = declared_transforms(key) if transformed else None
+        scaling = percentile_scaling(train[:, [j]], key, transforms=transforms)
         span = scaling[key[0]].span
         if not (np.isfinite(span) and span > 0):
             continue
         usable.append(j)
-        x_train.append(apply_scaling(train[:, [j]], key, scaling)[:, 0])
-        x_test.append(apply_scaling(test[:, [j]], key, scaling)[:, 0])
+        x_train.append(apply_scaling(train[:, [j]], key, scaling, clip=clip)[:, 0])
+        x_test.append(apply_scaling(test[:, [j]], key, scaling, clip=clip)[:, 0])
     if not usable:
         return [], np.zeros((len(train), 0)), np.zeros((len(test), 0))
     return usable, np.column_stack(x_train), np.column_stack(x_test)

@@ -14,7 +14,11 @@ Models, each evaluated by the same grouped cross-validation (:mod:`.cv`, :mod:`.
 * ``zero_shot``: ``-S_TDBM`` of the most interacting actor by ``paper-2018`` with its scaling
   rebased on the training scenarios' features (no rating is used to make the score; each fold
   only calibrates a line from it to the rating scale); ``zero_shot_ego`` the same for the ego;
-* ``headway4`` (exploratory, :data:`HEADWAY4`): OLS on the four ego features the issue names.
+* ``headway4`` (exploratory, :data:`HEADWAY4`): OLS on the four ego features the issue names;
+* ``perceived_ridge``, the pre-registered primary model (:data:`PRIMARY`, docs/validation.md):
+  the extended set of both vehicles, each feature through its declared transform
+  (:data:`analysis.keys.FEATURE_TRANSFORMS`), scaled values clipped, ridge with its penalty
+  chosen by the inner grouped cross-validation.
 
 Everything is computed from the files: nothing is tuned on the test folds.
 """
@@ -45,13 +49,28 @@ from analysis.validation.scenarios import ROLES, read_ratings, read_scenarios, s
 __all__ = [
     "BASELINES",
     "MODELS",
+    "PRIMARY",
+    "PRIMARY_MODEL",
     "TARGET_R",
     "ValidationResult",
     "ValidationSettings",
     "validate_risee",
 ]
 
-MODELS = ("paper", "extended", "ttc", "dnda", "zero_shot", "zero_shot_ego", "headway4")
+#: The pre-registered primary model (docs/validation.md, "Pre-registered primary model"),
+#: fixed before it was first run on RISEE.
+PRIMARY_MODEL = "perceived_ridge"
+PRIMARY: dict[str, str] = {"feature_set": "extended", "transforms": "declared", "method": "ridge"}
+MODELS = (
+    "paper",
+    "extended",
+    "ttc",
+    "dnda",
+    "zero_shot",
+    "zero_shot_ego",
+    "headway4",
+    PRIMARY_MODEL,
+)
 BASELINES = ("ttc", "dnda")
 #: The four "plain headway / TTC / gap / distance" features that issue #10 reports reaching
 #: r ≈ 0.72, named there before this validation ran; fitted by OLS with no selection. An
@@ -59,6 +78,8 @@ BASELINES = ("ttc", "dnda")
 HEADWAY4 = ("ego_thw_min", "ego_ttc_min", "ego_s_front_min", "ego_d_nei_min")
 #: The issue's target for the extended model's out-of-fold r (and it must beat both baselines).
 TARGET_R = 0.72
+#: The primary model must be above DNDA in at least this share of bootstrap replicates' complement.
+TARGET_P_LE_0 = 0.10
 
 CITATION = (
     'Wu, X., Chen, J., Wang, P., Chen, S., Meng, H., Shen, Y., "RISEE: A Highly Interactive '
@@ -82,6 +103,8 @@ class ValidationSettings:
         Seed of the bootstrap (the folds are deterministic).
     weighted : bool
         Weight the fits by each scenario's number of raters.
+    method : {"lasso_ols", "ridge", "elastic_net"}
+        Method of the ``paper`` and ``extended`` models (the primary model's is fixed).
     """
 
     n_splits: int = 10
@@ -89,6 +112,13 @@ class ValidationSettings:
     n_boot: int = 2000
     seed: int = 0
     weighted: bool = True
+    method: str = "lasso_ols"
+
+    def __post_init__(self) -> None:
+        from analysis.mapping.record import METHODS
+
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {list(METHODS)}; got {self.method!r}")
 
 
 @dataclass
@@ -171,8 +201,21 @@ def validate_risee(
             folds,
             inner_splits=settings.inner_splits,
             seed=settings.seed,
+            method=settings.method,
         )
         selections[name] = [f.selected for f in fits]
+    preds[PRIMARY_MODEL], fits = lasso_ols_oof(
+        table[_columns(PRIMARY["feature_set"])],
+        y,
+        w,
+        g,
+        folds,
+        inner_splits=settings.inner_splits,
+        seed=settings.seed,
+        method=PRIMARY["method"],
+        transformed=PRIMARY["transforms"] == "declared",
+    )
+    primary_alphas = [f.alpha for f in fits]
     log_ttc = np.log(np.minimum(table["ttc_s"].to_numpy(float), TTC_CAP_S))
     preds["ttc"] = linear_oof(log_ttc, y, w, folds)
     preds["dnda"] = linear_oof(table["dnda"].to_numpy(float), y, w, folds)
@@ -197,6 +240,9 @@ def validate_risee(
             }
             entry["n_selected_per_fold"] = [len(s) for s in selections[name]]
         models[name] = entry
+    models[PRIMARY_MODEL].update(
+        {**PRIMARY, "penalty_alpha_per_fold": primary_alphas, "pre_registered": True}
+    )
     models["headway4"]["features"] = list(HEADWAY4)
     models["headway4"]["note"] = (
         "exploratory: the four features issue #10 names; OLS refitted per fold, no selection. "
@@ -225,6 +271,20 @@ def validate_risee(
         },
     }
     target["met"] = bool(target["met_r"] and all(target["beats_baselines"].values()))
+    prim = models[PRIMARY_MODEL]
+    primary_target = {
+        "model": PRIMARY_MODEL,
+        "pearson_r": TARGET_R,
+        "primary_r": prim["pearson_r"],
+        "met_r": bool(prim["pearson_r"] >= TARGET_R),
+        "p_le_0_vs_dnda": differences[f"{PRIMARY_MODEL} - dnda"]["p_le_0"],
+        "max_p_le_0": TARGET_P_LE_0,
+    }
+    primary_target["met_dnda"] = bool(
+        differences[f"{PRIMARY_MODEL} - dnda"]["estimate"] > 0
+        and primary_target["p_le_0_vs_dnda"] <= TARGET_P_LE_0
+    )
+    primary_target["met"] = bool(primary_target["met_r"] and primary_target["met_dnda"])
     report = {
         "data": {
             "source": str(data_dir),
@@ -244,10 +304,13 @@ def validate_risee(
             "weights": "n_raters" if settings.weighted else "none",
             "folds": "GroupKFold over scenarios sharing a physical vehicle",
             "ttc_cap_s": TTC_CAP_S,
+            "method": settings.method,
         },
+        "primary_model": PRIMARY_MODEL,
         "models": models,
         "differences": differences,
         "target": target,
+        "primary_target": primary_target,
         "sensitivity_pearson_r": sensitivity,
     }
     predictions = pd.DataFrame(

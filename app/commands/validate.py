@@ -47,13 +47,22 @@ def register(cli: typer.Typer) -> None:
         n_splits: Annotated[int, typer.Option(help="Outer grouped folds.")] = 10,
         n_boot: Annotated[int, typer.Option(help="Group-bootstrap replicates.")] = 2000,
         seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
+        method: Annotated[
+            str,
+            typer.Option(
+                help="Method of the paper and extended models: lasso_ols | ridge | "
+                "elastic_net (the pre-registered primary model's is fixed)."
+            ),
+        ] = "lasso_ols",
     ) -> None:
         """Predict RISEE's perceived risk out of sample from trajectory features."""
         from analysis.validation import ValidationSettings, validate_risee
         from analysis.validation.figures import validation_figure
 
         with cli_errors():
-            settings = ValidationSettings(n_splits=n_splits, n_boot=n_boot, seed=seed)
+            settings = ValidationSettings(
+                n_splits=n_splits, n_boot=n_boot, seed=seed, method=method
+            )
             result = validate_risee(data, scenarios=_parse_scenarios(scenarios), settings=settings)
             out.mkdir(parents=True, exist_ok=True)
             (out / "report.json").write_text(json.dumps(result.report, indent=1) + "\n")
@@ -76,6 +85,14 @@ def register(cli: typer.Typer) -> None:
         verdict = "met" if target["met"] else "NOT met"
         typer.echo(
             f"target (extended r >= {target['pearson_r']} and above both baselines): {verdict}",
+            err=True,
+        )
+        prim = rep["primary_target"]
+        typer.echo(
+            f"primary model {prim['model']} (pre-registered): r = {prim['primary_r']:.3f}, "
+            f"p_le_0 against dnda = {prim['p_le_0_vs_dnda']:.3f}; target (r >= "
+            f"{prim['pearson_r']}, above dnda with p_le_0 <= {prim['max_p_le_0']}): "
+            f"{'met' if prim['met'] else 'NOT met'}",
             err=True,
         )
         typer.echo(f"wrote {out}/report.json, predictions.csv, validation.png", err=True)

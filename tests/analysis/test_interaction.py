@@ -56,9 +56,7 @@ def test_lateral_cut_in_has_a_known_contact_time():
     # Car 2: 12.125 m ahead closing 2.5 m/s (along the road contact at 4.85 s), 3.5 m to the
     # side moving in at 0.5 m/s (lateral overlap from (3.5 - 1.8)/0.5 = 3.4 s to 10.6 s):
     # contact at 4.85 s from t = 0, so 4.85 - 2.9 s at the last frame. Its lane id stays 2.
-    rows = extended(
-        pair(gap_m=12.125, closing=2.5, lateral_m=3.5, lateral_speed=0.5, seconds=3.0)
-    )
+    rows = extended(pair(gap_m=12.125, closing=2.5, lateral_m=3.5, lateral_speed=0.5, seconds=3.0))
     assert np.isnan(rows.loc[1, "ttc_min"])
     assert rows.loc[1, "ttc2d_min"] == pytest.approx(4.85 - 2.9, abs=1e-6)
     # Share under 3 s: 4.85 - t < 3 from t = 1.9 s on, frames 19..29 of 30.
