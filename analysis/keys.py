@@ -15,6 +15,7 @@ __all__ = [
     "FEATURE_TRANSFORMS",
     "TRANSFORMS",
     "NEGATIVE_BEHAVIORS",
+    "RATE_KEYS",
     "feature_keys",
 ]
 
@@ -56,6 +57,12 @@ EXTENDED_KEYS: tuple[str, ...] = (
     "drac_max",
     "brake_follower_rate",
 )
+
+#: Count rates (events per minute): one event in a short window makes a large rate, so fits
+#: made with transforms shrink them toward the training median below a minimum window
+#: (docs/mapping.md, "Short windows"). ``v_nei_rate`` and ``s_center_rate`` are time averages
+#: of bounded integrands, not counts, and are left alone.
+RATE_KEYS: tuple[str, ...] = ("hard_brake_rate", "lane_change_rate", "brake_follower_rate")
 
 #: The transforms a feature may pass through before its percentile scaling.
 TRANSFORMS: tuple[str, ...] = ("linear", "inverse", "log")

@@ -17,6 +17,11 @@ times exist on older commits too, so it can time them: ``PYTHONPATH=<checkout> p
 bench/features.py --parts``). The load
 average is printed before and after: other jobs on the machine slow every figure. Figures go in
 the README.
+
+``--interaction`` times only the 2-D interaction measures of the extended set (2-D TTC, ACT,
+DRAC; :mod:`analysis.interaction`) on the whole synthetic traffic, against a plain loop over
+the pairs of each frame (scalar arithmetic, no numpy) on a slice, and prints the largest
+difference between the two on that slice.
 """
 
 from __future__ import annotations
@@ -232,6 +237,96 @@ def cpu_by_phase(src: Path, out: Path) -> dict[str, list[float]]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def _loop_contact(px, py, ux, uy, rx, ry):
+    """First overlap time of two rectangles at constant velocity, one pair, plain Python."""
+    lo, hi = 0.0, float("inf")
+    for p, u, r in ((px, ux, rx), (py, uy, ry)):
+        if u == 0.0:
+            if abs(p) >= r:
+                return float("inf"), 0.0
+            continue
+        a, b = sorted(((-r - p) / u, (r - p) / u))
+        lo, hi = max(lo, a), min(hi, b)
+    return (lo, 0.0) if lo < hi else (float("inf"), 0.0)
+
+
+def interaction_reference(frame, x, y, vx, vy, length, width, cap):
+    """2-D TTC and ACT per row by a loop over the other cars of the frame (the reference)."""
+    rows_of: dict[int, list[int]] = {}
+    for i, f in enumerate(frame.tolist()):
+        rows_of.setdefault(f, []).append(i)
+    ttc = [float("nan")] * len(x)
+    act = [float("nan")] * len(x)
+    for rows in rows_of.values():
+        for i in rows:
+            best_t = best_a = float("inf")
+            for j in rows:
+                if j == i:
+                    continue
+                px, py = x[j] - x[i], y[j] - y[i]
+                ux, uy = vx[j] - vx[i], vy[j] - vy[i]
+                rx, ry = (length[i] + length[j]) / 2, (width[i] + width[j]) / 2
+                best_t = min(best_t, _loop_contact(px, py, ux, uy, rx, ry)[0])
+                gx, gy = max(abs(px) - rx, 0.0), max(abs(py) - ry, 0.0)
+                d = (gx * gx + gy * gy) ** 0.5
+                if d == 0.0:
+                    best_a = 0.0
+                    continue
+                sx = (px > 0) - (px < 0)
+                sy = (py > 0) - (py < 0)
+                rate = (gx * sx * ux + gy * sy * uy) / d
+                if rate < 0:
+                    best_a = min(best_a, d / -rate)
+            if len(rows) > 1:
+                ttc[i], act[i] = min(best_t, cap), min(best_a, cap)
+    return np.array(ttc), np.array(act)
+
+
+def interaction_bench(tracks: Tracks, slice_frames: int, repeat: int) -> None:
+    """Time the vectorised 2-D measures against the loop reference (module docstring)."""
+    from analysis.features import TTC_CAP_S
+    from analysis.interaction import interaction_measures
+
+    d = tracks.data
+    rng = np.random.default_rng(1)
+    cols = {
+        "frame": d["frame"].to_numpy(),
+        "x": d["x"].to_numpy() - d["length"].to_numpy() / 2,
+        "y": d["y"].to_numpy(),
+        "vx": d["speed"].to_numpy(),
+        "vy": rng.normal(0.0, 0.3, len(d)),
+        "length": d["length"].to_numpy(),
+        "width": d["width"].to_numpy(),
+    }
+    seconds = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fast = interaction_measures(**cols, cap=TTC_CAP_S)
+        seconds.append(time.perf_counter() - t0)
+    print(f"2-D measures, vectorised, whole traffic: {_rates(len(d), seconds)}")
+    frames = np.sort(np.unique(cols["frame"]))
+    mid = frames[len(frames) // 2]
+    part = (cols["frame"] >= mid) & (cols["frame"] < mid + slice_frames)
+    sliced = {k: v[part] for k, v in cols.items()}
+    t0 = time.perf_counter()
+    ttc, act = interaction_reference(**sliced, cap=TTC_CAP_S)
+    ref_time = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ours = interaction_measures(**sliced, cap=TTC_CAP_S)
+    ours_time = time.perf_counter() - t0
+    n = int(part.sum())
+    print(
+        f"on a slice of {n:,} rows: loop reference {ref_time:.2f} s ({n / ref_time:,.0f} rows/s), "
+        f"vectorised {ours_time:.3f} s ({n / ours_time:,.0f} rows/s): "
+        f"{ref_time / ours_time:,.0f}x"
+    )
+    err = max(
+        float(np.nanmax(np.abs(ours["ttc2d"] - ttc))), float(np.nanmax(np.abs(ours["act"] - act)))
+    )
+    print(f"largest difference on the slice (2-D TTC, ACT): {err:.2e} s")
+    del fast
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000)
@@ -239,9 +334,19 @@ def main() -> None:
     ap.add_argument("--slice-frames", type=int, default=60)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--parts", action="store_true", help="also time each part (CPU seconds)")
+    ap.add_argument(
+        "--interaction", action="store_true", help="time only the 2-D interaction measures"
+    )
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     print(f"load average before: {_load()}")
+    if args.interaction:
+        tracks = synthetic_traffic(args.rows, args.per_frame)
+        per_frame = tracks.data.groupby("frame").size()
+        print(f"input: {len(tracks):,} rows, {per_frame.median():.0f} per frame (median)")
+        interaction_bench(tracks, args.slice_frames, args.repeat)
+        print(f"load average after: {_load()}")
+        return
 
     with tempfile.TemporaryDirectory(prefix="tdbm-bench-") as tmp:
         tmp_path = Path(tmp)

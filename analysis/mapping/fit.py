@@ -35,6 +35,7 @@ from analysis.mapping.record import (
 from analysis.mapping.regression import add_intercept, grouped_cv_residuals, loocv_residuals, ols
 from analysis.mapping.reliability import krippendorff_alpha_interval
 from analysis.mapping.scaling import (
+    RATE_MIN_WINDOW_S,
     SCALED_CLIP,
     apply_scaling,
     declared_transforms,
@@ -306,6 +307,7 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
         model="fit",
         feature_set=params.feature_set,
         scaled_clip=clip,
+        rate_min_window_s=RATE_MIN_WINDOW_S if params.transforms == "declared" else None,
         scaling={k: scaling[k] for k in keys},
         behavior=LinearMap(b_feats, BEHAVIOR_KEYS, coef_b),
         attention=LinearMap(a_feats, ATTENTION_KEYS, coef_a),

@@ -12,7 +12,7 @@ scaling computed from a stated reference set (``data/paper_2018_scaling.json``, 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -29,7 +29,12 @@ from analysis.mapping.record import (
     Fit,
     LinearMap,
 )
-from analysis.mapping.scaling import FeatureScaling, apply_scaling, percentile_scaling
+from analysis.mapping.scaling import (
+    FeatureScaling,
+    apply_scaling,
+    percentile_scaling,
+    shrink_rates,
+)
 
 __all__ = ["PAPER_SCALING_PATH", "Prediction", "paper_2018", "predict", "rebase"]
 
@@ -178,7 +183,12 @@ def rebase(fit: Fit, clip_features: pd.DataFrame, *, source: str) -> Fit:
     return out
 
 
-def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Prediction:
+def predict(
+    fit: Fit,
+    features: pd.DataFrame | Mapping[str, float | None],
+    *,
+    duration_s: np.ndarray | Sequence[float] | None = None,
+) -> Prediction:
     """Apply a fit to raw (unscaled) features.
 
     Parameters
@@ -188,6 +198,10 @@ def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Pr
     features : DataFrame of shape (n, >= p) or mapping of str to float
         Raw features named by the keys of the fit's feature set [feature units]; NaN/None
         where undefined. Only the features the fit uses are read. A mapping is one driver.
+    duration_s : array of float, optional
+        Each row's window [s]. When given and the fit states ``rate_min_window_s``, count
+        rates of shorter windows are shrunk toward the fit's median first
+        (:func:`analysis.mapping.scaling.shrink_rates`).
 
     Returns
     -------
@@ -216,8 +230,13 @@ def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Pr
         raw = frame.loc[:, list(used)].astype(float).to_numpy()
     except (TypeError, ValueError) as exc:
         raise MappingError(f"features must be numeric: {exc}") from None
+    values = raw
+    if duration_s is not None and fit.rate_min_window_s is not None:
+        values = shrink_rates(
+            raw, used, np.asarray(duration_s), fit.scaling, min_window_s=fit.rate_min_window_s
+        )
     scaled = pd.DataFrame(
-        apply_scaling(raw, used, fit.scaling, clip=fit.scaled_clip), columns=list(used)
+        apply_scaling(values, used, fit.scaling, clip=fit.scaled_clip), columns=list(used)
     )
     # An inverse feature's NaN is 0 (no leader: no looming), a value, not an imputation.
     missing = np.isnan(raw) & np.array([fit.scaling[k].transform != "inverse" for k in used])

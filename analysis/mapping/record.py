@@ -385,6 +385,8 @@ class Fit:
     feature_set: str = DEFAULT_FEATURE_SET
     #: Range the scaled features are clipped to before the maps; None: not clipped.
     scaled_clip: tuple[float, float] | None = None
+    #: Count rates of shorter windows are shrunk toward the median [s]; None: never.
+    rate_min_window_s: float | None = None
 
     def __post_init__(self) -> None:
         keys = check_feature_set(self.feature_set)
@@ -395,6 +397,16 @@ class Fit:
                     f"scaled_clip must be [low, high] with low < high; got {list(self.scaled_clip)}"
                 )
             self.scaled_clip = (lo, hi)
+        if self.rate_min_window_s is not None:
+            t = self.rate_min_window_s
+            if (
+                isinstance(t, bool)
+                or not isinstance(t, int | float)
+                or not np.isfinite(t)
+                or t <= 0
+            ):
+                raise MappingError(f"rate_min_window_s must be a number > 0 [s] or null; got {t!r}")
+            self.rate_min_window_s = float(t)
         for linear in (self.behavior, self.attention, self.s_tdbm):
             outside = [f for f in linear.features if f not in keys]
             if outside:
@@ -432,6 +444,7 @@ class Fit:
             "scaling": {k: s.to_dict() for k, s in self.scaling.items()},
             "transforms": {k: s.transform for k, s in self.scaling.items()},
             "scaled_clip": None if self.scaled_clip is None else list(self.scaled_clip),
+            "rate_min_window_s": self.rate_min_window_s,
             "lasso_log10_alpha": self.lasso_log10_alpha,
             "behavior": {
                 "features": list(self.behavior.features),
@@ -520,6 +533,7 @@ class Fit:
             reliability=data.get("reliability"),
             params=None if params is None else FitParams.from_dict(params, stored=True),
             scaled_clip=None if clip is None else (clip[0], clip[1]),
+            rate_min_window_s=data.get("rate_min_window_s"),
             id=data.get("id"),
             created_at=data.get("created_at"),
             n_responses=data.get("n_responses"),

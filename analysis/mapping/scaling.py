@@ -42,18 +42,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from analysis.keys import FEATURE_TRANSFORMS, TRANSFORMS
+from analysis.keys import FEATURE_TRANSFORMS, RATE_KEYS, TRANSFORMS
 from analysis.mapping.errors import MappingError
 
 __all__ = [
     "FILL_P95_FEATURES",
     "INVERSE_FLOOR_S",
     "LOG_FLOOR_M",
+    "RATE_MIN_WINDOW_S",
     "SCALED_CLIP",
     "FeatureScaling",
     "apply_scaling",
     "declared_transforms",
     "percentile_scaling",
+    "shrink_rates",
     "transform_values",
 ]
 
@@ -61,6 +63,9 @@ __all__ = [
 INVERSE_FLOOR_S = 0.1
 #: Floor of a ``log`` feature [m]: touching or overlapping outlines give ln 0.1 m.
 LOG_FLOOR_M = 0.1
+#: Count rates from windows shorter than this [s] are shrunk toward the training median (the
+#: clip length of the study, and the window the planner's scores are referred to).
+RATE_MIN_WINDOW_S = 15.0
 #: Range of scaled values in fits made with transforms: one p5-p95 span beyond either end.
 SCALED_CLIP: tuple[float, float] = (-1.0, 2.0)
 
@@ -147,6 +152,42 @@ def transform_values(values: np.ndarray, transforms: Sequence[str]) -> np.ndarra
             x[:, j] = np.log(np.maximum(x[:, j], LOG_FLOOR_M))  # NaN stays NaN
         elif name != "linear":
             raise MappingError(f"unknown transform {name!r}; expected one of {list(TRANSFORMS)}")
+    return x
+
+
+def shrink_rates(
+    values: np.ndarray,
+    keys: Sequence[str],
+    duration_s: np.ndarray,
+    scaling: dict[str, FeatureScaling],
+    *,
+    min_window_s: float = RATE_MIN_WINDOW_S,
+) -> np.ndarray:
+    """Count rates of windows shorter than ``min_window_s`` shrunk toward the training median.
+
+    A rate ``r`` seen over ``T`` seconds becomes ``w·r + (1 - w)·m`` with ``w = min(1,
+    T / min_window_s)`` and ``m`` the median of the fit's clips (its ``fill``): what one event
+    in 2 s says is weighed as 2 s of evidence against a clip's worth. Columns not in
+    :data:`analysis.keys.RATE_KEYS`, and windows of at least ``min_window_s``, are unchanged.
+
+    Parameters
+    ----------
+    values : ndarray of shape (n, p)
+        Raw features [feature units].
+    keys : sequence of str, length p
+    duration_s : ndarray of shape (n,)
+        Each row's window [s].
+    scaling : dict of str to FeatureScaling
+        Gives each rate's median (``fill`` of a ``median``-rule feature).
+    """
+    x = np.array(values, dtype=float)
+    t = np.asarray(duration_s, dtype=float)
+    if t.shape != (x.shape[0],) or not (np.isfinite(t).all() and (t > 0).all()):
+        raise MappingError(f"window durations must be {x.shape[0]} positive numbers [s]")
+    w = np.minimum(1.0, t / min_window_s)
+    for j, key in enumerate(keys):
+        if key in RATE_KEYS and key in scaling:
+            x[:, j] = w * x[:, j] + (1.0 - w) * scaling[key].fill
     return x
 
 

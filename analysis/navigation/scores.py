@@ -95,19 +95,23 @@ class NeighborScores:
 
 
 def _predict(
-    fit: Fit, features: pd.DataFrame
+    fit: Fit, features: pd.DataFrame, duration_s: Sequence[float] | None = None
 ) -> tuple[np.ndarray, np.ndarray, tuple[tuple[str, ...], ...]]:
     # Imported here: only the features/history paths need the mapping package.
     from analysis.mapping import predict
 
-    pred = predict(fit, features)
+    pred = predict(fit, features, duration_s=duration_s)
     s = np.asarray(pred.s_tdbm, dtype=np.float64).reshape(-1)
     att = pred.attention.loc[:, list(ATTENTION_KEYS)].to_numpy(dtype=np.float64)
     return s, att, pred.imputed
 
 
 def scores_from_features(
-    fit: Fit, features: Sequence[Mapping[str, float | None]], *, source: str = "features"
+    fit: Fit,
+    features: Sequence[Mapping[str, float | None]],
+    *,
+    source: str = "features",
+    duration_s: Sequence[float] | None = None,
 ) -> list[NeighborScores]:
     """Scores of several neighbours from their raw (unscaled) feature values.
 
@@ -119,6 +123,10 @@ def scores_from_features(
         One mapping per neighbour with (some of) the keys of the fit's feature set (keys of
         the extended set a paper-set model does not use are ignored); None = unknown (NaN,
         which the mapping's own missing-value rule handles, and the score names).
+    duration_s : sequence of float, optional
+        The window each neighbour's features describe [s]: a fit that states a minimum window
+        for its count rates shrinks those of shorter windows toward its median
+        (:func:`analysis.mapping.scaling.shrink_rates`). None: taken as long enough.
 
     Raises
     ------
@@ -137,7 +145,7 @@ def scores_from_features(
         [{k: (np.nan if f.get(k) is None else float(f[k])) for k in keys} for f in features]  # type: ignore[arg-type]
     )
     try:
-        s, att, imputed = _predict(fit, table)
+        s, att, imputed = _predict(fit, table, duration_s)
     except MappingError as exc:  # a fit that cannot be applied to these features
         raise ScoreError(f"the model cannot score these features: {exc}") from None
     bad = ~(np.isfinite(s) & np.isfinite(att).all(axis=1))
@@ -299,8 +307,8 @@ def scores_from_histories(
     feats = feats.sort_values("vehicle_id").reset_index(drop=True).iloc[: len(neighbors)]
     if len(feats) != len(neighbors):
         raise ScoreError(f"features came back for {len(feats)} of {len(neighbors)} histories")
+    duration = (feats["t_end"] - feats["t_start"]).to_numpy()
     if reference_window_s is not None:
-        duration = (feats["t_end"] - feats["t_start"]).to_numpy()
         for key in INTEGRAL_FEATURES:
             feats[key] = feats[key].to_numpy() * (reference_window_s / duration)
     keys = [k for k in fit.feature_keys if k in feats]
@@ -308,4 +316,4 @@ def scores_from_histories(
         {k: (None if pd.isna(v) else float(v)) for k, v in row.items()}
         for row in feats.loc[:, keys].to_dict("records")
     ]
-    return scores_from_features(fit, rows, source="history")
+    return scores_from_features(fit, rows, source="history", duration_s=duration.tolist())

@@ -55,6 +55,18 @@ class FitRequest(BaseModel):
     attention_threshold: float | None = Field(None, description="Same for attention.")
     n_boot: int = Field(200, ge=0, le=5000, description="Bootstrap replicates (participants).")
     seed: int = Field(0, ge=0, le=2**63 - 1, description="Seed of the bootstrap (≥ 0).")
+    method: Literal["lasso_ols", "ridge", "elastic_net"] = Field(
+        "lasso_ols",
+        description="How the maps are fitted on their features: the paper's OLS, or ridge or "
+        "elastic net with the penalty chosen by inner cross-validation over clips "
+        "(docs/mapping.md, 'Methods'). Penalised fits carry no bootstrap.",
+    )
+    transforms: Literal["declared", "linear"] = Field(
+        "declared",
+        description="'declared': each feature's transform (inverse, log, linear) before the "
+        "scaling, scaled values clipped, short-window count rates shrunk; 'linear': none of "
+        "these (the scaling of fits made before transforms existed).",
+    )
 
     def params(self) -> FitParams:
         def choose(given: list[str] | None, threshold: float | None, default: tuple[str, ...]):
@@ -74,6 +86,8 @@ class FitRequest(BaseModel):
             n_boot=self.n_boot,
             seed=self.seed,
             feature_set=self.feature_set,
+            method=self.method,
+            transforms=self.transforms,
         )
 
 

@@ -240,7 +240,10 @@ def score_table(features: pd.DataFrame, fit: Fit) -> pd.DataFrame:
             f"{fit.feature_set!r}) uses; compute them with tdbm features --feature-set "
             f"{fit.feature_set}"
         )
-    pred = predict(fit, features.reset_index(drop=True))
+    duration = None
+    if {"t_start", "t_end"} <= set(features.columns):  # count rates of short windows shrink
+        duration = (features["t_end"] - features["t_start"]).to_numpy(float)
+    pred = predict(fit, features.reset_index(drop=True), duration_s=duration)
     ids = [c for c in ID_COLUMNS if c in features.columns]
     out = features.loc[:, ids].reset_index(drop=True)
     out["s_tdbm"] = pred.s_tdbm
@@ -333,6 +336,20 @@ def register(cli: typer.Typer) -> None:
         ] = None,
         n_boot: Annotated[int, typer.Option(help="Bootstrap replicates (participants).")] = 200,
         seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
+        method: Annotated[
+            str,
+            typer.Option(
+                help="lasso_ols (the paper's OLS maps) | ridge | elastic_net (penalty by "
+                "inner cross-validation over clips; no bootstrap)."
+            ),
+        ] = "lasso_ols",
+        transforms: Annotated[
+            str,
+            typer.Option(
+                help="declared (each feature's transform, clipped scaled values, short-window "
+                "rates shrunk) | linear (none of these)."
+            ),
+        ] = "declared",
         store: Annotated[
             bool, typer.Option(help="Store the fit in the database (database mode only).")
         ] = True,
@@ -358,6 +375,8 @@ def register(cli: typer.Typer) -> None:
                 n_boot=n_boot,
                 seed=seed,
                 feature_set=feature_set,
+                method=method,
+                transforms=transforms,
             )
             if responses is not None and manifest is not None:
                 payload, pngs = fit_from_files(responses, manifest, params)

@@ -202,3 +202,20 @@ def test_validation_folds_never_split_a_group(risee_dir: Path):
     for train, test in outer_folds(groups, 4):
         assert not set(groups[train]) & set(groups[test])
     assert res.report["data"]["n_groups"] == len(set(groups)) < 24
+
+
+@pytest.mark.parametrize("method", ["lasso_ols", "ridge", "elastic_net"])
+def test_validate_a_few_scenarios_with_each_method(risee_dir: Path, method: str):
+    settings = ValidationSettings(n_splits=4, n_boot=50, method=method)
+    res = validate_risee(risee_dir, scenarios=range(1, 25), settings=settings)
+    report = res.report
+    assert report["settings"]["method"] == method
+    assert report["primary_model"] == "perceived_ridge"
+    primary = report["models"]["perceived_ridge"]
+    assert primary["method"] == "ridge" and primary["transforms"] == "declared"
+    assert {"perceived_ridge - dnda", "perceived_ridge - ttc"} <= set(report["differences"])
+    assert res.predictions[["paper", "extended", "perceived_ridge"]].notna().all().all()
+    for name in ("paper", "extended"):
+        assert -1 <= report["models"][name]["pearson_r"] <= 1
+    with pytest.raises(ValueError, match="method must be one of"):
+        ValidationSettings(method="lasso")

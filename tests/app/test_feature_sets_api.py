@@ -77,6 +77,7 @@ def test_refit_on_the_extended_set_names_it_and_recovers_headway(extended_client
         "behavior_features": ["thw_min", "v_avg"],
         "attention_features": ["thw_min"],
         "n_boot": 20,
+        "transforms": "linear",  # thw_min as it is: the slope's sign is that of the headway
     }
     r = client.post("/api/v1/fits", json=body, headers=admin_headers)
     assert r.status_code == 201, r.text
@@ -89,6 +90,13 @@ def test_refit_on_the_extended_set_names_it_and_recovers_headway(extended_client
     thw = fit["behavior"]["features"].index("thw_min")
     assert fit["behavior"]["coefficients"]["aggressive"][thw] < -1.0
     assert fit["behavior"]["coefficients"]["careful"][thw] > 1.0
+    # With the declared transform (the default) thw_min enters as 1 / thw: the signs turn.
+    inverse = client.post(
+        "/api/v1/fits", json={**body, "transforms": "declared"}, headers=admin_headers
+    ).json()
+    assert inverse["scaling"]["thw_min"]["transform"] == "inverse"
+    assert inverse["behavior"]["coefficients"]["aggressive"][thw] > 1.0
+    assert inverse["behavior"]["coefficients"]["careful"][thw] < -1.0
     listed = client.get("/api/v1/fits", headers=admin_headers).json()
     assert listed[0]["feature_set"] == "extended"
     # The default stays the paper's set.

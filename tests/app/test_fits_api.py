@@ -144,6 +144,22 @@ def test_refit_with_given_feature_lists(survey_client, admin_headers):
     assert fit["bootstrap"]["n_boot"] == 50
 
 
+def test_refit_with_a_penalised_method(survey_client, admin_headers):
+    _run_survey(survey_client, 12, seed=1)
+    body = {
+        "behavior_features": ["v_nei", "s_center"],
+        "attention_features": ["v_nei"],
+        "method": "elastic_net",
+    }
+    fit = survey_client.post("/api/v1/fits", json=body, headers=admin_headers).json()
+    jsonschema.validate(fit, SCHEMA)
+    assert fit["params"]["method"] == "elastic_net" and fit["params"]["transforms"] == "declared"
+    assert fit["bootstrap"] is None and len(fit["notes"]["penalty"]["behavior"]["alpha"]) == 6
+    assert mapping.Fit.from_dict(fit).params.method == "elastic_net"
+    r = survey_client.post("/api/v1/fits", json={"method": "lasso"}, headers=admin_headers)
+    assert r.status_code == 422
+
+
 def test_paper_model_endpoint(client, admin_headers):
     r = client.get("/api/v1/models/paper-2018", headers=admin_headers)
     assert r.status_code == 200

@@ -178,3 +178,24 @@ def test_fit_without_a_database_says_what_to_do(tmp_path, monkeypatch):
     assert result.exit_code == 2
     assert f"no database at {missing}" in result.output and "tdbm db upgrade" in result.output
     assert not missing.exists()
+
+
+def test_fit_from_files_with_a_penalised_method(tmp_path, write_manifest):
+    manifest = write_manifest(tmp_path / "clips", 10)
+    feats = manifest_features(manifest)
+    responses = _responses(feats.clip_id.tolist(), feats, 9)
+    csv = tmp_path / "responses.csv"
+    responses.to_csv(csv, index=False)
+    out = tmp_path / "fit.json"
+    args = ["--responses", str(csv), "--manifest", str(manifest), "--out", str(out)]
+    result = _run(*args, "--behavior-features", ",".join(FEATURES), "--method", "ridge")
+    assert result.exit_code == 0, result.output
+    payload = json.loads(out.read_text())
+    jsonschema.validate(payload, SCHEMA)
+    assert payload["params"]["method"] == "ridge" and payload["bootstrap"] is None
+    want = fit_tdbm(responses, feats, FitParams(behavior_features=tuple(FEATURES), method="ridge"))
+    np.testing.assert_allclose(
+        [payload["behavior"]["coefficients"][k] for k in BEHAVIOR_KEYS], want.behavior.matrix
+    )
+    bad = _run(*args, "--method", "lasso")
+    assert bad.exit_code != 0 and "method must be one of" in bad.output
