@@ -19,7 +19,9 @@ constant velocity from the current (smoothed) velocities:
   largest over the others.
 
 Frames are laid out as padded (frames × vehicles) arrays and all pairs of a chunk of frames
-computed at once, about ``budget`` pair entries per chunk; the Python loop is over chunks.
+computed at once, about ``budget`` pair entries per chunk; the Python loop is over chunks. The
+default of 65,536 pairs keeps each of the dozen temporaries at 512 kB, in cache: on 150 cars per
+frame it ran twice as fast as chunks of a million pairs (``bench/features.py --interaction``).
 """
 
 from __future__ import annotations
@@ -93,7 +95,7 @@ def interaction_measures(
     width: np.ndarray,
     *,
     cap: float,
-    budget: int = 1 << 20,
+    budget: int = 1 << 16,
 ) -> dict[str, np.ndarray]:
     """Per row: ``ttc2d`` [s], ``act`` [s] (both capped at ``cap``) and ``drac`` [m/s²].
 

@@ -19,9 +19,10 @@ average is printed before and after: other jobs on the machine slow every figure
 the README.
 
 ``--interaction`` times only the 2-D interaction measures of the extended set (2-D TTC, ACT,
-DRAC; :mod:`analysis.interaction`) on the whole synthetic traffic, against a plain loop over
-the pairs of each frame (scalar arithmetic, no numpy) on a slice, and prints the largest
-difference between the two on that slice.
+DRAC; :mod:`analysis.interaction`) on the whole synthetic traffic, then the paper and the
+extended set's whole feature computation, then the measures against a plain loop over the pairs
+of each frame (scalar arithmetic, no numpy) on a slice, and prints the largest difference
+between the two on that slice.
 """
 
 from __future__ import annotations
@@ -252,6 +253,8 @@ def _loop_contact(px, py, ux, uy, rx, ry):
 
 def interaction_reference(frame, x, y, vx, vy, length, width, cap):
     """2-D TTC and ACT per row by a loop over the other cars of the frame (the reference)."""
+    x, y, vx, vy = x.tolist(), y.tolist(), vx.tolist(), vy.tolist()  # plain floats
+    length, width = length.tolist(), width.tolist()
     rows_of: dict[int, list[int]] = {}
     for i, f in enumerate(frame.tolist()):
         rows_of.setdefault(f, []).append(i)
@@ -304,6 +307,13 @@ def interaction_bench(tracks: Tracks, slice_frames: int, repeat: int) -> None:
         fast = interaction_measures(**cols, cap=TTC_CAP_S)
         seconds.append(time.perf_counter() - t0)
     print(f"2-D measures, vectorised, whole traffic: {_rates(len(d), seconds)}")
+    for feature_set in ("paper", "extended"):  # interleaved, so both see the same load
+        runs = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            compute_features(tracks, feature_set=feature_set)
+            runs.append(time.perf_counter() - t0)
+        print(f"compute_features, {feature_set} set: {_rates(len(d), runs)}")
     frames = np.sort(np.unique(cols["frame"]))
     mid = frames[len(frames) // 2]
     part = (cols["frame"] >= mid) & (cols["frame"] < mid + slice_frames)
