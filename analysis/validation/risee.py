@@ -250,41 +250,8 @@ def validate_risee(
     )
     models["zero_shot"]["raw_pearson_r"] = metrics(y, _finite(raw_scores["mia"]))["pearson_r"]
     models["zero_shot_ego"]["raw_pearson_r"] = metrics(y, _finite(raw_scores["ego"]))["pearson_r"]
-    # Sensitivity (stated, never used to choose): unweighted fits, and folds that ignore the
-    # shared vehicles (optimistic: the same vehicle can be in training and test).
-    sensitivity: dict[str, dict[str, float]] = {"unweighted": {}, "ungrouped_folds": {}}
-    own = np.arange(len(table))
-    loose = outer_folds(own, settings.n_splits)
-    for name in ("paper", "extended"):
-        cols = table[_columns(name)]
-        p_u, _ = lasso_ols_oof(cols, y, np.ones(len(y)), g, folds, seed=settings.seed)
-        p_l, _ = lasso_ols_oof(cols, y, w, own, loose, seed=settings.seed)
-        sensitivity["unweighted"][name] = metrics(y, p_u)["pearson_r"]
-        sensitivity["ungrouped_folds"][name] = metrics(y, p_l)["pearson_r"]
-    ext = models["extended"]
-    target = {
-        "pearson_r": TARGET_R,
-        "extended_r": ext["pearson_r"],
-        "met_r": bool(ext["pearson_r"] >= TARGET_R),
-        "beats_baselines": {
-            b: bool(differences[f"extended - {b}"]["estimate"] > 0) for b in BASELINES
-        },
-    }
-    target["met"] = bool(target["met_r"] and all(target["beats_baselines"].values()))
-    prim = models[PRIMARY_MODEL]
-    primary_target = {
-        "model": PRIMARY_MODEL,
-        "pearson_r": TARGET_R,
-        "primary_r": prim["pearson_r"],
-        "met_r": bool(prim["pearson_r"] >= TARGET_R),
-        "p_le_0_vs_dnda": differences[f"{PRIMARY_MODEL} - dnda"]["p_le_0"],
-        "max_p_le_0": TARGET_P_LE_0,
-    }
-    primary_target["met_dnda"] = bool(
-        differences[f"{PRIMARY_MODEL} - dnda"]["estimate"] > 0
-        and primary_target["p_le_0_vs_dnda"] <= TARGET_P_LE_0
-    )
-    primary_target["met"] = bool(primary_target["met_r"] and primary_target["met_dnda"])
+    sensitivity = _sensitivity(table, y, w, g, folds, settings)
+    target, primary_target = _targets(models, differences)
     report = {
         "data": {
             "source": str(data_dir),
@@ -319,6 +286,59 @@ def validate_risee(
     for name in MODELS:
         predictions[name] = preds[name]
     return ValidationResult(report=report, predictions=predictions, table=table, pairs=pairs)
+
+
+def _sensitivity(
+    table: pd.DataFrame,
+    y: np.ndarray,
+    w: np.ndarray,
+    g: np.ndarray,
+    folds: list[tuple[np.ndarray, np.ndarray]],
+    settings: ValidationSettings,
+) -> dict[str, dict[str, float]]:
+    """r of the paper and extended models with unweighted fits, and with folds that ignore
+    the shared vehicles (optimistic: a vehicle can be in training and test). Stated, never
+    used to choose."""
+    sensitivity: dict[str, dict[str, float]] = {"unweighted": {}, "ungrouped_folds": {}}
+    own = np.arange(len(table))
+    loose = outer_folds(own, settings.n_splits)
+    for name in ("paper", "extended"):
+        cols = table[_columns(name)]
+        p_u, _ = lasso_ols_oof(cols, y, np.ones(len(y)), g, folds, seed=settings.seed)
+        p_l, _ = lasso_ols_oof(cols, y, w, own, loose, seed=settings.seed)
+        sensitivity["unweighted"][name] = metrics(y, p_u)["pearson_r"]
+        sensitivity["ungrouped_folds"][name] = metrics(y, p_l)["pearson_r"]
+    return sensitivity
+
+
+def _targets(
+    models: dict[str, Any], differences: dict[str, dict[str, float]]
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The extended model's earlier target, and the primary model's pre-registered one."""
+    ext = models["extended"]
+    target: dict[str, Any] = {
+        "pearson_r": TARGET_R,
+        "extended_r": ext["pearson_r"],
+        "met_r": bool(ext["pearson_r"] >= TARGET_R),
+        "beats_baselines": {
+            b: bool(differences[f"extended - {b}"]["estimate"] > 0) for b in BASELINES
+        },
+    }
+    target["met"] = bool(target["met_r"] and all(target["beats_baselines"].values()))
+    versus_dnda = differences[f"{PRIMARY_MODEL} - dnda"]
+    primary: dict[str, Any] = {
+        "model": PRIMARY_MODEL,
+        "pearson_r": TARGET_R,
+        "primary_r": models[PRIMARY_MODEL]["pearson_r"],
+        "met_r": bool(models[PRIMARY_MODEL]["pearson_r"] >= TARGET_R),
+        "p_le_0_vs_dnda": versus_dnda["p_le_0"],
+        "max_p_le_0": TARGET_P_LE_0,
+    }
+    primary["met_dnda"] = bool(
+        versus_dnda["estimate"] > 0 and versus_dnda["p_le_0"] <= TARGET_P_LE_0
+    )
+    primary["met"] = bool(primary["met_r"] and primary["met_dnda"])
+    return target, primary
 
 
 def _finite(score: np.ndarray) -> np.ndarray:
