@@ -198,3 +198,15 @@ def test_one_hard_brake_in_a_two_second_history_is_shrunk_and_clipped():
         {"hard_brake_rate": FeatureScaling(0.0, 4.0, 0.0, "median")},
     )
     assert kept[0, 0] == 6.0
+
+
+def test_tdbm_score_shrinks_the_rates_of_short_windows():
+    from app.commands.fit import score_table
+
+    fit = hard_brake_fit(shrink=True, clip=True)
+    rows = pd.DataFrame(
+        {k: [0.5, 0.5] for k in EXTENDED}
+        | {"hard_brake_rate": [30.0, 3.0], "t_start": [0.0, 0.0], "t_end": [2.0, 20.0]}
+    )
+    got = score_table(rows, fit)["s_tdbm"].to_numpy()
+    np.testing.assert_allclose(got, [1.0, 0.75])  # 2 s: shrunk to 4 /min; 20 s: kept
