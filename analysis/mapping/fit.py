@@ -54,7 +54,8 @@ NAN_TREATMENT = (
     "s_front NaN (no leader) -> p95 of the rated clips (scaled 1.0: 'no leader' = "
     "'far'; the same for thw_mean, thw_min, ttc_min, s_front_min and d_nei_min); any other "
     "NaN feature -> median of the rated clips; identical in fit and predict (stored as "
-    "scaling.fill); predictions name the features they imputed"
+    "scaling.fill); predictions name the features they imputed. A feature with the inverse "
+    "transform (thw_*, ttc_min, ttc2d_min, act_min) is 0 when NaN: no leader, no looming"
 )
 
 
