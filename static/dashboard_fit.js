@@ -56,7 +56,8 @@
     head.appendChild(el("strong", `Fit ${fit.id}`));
     head.appendChild(document.createTextNode(
       ` (${fit.created_at}): ${fit.n_responses} responses, ${fit.n_participants} participants,` +
-      ` ${fit.n_clips} clips${range}, feature set ${fit.feature_set || "paper"}. `));
+      ` ${fit.n_clips} clips${range}, feature set ${fit.feature_set || "paper"}, method ` +
+      `${(fit.params || {}).method || "lasso_ols"}. `));
     head.appendChild(el("a", "Download JSON", {href: `${API}/fits/${fit.id}`,
                                                download: `fit-${fit.id}.json`}));
     body.appendChild(head);
@@ -126,7 +127,8 @@
     button.disabled = true;
     showError("");
     statusBox.textContent = "Refitting…";
-    const request = {feature_set: form.elements.feature_set.value};
+    const request = {feature_set: form.elements.feature_set.value,
+                     method: form.elements.method.value};
     const b = features("behavior_features"), a = features("attention_features");
     if (b) request.behavior_features = b;
     if (a) request.attention_features = a;

@@ -125,5 +125,11 @@ def test_panel_refits_and_shows_tables_and_figures(
         "() => document.querySelector('#tdbm-fit-error').textContent.includes('extended')"
     )
     assert "have no 'extended' features" in alert.inner_text()
+    # A penalised method is chosen in the form and named in the header.
+    page.select_option("select[name=feature_set]", "paper")
+    page.select_option("select[name=method]", "ridge")
+    page.click("#tdbm-fit-refit-button")
+    page.get_by_text(f"Fit {fit_id + 1} stored.").wait_for(timeout=30_000)
+    assert page.get_by_text("method ridge", exact=False).first.is_visible()
     assert violations == []
     context.close()
