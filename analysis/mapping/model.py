@@ -12,7 +12,7 @@ scaling computed from a stated reference set (``data/paper_2018_scaling.json``, 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -29,7 +29,12 @@ from analysis.mapping.record import (
     Fit,
     LinearMap,
 )
-from analysis.mapping.scaling import FeatureScaling, apply_scaling, percentile_scaling
+from analysis.mapping.scaling import (
+    FeatureScaling,
+    apply_scaling,
+    percentile_scaling,
+    shrink_rates,
+)
 
 __all__ = ["PAPER_SCALING_PATH", "Prediction", "paper_2018", "predict", "rebase"]
 
@@ -165,7 +170,8 @@ def rebase(fit: Fit, clip_features: pd.DataFrame, *, source: str) -> Fit:
     if missing:
         raise MappingError(f"clip features lack column(s) {missing} that the model uses")
     values = clip_features.loc[:, list(used)].to_numpy(float)
-    scaling = percentile_scaling(values, used)
+    transforms = {k: fit.scaling[k].transform for k in used if k in fit.scaling}
+    scaling = percentile_scaling(values, used, transforms=transforms)
     apply_scaling(values, used, scaling)  # refuses constant or undefined features
     out = Fit.from_dict(fit.to_dict())
     out.scaling = scaling
@@ -177,7 +183,12 @@ def rebase(fit: Fit, clip_features: pd.DataFrame, *, source: str) -> Fit:
     return out
 
 
-def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Prediction:
+def predict(
+    fit: Fit,
+    features: pd.DataFrame | Mapping[str, float | None],
+    *,
+    duration_s: np.ndarray | Sequence[float] | None = None,
+) -> Prediction:
     """Apply a fit to raw (unscaled) features.
 
     Parameters
@@ -187,6 +198,10 @@ def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Pr
     features : DataFrame of shape (n, >= p) or mapping of str to float
         Raw features named by the keys of the fit's feature set [feature units]; NaN/None
         where undefined. Only the features the fit uses are read. A mapping is one driver.
+    duration_s : array of float, optional
+        Each row's window [s]. When given and the fit states ``rate_min_window_s``, count
+        rates of shorter windows are shrunk toward the fit's median first
+        (:func:`analysis.mapping.scaling.shrink_rates`).
 
     Returns
     -------
@@ -215,8 +230,16 @@ def predict(fit: Fit, features: pd.DataFrame | Mapping[str, float | None]) -> Pr
         raw = frame.loc[:, list(used)].astype(float).to_numpy()
     except (TypeError, ValueError) as exc:
         raise MappingError(f"features must be numeric: {exc}") from None
-    scaled = pd.DataFrame(apply_scaling(raw, used, fit.scaling), columns=list(used))
-    missing = np.isnan(raw)
+    values = raw
+    if duration_s is not None and fit.rate_min_window_s is not None:
+        values = shrink_rates(
+            raw, used, np.asarray(duration_s), fit.scaling, min_window_s=fit.rate_min_window_s
+        )
+    scaled = pd.DataFrame(
+        apply_scaling(values, used, fit.scaling, clip=fit.scaled_clip), columns=list(used)
+    )
+    # An inverse feature's NaN is 0 (no leader: no looming), a value, not an imputation.
+    missing = np.isnan(raw) & np.array([fit.scaling[k].transform != "inverse" for k in used])
     imputed = tuple(
         tuple(k for k, gone in zip(used, row, strict=True) if gone) for row in missing.tolist()
     )
