@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_MIX",
     "DRIVER_TYPES",
     "EGO_TYPE",
+    "HIGH_RISK_TYPES",
     "STUDY_MIX",
     "DriverType",
     "Weave",
@@ -412,6 +413,12 @@ EGO_TYPE = DriverType(
     lat_alignment="center",
     max_speed_lat=1.0,
     color="1,0,0",
+)
+
+#: The types whose drivers are risky to their neighbours (the ground truth of the closed loop's
+#: exposure metric and of the identification AUC; no model ever reads it).
+HIGH_RISK_TYPES: frozenset[str] = frozenset(
+    {"aggressive", "weaving", "tailgater", "cutter", "brake_checker", "lane_switcher"}
 )
 
 #: Share of each type in the default traffic mix (``--mix``), the committed sample's.

@@ -81,6 +81,30 @@ def select_extended(
     return lists
 
 
+def clip_identification(fit_path: Path, manifest: Path, types_path: Path) -> dict[str, Any]:
+    """The AUC of the fit's risk weight separating the clips whose target is of a high-risk
+    type from the others, on the study's own clips (in sample: the fit saw their ratings)."""
+    import numpy as np
+    import pandas as pd
+
+    from analysis.mapping import Fit
+    from analysis.navigation.identification import clip_auc
+    from analysis.simulation import read_driver_types
+    from analysis.simulation.drivers import HIGH_RISK_TYPES
+
+    fit = Fit.from_dict(json.loads(fit_path.read_text()))
+    clips = json.loads(manifest.read_text())["clips"]
+    kinds = read_driver_types(types_path).set_index("vehicle_id")["driver_type"]
+    features = pd.DataFrame([c["features"] for c in clips]).astype(float).fillna(np.nan)
+    labels = [kinds.get(int(c["vehicle_id"])) in HIGH_RISK_TYPES for c in clips]
+    return {
+        "clip_auc": clip_auc(fit, features, labels),
+        "clips": len(clips),
+        "high_risk_clips": int(sum(labels)),
+        "note": "in sample: the fit was made from these clips' ratings",
+    }
+
+
 def run_study(
     out: Path,
     *,
@@ -227,6 +251,10 @@ def run_study(
                 f"{fits[feature_set]['loco_mae_mean']:.3f} -> {path}"
             )
         fits["extended"]["selection"] = {"threshold": extended_threshold, "probe_fit": probe["id"]}
+        for feature_set, entry in fits.items():
+            entry["identification"] = clip_identification(
+                out / FIT_FILES[feature_set], clips_dir / "manifest.json", types_file
+            )
     finally:
         server.terminate()
         try:

@@ -16,6 +16,7 @@ import pytest
 
 from analysis.readers import read_tracks
 from analysis.simulation import (
+    DEFAULT_MIX,
     DRIVER_TYPES,
     SAMPLE_TRAFFIC,
     SAMPLE_TRAFFIC_TYPES,
@@ -47,7 +48,9 @@ def test_sample_is_small_and_has_enough_of_every_type(sample_table: pd.DataFrame
     assert SAMPLE_TRAFFIC.stat().st_size < 5_000_000
     counts = sample_table["driver_type"].value_counts()
     print("vehicles with a full window per type:", counts.to_dict())
-    assert set(counts.index) == set(DRIVER_TYPES)
+    # the sample's mix has the four original types (the behaviour types are in the study mix)
+    assert set(counts.index) == {k for k, share in DEFAULT_MIX.items() if share > 0}
+    assert set(counts.index) < set(DRIVER_TYPES)
     assert (counts >= 40).all()
 
 
@@ -143,6 +146,10 @@ def test_parse_mix_normalises_and_names_bad_items() -> None:
         "careful": 0.75,
         "timid": 0.0,
         "weaving": 0.0,
+        "tailgater": 0.0,
+        "cutter": 0.0,
+        "brake_checker": 0.0,
+        "lane_switcher": 0.0,
     }
     with pytest.raises(ValueError, match="unknown driver type 'sporty'"):
         parse_mix("sporty=1")

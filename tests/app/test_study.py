@@ -63,6 +63,19 @@ def test_study_simulate_end_to_end(tmp_path: Path) -> None:
     assert not any(RATE_TWINS.get(k) in chosen for k in chosen)
     for fit in (paper, extended):
         assert Fit.from_dict(fit).feature_set == fit["feature_set"]
+        assert fit["simulator"]["sumo_release"] == study["simulator"]["sumo_release"]
+    # identification on the study's own clips: the high-risk targets counted from the manifest
+    # and the types table, and the extended fit ranks them above the others
+    from analysis.simulation import read_driver_types
+    from analysis.simulation.drivers import HIGH_RISK_TYPES
+
+    kinds = read_driver_types(out / "traffic.types.csv").set_index("vehicle_id")["driver_type"]
+    clips = json.loads((out / "clips" / "manifest.json").read_text())["clips"]
+    n_high = sum(kinds[int(c["vehicle_id"])] in HIGH_RISK_TYPES for c in clips)
+    ident = study["fits"]["extended"]["identification"]
+    assert (ident["clips"], ident["high_risk_clips"]) == (24, n_high)
+    assert 0 < n_high < 24
+    assert ident["clip_auc"] > 0.5
 
 
 @pytest.mark.sumo

@@ -28,6 +28,7 @@ from typing import Any
 from analysis.errors import InputError
 from analysis.navigation.costs import CostWeights, ProximityParams
 from analysis.navigation.planner import PlannerConfig
+from analysis.simulation.drivers import HIGH_RISK_TYPES
 
 __all__ = [
     "HIGH_RISK_TYPES",
@@ -56,9 +57,6 @@ ALL_POLICIES: tuple[str, ...] = ("base", *POLICIES)
 #: Policies whose weights the tuning chooses, each on its own grid search (the oracle included:
 #: an upper bound tuned with another policy's weights would understate it).
 TUNED_POLICIES: tuple[str, ...] = ("autonovi", "tdbm-blind", "tdbm-online", "tdbm-oracle")
-
-#: Ground-truth driver types counted as high-risk in the metrics.
-HIGH_RISK_TYPES: frozenset[str] = frozenset({"aggressive", "weaving"})
 
 
 @dataclass(frozen=True)
