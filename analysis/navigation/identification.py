@@ -33,7 +33,14 @@ from analysis.tracks import Tracks
 if TYPE_CHECKING:
     from analysis.mapping import Fit
 
-__all__ = ["HISTORY_S", "auc", "auc_by_history", "clip_auc", "risk_by_history"]
+__all__ = [
+    "HISTORY_S",
+    "auc",
+    "auc_by_history",
+    "auc_intervals",
+    "clip_auc",
+    "risk_by_history",
+]
 
 #: History lengths the online AUC is reported at [s] (keys "1", "2", "5", "10", "15").
 HISTORY_S: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 15.0)
@@ -134,6 +141,43 @@ def auc_by_history(table: pd.DataFrame) -> dict[str, float | None]:
     out: dict[str, float | None] = {}
     for h, g in table.groupby("history_s", sort=True):
         out[f"{float(h):g}"] = auc(g["high_risk"].to_numpy(), g["rho"].to_numpy())
+    return out
+
+
+def auc_intervals(
+    table: pd.DataFrame,
+    *,
+    cluster: str = "seed",
+    n_boot: int = 2000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> dict[str, dict[str, float | int | None]]:
+    r""":func:`auc_by_history` with percentile intervals from resampling whole ``cluster``\ s
+    (episodes: the rows of one episode share its traffic), per history length.
+
+    Returns ``{"5": {"auc": .., "low": .., "high": .., "n_rows": .., "n_clusters": ..}}``.
+    """
+    rng = np.random.default_rng(seed)
+    out: dict[str, dict[str, float | int | None]] = {}
+    alpha = (1.0 - level) / 2.0
+    for h, g in table.groupby("history_s", sort=True):
+        labels, rho = g["high_risk"].to_numpy(dtype=bool), g["rho"].to_numpy(dtype=float)
+        groups, inverse = np.unique(g[cluster].to_numpy(), return_inverse=True)
+        members = [np.flatnonzero(inverse == k) for k in range(len(groups))]
+        draws = []
+        for _ in range(n_boot):
+            pick = np.concatenate([members[k] for k in rng.integers(len(groups), size=len(groups))])
+            value = auc(labels[pick], rho[pick])
+            if value is not None:
+                draws.append(value)
+        low, high = np.quantile(draws, [alpha, 1.0 - alpha]) if draws else (None, None)
+        out[f"{float(h):g}"] = {
+            "auc": auc(labels, rho),
+            "low": None if low is None else float(low),
+            "high": None if high is None else float(high),
+            "n_rows": int(len(g)),
+            "n_clusters": int(len(groups)),
+        }
     return out
 
 

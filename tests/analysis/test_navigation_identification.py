@@ -17,6 +17,7 @@ from analysis.navigation.identification import (
     HISTORY_S,
     auc,
     auc_by_history,
+    auc_intervals,
     clip_auc,
     risk_by_history,
 )
@@ -92,3 +93,19 @@ def test_clip_auc_and_one_class_and_bad_arguments() -> None:
     assert auc(np.array([True, True]), np.array([0.2, 0.4])) is None
     with pytest.raises(InputError, match="every_s"):
         risk_by_history(_speed_model(), _traffic(), LABELS, lane_width=3.7, lanes=3, every_s=0)
+
+
+def test_intervals_resample_whole_episodes() -> None:
+    # two episodes with a perfect ranking and one with an inverted one: the pooled AUC lies
+    # between, and the interval spans what resampling episodes can give
+    rows = []
+    for seed, flip in ((1, False), (2, False), (3, True)):
+        for v, (risky, rho) in enumerate([(True, 0.9), (True, 0.8), (False, 0.2), (False, 0.1)]):
+            rows.append({"seed": seed, "vehicle_id": v, "history_s": 5.0,
+                         "high_risk": risky, "rho": 1.0 - rho if flip else rho})  # fmt: skip
+    table = pd.DataFrame(rows)
+    got = auc_intervals(table, n_boot=400, seed=1)["5"]
+    assert got["n_rows"] == 12 and got["n_clusters"] == 3
+    assert 0.0 < got["auc"] < 1.0
+    assert got["low"] <= got["auc"] <= got["high"]
+    assert got["high"] == pytest.approx(1.0)  # a resample of the two good episodes only
