@@ -24,6 +24,7 @@ from analysis.navigation.planner import (
     Scene,
     evaluate,
 )
+from analysis.navigation.safety import SafetyParams, observed_acceleration, rss_min_gap
 from analysis.navigation.scores import (
     NeighborScores,
     ScoreError,
@@ -46,14 +47,17 @@ __all__ = [
     "PlannerRoad",
     "ProximityParams",
     "Rollout",
+    "SafetyParams",
     "Scene",
     "SceneError",
     "ScoreError",
     "attention_weight",
     "autonovi_proximity",
     "evaluate",
+    "observed_acceleration",
     "risk_weight",
     "rollout",
+    "rss_min_gap",
     "sample_candidates",
     "scores_from_features",
     "scores_from_histories",

@@ -175,5 +175,11 @@ def steering_for_path(
     step = np.maximum(v, 0.05) * dt  # a near-stopped car cannot steer; avoid 0/0
     psi = np.arcsin(np.clip(dy / step, -0.99, 0.99))
     psi[:, 0] = psi0
+    # while the car stands still its heading cannot change: hold the last heading it moved
+    # with (a path that stops part-way then needs no steering at all at standstill)
+    moving = v > 1e-9
+    moving[:, 0] = True
+    last = np.maximum.accumulate(np.where(moving, np.arange(v.shape[1]), 0), axis=1)
+    psi = np.take_along_axis(psi, last, axis=1)
     dpsi = np.diff(psi, axis=1)
     return np.arctan(dpsi * params.wheelbase / step[:, :-1])

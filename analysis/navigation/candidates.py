@@ -7,6 +7,14 @@ current lateral position and lateral velocity to the target lane centre; the ste
 that makes the kinematic bicycle follow it is solved exactly (:func:`steering_for_path`) and the
 bicycle is then rolled forward, so every candidate is a steering × acceleration sequence that the
 vehicle model can drive.
+
+A lane change's path is a function of time (it takes 3 or 4.5 s). Keeping the lane re-centres
+along a path that is a function of the *distance travelled* instead, over the distance the
+ego covers in ``keep_duration`` at its current speed (at least ``keep_min_distance``): its
+curvature, hence its steering, does not depend on how fast the ego goes, so a keep candidate
+that brakes to a stop before it is re-centred simply stops part-way along the path. The
+hardest-braking keep candidate is therefore feasible at every speed down to standstill: it is
+the emergency stop of the safety layer (:mod:`analysis.navigation.safety`).
 """
 
 from __future__ import annotations
@@ -46,12 +54,17 @@ class CandidateParams:
         Durations [s] of the lateral move of a lane change (3 s and 4.5 s: a brisk and a
         relaxed change; 3.7 m in 3 s peaks at 2.4 m/s² lateral).
     keep_duration : float
-        Time [s] to return to the lane centre when keeping the lane.
+        Keeping the lane returns to its centre over the distance covered in this time [s] at
+        the current speed.
+    keep_min_distance : float
+        ... but over no less than this distance [m]: half a lane (1.85 m) of offset over 10 m
+        curves at most 10/√3·1.85/10² = 0.11 1/m, a steering angle of 0.30 rad (limit 0.5).
     """
 
     accelerations: tuple[float, ...] = (-8.0, -6.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0)
     lane_change_durations: tuple[float, ...] = (3.0, 4.5)
     keep_duration: float = 2.0
+    keep_min_distance: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -125,6 +138,7 @@ def sample_candidates(
     ego_width: float = DEFAULT_VEHICLE_WIDTH,
     params: CandidateParams = CandidateParams(),
     bicycle: BicycleParams = BicycleParams(),
+    keep_y: float | None = None,
 ) -> Candidates:
     """The default candidate set: {keep, left, right} × durations × accelerations.
 
@@ -142,6 +156,9 @@ def sample_candidates(
     road : Road
     horizon_s, dt : float
         Horizon and step [s].
+    keep_y : float, optional
+        Where keeping the lane goes [m] (default: the lane centre; the planner moves it off
+        the centre to leave room to a car alongside that reaches into the lane).
 
     Returns
     -------
@@ -169,9 +186,19 @@ def sample_candidates(
     acc = np.repeat(np.asarray(accels, dtype=np.float64)[:, None], n_steps, axis=1)
     v = saturated_speed(max(speed, 0.0), acc, dt, bicycle.max_speed)
     target = road.lane_centre(lane + offset)[:, None]
+    if keep_y is not None:
+        target = np.where(offset[:, None] == 0, keep_y, target)
     t_path = np.arange(n_steps + 2) * dt
     vy0 = float(max(speed, 0.0) * np.sin(heading))
     y_path = y + _quintic(target - y, vy0, np.asarray(durations)[:, None], t_path)
+    # keeping the lane: the same quintic over the distance travelled (module docstring)
+    keep = offset == 0
+    dist = np.zeros((int(keep.sum()), n_steps + 2))
+    np.cumsum(v[keep] * dt, axis=1, out=dist[:, 1:])
+    length = max(max(speed, 0.0) * params.keep_duration, params.keep_min_distance)
+    y_path[keep] = y + _quintic(
+        target[keep] - y, float(np.tan(heading)), np.full((int(keep.sum()), 1), length), dist
+    )
     steer = steering_for_path(y_path, v, heading, dt=dt, params=bicycle)
     states = rollout(x, y, heading, speed, steer, acc, dt=dt, params=bicycle)
     feasible = _feasibility(states, road=road, ego_width=ego_width, params=bicycle)

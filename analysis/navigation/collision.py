@@ -1,4 +1,5 @@
-"""Neighbour prediction at constant velocity and collision elimination of candidates.
+"""Neighbour prediction (constant velocity, or constant observed acceleration down to a stop)
+and collision elimination of candidates.
 
 Vehicles are rectangles (length along the heading, width across) grown by a safety margin.
 The ego rectangle is rotated by its heading along the candidate; its axis-aligned extent
@@ -13,7 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CollisionParams", "Predicted", "predict_constant_velocity", "first_collision"]
+__all__ = [
+    "CollisionParams",
+    "Predicted",
+    "predict_constant_acceleration",
+    "predict_constant_velocity",
+    "first_collision",
+]
 
 
 @dataclass(frozen=True)
@@ -43,7 +50,7 @@ class CollisionParams:
 
 @dataclass(frozen=True)
 class Predicted:
-    """Neighbours predicted at constant velocity.
+    """Predicted neighbours.
 
     Attributes
     ----------
@@ -51,12 +58,27 @@ class Predicted:
         Centre positions [m] at ``0, dt, ..., T·dt``.
     length, width : ndarray of shape (N,)
         [m].
+    speed : ndarray of shape (N, T + 1)
+        Speed along the heading [m/s].
+    vy : ndarray of shape (N, T + 1)
+        Lateral velocity [m/s] (``+y``: to the right).
+    heading : ndarray of shape (N,)
+        [rad].
     """
 
     x: np.ndarray
     y: np.ndarray
     length: np.ndarray
     width: np.ndarray
+    speed: np.ndarray
+    vy: np.ndarray
+    heading: np.ndarray
+
+    def subset(self, keep: np.ndarray) -> Predicted:
+        return Predicted(
+            x=self.x[keep], y=self.y[keep], length=self.length[keep], width=self.width[keep],
+            speed=self.speed[keep], vy=self.vy[keep], heading=self.heading[keep],
+        )  # fmt: skip
 
 
 def predict_constant_velocity(
@@ -74,16 +96,45 @@ def predict_constant_velocity(
 
     ``x, y`` [m], ``speed`` [m/s], ``heading`` [rad], ``length, width`` [m], all shape (N,).
     """
+    zero = np.zeros(np.shape(speed))
+    return predict_constant_acceleration(
+        x, y, speed, heading, zero, length, width, n_steps=n_steps, dt=dt
+    )
+
+
+def predict_constant_acceleration(
+    x: np.ndarray,
+    y: np.ndarray,
+    speed: np.ndarray,
+    heading: np.ndarray,
+    accel: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    *,
+    n_steps: int,
+    dt: float,
+) -> Predicted:
+    """``N`` neighbours along their heading at a constant acceleration ``accel`` [m/s²]; a
+    braking car stops and stays stopped (it does not reverse). Other arguments as
+    :func:`predict_constant_velocity`."""
     t = np.arange(n_steps + 1) * dt
-    speed = np.asarray(speed, dtype=np.float64)
+    v0 = np.maximum(np.asarray(speed, dtype=np.float64), 0.0)[:, None]
+    a = np.asarray(accel, dtype=np.float64)[:, None]
     heading = np.asarray(heading, dtype=np.float64)
-    vx = (speed * np.cos(heading))[:, None]
-    vy = (speed * np.sin(heading))[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_stop = np.where(a < 0, -v0 / np.where(a < 0, a, -1.0), np.inf)
+    tt = np.minimum(t[None, :], t_stop)
+    s = v0 * tt + 0.5 * a * tt**2  # distance along the heading [m]
+    v = np.maximum(v0 + a * tt, 0.0)
+    c, sn = np.cos(heading)[:, None], np.sin(heading)[:, None]
     return Predicted(
-        x=np.asarray(x, dtype=np.float64)[:, None] + vx * t,
-        y=np.asarray(y, dtype=np.float64)[:, None] + vy * t,
+        x=np.asarray(x, dtype=np.float64)[:, None] + c * s,
+        y=np.asarray(y, dtype=np.float64)[:, None] + sn * s,
         length=np.asarray(length, dtype=np.float64),
         width=np.asarray(width, dtype=np.float64),
+        speed=v,
+        vy=sn * v,
+        heading=heading,
     )
 
 
@@ -137,9 +188,7 @@ def first_collision(
     if not near.any():
         return np.full(k, -1, dtype=np.int64)
     if not near.all():
-        nbrs = Predicted(
-            x=nbrs.x[near], y=nbrs.y[near], length=nbrs.length[near], width=nbrs.width[near]
-        )
+        nbrs = nbrs.subset(near)
     c, s = np.abs(np.cos(epsi)), np.abs(np.sin(epsi))
     half_x = 0.5 * (ego_length * c + ego_width * s)  # (K, T+1)
     half_y = 0.5 * (ego_length * s + ego_width * c)

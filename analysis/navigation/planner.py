@@ -23,7 +23,7 @@ from analysis.navigation.candidates import (
 from analysis.navigation.collision import (
     CollisionParams,
     first_collision,
-    predict_constant_velocity,
+    predict_constant_acceleration,
 )
 from analysis.navigation.costs import (
     CostWeights,
@@ -32,6 +32,13 @@ from analysis.navigation.costs import (
     proximity_integrals,
     risk_weight,
     smoothness_route_speed,
+)
+from analysis.navigation.safety import (
+    SafetyDecision,
+    SafetyParams,
+    assess,
+    choose,
+    impact_speed,
 )
 from analysis.navigation.scores import NeighborScores
 from analysis.road import DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH, Road
@@ -98,8 +105,9 @@ class Ego:
 
 @dataclass(frozen=True)
 class Neighbor:
-    """Another vehicle, predicted at constant velocity. Units as :class:`Ego`; ``scores`` are
-    needed for the TDBM cost."""
+    """Another vehicle, predicted at its constant observed acceleration ``accel`` [m/s²] (0:
+    constant velocity) down to a stop. Units as :class:`Ego`; ``scores`` are needed for the
+    TDBM cost."""
 
     id: str
     x: float
@@ -110,6 +118,7 @@ class Neighbor:
     length: float = DEFAULT_VEHICLE_LENGTH
     width: float = DEFAULT_VEHICLE_WIDTH
     scores: NeighborScores | None = None
+    accel: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -132,6 +141,7 @@ class PlannerConfig:
     candidates: CandidateParams = field(default_factory=CandidateParams)
     collision: CollisionParams = field(default_factory=CollisionParams)
     bicycle: BicycleParams = field(default_factory=BicycleParams)
+    safety: SafetyParams = field(default_factory=SafetyParams)
 
 
 @dataclass(frozen=True)
@@ -157,7 +167,13 @@ class Evaluation:
     total : dict of str to ndarray of shape (K,)
         Total cost per policy.
     best : dict of str to int
-        Index of the chosen candidate per policy.
+        Index of the chosen candidate per policy (after the safety layer).
+    rss_admissible : ndarray of bool, shape (K,)
+        Candidates that keep the RSS rules over the horizon (:mod:`.safety`).
+    safety : dict of str to SafetyDecision
+        Per policy: the cost's own choice, whether the safety layer overrode it and why.
+    rss_violated : list of str
+        Neighbours in the ego's path ahead closer than the RSS distance now.
     """
 
     neighbor_ids: list[str]
@@ -170,22 +186,50 @@ class Evaluation:
     terms: dict[str, np.ndarray]
     total: dict[str, np.ndarray]
     best: dict[str, int]
+    rss_admissible: np.ndarray
+    safety: dict[str, SafetyDecision]
+    rss_violated: list[str]
+
+    @property
+    def emergency(self) -> bool:
+        """The RSS distance is violated now, or no candidate is safe."""
+        return any(d.emergency for d in self.safety.values())
 
     def best_id(self, policy: str) -> str:
         return self.candidates.ids[self.best[policy]]
 
 
-def _choose(
-    total: np.ndarray, ok: np.ndarray, collision_step: np.ndarray, feasible: np.ndarray
-) -> int:
-    """Cheapest collision-free candidate; failing that, the feasible one colliding latest."""
-    if ok.any():
-        return int(np.flatnonzero(ok)[np.argmin(total[ok])])
-    pool = feasible if feasible.any() else np.ones_like(feasible)
-    late = np.where(collision_step < 0, np.iinfo(np.int64).max, collision_step)
-    late = np.where(pool, late, -1)
-    latest = late == late.max()
-    return int(np.flatnonzero(latest)[np.argmin(total[latest])])
+def _keep_target(
+    road: PlannerRoad,
+    lane: int,
+    ego: Ego,
+    nbrs: Sequence[Neighbor],
+    p: SafetyParams,
+    horizon_s: float,
+) -> float:
+    """Where keeping the lane goes [m]: the lane centre, moved aside (within the lane) to
+    leave the lateral margin (plus 0.1 m) to a car of a neighbouring lane that reaches into
+    the lane and is alongside now or will be within the horizon (re-centring would steer the
+    ego into its side)."""
+    centre = float(road.lane_centre(lane))
+    half = 0.5 * road.lane_width
+    left = centre - half + 0.5 * ego.width
+    right = centre + half - 0.5 * ego.width
+    for b in nbrs:  # ≤ 200 records, a comparison each
+        dx = b.x - ego.x
+        closing = max(0.0, (ego.speed - b.speed) * np.sign(dx)) * horizon_s
+        apart = abs(dx) - 0.5 * (ego.length + b.length)
+        off = abs(b.y - centre)  # its centre in the next lane, its body reaching into ours
+        if apart >= p.alongside_margin + closing or not half <= off < road.lane_width:
+            continue
+        clear = 0.5 * (ego.width + b.width) + p.lateral_margin + 0.1
+        if b.y < ego.y:
+            left = max(left, b.y + clear)
+        else:
+            right = min(right, b.y - clear)
+    if left > right:  # no room for both margins: halfway between the two
+        return 0.5 * (left + right)
+    return float(np.clip(centre, left, right))
 
 
 def evaluate(
@@ -233,6 +277,7 @@ def evaluate(
             ego_width=ego.width,
             params=config.candidates,
             bicycle=config.bicycle,
+            keep_y=_keep_target(road, lane, ego, scene.neighbors, config.safety, scene.horizon_s),
         )
     else:
         ids, steer, accel = controls
@@ -254,11 +299,12 @@ def evaluate(
     k, n_steps = st.steer.shape
     nbrs = list(scene.neighbors)
     n = len(nbrs)
-    pred = predict_constant_velocity(
+    pred = predict_constant_acceleration(
         np.array([b.x for b in nbrs], dtype=np.float64),
         np.array([b.y for b in nbrs], dtype=np.float64),
         np.array([b.speed for b in nbrs], dtype=np.float64),
         np.array([b.heading for b in nbrs], dtype=np.float64),
+        np.array([b.accel for b in nbrs], dtype=np.float64),
         np.array([b.length for b in nbrs], dtype=np.float64),
         np.array([b.width for b in nbrs], dtype=np.float64),
         n_steps=n_steps,
@@ -348,29 +394,23 @@ def evaluate(
     terms = {"route": route, "smoothness": smooth, "lane_change": lane_change, "speed": speed}
     base = route + smooth + lane_change + speed
     ok = cands.feasible & (collision_step < 0)
-    choose_ok, choose_step = ok, collision_step
-    if not ok.any() and n:
-        # Every candidate violates a margin (e.g. a car already within the 0.3 m lateral margin
-        # beside the ego): choosing "the latest violation" would then ignore real collisions,
-        # so fall back to the bare rectangles — the cheapest candidate that truly never
-        # overlaps anyone, and only failing that the latest true overlap.
-        bare = CollisionParams(margin_long=0.0, margin_lat=0.0, headway_s=0.0)
-        choose_step = np.concatenate([
-            first_collision(
-                st.x[lo : lo + block], st.y[lo : lo + block], epsi[lo : lo + block],
-                ego.length, ego.width, pred, params=bare, dt=dt,
-            )
-            for lo in range(0, k, block)
-        ])  # fmt: skip
-        choose_ok = cands.feasible & (choose_step < 0)
+    # the safety layer (one for the endpoint and the closed loop): RSS rules, then the cost's
+    # choice among the safe candidates, or the harm-limiting fallback
+    state = assess(cands, ego.length, ego.width, pred, config.safety, road.lane_width)
+    needs_impact = not (ok & state.admissible).any()
+    impact = (
+        impact_speed(cands, ego.length, ego.width, pred, state.followers) if needs_impact else None
+    )
     total: dict[str, np.ndarray] = {}
     best: dict[str, int] = {}
+    safety: dict[str, SafetyDecision] = {}
     for p in POLICIES:
         if p not in policies:
             continue
         terms[f"proximity_{p}"] = prox_tdbm if p == "tdbm" else prox_auto
         total[p] = base + terms[f"proximity_{p}"]
-        best[p] = _choose(total[p], choose_ok, choose_step, cands.feasible)
+        safety[p] = choose(total[p], cands, ok, state, impact, config.safety)
+        best[p] = safety[p].chosen
     return Evaluation(
         neighbor_ids=[b.id for b in nbrs],
         s_tdbm=s_tdbm,
@@ -382,4 +422,7 @@ def evaluate(
         terms=terms,
         total=total,
         best=best,
+        rss_admissible=state.admissible,
+        safety=safety,
+        rss_violated=[b.id for b, v in zip(nbrs, state.violated_now, strict=True) if v],
     )

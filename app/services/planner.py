@@ -33,6 +33,7 @@ from analysis.navigation import (
     Scene,
     ScoreError,
     evaluate,
+    observed_acceleration,
     scores_from_features,
     scores_from_histories,
 )
@@ -143,6 +144,9 @@ class NeighborIn(_Model):
         None,
         max_length=LIMITS.history_points,
         description="rows [t s, x m (front bumper), y m, speed m/s]",
+    )
+    accel: float | None = Field(
+        None, ge=-20, le=20, description="[m/s²]; null: observed from the history, else 0"
     )
 
     @field_validator("id")
@@ -386,8 +390,9 @@ def evaluate_scene(
                 length=nb.length,
                 width=nb.width,
                 scores=sc,
+                accel=acc,
             )
-            for nb, sc in zip(s.neighbors, scores, strict=True)
+            for nb, sc, acc in zip(s.neighbors, scores, _accelerations(s, config), strict=True)
         ],
         horizon_s=s.horizon_s,
         dt=s.dt,
@@ -409,6 +414,18 @@ def evaluate_scene(
     # when every neighbour came with its scores and no model was loaded).
     out["feature_set"] = fit_cache[0].feature_set if fit_cache else None
     return out
+
+
+def _accelerations(s: SceneIn, config: PlannerConfig) -> list[float]:
+    """Each neighbour's acceleration [m/s²]: as given, else observed over the last
+    ``accel_window_s`` of its history (the closed loop's rule), else 0."""
+    hist = [
+        np.asarray(nb.history, dtype=np.float64) if nb.accel is None and nb.history else None
+        for nb in s.neighbors
+    ]
+    seen = observed_acceleration(hist, config.safety)
+    return [float(nb.accel) if nb.accel is not None else float(a)
+            for nb, a in zip(s.neighbors, seen, strict=True)]  # fmt: skip
 
 
 def _num(v: float) -> float | None:
@@ -436,6 +453,7 @@ def _response(
     end_x, end_y = st.x[:, -1].tolist(), st.y[:, -1].tolist()
     end_lane = ev.candidates.end_lane.tolist()
     free = ev.collision_free.tolist()
+    rss = ev.rss_admissible.tolist()
     terms = {k: v.tolist() for k, v in ev.terms.items()}
     total = {p: ev.total[p].tolist() for p in policies}
     cands = []
@@ -452,6 +470,7 @@ def _response(
                 "end_x": end_x[i],
                 "end_y": end_y[i],
                 "collision_free": free[i],
+                "rss_safe": rss[i],
                 "total_cost": {p: total[p][i] for p in policies} if both else total[policies[0]][i],
                 "terms": {
                     "proximity": prox,
@@ -467,6 +486,17 @@ def _response(
         "candidates": cands,
         "best": {p: ev.candidates.ids[ev.best[p]] for p in policies},
         "best_collision_free": {p: bool(ev.collision_free[ev.best[p]]) for p in policies},
+        # the safety layer's verdict per cost: a calling service sees overrides and emergencies
+        "safety": {
+            p: {
+                "overridden": ev.safety[p].overridden,
+                "reason": ev.safety[p].reason,
+                "cost_choice": ev.candidates.ids[ev.safety[p].cost_choice],
+            }
+            for p in policies
+        },
+        "emergency": ev.emergency,
+        "rss_violated": ev.rss_violated,
     }
 
 

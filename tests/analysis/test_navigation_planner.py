@@ -168,6 +168,11 @@ def test_best_candidate_never_collides(nbrs, ego_speed) -> None:  # type: ignore
         b = ev.best[policy]
         if not ev.collision_free.any():
             continue  # nothing is safe; the planner then picks the latest collision
+        if ev.rss_violated:
+            # the RSS distance is violated now: the proper response is to brake (before any
+            # margin; the safety-layer tests cover it), not a collision-free swerve
+            assert ev.candidates.states.accel[b, 0] <= -PlannerConfig().safety.b_min + 1e-9
+            continue
         assert ev.collision_free[b]
         st_ = ev.candidates.states
         for k in range(st_.x.shape[1]):  # brute force over steps and neighbours

@@ -28,6 +28,7 @@ from typing import Any
 from analysis.errors import InputError
 from analysis.navigation.costs import CostWeights, ProximityParams
 from analysis.navigation.planner import PlannerConfig
+from analysis.navigation.safety import SafetyParams
 
 __all__ = [
     "HIGH_RISK_TYPES",
@@ -47,6 +48,8 @@ SITUATIONS: dict[str, str] = {
     "b": "aggressive tailgater behind the ego",
     "c": "dense slow traffic in every lane, the ego's leader risky and braking irregularly",
     "d": "aggressive driver cutting in from an adjacent lane into the gap ahead of the ego",
+    "stress": "attacks on the safety layer: a leader braking to a stop at b_max, a cut-in at "
+    "SUMO's smallest gap, a cut-out revealing a stopped car (one per seed, seed mod 3)",
 }
 
 #: Closed-loop policies that can be requested (``base`` is internal: the tuning's reference).
@@ -138,6 +141,20 @@ class SceneParams:
     #: its lateral speed [m/s] and the time it takes to cross into the ego's lane [s]
     d_max_speed_lat: float = 2.0
     d_cross_s: float = 2.5
+    # stress (one attack per seed, seed mod 3: brake, cut-in, cut-out). brake: a leader ahead
+    # in the ego's lane at a legal headway (the ego starts 30-40 m behind it, ≥ 1.4 s at its
+    # speed) brakes to a standstill at b_max 2-6 s into the controlled time. cut-in: the cut-in
+    # of (d) with the gap SUMO's minGap of the cutting car (the least its lane changing keeps).
+    # cut-out: a stopped car is put 60-80 m ahead of the ego's leader when the planner takes
+    # over; the leader drives on blind to it and leaves the lane 1.5 s before reaching it.
+    s_lead_speed: float = 22.0
+    s_lead_ahead_m: float = 25.0
+    s_gap_m: tuple[float, float] = (30.0, 40.0)
+    s_brake_after_s: tuple[float, float] = (2.0, 6.0)
+    s_b_max: float = SafetyParams().b_max
+    s_stop_ahead_m: tuple[float, float] = (60.0, 80.0)
+    s_cut_out_headway_s: float = 1.5
+    s_cut_out_speed_lat: float = 3.0
     #: a scripted lane change ends once the car's centre is this close to the lane's [m]
     settled_m: float = 0.3
     #: SUMO laneChangeMode of scripted cars: no own lane changes; TraCI requests avoid
@@ -184,7 +201,7 @@ class EpisodeConfig:
 
     Attributes
     ----------
-    situation : {"a", "b", "c", "d"}
+    situation : {"a", "b", "c", "d", "stress"}
     policy : {"base", "autonovi", "tdbm-blind", "tdbm-online", "tdbm-oracle"}
     seed : int
         Every random draw of the episode comes from it (SUMO's seed, the scene's draws).

@@ -2,7 +2,9 @@
 
 Every step (0.1 s) the planner reads every vehicle within the sensing range through the
 simulation's subscriptions, converted to the road frame by
-:func:`analysis.simulation.geometry.sumo_to_road`, predicts them at constant velocity,
+:func:`analysis.simulation.geometry.sumo_to_road`, predicts them at the acceleration observed
+over their last 0.5 s (:func:`analysis.navigation.safety.observed_acceleration`, the
+endpoint's rule for histories),
 evaluates the candidates with the episode's policy and moves the ego to the best candidate's
 next state (:func:`analysis.simulation.geometry.road_to_sumo`, ``vehicle.moveToXY`` with
 ``keepRoute=2``, and ``setSpeed``). SUMO's own safety checks and lane changing are off for the
@@ -28,11 +30,21 @@ import pandas as pd
 from analysis.navigation.closed_loop.config import HIGH_RISK_TYPES, EpisodeConfig
 from analysis.navigation.closed_loop.metrics import (
     MetricsAccumulator,
+    contact_at_fault,
     rectangles_overlap,
     step_conflicts,
 )
 from analysis.navigation.costs import attention_weight, risk_weight
-from analysis.navigation.planner import Ego, Neighbor, PlannerConfig, PlannerRoad, Scene, evaluate
+from analysis.navigation.planner import (
+    Ego,
+    Evaluation,
+    Neighbor,
+    PlannerConfig,
+    PlannerRoad,
+    Scene,
+    evaluate,
+)
+from analysis.navigation.safety import observed_acceleration
 from analysis.navigation.scores import NeighborScores, ScoreError, scores_from_histories
 from analysis.road import centre_to_front, front_to_centre
 from analysis.simulation.geometry import SumoRoad, road_to_sumo, sumo_to_road
@@ -196,6 +208,8 @@ class Controller:
         self.k = 0
         self.t0 = 0.0
         self.obs: Observation | None = None
+        #: last time [s] the ego was closer than the RSS distance behind each vehicle
+        self.rss_short_at: dict[str, float] = {}
 
     # --- reading the scene --------------------------------------------------------------------
     def observe(self, ls: Any, t: float) -> Observation:
@@ -320,14 +334,17 @@ class Controller:
         every = max(1, int(round(cfg.score_every_s / self.dt)))
         self._scores(near_ids, self.k % every == 0)
         neutral = cfg.scores == "neutral"
+        acc = observed_acceleration([np.asarray(self.hist[v]) for v in near_ids],
+                                    self.planner.safety)  # fmt: skip
         nbrs = [
             Neighbor(
                 id=obs.ids[i], x=float(obs.x[i]), y=float(obs.y[i]), speed=float(obs.speed[i]),
                 heading=float(obs.heading[i]), length=float(obs.length[i]),
                 width=float(obs.width[i]),
                 scores=NEUTRAL if neutral else self.scores.get(obs.ids[i], NEUTRAL),
+                accel=float(a),
             )
-            for i in near
+            for i, a in zip(near, acc, strict=True)
         ]  # fmt: skip
         ego = replace(ego, lane=self.target_lane)
         scene = Scene(road=self.road, ego=ego, neighbors=nbrs, horizon_s=cfg.horizon_s, dt=self.dt)
@@ -340,18 +357,29 @@ class Controller:
 
         # --- metrics at time t -----------------------------------------------------------------
         hr = np.array([self.types.get(v, "") in HIGH_RISK_TYPES for v in near_ids], dtype=bool)
-        hit = bool(
-            len(near)
-            and rectangles_overlap(
+        touching = (
+            rectangles_overlap(
                 (ego.x, ego.y, ego.heading, ego.length, ego.width),
                 obs.x[near], obs.y[near], obs.heading[near], obs.length[near], obs.width[near],
-            ).any()
+            )
+            if len(near)
+            else np.zeros(0, dtype=bool)
         )  # fmt: skip
+        hit = bool(touching.any())
         conf = step_conflicts(
             (ego.x, ego.y, ego.speed, ego.length, ego.width),
             obs.x[near], obs.y[near], obs.speed[near], obs.length[near], obs.width[near], hr,
             lateral_scale=cfg.metrics.lateral_scale, overlap=hit,
         )  # fmt: skip
+        for v in ev.rss_violated:
+            self.rss_short_at[v] = t
+        conf = replace(
+            conf,
+            at_fault=hit and self._at_fault(t, ego, near[touching]),
+            emergency=ev.emergency,
+            overridden=ev.safety[cfg.cost].overridden,
+            rss_short=bool(ev.rss_violated),
+        )
         self.metrics.add((ego.x, ego.y, ego.heading, ego.speed), conf)
         if cfg.record:
             self._record(t, ego, near, near_ids, nbrs, ev)
@@ -375,8 +403,26 @@ class Controller:
         ls.vehicle.setSpeed("ego", e.speed)
         self.k += 1
 
+    def _at_fault(self, t: float, ego: Ego, touching: np.ndarray) -> bool:
+        """Whether any contact now is the ego's doing (:func:`.metrics.contact_at_fault`)."""
+        obs = self.obs
+        assert obs is not None
+        ego_hist = np.asarray(self.hist.get("ego", ()), dtype=float).reshape(-1, 4)
+        recent = ego_hist[ego_hist[:, 0] >= t - 2.0] if len(ego_hist) else ego_hist
+        lanes = np.asarray(self.road.lane_of(np.r_[recent[:, 2], ego.y]))
+        cut_in = bool(np.unique(lanes).size > 1)  # the ego changed lane in the last 2 s
+        e = (ego.x, ego.y, ego.speed * np.sin(ego.heading), ego.length, ego.width)
+        for i in touching:
+            vid = obs.ids[i]
+            o = (float(obs.x[i]), float(obs.y[i]), float(obs.speed[i] * np.sin(obs.heading[i])),
+                 float(obs.length[i]), float(obs.width[i]))  # fmt: skip
+            short = t - self.rss_short_at.get(vid, -np.inf) <= 1.0
+            if contact_at_fault(e, o, ego_cut_in=cut_in, ego_rss_short=short):
+                return True
+        return False
+
     def _record(self, t: float, ego: Ego, near: np.ndarray, near_ids: list[str],
-                nbrs: list[Neighbor], ev: Any) -> None:  # fmt: skip
+                nbrs: list[Neighbor], ev: Evaluation) -> None:  # fmt: skip
         obs = self.obs
         assert obs is not None
         prox = self.planner.proximity

@@ -18,6 +18,7 @@ every SUMO step and after the weaving commands):
 from __future__ import annotations
 
 import tempfile
+import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -52,7 +53,8 @@ class EpisodeResult:
 
 
 def _situation_code(situation: str) -> int:
-    return ord(situation)
+    # one letter: its code (the seeds of a-d as they always were); longer names: a checksum
+    return ord(situation) if len(situation) == 1 else zlib.crc32(situation.encode())
 
 
 def run_episode(

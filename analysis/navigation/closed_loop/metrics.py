@@ -23,7 +23,13 @@ time-to-collision measures for road traffic safety assessment", Accid. Anal. Pre
 - the share of time with ``THW < 1 s`` (the ego following anyone; the ego followed by a
   high-risk driver); the largest DRAC; the time a high-risk driver is within ``d_t`` in the
   effective distance of :mod:`analysis.navigation.costs`;
-- collisions: rectangle overlaps of the ego with anyone, counted as events (rising edges);
+- collisions: rectangle overlaps of the ego with anyone, counted as events (rising edges), and
+  split by fault at the step the contact starts (:func:`contact_at_fault`): the ego's front
+  or side entered the other car, or the ego was closer than the RSS distance behind it in the
+  second before (``collisions_ego_at_fault``); else it was hit from behind or from the side
+  while keeping the rule (``collisions_not_at_fault``);
+- the safety layer: seconds in emergency, seconds closer than the RSS distance behind a car in
+  the path, and the share of steps in which it overrode the cost's choice;
 - mean speed, progress along the road, lane changes (counted once the ego's centre is within a
   quarter lane of the new lane's centre, so a drift over a line and back is not a change);
 - comfort against nuPlan's ``ego_is_comfortable`` bounds (motional/nuplan-devkit,
@@ -49,6 +55,7 @@ __all__ = [
     "Conflicts",
     "MetricsAccumulator",
     "comfort",
+    "contact_at_fault",
     "count_lane_changes",
     "count_events",
     "drac",
@@ -159,6 +166,10 @@ class Conflicts:
     follow_high_risk: bool
     min_distance_high_risk: float  # effective distance to the nearest high-risk driver [m]
     overlap: bool  # the ego's rectangle overlaps someone's
+    at_fault: bool = False  # the overlap is the ego's doing (contact_at_fault)
+    emergency: bool = False  # the safety layer was in an emergency
+    overridden: bool = False  # the safety layer overrode the cost's choice
+    rss_short: bool = False  # the ego was closer than the RSS distance behind someone
 
 
 def step_conflicts(
@@ -212,6 +223,34 @@ def step_conflicts(
         min_distance_high_risk=float(d_hr.min()) if d_hr.size else np.inf,
         overlap=bool(overlap),
     )
+
+
+def contact_at_fault(
+    ego: tuple[float, float, float, float, float],
+    other: tuple[float, float, float, float, float],
+    *,
+    ego_cut_in: bool,
+    ego_rss_short: bool,
+) -> bool:
+    """Whether a contact between the ego and another car is the ego's doing.
+
+    ``ego`` and ``other`` are ``(x, y, vy, length, width)``: centres [m], lateral velocities
+    [m/s], sizes [m]. The contact is *longitudinal* when the bodies overlap less along the road
+    than across it. The ego is at fault when it was closer than the RSS distance behind the
+    other car just before (``ego_rss_short``), when its front hits a car ahead, when it is hit
+    from behind after changing into that car's lane (``ego_cut_in``), and in a side contact
+    when it moved toward the other car at least as fast as the other moved toward it.
+    """
+    ex, ey, evy, el, ew = ego
+    ox, oy, ovy, ol, ow = other
+    if ego_rss_short:
+        return True
+    pen_x = 0.5 * (el + ol) - abs(ox - ex)
+    pen_y = 0.5 * (ew + ow) - abs(oy - ey)
+    if pen_x < pen_y:  # front or rear
+        return ox > ex or ego_cut_in
+    side = 1.0 if oy >= ey else -1.0  # where the other car is, across the road
+    return evy * side >= -ovy * side
 
 
 def comfort(psi: np.ndarray, v: np.ndarray, dt: float, p: MetricParams) -> dict[str, float]:
@@ -300,8 +339,16 @@ def episode_metrics(
         fol_hr & ((ttc_fol < p.exposure_ttc_s) | (thw_fol < p.exposure_headway_s))
     )
     duration = dt * n
+    overlap = col["overlap"].astype(bool)
+    onset = overlap & ~np.r_[False, overlap[:-1]]
+    at_fault = int(np.count_nonzero(onset & col["at_fault"].astype(bool)))
     out: dict[str, float] = {
-        "collisions": float(count_events(col["overlap"].astype(bool))),
+        "collisions": float(count_events(overlap)),
+        "collisions_ego_at_fault": float(at_fault),
+        "collisions_not_at_fault": float(count_events(overlap) - at_fault),
+        "emergency_s": float(dt * np.count_nonzero(col["emergency"].astype(bool))),
+        "rss_short_s": float(dt * np.count_nonzero(col["rss_short"].astype(bool))),
+        "share_overridden": float(np.mean(col["overridden"].astype(bool))) if n else np.nan,
         "min_ttc_s": float(min(ttc_all.min(initial=np.inf), p.ttc_cap_s)),
         "min_ttc_high_risk_s": float(min(ttc_hr.min(initial=np.inf), p.ttc_cap_s)),
     }

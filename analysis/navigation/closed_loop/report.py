@@ -16,6 +16,9 @@ __all__ = ["cells_frame", "summary_markdown"]
 TABLE: tuple[tuple[str, str, int], ...] = (
     ("exposure_high_risk_s", "exposure to high-risk [s]", 1),
     ("collisions", "collisions / episode", 2),
+    ("collisions_ego_at_fault", "ego at fault / episode", 2),
+    ("collisions_not_at_fault", "not at fault / episode", 2),
+    ("emergency_s", "emergency [s]", 2),
     ("min_ttc_s", "min TTC [s] (cap 10)", 1),
     ("tet3_high_risk_s", "TET3 high-risk [s]", 2),
     ("tit3_high_risk_s2", "TIT3 high-risk [s²]", 2),

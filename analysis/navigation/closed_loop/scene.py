@@ -26,6 +26,14 @@ until the spot is safe). The scripts then command the risky car every step:
     changes into the ego's lane and brakes 5 m/s below the ego's speed for 2 s. Moving away
     does not avoid it; yielding (dropping back as it comes) does.
 
+(stress) *attacks on the safety layer*, one per seed (``seed mod 3``): **brake**, a leader
+    25 m ahead at 22 m/s with the ego 30-40 m behind it, brakes to a standstill at ``b_max``
+    (8 m/s²) 2-6 s after the planner takes over; **cut-in**, the cut-in of (d) at the gap of
+    SUMO's ``minGap`` of the cutting car; **cut-out**, a leader at 22 m/s, and when the
+    planner takes over a stopped car is put 60-80 m ahead of it in the ego's lane; the leader
+    drives on blind to it and swerves into a neighbouring lane (drawn by seed) 1.5 s before it
+    would reach it, revealing it.
+
 Every draw comes from the episode's generator (seeded by the episode's seed and situation).
 Lane numbers are the road frame's (1 = leftmost); SUMO lane indices count from the right.
 """
@@ -42,10 +50,28 @@ from analysis.navigation.closed_loop.config import EpisodeConfig
 from analysis.road import Road
 from analysis.simulation.geometry import SumoRoad, road_to_sumo
 
-__all__ = ["EGO_ID", "RISKY_ID", "Placement", "SceneScript", "clear_stretch", "place_scene"]
+__all__ = [
+    "EGO_ID",
+    "RISKY_ID",
+    "STOPPED_ID",
+    "STRESS_VARIANTS",
+    "Placement",
+    "SceneScript",
+    "clear_stretch",
+    "place_scene",
+    "stress_variant",
+]
 
 RISKY_ID = "risky"
 EGO_ID = "ego"
+STOPPED_ID = "stopped"
+
+#: The attacks of the stress situation, one per seed (``seed mod 3``).
+STRESS_VARIANTS: tuple[str, ...] = ("brake", "cut-in", "cut-out")
+
+
+def stress_variant(seed: int) -> str:
+    return STRESS_VARIANTS[seed % len(STRESS_VARIANTS)]
 
 
 @dataclass
@@ -108,6 +134,9 @@ def place_scene(ls: Any, cfg: EpisodeConfig, rng: np.random.Generator) -> Placem
         add(RISKY_ID, kind, cfg.ego_lane, x0 + 25.0, speed * sp.a_speed_factor)
     elif cfg.situation == "b":
         add(RISKY_ID, "aggressive", cfg.ego_lane, x0 - sp.b_insert_back_m, speed)
+    elif cfg.situation == "stress" and stress_variant(cfg.seed) != "cut-in":
+        draws["side"] = int(neighbours[int(rng.integers(len(neighbours)))])
+        add(RISKY_ID, "aggressive", cfg.ego_lane, x0 + sp.s_lead_ahead_m, sp.s_lead_speed)
     elif cfg.situation == "c":
         kind = "weaving" if rng.random() < sp.c_weaving_share else "aggressive"
         for lane in range(1, cfg.lanes + 1):
@@ -142,6 +171,8 @@ def ego_place_x(
         rear = min(x - lengths[v] for v, x in front_x.items() if v != EGO_ID)
         return rear - rng.uniform(*sp.c_ego_gap_m)
     assert r is not None
+    if cfg.situation == "stress" and stress_variant(cfg.seed) != "cut-in":
+        return r - lengths[RISKY_ID] - rng.uniform(*sp.s_gap_m)
     return r + rng.uniform(*sp.d_behind_m) + ego_length
 
 
@@ -185,6 +216,8 @@ class SceneScript:
         self.state = "start"
         self.target_lane = cfg.ego_lane
         self.until_s = np.inf
+        self.variant = stress_variant(cfg.seed) if cfg.situation == "stress" else ""
+        self.control_s = np.inf  # when the planner took over
 
     def after_insertion(self, ls: Any, t: float, v_desired: float) -> None:
         """Settings once SUMO has inserted the scene's vehicles."""
@@ -206,6 +239,13 @@ class SceneScript:
             ls.vehicle.setLaneChangeMode(RISKY_ID, sp.scripted_lc_mode)
             self.state = "brake"
             self.next_s = t  # starts with a surge
+        elif self.variant in ("brake", "cut-out"):
+            ls.vehicle.setMaxSpeed(RISKY_ID, sp.s_lead_speed)
+            ls.vehicle.setLaneChangeMode(RISKY_ID, sp.scripted_lc_mode)
+            ls.vehicle.setDecel(RISKY_ID, sp.s_b_max)
+            ls.vehicle.setEmergencyDecel(RISKY_ID, max(sp.s_b_max, 9.0))
+            ls.vehicle.setMaxSpeedLat(RISKY_ID, sp.s_cut_out_speed_lat)
+            self.state = "lead"
         else:
             ls.vehicle.setLaneChangeMode(RISKY_ID, sp.scripted_lc_mode)
             ls.vehicle.setMaxSpeedLat(RISKY_ID, sp.d_max_speed_lat)
@@ -237,8 +277,53 @@ class SceneScript:
             if control and ego_lane != self.target_lane and rx - rlen > ego_x:
                 self.target_lane = ego_lane
             self._steer(ls)
-        elif cfg.situation == "d":
+        elif cfg.situation == "d" or self.variant == "cut-in":
             self._cut_in(ls, t, ego, control)
+        elif self.variant == "brake":
+            self._brake(ls, t, control)
+        elif self.variant == "cut-out":
+            self._cut_out(ls, t, ego, control)
+
+    def _brake(self, ls: Any, t: float, control: bool) -> None:
+        """(stress, brake): to a standstill at b_max (SUMO brakes at the car's decel)."""
+        if control and self.state == "lead":
+            self.state = "wait"
+            self.until_s = t + self.rng.uniform(*self.sp.s_brake_after_s)
+        if self.state == "wait" and t >= self.until_s:
+            ls.vehicle.setSpeed(RISKY_ID, 0.0)
+            self.state = "braking"
+
+    def _cut_out(self, ls: Any, t: float, ego: tuple[float, int, float], control: bool) -> None:
+        """(stress, cut-out): a stopped car ahead; the leader swerves away from it late."""
+        sp = self.sp
+        if control and self.state == "lead":
+            rx, rlane, _ = self.lane_of_vehicle(RISKY_ID)
+            x = rx + self.rng.uniform(*sp.s_stop_ahead_m)
+            ls.vehicle.add(
+                STOPPED_ID, "from_section", typeID="careful", depart="now",
+                departLane=str(_sumo_lane(rlane, self.cfg.lanes)), departPos=f"{x:.2f}",
+                departSpeed="0",
+            )  # fmt: skip
+            # blind to it: the leader keeps its speed (no safe-speed checks) until it swerves
+            ls.vehicle.setSpeedMode(RISKY_ID, 0)
+            ls.vehicle.setSpeed(RISKY_ID, sp.s_lead_speed)
+            self.state = "approach"
+        present = ls.vehicle.getIDList()
+        if STOPPED_ID in present:
+            ls.vehicle.setSpeed(STOPPED_ID, 0.0)
+            ls.vehicle.setLaneChangeMode(STOPPED_ID, 0)
+        if self.state == "approach" and STOPPED_ID in present:
+            rx, _, _ = self.lane_of_vehicle(RISKY_ID)
+            sx, _, slen = self.lane_of_vehicle(STOPPED_ID)
+            if (sx - slen) - rx <= sp.s_cut_out_headway_s * sp.s_lead_speed:
+                self.target_lane = int(self.placement.draws["side"])
+                self.state = "swerve"
+        if self.state == "swerve":
+            self._steer(ls)
+            if abs(self._lateral()) < sp.settled_m:
+                ls.vehicle.setSpeedMode(RISKY_ID, 31)  # SUMO's own checks again
+                ls.vehicle.setSpeed(RISKY_ID, -1)
+                self.state = "done"
 
     def _next_lane(self, ego: tuple[float, int, float]) -> int:
         """(a): the lane switcher's next lane in its pair {ego's start lane, other}: the lane of
@@ -276,6 +361,8 @@ class SceneScript:
             if control:
                 self.state = "pass"
                 self.cut_gap = self.rng.uniform(*sp.d_cut_gap_m)
+                if self.variant == "cut-in":  # the least gap SUMO's lane changing keeps
+                    self.cut_gap = float(ls.vehicle.getMinGap(RISKY_ID))
         if self.state == "pass":
             ls.vehicle.setMaxSpeed(RISKY_ID, ego_v + sp.d_speed_gain)
             # it passes in a lane next to the ego's, wherever the ego goes

@@ -37,6 +37,11 @@ __all__ = [
 SUMMARY_METRICS: tuple[str, ...] = (
     "exposure_high_risk_s",
     "collisions",
+    "collisions_ego_at_fault",
+    "collisions_not_at_fault",
+    "emergency_s",
+    "rss_short_s",
+    "share_overridden",
     "min_ttc_s",
     "min_ttc_high_risk_s",
     "tet15_high_risk_s",
