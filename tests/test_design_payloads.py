@@ -113,6 +113,7 @@ def test_planner_answer_keys_are_documented():
     answer = evaluate_payload(scene)
     candidate = answer["candidates"][0]
     names = [*answer, *answer["neighbors"][0], *candidate, *candidate["terms"], *answer["best"]]
+    names += [k for verdict in answer["safety"].values() for k in verdict]
     missing = undocumented(names, payload_section())
     assert not missing, f"planner answer keys missing from DESIGN §10: {missing}"
     assert "results" in evaluate_payload({"scenes": [scene]})

@@ -9,6 +9,7 @@ from analysis.navigation.closed_loop.config import MetricParams
 from analysis.navigation.closed_loop.metrics import (
     Conflicts,
     comfort,
+    contact_at_fault,
     count_events,
     count_lane_changes,
     drac,
@@ -189,3 +190,32 @@ def test_episode_counts_collisions_as_events() -> None:
             dt=DT, ego_x=np.zeros(2), ego_y=np.zeros(2), ego_psi=np.zeros(2),
             ego_v=np.zeros(2), conflicts=conf, lane_width=LW, lanes=3, params=P,
         )  # fmt: skip
+
+
+def test_collisions_split_by_fault_at_their_onset() -> None:
+    steps = ((False, False), (True, True), (True, False), (False, False), (True, False))
+    conf = [_c(overlap=b, at_fault=f) for b, f in steps]
+    got = _episode(conf)
+    assert (got["collisions"], got["collisions_ego_at_fault"]) == (2, 1)
+    assert got["collisions_not_at_fault"] == 1
+    flags = [_c(emergency=e, rss_short=r, overridden=o) for e, r, o in
+             ((True, True, True), (True, False, False), (False, False, False))]  # fmt: skip
+    got = _episode(flags)
+    assert got["emergency_s"] == pytest.approx(0.2) and got["rss_short_s"] == pytest.approx(0.1)
+    assert got["share_overridden"] == pytest.approx(1 / 3)
+
+
+def test_contact_fault_rules() -> None:
+    ego = (0.0, 5.55, 0.0, EGO_L, EGO_W)
+    ahead = (4.7, 5.55, 0.0, EGO_L, EGO_W)  # the ego's front into a car ahead
+    behind = (-4.7, 5.55, 0.0, EGO_L, EGO_W)  # hit from behind
+    assert contact_at_fault(ego, ahead, ego_cut_in=False, ego_rss_short=False)
+    assert not contact_at_fault(ego, behind, ego_cut_in=False, ego_rss_short=False)
+    assert contact_at_fault(ego, behind, ego_cut_in=True, ego_rss_short=False)  # it cut in
+    assert contact_at_fault(ego, behind, ego_cut_in=False, ego_rss_short=True)
+    # side contacts: whoever moves toward the other (a car on the right, +y)
+    side = (1.0, 5.55 + 1.85, 0.0, EGO_L, EGO_W)
+    drifting = (0.0, 5.55, 0.5, EGO_L, EGO_W)  # the ego moves right, into it
+    assert contact_at_fault(drifting, side, ego_cut_in=False, ego_rss_short=False)
+    swerving = (1.0, 5.55 + 1.85, -0.8, EGO_L, EGO_W)  # it moves left, into the ego
+    assert not contact_at_fault(ego, swerving, ego_cut_in=False, ego_rss_short=False)

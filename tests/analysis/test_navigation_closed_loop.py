@@ -186,3 +186,24 @@ def test_oracle_scores_are_the_types_median_scores(style_fit) -> None:  # type: 
     want = 1.0 / (1.0 + np.exp(type_scores(style_fit)["aggressive"].s_tdbm))
     assert np.isfinite(rho).all()
     np.testing.assert_allclose(rho, want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [90, 91, 92])
+def test_stress_episode_survives(seed: int) -> None:
+    """One episode of each attack of ``stress`` (seed mod 3: a leader braking to a stop at
+    b_max, a cut-in at SUMO's minGap, a cut-out revealing a stopped car), AutonoVi with the
+    committed weights: no collision, and the planner has the scene's cars in view."""
+    from analysis.navigation.closed_loop.scene import stress_variant
+    from analysis.navigation.closed_loop.tuning import load_tuned
+
+    cfg = EpisodeConfig(situation="stress", policy="autonovi", seed=seed, record=True)
+    res = run_episode(replace(cfg, weights=load_tuned()["autonovi"], duration_s=12.0))
+    assert stress_variant(seed) == ("brake", "cut-in", "cut-out")[seed % 3]
+    assert res.metrics["collisions"] == 0
+    assert res.metrics["collisions_ego_at_fault"] == 0
+    assert any("risky" in f.ids for f in res.frames)
+    if stress_variant(seed) == "brake":  # the leader did stop
+        speeds = [f.speed[f.ids.index("risky")] for f in res.frames if "risky" in f.ids]
+        assert min(speeds) == pytest.approx(0.0, abs=0.05)
+    if stress_variant(seed) == "cut-out":
+        assert any("stopped" in f.ids for f in res.frames)
