@@ -213,7 +213,7 @@ def register(cli: typer.Typer) -> None:
             str,
             typer.Option(
                 help="a (lane switcher), b (tailgater), c (dense, braking leader), "
-                "d (cut-in), comma-separated, or all"
+                "d (cut-in), stress (attacks on the safety layer), comma-separated, or all"
             ),  # fmt: skip
         ] = "all",
         policy: Annotated[
