@@ -220,20 +220,63 @@ def assess(
     lane_width: float,
 ) -> SafetyState:
     """RSS admissibility of every candidate against the predicted neighbours (a car whose body
-    reaches within half a lane of the ego's centre line is in its path too)."""
+    reaches within half a lane of the ego's centre line is in its path too).
+
+    Admissibility examines only the neighbours that come within reach along the road (exact: a
+    car never closer than the largest RSS distance plays no part); the state now, every one."""
     st = cands.states
-    k, steps = st.x.shape
+    k = st.x.shape[0]
     n = pred.x.shape[0]
     if n == 0:
         none = np.zeros(0, dtype=bool)
         return SafetyState(np.ones(k, dtype=bool), none, False, np.zeros(k, dtype=bool), none)
-    path = _in_path(st.y, ego_width, pred, p, 0.5 * lane_width)  # (K, N, T+1)
+    corridor = 0.5 * lane_width
+    lo, hi = st.x.min(axis=0), st.x.max(axis=0)  # the ego's extent over candidates, per step
+    apart = np.maximum(np.maximum(lo - pred.x, pred.x - hi), 0.0) - 0.5 * (
+        ego_length + pred.length[:, None]
+    )
+    v_top = max(float(st.v.max()), float(pred.speed.max()))
+    near = apart.min(axis=1) < float(rss_min_gap(v_top, 0.0, p))
+    admissible = _admissible(cands, ego_length, ego_width, pred.subset(near), p, corridor)
+    # the state now (step 0 of the first candidate: the same for all)
+    now = Predicted(pred.x[:, :1], pred.y[:, :1], pred.length, pred.width,
+                    pred.speed[:, :1], pred.vy[:, :1], pred.heading)  # fmt: skip
+    x0, y0, v0 = float(st.x[0, 0]), float(st.y[0, 0]), float(st.v[0, 0])
+    path0 = _in_path(st.y[:1, :1], ego_width, now, p, corridor)[0, :, 0]
+    dx0 = pred.x[:, 0] - x0
+    gap0 = np.abs(dx0) - 0.5 * (ego_length + pred.length)
+    short0 = (dx0 > 0) & (gap0 < rss_min_gap(v0, pred.speed[:, 0], p))
+    violated_now = path0 & short0
+    dy0 = np.abs(pred.y[:, 0] - y0) - 0.5 * (ego_width + pred.width)
+    leader_ahead = bool(((path0 & (dx0 > 0)) | (short0 & (dy0 < p.obstacle_lateral_m))).any())
+    # a car alongside now (bodies overlap along the road) in the lane a candidate moves to
+    beside = (gap0 < p.alongside_margin) & (dy0 >= 0)
+    side = np.sign(pred.y[:, 0] - y0)
+    alongside = np.array(
+        [bool(o != 0 and (beside & (side == np.sign(o))).any()) for o in cands.lane_offset]
+    )
+    followers = path0 & (dx0 < 0)
+    return SafetyState(admissible, violated_now, leader_ahead, alongside, followers)
+
+
+def _admissible(
+    cands: Candidates,
+    ego_length: float,
+    ego_width: float,
+    pred: Predicted,
+    p: SafetyParams,
+    corridor: float,
+) -> np.ndarray:
+    """Rule 3 of the module docstring per candidate, (K,)."""
+    st = cands.states
+    if pred.x.shape[0] == 0:
+        return np.ones(st.x.shape[0], dtype=bool)
+    path = _in_path(st.y, ego_width, pred, p, corridor)  # (K, N, T+1)
     dx = pred.x[None, :, :] - st.x[:, None, :]
     gap = np.abs(dx) - 0.5 * (ego_length + pred.length[None, :, None])
     v_e = st.v[:, None, :]
     v_n = pred.speed[None, :, :]
-    ahead = path & (dx > 0)
-    short_ahead = ahead & (gap < rss_min_gap(v_e, v_n, p))
+    short_ahead = path & (dx > 0) & (gap < rss_min_gap(v_e, v_n, p))
     # proper response: braking at b_min or harder over the step, or standing still
     brake = np.concatenate([st.accel, st.accel[:, -1:]], axis=1) <= -p.b_min + 1e-9
     excused = brake | (st.v <= 1e-9)
@@ -241,21 +284,7 @@ def assess(
     # the ego must not cut in: a car behind whose path the ego enters keeps d_min to it
     entered = path & ~path[:, :, :1] & (dx < 0)
     bad |= (entered & (gap < rss_min_gap(v_n, v_e, p))).any(axis=(1, 2))
-    violated_now = short_ahead[0, :, 0]
-    dy0 = np.abs(pred.y[:, 0] - st.y[0, 0]) - 0.5 * (ego_width + pred.width)
-    close0 = (dx[0, :, 0] > 0) & (gap[0, :, 0] < rss_min_gap(st.v[0, 0], pred.speed[:, 0], p))
-    leader_ahead = bool((ahead[0, :, 0] | (close0 & (dy0 < p.obstacle_lateral_m))).any())
-    # a car alongside now (bodies overlap along the road) in the lane a candidate moves to
-    e0x, e0y = float(st.x[0, 0]), float(st.y[0, 0])
-    along = np.abs(pred.x[:, 0] - e0x) < 0.5 * (ego_length + pred.length) + p.alongside_margin
-    side = np.sign(pred.y[:, 0] - e0y)
-    lateral_gap = np.abs(pred.y[:, 0] - e0y) - 0.5 * (ego_width + pred.width)
-    beside = along & (lateral_gap >= 0)
-    alongside = np.array(
-        [bool(o != 0 and (beside & (side == np.sign(o))).any()) for o in cands.lane_offset]
-    )
-    followers = path[0, :, 0] & (dx[0, :, 0] < 0)
-    return SafetyState(~bad, violated_now, leader_ahead, alongside, followers)
+    return ~bad
 
 
 def impact_speed(
@@ -283,12 +312,13 @@ def impact_speed(
     any_t = hit.any(axis=1)
     first = np.where(any_t.any(axis=1), any_t.argmax(axis=1), steps)
     speed = np.zeros(k)
-    for i in np.flatnonzero(first < steps):  # only colliding candidates, rare
+    i = np.flatnonzero(first < steps)
+    if i.size:
         t = first[i]
-        j = int(np.flatnonzero(hit[i, :, t])[0])
+        j = hit[i, :, t].argmax(axis=1)  # the first neighbour touched at that step
         rvx = st.v[i, t] * np.cos(st.psi[i, t]) - pred.speed[j, t] * np.cos(pred.heading[j])
         rvy = st.v[i, t] * np.sin(st.psi[i, t]) - pred.vy[j, t]
-        speed[i] = float(np.hypot(rvx, rvy))
+        speed[i] = np.hypot(rvx, rvy)
     return speed, first
 
 
