@@ -182,8 +182,8 @@ class SafetyState:
     alongside : ndarray of bool, shape (K,)
         Lane changes toward a lane holding a car alongside the ego now.
     followers : ndarray of bool, shape (N,)
-        Cars in the ego's path behind it now: keeping their distance is their duty (RSS), so
-        the fallback's impact speeds leave them out.
+        Cars behind the ego now: keeping clear of its rear is their duty (RSS), so the
+        fallback's impact speeds leave them out.
     """
 
     admissible: np.ndarray
@@ -255,7 +255,7 @@ def assess(
     alongside = np.array(
         [bool(o != 0 and (beside & (side == np.sign(o))).any()) for o in cands.lane_offset]
     )
-    followers = path0 & (dx0 < 0)
+    followers = dx0 < 0
     return SafetyState(admissible, violated_now, leader_ahead, alongside, followers)
 
 
@@ -296,7 +296,7 @@ def impact_speed(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Speed [m/s] of the first contact of the bare rectangles (relative speed, 0 if none)
     and its step (``T + 1`` if none), per candidate; neighbours flagged in ``ignore`` (the
-    followers in the ego's path) are left out."""
+    cars behind the ego now) are left out."""
     st = cands.states
     k, steps = st.x.shape
     if ignore is not None and ignore.any():

@@ -219,3 +219,7 @@ def test_contact_fault_rules() -> None:
     assert contact_at_fault(drifting, side, ego_cut_in=False, ego_rss_short=False)
     swerving = (1.0, 5.55 + 1.85, -0.8, EGO_L, EGO_W)  # it moves left, into the ego
     assert not contact_at_fault(ego, swerving, ego_cut_in=False, ego_rss_short=False)
+    # a stopped (or straight-driving) ego brushed by a passing car is not at fault, even when
+    # that car, straddling the line, counted as within the RSS distance ahead
+    passing = (1.0, 5.55 + 1.85, 0.0, EGO_L, EGO_W)
+    assert not contact_at_fault(ego, passing, ego_cut_in=False, ego_rss_short=True)

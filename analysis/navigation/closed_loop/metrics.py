@@ -236,21 +236,23 @@ def contact_at_fault(
 
     ``ego`` and ``other`` are ``(x, y, vy, length, width)``: centres [m], lateral velocities
     [m/s], sizes [m]. The contact is *longitudinal* when the bodies overlap less along the road
-    than across it. The ego is at fault when it was closer than the RSS distance behind the
-    other car just before (``ego_rss_short``), when its front hits a car ahead, when it is hit
-    from behind after changing into that car's lane (``ego_cut_in``), and in a side contact
-    when it moved toward the other car at least as fast as the other moved toward it.
+    than across it. In a longitudinal contact the ego is at fault when its front hits a car
+    ahead, when it is hit from behind after changing into that car's lane (``ego_cut_in``) or
+    after being closer than the RSS distance behind it (``ego_rss_short``); in a side contact
+    when it moved toward the other car (faster than 0.05 m/s) at least as fast as the other
+    moved toward it.
     """
     ex, ey, evy, el, ew = ego
     ox, oy, ovy, ol, ow = other
-    if ego_rss_short:
-        return True
     pen_x = 0.5 * (el + ol) - abs(ox - ex)
     pen_y = 0.5 * (ew + ow) - abs(oy - ey)
     if pen_x < pen_y:  # front or rear
-        return ox > ex or ego_cut_in
+        return ox > ex or ego_cut_in or ego_rss_short
     side = 1.0 if oy >= ey else -1.0  # where the other car is, across the road
-    return evy * side >= -ovy * side
+    ego_toward, other_toward = evy * side, -ovy * side
+    # a side contact is the ego's when it moves toward the other car (more than 5 cm/s) at
+    # least as fast as the other moves toward it; a stopped or straight ego that is hit is not
+    return ego_toward > 0.05 and ego_toward >= other_toward
 
 
 def comfort(psi: np.ndarray, v: np.ndarray, dt: float, p: MetricParams) -> dict[str, float]:
