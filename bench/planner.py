@@ -181,7 +181,7 @@ def bench_http(body: dict, n_requests: int) -> None:  # type: ignore[type-arg]
         url = f"sqlite:///{tmp}/bench.db"
         upgrade(url)
         port = free_port()
-        env = {**os.environ, "TDBM_DATABASE_URL": url, "TDBM_ADMIN_TOKEN": "bench-" + "x" * 24}
+        env = {**os.environ, "TDBM_DATABASE_URL": url, "TDBM_ADMIN_TOKEN": "bench-" + "x" * 32}
         server = subprocess.Popen(
             [
                 sys.executable,
