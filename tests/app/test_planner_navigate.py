@@ -17,7 +17,7 @@ from app.cli import cli
 def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
     r = CliRunner().invoke(cli, ["navigate", "--situation", "x", "--out", "/tmp/unused"])
     assert r.exit_code == 2
-    assert "--situation must be a, b, c, d or all" in r.output
+    assert "--situation must be a, b, c, d, stress or all" in r.output
     r = CliRunner().invoke(cli, ["navigate", "--policy", "tdbm", "--out", "/tmp/unused"])
     assert r.exit_code == 2 and "--policy must be autonovi, tdbm-blind" in r.output
     bad = tmp_path / "fit.json"
