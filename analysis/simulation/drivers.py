@@ -274,7 +274,8 @@ DRIVER_TYPES: Mapping[str, DriverType] = MappingProxyType(
                 reason=(
                     "follows at a 0.3 s headway with a 0.5 m standstill gap and wants 15 % over "
                     "the limit, so it closes up on whoever is ahead of it and stays there: it "
-                    "never changes lanes to go faster (it pushes instead), little cooperation"
+                    "never changes lanes to go faster nor to keep right (it pushes instead), "
+                    "little cooperation"
                 ),
                 tau=0.3,
                 accel=3.0,
@@ -286,7 +287,7 @@ DRIVER_TYPES: Mapping[str, DriverType] = MappingProxyType(
                 lc_assertive=1.5,
                 lc_speed_gain=0.0,
                 lc_cooperative=0.2,
-                lc_keep_right=0.2,
+                lc_keep_right=0.0,
                 lc_sigma=0.0,
                 lat_alignment="center",
                 max_speed_lat=1.0,
@@ -370,13 +371,13 @@ DRIVER_TYPES: Mapping[str, DriverType] = MappingProxyType(
                     "switches lanes back and forth: asks for a lane change to a neighbouring "
                     "lane every 3-5 s (SUMO carries it out when its safety rules allow), "
                     "assertive enough (lcAssertive 2) to take moderate gaps, little "
-                    "cooperation, a little over the limit"
+                    "cooperation; a little under the limit, so others keep meeting it"
                 ),
                 tau=1.0,
                 accel=2.6,
                 decel=4.5,
                 sigma=0.4,
-                speed_factor=1.05,
+                speed_factor=0.9,
                 speed_dev=0.05,
                 min_gap=2.0,
                 lc_assertive=2.0,

@@ -87,6 +87,33 @@ def _printer(total: int) -> Any:
     return show
 
 
+def identification_summary(
+    records: list[dict[str, Any]] | None, model: str, *, n_boot: int
+) -> dict[str, Any]:
+    """Per situation, the AUC of the risk weight by history length (intervals over episodes),
+    from the blind policy's episodes; and the offline AUC on the study's clips when ``model``
+    is a fit file of a ``tdbm study simulate`` folder."""
+    import pandas as pd
+
+    from analysis.navigation.identification import auc_intervals
+
+    out: dict[str, Any] = {}
+    table = pd.DataFrame(records or [])
+    if len(table):
+        for sit, g in table.groupby("situation", sort=True):
+            out[str(sit)] = {
+                "auc_by_history_s": auc_intervals(g, cluster="seed", n_boot=n_boot, seed=0),
+                "policy": "tdbm-blind",
+            }
+    study = Path(model).parent / "study.json"
+    if Path(model).is_file() and study.is_file():
+        fits = json.loads(study.read_text()).get("fits", {})
+        for entry in fits.values():
+            if Path(entry.get("path", "")).name == Path(model).name and "identification" in entry:
+                out["offline_clips"] = entry["identification"]
+    return out
+
+
 def run_navigation(
     *,
     situations: list[str],
@@ -134,8 +161,10 @@ def run_navigation(
     tpl = EpisodeConfig(situation="a", policy="autonovi", seed=0)
     if duration_s is not None:
         tpl = replace(tpl, duration_s=duration_s)
+    # identification is measured in the blind policy's episodes: its planner ignores the
+    # scores, so the traffic it sees is not shaped by identification
     configs = [
-        replace(tpl, situation=s, policy=p, seed=k, weights=table[p])
+        replace(tpl, situation=s, policy=p, seed=k, weights=table[p], identify=p == "tdbm-blind")
         for s in situations
         for p in policies
         for k in seeds
@@ -163,6 +192,9 @@ def run_navigation(
         "warmup_s": tpl.warmup_s,
         "preroll_s": tpl.preroll_s,
     }
+    summary["identification"] = identification_summary(
+        episodes.attrs.get("identification"), model, n_boot=n_boot
+    )
     summary["targets"] = targets(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     cells_frame(summary).to_csv(out / "summary.csv", index=False, float_format="%.6g")

@@ -115,6 +115,9 @@ def test_equal_speed_tailgater_is_exposed_through_headway_not_ttc() -> None:
     # the same follower, careful: headway is short but it is not high-risk -> no exposure
     careful = [_c(follow_gap=7.0, follow_speed=28.0, min_distance_high_risk=np.inf)] * n
     assert _episode(careful, v=28.0)["exposure_high_risk_s"] == 0.0
+    # ... but the rule applied to everyone counts it, as it counts the high-risk one
+    assert _episode(careful, v=28.0)["exposure_all_s"] == pytest.approx(5.0)
+    assert m["exposure_all_s"] == pytest.approx(5.0)
 
 
 def test_exposure_counts_a_closing_follower_by_ttc() -> None:

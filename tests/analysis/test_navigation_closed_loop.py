@@ -81,7 +81,7 @@ def tailgater(style_fit):  # type: ignore[no-untyped-def]
     out = {}
     for policy in ("autonovi", "tdbm-online"):
         cfg = EpisodeConfig(
-            situation="b", policy=policy, seed=2, record=policy == "tdbm-online", **SHORT
+            situation="b-scripted", policy=policy, seed=2, record=policy == "tdbm-online", **SHORT
         )
         out[policy] = run_episode(cfg, fit=style_fit)
     return out
@@ -175,7 +175,9 @@ def test_episode_clip_is_h264_with_one_frame_per_step(tailgater, tmp_path: Path)
     assert np.abs(behind - ahead).mean() > 10
 
 
-@pytest.mark.parametrize(("situation", "seed"), [("a", 1), ("c", 3), ("d", 3)])
+@pytest.mark.parametrize(
+    ("situation", "seed"), [("a-scripted", 1), ("c-scripted", 3), ("d-scripted", 3)]
+)
 def test_the_other_situations_expose_the_tuned_baseline(situation: str, seed: int) -> None:
     """Requirement 6 on one short episode each: with its tuned weights, AutonoVi's ego meets the
     scripted risky car (exposure > 0), so the situation measures something."""
@@ -195,7 +197,7 @@ def test_oracle_scores_are_the_types_median_scores(style_fit) -> None:  # type: 
     median score, ρ = 1 / (1 + exp(S)), in every recorded step."""
     from analysis.navigation.closed_loop import type_scores
 
-    cfg = EpisodeConfig(situation="b", policy="tdbm-oracle", seed=2, record=True, **SHORT)
+    cfg = EpisodeConfig(situation="b-scripted", policy="tdbm-oracle", seed=2, record=True, **SHORT)
     res = run_episode(cfg, fit=style_fit)
     rho = np.array([dict(zip(f.ids, f.risk, strict=True)).get("risky", np.nan) for f in res.frames])
     want = 1.0 / (1.0 + np.exp(type_scores(style_fit)["aggressive"].s_tdbm))

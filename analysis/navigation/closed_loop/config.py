@@ -44,11 +44,19 @@ __all__ = [
 ]
 
 #: Situations by key (docs/navigation.md describes how each is placed and scripted).
+#: (a)-(e) only place drivers, whose type decides what they do (the primary test); the
+#: ``-scripted`` ones command a car of an ordinary type every step (a transfer test: behaviours
+#: no rated clip showed); ``stress`` attacks the safety layer.
 SITUATIONS: dict[str, str] = {
-    "a": "weaving/aggressive car switching lanes back and forth across the ego's lane ahead",
-    "b": "aggressive tailgater behind the ego",
-    "c": "dense slow traffic in every lane, the ego's leader risky and braking irregularly",
-    "d": "aggressive driver cutting in from an adjacent lane into the gap ahead of the ego",
+    "a": "a lane switcher ahead in the ego's lane",
+    "b": "a tailgater behind the ego in its lane",
+    "c": "dense slow traffic in every lane, the ego's leader a brake checker",
+    "d": "a cutter behind in the next lane, held up by a slow car ahead of it",
+    "e": "free traffic of the study's mix and density, nothing placed",
+    "a-scripted": "weaving/aggressive car scripted to switch lanes across the ego's lane ahead",
+    "b-scripted": "aggressive car scripted to tailgate the ego",
+    "c-scripted": "dense slow traffic, the ego's leader scripted to surge and brake hard",
+    "d-scripted": "aggressive car scripted to cut in ahead of the ego and brake",
     "stress": "attacks on the safety layer: a leader braking to a stop at b_max, a cut-in at "
     "SUMO's smallest gap, a cut-out revealing a stopped car (one per seed, seed mod 3)",
 }
@@ -153,6 +161,22 @@ class SceneParams:
     s_stop_ahead_m: tuple[float, float] = (60.0, 80.0)
     s_cut_out_headway_s: float = 1.5
     s_cut_out_speed_lat: float = 3.0
+    # placement-only situations (their drivers' types do the rest): (c) puts this many slow
+    # cars in every lane, this far apart, and caps the brake checker at this speed, above the
+    # slow cars', so its surges reach the gap ahead; (d) puts a slower car this far ahead of
+    # the ego in the cutter's lane, which the cutter (capped this much over the desired speed)
+    # reaches about when it has passed the ego, so it wants the ego's lane just ahead of it;
+    # (e) drives the study's mix at its density for its own controlled time, clearing only
+    # this much around the ego's insertion point
+    c_cars_per_lane: int = 3
+    c_spacing_m: tuple[float, float] = (25.0, 35.0)
+    c_checker_speed: float = 18.0
+    d_blocker_ahead_m: tuple[float, float] = (60.0, 80.0)
+    d_blocker_speed_factor: float = 0.8
+    d_cutter_speed_gain: float = 3.0
+    e_demand_vphpl: float = 1000.0
+    e_duration_s: float = 100.0
+    e_clear_m: float = 30.0
     #: a scripted lane change ends once the car's centre is this close to the lane's [m]
     settled_m: float = 0.3
     #: SUMO laneChangeMode of scripted cars: no own lane changes; TraCI requests avoid
@@ -229,6 +253,11 @@ class EpisodeConfig:
         SUMO runs this long after the controlled time (nothing is measured there) [s].
     record : bool
         Keep per-step frames (for the rendered clip).
+    identify : bool
+        Measure identification: every ``identify_every_s`` seconds of control, score every
+        sensed vehicle from its last ``h`` seconds for each ``h`` of
+        :data:`analysis.navigation.identification.HISTORY_S` (rows of
+        :attr:`EpisodeResult.identification`). It does not change the driving.
     """
 
     situation: str
@@ -254,6 +283,8 @@ class EpisodeConfig:
     scene: SceneParams = field(default_factory=SceneParams)
     metrics: MetricParams = field(default_factory=MetricParams)
     record: bool = False
+    identify: bool = False
+    identify_every_s: float = 5.0
 
     def __post_init__(self) -> None:
         if self.situation not in SITUATIONS:
@@ -267,6 +298,12 @@ class EpisodeConfig:
         for name in ("duration_s", "warmup_s", "preroll_s", "score_every_s"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name} must be > 0; got {getattr(self, name)}")
+
+    @property
+    def controlled_s(self) -> float:
+        """Controlled time [s]: ``duration_s``, or for free traffic (e) its own, long enough
+        to drive a few kilometres."""
+        return self.scene.e_duration_s if self.situation == "e" else self.duration_s
 
     @property
     def scores(self) -> str:
@@ -285,10 +322,11 @@ class EpisodeConfig:
         return "tdbm" if self.policy.startswith("tdbm") else "autonovi"
 
     def key(self) -> str:
-        """A short digest of everything but the seed, situation, policy and ``record``: rows
-        of a results file are reused only for the same settings."""
+        """A short digest of everything but the seed, situation, policy and what only records
+        (``record``, ``identify``): rows of a results file are reused only for the same
+        settings."""
         d = asdict(self)
-        for k in ("situation", "policy", "seed", "record"):
+        for k in ("situation", "policy", "seed", "record", "identify", "identify_every_s"):
             d.pop(k)
         return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 

@@ -210,6 +210,8 @@ class Controller:
         self.obs: Observation | None = None
         #: last time [s] the ego was closer than the RSS distance behind each vehicle
         self.rss_short_at: dict[str, float] = {}
+        #: identification rows (t [s], history [s], vehicle, S_TDBM, high-risk type?)
+        self.identification: list[tuple[float, float, str, float, bool]] = []
 
     # --- reading the scene --------------------------------------------------------------------
     def observe(self, ls: Any, t: float) -> Observation:
@@ -220,7 +222,10 @@ class Controller:
         ids = [v for v in res if v != "ego"]
         for v in res:  # type and size once per vehicle, at first sight
             if v not in self.types:
-                self.types[v] = ls.vehicle.getTypeID(v)
+                # SUMO names a vehicle's own copy of its type "type@vehicle" once a command
+                # changed one of its parameters (the behaviour controller does): the type is
+                # the part before "@"
+                self.types[v] = ls.vehicle.getTypeID(v).split("@")[0]
                 self.sizes[v] = (ls.vehicle.getLength(v), ls.vehicle.getWidth(v))
         every = [*ids, "ego"] if "ego" in res else ids
         pos = np.array([res[v][tc.VAR_POSITION] for v in every], dtype=float).reshape(-1, 2)
@@ -321,6 +326,29 @@ class Controller:
                 except ScoreError:
                     pass  # keep the previous scores; new vehicles stay neutral
 
+    def _identify(self, t: float, near_ids: list[str]) -> None:
+        """Score every sensed vehicle from its last ``h`` seconds alone, for each ``h``
+        (:mod:`analysis.navigation.identification`); the planner never sees these scores."""
+        from analysis.navigation.identification import HISTORY_S
+
+        for h in HISTORY_S:
+            n = int(round(h / self.dt))
+            scored = [v for v in near_ids if len(self.hist[v]) >= n]
+            if not scored or len(self.hist["ego"]) < 2:
+                continue
+            sliced = {v: list(self.hist[v])[-n:] for v in (*scored, "ego")}
+            try:
+                got = online_scores(
+                    self.fit, sliced, self.sizes, scored,
+                    lane_width=self.road.lane_width, lanes=self.road.lanes,
+                    window_s=self.cfg.score_window_s,
+                )  # fmt: skip
+            except ScoreError:
+                continue
+            for v in scored:
+                hr = self.types.get(v, "") in HIGH_RISK_TYPES
+                self.identification.append((t, h, v, float(got[v].s_tdbm), hr))
+
     # --- one planner step ---------------------------------------------------------------------
     def step(self, ls: Any, t: float) -> None:
         """Plan from the last observation, measure, and move the ego for the next step."""
@@ -333,6 +361,8 @@ class Controller:
         near_ids = [obs.ids[i] for i in near]
         every = max(1, int(round(cfg.score_every_s / self.dt)))
         self._scores(near_ids, self.k % every == 0)
+        if cfg.identify and self.k % max(1, int(round(cfg.identify_every_s / self.dt))) == 0:
+            self._identify(t, near_ids)
         neutral = cfg.scores == "neutral"
         acc = observed_acceleration([np.asarray(self.hist[v]) for v in near_ids],
                                     self.planner.safety)  # fmt: skip

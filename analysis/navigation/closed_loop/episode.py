@@ -29,8 +29,10 @@ from analysis.navigation.closed_loop.config import EpisodeConfig, planner_config
 from analysis.navigation.closed_loop.control import Controller, Frame
 from analysis.navigation.closed_loop.scene import (
     EGO_ID,
+    SCRIPTED,
     SceneScript,
     clear_stretch,
+    companion_moves,
     ego_place_x,
     move_ego,
     place_scene,
@@ -45,16 +47,21 @@ __all__ = ["EpisodeResult", "run_episode"]
 
 @dataclass
 class EpisodeResult:
-    """Metrics of one episode (``metrics``) and, when recorded, its frames."""
+    """Metrics of one episode (``metrics``) and, when recorded, its frames; with
+    ``config.identify``, the identification rows (``t_s``, ``history_s``, ``vehicle``,
+    ``s_tdbm``, ``rho``, ``high_risk``)."""
 
     config: EpisodeConfig
     metrics: dict[str, float]
     frames: list[Frame] = field(default_factory=list)
+    identification: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _situation_code(situation: str) -> int:
-    # one letter: its code (the seeds of a-d as they always were); longer names: a checksum
-    return ord(situation) if len(situation) == 1 else zlib.crc32(situation.encode())
+    # a scripted situation: its letter's code (the draws of the scripts as they always were);
+    # the placement-only situations and stress: a checksum of the name
+    script = SCRIPTED.get(situation)
+    return ord(script) if script else zlib.crc32(situation.encode())
 
 
 def run_episode(
@@ -88,7 +95,15 @@ def run_episode(
         from analysis.mapping import paper_2018
 
         fit = paper_2018()
-    layout = FreewayLayout(lanes=cfg.lanes, length_m=cfg.road_length_m)
+    from analysis.simulation.drivers import DEFAULT_MIX, STUDY_MIX
+
+    free = cfg.situation == "e"
+    controlled_s = cfg.controlled_s
+    # free traffic drives for longer: the road must hold the whole drive at the ego's top speed
+    top_speed = cfg.max_speed_factor * FreewayLayout().speed_limit
+    reach_m = cfg.ego_x_m + (cfg.preroll_s + controlled_s + 10.0) * top_speed + 200.0
+    length_m = max(cfg.road_length_m, reach_m) if free else cfg.road_length_m
+    layout = FreewayLayout(lanes=cfg.lanes, length_m=length_m)
     pcfg = planner_config(cfg, planner)
     # the ego keeps to the speed limit (+5 %), like AutonoVi's traffic rules
     pcfg = replace(
@@ -97,14 +112,15 @@ def run_episode(
     sp = cfg.scene
     dt = 0.1
     end_s = (
-        cfg.warmup_s + (sp.insert_wait_steps + 2) * dt + cfg.preroll_s + cfg.duration_s + cfg.tail_s
+        cfg.warmup_s + (sp.insert_wait_steps + 2) * dt + cfg.preroll_s + controlled_s + cfg.tail_s
     )
     with tempfile.TemporaryDirectory(prefix="tdbm-episode-") as tmp:
         files = write_scenario(
             Path(workdir if workdir is not None else tmp)
             / f"{cfg.situation}-{cfg.policy}-seed{cfg.seed}",
             layout=layout,
-            demand_vphpl=cfg.demand_vphpl,
+            demand_vphpl=sp.e_demand_vphpl if free else cfg.demand_vphpl,
+            mix=dict(STUDY_MIX if free else DEFAULT_MIX),
             end_s=end_s,
             seed=cfg.seed,
             step_s=dt,
@@ -114,7 +130,7 @@ def run_episode(
         v_des = layout.speed_limit
         rng = np.random.default_rng([cfg.seed, _situation_code(cfg.situation)])
         ctl = Controller(cfg, pcfg, files.geometry, road, fit, dt, v_des)
-        n_control = int(round(cfg.duration_s / dt))
+        n_control = int(round(controlled_s / dt))
         state: dict[str, Any] = {"phase": "warmup", "wait": 0}
         script: list[SceneScript] = []
 
@@ -152,8 +168,13 @@ def run_episode(
                 script.append(sc)
                 front = {v: ctl.vehicle_state(v)[0] for v in placed if v != EGO_ID}
                 lengths = {v: ctl.sizes[v][0] for v in placed}
-                x = ego_place_x(cfg, rng, front, lengths, ctl.sizes[EGO_ID][0])
-                move_ego(ls, x, cfg.ego_lane, ctl.sizes[EGO_ID][0], files.geometry)
+                if not free:  # in free traffic the ego stays where SUMO inserted it
+                    x = ego_place_x(cfg, rng, front, lengths, ctl.sizes[EGO_ID][0])
+                    move_ego(ls, x, cfg.ego_lane, ctl.sizes[EGO_ID][0], files.geometry)
+                    for vid, (vx, vlane) in companion_moves(
+                        cfg, rng, x, state["placement"]
+                    ).items():
+                        move_ego(ls, vx, vlane, ctl.sizes[vid][0], files.geometry, vid=vid)
                 ls.vehicle.setLaneChangeMode(EGO_ID, 0)
                 # SUMO derives a moved vehicle's speed from the distance moved in the step:
                 # pin the speed for that step, then hand it back to SUMO's car following,
@@ -191,4 +212,13 @@ def run_episode(
             f"episode {cfg.situation}/{cfg.policy}/seed {cfg.seed}: only {ctl.k} of "
             f"{n_control} controlled steps ran"
         )
-    return EpisodeResult(config=cfg, metrics=ctl.metrics.result(), frames=ctl.frames)
+    from analysis.navigation.costs import risk_weight
+
+    ident = [
+        {"t_s": t, "history_s": h, "vehicle": v, "s_tdbm": s, "rho": float(risk_weight(s)),
+         "high_risk": hr}
+        for t, h, v, s, hr in ctl.identification
+    ]  # fmt: skip
+    return EpisodeResult(
+        config=cfg, metrics=ctl.metrics.result(), frames=ctl.frames, identification=ident
+    )

@@ -19,7 +19,9 @@ time-to-collision measures for road traffic safety assessment", Accid. Anal. Pre
   (w.r.t. *everyone*), or of those of the two that are high-risk (w.r.t. *high-risk* drivers);
 - ``exposure_high_risk_s``: seconds in which a high-risk leader or follower is at
   ``TTC < 3 s`` or at ``THW < 1 s``. TET alone misses a tailgater at equal speed (no closing
-  speed, infinite TTC); the headway alone misses a closing weaver;
+  speed, infinite TTC); the headway alone misses a closing weaver; ``exposure_all_s``: the same
+  rule applied to every leader and follower, whatever its type, so a policy cannot lower its
+  exposure by tailgating drivers who are not labelled risky;
 - the share of time with ``THW < 1 s`` (the ego following anyone; the ego followed by a
   high-risk driver); the largest DRAC; the time a high-risk driver is within ``d_t`` in the
   effective distance of :mod:`analysis.navigation.costs`;
@@ -337,9 +339,9 @@ def episode_metrics(
         )
     ttc_all = np.minimum(ttc_lead, ttc_fol)
     ttc_hr = np.minimum(np.where(lead_hr, ttc_lead, np.inf), np.where(fol_hr, ttc_fol, np.inf))
-    exposed = (lead_hr & ((ttc_lead < p.exposure_ttc_s) | (thw_lead < p.exposure_headway_s))) | (
-        fol_hr & ((ttc_fol < p.exposure_ttc_s) | (thw_fol < p.exposure_headway_s))
-    )
+    close_lead = has_lead & ((ttc_lead < p.exposure_ttc_s) | (thw_lead < p.exposure_headway_s))
+    close_fol = has_fol & ((ttc_fol < p.exposure_ttc_s) | (thw_fol < p.exposure_headway_s))
+    exposed = (lead_hr & close_lead) | (fol_hr & close_fol)
     duration = dt * n
     overlap = col["overlap"].astype(bool)
     onset = overlap & ~np.r_[False, overlap[:-1]]
@@ -361,6 +363,7 @@ def episode_metrics(
         out[f"tet{tag}_all_s"] = tet(ttc_all, t_star, dt)
         out[f"tit{tag}_all_s2"] = tit(ttc_all, t_star, dt)
     out["exposure_high_risk_s"] = float(dt * np.count_nonzero(exposed))
+    out["exposure_all_s"] = float(dt * np.count_nonzero(close_lead | close_fol))
     out["share_thw_lt1_following"] = float(np.mean(thw_lead < p.headway_s)) if n else np.nan
     out["share_thw_lt1_followed_by_high_risk"] = (
         float(np.mean(fol_hr & (thw_fol < p.headway_s))) if n else np.nan

@@ -46,6 +46,10 @@ __all__ = [
     "run_episodes",
 ]
 
+#: Where a row carries its episode's identification rows (written to ``identification.csv``
+#: beside ``episodes.csv``, not to it).
+IDENTIFICATION = "_identification"
+
 #: Row order of ``episodes.csv``.
 ORDER: tuple[str, ...] = ("situation", "policy", "seed")
 
@@ -88,7 +92,11 @@ def _run_one(cfg: EpisodeConfig, fit: Fit | None = None) -> dict[str, Any]:
         res = run_episode(cfg, fit=_FIT if fit is None else fit)
     except SimulationError as exc:
         return {**cfg.row(), "error": str(exc)}
-    return episode_row(cfg, res.metrics, release=sumo_release())
+    row = episode_row(cfg, res.metrics, release=sumo_release())
+    if res.identification:
+        keys = {k: row[k] for k in ("situation", "policy", "seed", "config_key")}
+        row[IDENTIFICATION] = [{**keys, **r} for r in res.identification]
+    return row
 
 
 def _run_on_dask(
@@ -109,6 +117,40 @@ def _run_on_dask(
         futures = client.map(_run_one, list(todo), fit=shared_fit, pure=False)
         for future in as_completed(futures):
             finished(future.result())
+
+
+def identification_path(out_csv: Path) -> Path:
+    """The identification rows' file beside an episodes file (``episodes_identification.csv``)."""
+    return out_csv.with_name(out_csv.stem + "_identification.csv")
+
+
+def _append_csv(path: Path, frame: pd.DataFrame) -> None:
+    """Append rows, in the columns of the file's header (written first if there is none)."""
+    if not path.exists() or path.stat().st_size == 0:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        frame.to_csv(path, index=False)
+    else:
+        cols = list(pd.read_csv(path, nrows=0).columns)  # the header only
+        frame.reindex(columns=cols).to_csv(path, mode="a", header=False, index=False)
+
+
+def _identification_of(
+    out: Path | None, new: list[dict[str, Any]], keys: set[tuple[str, str, int, str]]
+) -> pd.DataFrame:
+    """The identification rows of these configs: from the file (resumed episodes included)."""
+    if out is not None and identification_path(out).exists():
+        table = pd.read_csv(
+            identification_path(out), dtype={"situation": str, "policy": str, "config_key": str}
+        )
+    else:
+        table = pd.DataFrame(new)
+    if not len(table):
+        return table
+    mask = [
+        (str(r.situation), str(r.policy), int(r.seed), str(r.config_key)) in keys
+        for r in table.itertuples()
+    ]
+    return table[mask].reset_index(drop=True)
 
 
 def read_episodes(path: str | Path) -> pd.DataFrame:
@@ -170,21 +212,20 @@ def run_episodes(
         }
     todo = [c for c in configs if (c.situation, c.policy, c.seed, c.key()) not in done]
     new_rows: list[dict[str, Any]] = []
+    new_ident: list[dict[str, Any]] = []
     errors: list[str] = []
 
     def finished(row: dict[str, Any]) -> None:
         if "error" in row:
             errors.append(f"{row['situation']}/{row['policy']}/seed {row['seed']}: {row['error']}")
         else:
+            ident = row.pop(IDENTIFICATION, [])
+            new_ident.extend(ident)
+            if out is not None and ident:
+                _append_csv(identification_path(out), pd.DataFrame(ident))
             new_rows.append(row)
             if out is not None:
-                frame = pd.DataFrame([row])
-                if not out.exists() or out.stat().st_size == 0:
-                    out.parent.mkdir(parents=True, exist_ok=True)
-                    frame.to_csv(out, index=False)
-                else:
-                    cols = list(pd.read_csv(out, nrows=0).columns)  # the header only
-                    frame.reindex(columns=cols).to_csv(out, mode="a", header=False, index=False)
+                _append_csv(out, pd.DataFrame([row]))
         if progress is not None:
             progress(row)
 
@@ -212,8 +253,13 @@ def run_episodes(
     )
     if out is not None and len(rows):
         _sorted(rows).to_csv(out, index=False)
+        if identification_path(out).exists():  # the same file for any worker count
+            ident = pd.read_csv(identification_path(out), dtype={"situation": str})
+            order = [*ORDER, "t_s", "history_s", "vehicle"]
+            ident.sort_values(order, kind="mergesort").to_csv(identification_path(out), index=False)
     if not len(rows):
         rows.attrs["failures"] = errors
+        rows.attrs["identification"] = new_ident
         return rows
     keys = {(c.situation, c.policy, c.seed, c.key()) for c in configs}
     mask = [
@@ -222,4 +268,6 @@ def run_episodes(
     ]
     got = _sorted(rows[mask])
     got.attrs["failures"] = errors
+    # records, not a frame: pandas compares the attrs of frames it combines
+    got.attrs["identification"] = _identification_of(out, new_ident, keys).to_dict("records")
     return got

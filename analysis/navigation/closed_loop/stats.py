@@ -36,6 +36,7 @@ __all__ = [
 #: The metrics the summary reports (columns of ``episodes.csv``).
 SUMMARY_METRICS: tuple[str, ...] = (
     "exposure_high_risk_s",
+    "exposure_all_s",
     "collisions",
     "collisions_ego_at_fault",
     "collisions_not_at_fault",
