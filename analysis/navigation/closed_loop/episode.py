@@ -36,6 +36,7 @@ from analysis.navigation.closed_loop.scene import (
     ego_place_x,
     move_ego,
     place_scene,
+    with_clearance,
 )
 from analysis.navigation.planner import PlannerConfig, PlannerRoad
 
@@ -152,7 +153,7 @@ def run_episode(
                         # SUMO waits until an insertion spot is safe; traffic flowing in from
                         # behind may have filled the cleared stretch meanwhile: clear it once
                         # more and wait at most what the tail leaves (the end time is fixed)
-                        clear_stretch(ls, cfg, keep=set(placed))
+                        clear_stretch(ls, with_clearance(cfg), keep=set(placed))
                         state["recleared"] = True
                         state["wait"] = sp.insert_wait_steps - int(round(cfg.tail_s / dt)) + 1
                     elif state["wait"] > sp.insert_wait_steps:

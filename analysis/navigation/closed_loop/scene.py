@@ -80,6 +80,7 @@ __all__ = [
     "clear_stretch",
     "place_scene",
     "script_of",
+    "with_clearance",
     "stress_variant",
 ]
 
@@ -136,6 +137,20 @@ def clear_stretch(
             ls.vehicle.remove(v)
 
 
+def with_clearance(cfg: EpisodeConfig) -> EpisodeConfig:
+    """``cfg`` with the stretch its situation clears: free traffic (e) only room for the ego,
+    (c) its whole platoon ahead (so SUMO can insert the farthest car at once), else as set."""
+    sp = cfg.scene
+    if cfg.situation == "e":
+        return replace(
+            cfg, scene=replace(sp, clear_behind_m=sp.e_clear_m, clear_ahead_m=sp.e_clear_m)
+        )
+    if cfg.situation == "c":
+        reach = sp.c_ahead_m[1] + (sp.c_cars_per_lane - 1) * sp.c_spacing_m[1] + 10.0
+        return replace(cfg, scene=replace(sp, clear_ahead_m=max(sp.clear_ahead_m, reach)))
+    return cfg
+
+
 def _adder(
     ls: Any, cfg: EpisodeConfig, placed: dict[str, str]
 ) -> Callable[[str, str, int, float, float], None]:
@@ -160,12 +175,7 @@ def place_scene(ls: Any, cfg: EpisodeConfig, rng: np.random.Generator) -> Placem
     """Clear the road around ``cfg.ego_x_m`` and insert the situation's vehicles and the ego."""
     sp = cfg.scene
     x0 = cfg.ego_x_m
-    if cfg.situation == "e":
-        # free traffic: only room for the ego, which SUMO inserts into the traffic
-        clear_stretch(ls, replace(cfg, scene=replace(sp, clear_behind_m=sp.e_clear_m,
-                                                     clear_ahead_m=sp.e_clear_m)))  # fmt: skip
-    else:
-        clear_stretch(ls, cfg)
+    clear_stretch(ls, with_clearance(cfg))
     ls.route.add("from_section", ["section", "exit"])
     placed: dict[str, str] = {}
     add = _adder(ls, cfg, placed)
