@@ -224,3 +224,12 @@ def test_stress_episode_survives(seed: int) -> None:
         assert min(speeds) == pytest.approx(0.0, abs=0.05)
     if stress_variant(seed) == "cut-out":
         assert any("stopped" in f.ids for f in res.frames)
+
+
+def test_the_oracle_knows_a_score_for_every_driver_type(style_fit) -> None:  # type: ignore[no-untyped-def]
+    from analysis.navigation.closed_loop import type_scores
+    from analysis.simulation import DRIVER_TYPES
+
+    scores = type_scores(style_fit)
+    assert set(scores) == set(DRIVER_TYPES)  # the behaviour types from the study-mix run
+    assert all(np.isfinite(s.s_tdbm) for s in scores.values())

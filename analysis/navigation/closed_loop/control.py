@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -92,28 +93,24 @@ def online_scores(
 
 
 def type_scores(fit: Fit) -> dict[str, NeighborScores]:
-    """Median model scores per SUMO driver type over the sample traffic's 15-s windows
-    (features of the fit's own feature set)."""
+    """Median model scores per SUMO driver type over 15-s windows of reference traffic
+    (:func:`_reference_traffic`; features of the fit's own feature set)."""
     key = id(fit)
     if key not in _TYPE_SCORES:
-        from analysis.features import compute_features
         from analysis.keys import ATTENTION_KEYS
-        from analysis.mapping import predict
-        from analysis.readers import read_tracks
-        from analysis.simulation import SAMPLE_TRAFFIC, SAMPLE_TRAFFIC_TYPES, read_driver_types
 
-        tracks = read_tracks(SAMPLE_TRAFFIC)[0]
-        feats = compute_features(
-            tracks, window_s=15.0, feature_set=getattr(fit, "feature_set", "paper")
-        )
-        pred = predict(fit, feats)
-        table = pd.DataFrame(
-            {"vehicle_id": feats["vehicle_id"].to_numpy(), "s_tdbm": np.asarray(pred.s_tdbm)}
-        )
-        for k in ATTENTION_KEYS:
-            table[k] = pred.attention[k].to_numpy()
-        kinds = read_driver_types(SAMPLE_TRAFFIC_TYPES)[["vehicle_id", "driver_type"]]
-        med = table.merge(kinds, on="vehicle_id").groupby("driver_type").median()
+        tables = [
+            _window_scores(fit, tracks, kinds[["vehicle_id", "driver_type"]])
+            for tracks, kinds in _reference_traffic()
+        ]
+        # each type from the first traffic that has it: the sample's four types as always
+        seen: set[str] = set()
+        parts = []
+        for table in tables:
+            part = table[~table["driver_type"].isin(seen)]
+            seen |= set(part["driver_type"])
+            parts.append(part)
+        med = pd.concat(parts).drop(columns="vehicle_id").groupby("driver_type").median()
         _TYPE_SCORES[key] = {
             str(t): NeighborScores(
                 s_tdbm=float(r["s_tdbm"]),
@@ -123,6 +120,47 @@ def type_scores(fit: Fit) -> dict[str, NeighborScores]:
             for t, r in med.iterrows()
         }
     return _TYPE_SCORES[key]
+
+
+def _window_scores(fit: Fit, tracks: Any, kinds: pd.DataFrame) -> pd.DataFrame:
+    """The fit's S_TDBM and attentions of every 15-s window of ``tracks``, with the types."""
+    from analysis.features import compute_features
+    from analysis.keys import ATTENTION_KEYS
+    from analysis.mapping import predict
+
+    feats = compute_features(
+        tracks, window_s=15.0, feature_set=getattr(fit, "feature_set", "paper")
+    )
+    pred = predict(fit, feats)
+    table = pd.DataFrame(
+        {"vehicle_id": feats["vehicle_id"].to_numpy(), "s_tdbm": np.asarray(pred.s_tdbm)}
+    )
+    for k in ATTENTION_KEYS:
+        table[k] = pred.attention[k].to_numpy()
+    return table.merge(kinds, on="vehicle_id")
+
+
+@lru_cache(maxsize=1)
+def _reference_traffic() -> tuple[tuple[Any, pd.DataFrame], ...]:
+    """Where the oracle's per-type scores come from: the committed sample (the four original
+    types) and, for the behaviour types it lacks, a seeded run of the study mix (4 min, 3 lanes,
+    1,000 veh/h/lane; simulated once per process, about 8 s)."""
+    from analysis.readers import read_tracks
+    from analysis.simulation import (
+        SAMPLE_TRAFFIC,
+        SAMPLE_TRAFFIC_TYPES,
+        FreewayLayout,
+        read_driver_types,
+        simulate_traffic,
+    )
+    from analysis.simulation.drivers import STUDY_MIX
+
+    sample = (read_tracks(SAMPLE_TRAFFIC)[0], read_driver_types(SAMPLE_TRAFFIC_TYPES))
+    study = simulate_traffic(
+        minutes=4.0, layout=FreewayLayout(lanes=3), demand_vphpl=1000.0, mix=dict(STUDY_MIX),
+        seed=0,
+    )  # fmt: skip
+    return sample, (study.tracks, study.vehicles)
 
 
 @dataclass

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from analysis.navigation.closed_loop.config import EpisodeConfig, planner_config
-from analysis.navigation.closed_loop.control import Controller, Frame
+from analysis.navigation.closed_loop.control import Controller, Frame, type_scores
 from analysis.navigation.closed_loop.scene import (
     EGO_ID,
     SCRIPTED,
@@ -115,6 +115,10 @@ def run_episode(
     end_s = (
         cfg.warmup_s + (sp.insert_wait_steps + 2) * dt + cfg.preroll_s + controlled_s + cfg.tail_s
     )
+    if cfg.scores == "by-type" or cfg.record:
+        # the per-type scores may need a SUMO run of their own: before this one starts
+        # (libsumo runs one simulation per process)
+        type_scores(fit)
     with tempfile.TemporaryDirectory(prefix="tdbm-episode-") as tmp:
         files = write_scenario(
             Path(workdir if workdir is not None else tmp)
