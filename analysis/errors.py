@@ -10,7 +10,8 @@
     │   │   └── WorkLimitError            [413] ... because it asks for too much work
     │   ├── ManifestError                       a clip manifest is missing or breaks its schema
     │   ├── SelectionError                      no clip window satisfies a selection
-    │   └── InvalidResponseError                a survey answer is well-formed but wrong here
+    │   ├── InvalidResponseError                a survey answer is well-formed but wrong here
+    │   └── ControlCharacterError               a text field holds NUL or another control char
     ├── AuthenticationError               [401] credentials that name nobody
     │   └── UnknownTokenError                   a participant token that is not current
     ├── NotPermittedError                 [403] a known caller acting on what is not theirs
@@ -20,7 +21,8 @@
     │   └── FitNotFoundError                    a mapping fit (or its figure, or any fit)
     ├── ConflictError                     [409] the request contradicts what is stored
     │   ├── ResponseConflictError               a different answer to a clip is stored
-    │   └── ResumeNeedsSessionError             a known platform id without its attempt id
+    │   ├── ResumeNeedsSessionError             a known platform id without its attempt id
+    │   └── AlreadyStartedError                 a platform id that has started already
     ├── UnavailableError                  [503] the work cannot be done now
     │   ├── NoClipsError                        no active clip to assign
     │   └── HeavyBusyError                      every heavy-work process is busy (Retry-After)
@@ -48,9 +50,11 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
+    "AlreadyStartedError",
     "AuthenticationError",
     "ConfigurationError",
     "ConflictError",
+    "ControlCharacterError",
     "DatabaseNotMigratedError",
     "DependencyError",
     "FitNotFoundError",
@@ -93,6 +97,8 @@ class TdbmError(Exception):
 
     #: Names the offending field of a request (dotted), or "" when it is the request as a whole.
     field: str = ""
+    #: Where the field is: "body", "query", "path" or "form" (the ``loc`` of a 422 item).
+    location: str = "body"
     #: The ``type`` of the error item in a 422 body (app.api.errors.error_item).
     error_type: str = "value_error"
 
@@ -219,6 +225,17 @@ class InvalidResponseError(InputError):
         self.field = field
 
 
+class ControlCharacterError(InputError):
+    """Raised when a text field of a request holds NUL or another control character (app.text);
+    ``location`` and ``field`` name it."""
+
+    error_type = "string_control_character"
+
+    def __init__(self, location: str, field: str, detail: str) -> None:
+        super().__init__(detail)
+        self.location, self.field = location, field
+
+
 # --- who may do what -----------------------------------------------------------------------------
 
 
@@ -251,6 +268,11 @@ class ResumeNeedsSessionError(ConflictError):
     A ``PROLIFIC_PID`` (or MTurk ``workerId``) is not a secret, so alone it must neither resume
     that participant's session nor start a second one under the same id.
     """
+
+
+class AlreadyStartedError(ConflictError):
+    """Raised when a participant would be created under a platform id (normalised) that has
+    started already in this study: one person, one participant."""
 
 
 # --- capacity ------------------------------------------------------------------------------------

@@ -51,7 +51,7 @@ from app.api import survey as survey_api
 from app.api.errors import error_item, validation_detail
 from app.db import REPO_DIR, check_migrated, make_engine, make_sessionmaker
 from app.heavy import HeavyPool
-from app.security import AuthFailures
+from app.security import ClientLimit
 from app.services.clips import import_manifest
 from app.services.survey import recount_loads
 from app.settings import MIN_ADMIN_TOKEN_LENGTH, Settings, get_settings
@@ -174,7 +174,8 @@ def _install_error_handlers(app: FastAPI) -> None:
             return _busy(request, f"the server is busy: {exc}")
         detail: Any = exc.detail
         if code == 422:
-            detail = [error_item(exc.field, exc.detail, exc.error_type)]
+            loc = [exc.location, *exc.field.split(".")] if exc.field else [exc.location]
+            detail = [error_item(exc.field, exc.detail, exc.error_type, loc)]
         return JSONResponse({"detail": detail}, status_code=code)
 
     @app.exception_handler(Exception)
@@ -213,6 +214,10 @@ def _install_error_handlers(app: FastAPI) -> None:
 
 #: Statuses any operation may answer before it runs (app.web.limits, the error handlers).
 MIDDLEWARE_RESPONSES = {
+    "422": {
+        "description": "a field is invalid; in the path or the query string, a control "
+        "character (the detail names the field)"
+    },
     "503": {"description": "the server or its database is busy (Retry-After): retry"},
 }
 #: ... and any operation with a body, or that changes state.
@@ -223,23 +228,11 @@ MIDDLEWARE_WRITE_RESPONSES = {
 }
 
 
-def _no_invalid_input(operation: dict[str, Any]) -> bool:
-    if "requestBody" in operation:
-        return False
-    return all(
-        p.get("in") == "path"
-        and p.get("schema", {}).get("type") == "string"
-        and set(p["schema"]) <= {"type", "title"}
-        for p in operation.get("parameters", [])
-    )
-
-
 def _complete_openapi(app: FastAPI) -> None:
     """What FastAPI cannot know about the schema, added once when it is first built: the
-    planner's request models (its route reads the raw body, app.api.planner), the statuses the
-    middleware answers for every operation, and no 422 where no input can be invalid (FastAPI
-    lists one wherever there are parameters, but a plain string in the path is always valid:
-    an unknown id is a 404 or 403)."""
+    planner's request models (its route reads the raw body, app.api.planner) and the statuses
+    the middleware answers for every operation (a 422 too: any path or query string may hold a
+    control character, app.web.limits)."""
     default_openapi = app.openapi
 
     def openapi() -> dict[str, Any]:
@@ -257,8 +250,6 @@ def _complete_openapi(app: FastAPI) -> None:
                     extra |= MIDDLEWARE_WRITE_RESPONSES
                 for code, response in extra.items():
                     responses.setdefault(code, response)
-                if _no_invalid_input(operation):
-                    responses.pop("422", None)
         app.openapi_schema = schema
         return schema
 
@@ -323,7 +314,9 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
     app.state.engine = engine
     app.state.sessionmaker = make_sessionmaker(engine)
     app.state.heavy = heavy
-    app.state.auth_failures = AuthFailures(settings.auth_failures_limit)
+    app.state.auth_failures = ClientLimit(settings.auth_failures_limit)
+    app.state.participant_failures = ClientLimit(settings.participant_failures_limit)
+    app.state.creations = ClientLimit(settings.create_limit)
     _install_error_handlers(app)
 
     @app.get("/healthz", include_in_schema=False)

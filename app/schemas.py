@@ -1,22 +1,26 @@
 """Request and response bodies of the survey API (DESIGN §10), apart from the ORM tables.
 
-Unknown keys are refused (``extra="forbid"``) and ratings are strict integers, so a typo, a
-missing key, ``2.5`` or ``"2"`` is a 422 whose ``loc`` names the field.
+Unknown keys are refused (``extra="forbid"``) and ratings are integers in JSON Schema's sense
+(``3`` and ``3.0``, never ``2.5``, ``"2"`` or ``true``), so a typo, a missing key or a wrong
+type is a 422 whose ``loc`` names the field; so is a text field holding a control character
+(app.text).
 """
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.models import ATTENTION_RANGE, BEHAVIOR_RANGE
+from app.text import SafeText
 
 __all__ = [
     "AttentionCheckOut",
     "AttentionRatings",
     "BehaviorRatings",
+    "JsonInt",
     "NextClipOut",
     "ParticipantCreated",
     "ParticipantIn",
@@ -26,9 +30,19 @@ __all__ = [
     "ResponseIn",
 ]
 
-Agreement = Annotated[int, Field(strict=True, ge=BEHAVIOR_RANGE[0], le=BEHAVIOR_RANGE[1])]
-Attention = Annotated[int, Field(strict=True, ge=ATTENTION_RANGE[0], le=ATTENTION_RANGE[1])]
-PlatformId = Annotated[str | None, Field(max_length=200)]
+
+def _integral(value: Any) -> Any:
+    # JSON Schema's "integer" is any number without a fractional part (3.0 is 3); strict
+    # validation then refuses 2.5, "2" and true.
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+JsonInt = Annotated[int, BeforeValidator(_integral), Field(strict=True)]
+Agreement = Annotated[JsonInt, Field(ge=BEHAVIOR_RANGE[0], le=BEHAVIOR_RANGE[1])]
+Attention = Annotated[JsonInt, Field(ge=ATTENTION_RANGE[0], le=ATTENTION_RANGE[1])]
+PlatformId = Annotated[SafeText | None, Field(max_length=200)]
 
 
 class _Strict(BaseModel):
@@ -101,8 +115,8 @@ class NextClipOut(BaseModel):
 
 
 class ResponseIn(_Strict):
-    participant_id: str = Field(min_length=1, max_length=32)
-    clip_id: str = Field(min_length=1, max_length=200)
+    participant_id: SafeText = Field(min_length=1, max_length=32)
+    clip_id: SafeText = Field(min_length=1, max_length=200)
     behavior: BehaviorRatings
     attention: AttentionRatings
     watched_s: float = Field(ge=0, le=86_400, allow_inf_nan=False, description="[s]")
@@ -116,6 +130,6 @@ class ResponseCreated(BaseModel):
 
 
 class PlaybackEventIn(_Strict):
-    clip_id: str | None = Field(None, max_length=200)
+    clip_id: SafeText | None = Field(None, max_length=200)
     kind: str = Field(min_length=1, max_length=32, pattern=r"^[a-z_]+$")
-    detail: str | None = Field(None, max_length=2000)
+    detail: SafeText | None = Field(None, max_length=2000)

@@ -13,11 +13,23 @@ the one in its short-lived ``tdbm_login_csrf`` cookie (the double-submit pattern
 :mod:`app.web.limits` refuses every state-changing request whose ``Origin`` (or ``Referer``)
 is another site.
 
-Authentication failures (a wrong admin token as Bearer or in the login form, an unknown
-participant token) are counted per client with the ``limits`` library (a moving window in
-process memory, so each worker process counts its own; see docs/survey.md). A client over the
-limit gets 429 with ``Retry-After`` on every authenticated request until the window has
-passed, right token or not: otherwise guessing could simply go on.
+Limits per client, each a :class:`ClientLimit` (the ``limits`` library's moving window in
+process memory, so each worker process counts its own; see docs/survey.md), kept apart so that
+one bad client behind a shared address (a campus NAT, a proxy) cannot lock out the honest
+participants behind the same address:
+
+- **admin failures** (a wrong admin token as Bearer or in the login form, no credentials on a
+  researcher route), keyed by the client address: over the limit that address gets 429 with
+  ``Retry-After`` on every researcher route until the window has passed, right token or not,
+  since otherwise guessing the one admin token could simply go on;
+- **participant-token failures** (an unknown or revoked participant token, a participant route
+  without one), keyed by the address *and* the participant id the token names: over the limit
+  only that id is refused from that address. A participant token carries 192 random bits, so
+  there is nothing to gain by guessing across ids, and an honest participant's own id is never
+  the one a stranger's failures count against. The admin token sent to a participant route is
+  a 401 that counts nowhere (a researcher's script calling the wrong route locks out no one);
+- **creations** (a new participant, from the API or the consent form), keyed by the address:
+  every creation counts, and over the limit the address gets 429 until the window has passed.
 """
 
 from __future__ import annotations
@@ -40,7 +52,7 @@ from app.models import AdminSession, utcnow
 
 __all__ = [
     "ADMIN_SESSION_HOURS",
-    "AuthFailures",
+    "ClientLimit",
     "check_csrf",
     "end_admin_session",
     "find_admin_session",
@@ -113,14 +125,14 @@ def end_admin_session(session: Session, cookie: str | None) -> None:
     session.commit()
 
 
-class AuthFailures:
-    """Authentication failures per client in a moving window (``limits``).
+class ClientLimit:
+    """Events (failures, creations) per client key in a moving window (``limits``).
 
     Parameters
     ----------
     rule : str
-        The ``limits`` notation, e.g. ``"10/minute"``: that many failures per client per
-        window; the next authenticated request is refused until the oldest failure ages out.
+        The ``limits`` notation, e.g. ``"10/minute"``: that many events per key per window;
+        the key is then refused until the oldest event ages out.
     """
 
     def __init__(self, rule: str) -> None:
@@ -130,8 +142,9 @@ class AuthFailures:
     def blocked(self, client: str) -> bool:
         return not self._window.test(self.limit, client)
 
-    def record(self, client: str) -> None:
-        self._window.hit(self.limit, client)
+    def record(self, client: str) -> bool:
+        """Count one event; False when the key was already at the limit (not counted)."""
+        return self._window.hit(self.limit, client)
 
     def retry_after_s(self, client: str) -> int:
         """Seconds until ``client`` may try again (≥ 1)."""

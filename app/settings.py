@@ -75,6 +75,13 @@ class Settings(BaseSettings):
         description="An unrated assignment counts towards a clip's load for this long after "
         "its participant started [h]; abandoned sessions stop blocking clips after that.",
     )
+    assignment_unanswered_minutes: float = Field(
+        default=30.0,
+        gt=0,
+        description="A participant who has answered no clip this long after starting stops "
+        "holding their clips at once [min] (a start that is never used blocks nothing for "
+        "long); their answers still count when they come.",
+    )
     # Clip assignment (docs/survey.md, "Adaptive assignment"). Balanced spreads ratings evenly;
     # adaptive spends them where they most sharpen the fitted map, and assumes its form.
     assignment: Literal["balanced", "adaptive"] = Field(
@@ -151,9 +158,19 @@ class Settings(BaseSettings):
     )
     auth_failures_limit: str = Field(
         default="10/minute",
-        description="Wrong admin tokens, logins and participant tokens allowed per client "
-        "(the `limits` library's notation); over it every authenticated request of that "
-        "client gets 429 until the window has passed.",
+        description="Wrong admin tokens and logins allowed per client address (the `limits` "
+        "library's notation); over it every researcher request of that address gets 429 "
+        "until the window has passed.",
+    )
+    participant_failures_limit: str = Field(
+        default="10/minute",
+        description="Unknown participant tokens allowed per client address and participant "
+        "id; over it that id gets 429 from that address until the window has passed.",
+    )
+    create_limit: str = Field(
+        default="120/minute",
+        description="Participants created per client address (API and consent form); over "
+        "it the address gets 429 until the window has passed.",
     )
     public_origin: str | None = Field(
         default=None,

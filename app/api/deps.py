@@ -7,10 +7,14 @@
                     session from an ``async def`` route)
 ``SettingsDep``     the :class:`~app.settings.Settings` the app was created with
 ``AdminDep``        401 unless the researcher's ``Authorization: Bearer <TDBM_ADMIN_TOKEN>``
-                    header or a live dashboard session cookie is present; 429 for a client
-                    over the authentication-failure limit
+                    header or a live dashboard session cookie is present; 429 for an address
+                    over the admin-failure limit
 ``participant_token``  the bearer token of a participant route (401 without one, 429 over the
-                    failure limit); the routes check it in their own database call
+                    failure limit of the id it names); the routes check it in their own
+                    database call
+
+The three limits (admin failures, participant-token failures, creations) are kept apart and
+keyed as app.security describes.
 
 :func:`in_session` is how the hot ``async def`` routes reach the database: the whole database
 part of a request runs in one thread-pool call with its own session, closed (connection back
@@ -31,8 +35,9 @@ from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from app.models import AdminSession
-from app.security import AuthFailures, check_csrf, find_admin_session
+from app.security import ClientLimit, check_csrf, find_admin_session
 from app.settings import Settings
+from app.text import check_fields
 
 __all__ = [
     "ADMIN_COOKIE",
@@ -43,12 +48,14 @@ __all__ = [
     "admin_session",
     "bearer_token",
     "check_auth_allowed",
+    "check_creation_allowed",
     "client_key",
     "form_data",
     "get_session",
     "in_session",
     "participant_token",
     "is_admin_token",
+    "unknown_participant",
     "record_auth_failure",
     "require_admin",
 ]
@@ -110,9 +117,12 @@ async def in_session(request: Request, work: Callable[..., T], /, *args: Any, **
 
 
 async def form_data(request: Request) -> dict[str, str]:
-    """The submitted form as a dict (read on the event loop, so the route itself can be sync)."""
+    """The submitted form as a dict (read on the event loop, so the route itself can be sync);
+    a field holding a control character is a 422 naming it (app.text)."""
     form = await request.form()
-    return {k: v for k, v in form.items() if isinstance(v, str)}
+    fields = {k: v for k, v in form.items() if isinstance(v, str)}
+    check_fields("form", fields.items())
+    return fields
 
 
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
@@ -133,24 +143,39 @@ def client_key(request: Request) -> str:
     return request.client.host if request.client else "unknown"
 
 
-def _failures(request: Request) -> AuthFailures:
-    return request.app.state.auth_failures
+def _too_many(limit: ClientLimit, key: str, what: str) -> HTTPException:
+    wait = limit.retry_after_s(key)
+    return HTTPException(
+        status.HTTP_429_TOO_MANY_REQUESTS,
+        detail=f"too many {what} from this client; retry in {wait} s",
+        headers={"Retry-After": str(wait)},
+    )
 
 
 def check_auth_allowed(request: Request) -> None:
-    """429 with Retry-After when this client has used up its authentication failures."""
-    failures, client = _failures(request), client_key(request)
+    """429 with Retry-After when this address has used up its admin failures (researcher
+    routes and the dashboard login)."""
+    failures, client = request.app.state.auth_failures, client_key(request)
     if failures.blocked(client):
-        wait = failures.retry_after_s(client)
-        raise HTTPException(
-            status.HTTP_429_TOO_MANY_REQUESTS,
-            detail=f"too many failed authentications from this client; retry in {wait} s",
-            headers={"Retry-After": str(wait)},
-        )
+        raise _too_many(failures, client, "failed authentications")
 
 
 def record_auth_failure(request: Request) -> None:
-    _failures(request).record(client_key(request))
+    request.app.state.auth_failures.record(client_key(request))
+
+
+def _participant_key(request: Request, token: str | None) -> str:
+    # The address and the participant id the token names (app.security): failures against one
+    # id never block another participant behind the same address.
+    claimed = (token or "").partition(".")[0][:32]
+    return f"{client_key(request)} {claimed}"
+
+
+def check_creation_allowed(request: Request) -> None:
+    """Count one participant creation for this address; 429 with Retry-After over the limit."""
+    creations, client = request.app.state.creations, client_key(request)
+    if not creations.record(client):
+        raise _too_many(creations, client, "new participants")
 
 
 def _unauthorized(request: Request, detail: str) -> HTTPException:
@@ -205,17 +230,34 @@ AdminWriteDep = Annotated[None, Depends(require_admin_write)]
 
 
 def participant_token(request: Request) -> str:
-    """The bearer token of a participant route (429 over the failure limit, 401 without)."""
-    check_auth_allowed(request)
+    """The bearer token of a participant route: 429 when this address has used up the failures
+    of the participant id it names, 401 without a token or with the admin token (which is
+    counted nowhere: it is a credential, for other routes)."""
     token = bearer_token(request)
+    failures, key = request.app.state.participant_failures, _participant_key(request, token)
+    if failures.blocked(key):
+        raise _too_many(failures, key, "failed participant authentications")
+    if token is not None and is_admin_token(request, token):
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            detail="this is the admin token; participant routes need a participant's token",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
     if token is None:
-        raise _unauthorized(
+        raise unknown_participant(
             request,
+            None,
             "participant routes need 'Authorization: Bearer <token>' "
             "(the token POST /api/v1/participants returned)",
         )
     return token
 
 
-def unknown_participant(request: Request) -> HTTPException:
-    return _unauthorized(request, "unknown or revoked participant token")
+def unknown_participant(
+    request: Request, token: str | None, detail: str = "unknown or revoked participant token"
+) -> HTTPException:
+    """A 401 for a participant route, counted against the id ``token`` names."""
+    request.app.state.participant_failures.record(_participant_key(request, token))
+    return HTTPException(
+        status.HTTP_401_UNAUTHORIZED, detail=detail, headers={"WWW-Authenticate": "Bearer"}
+    )

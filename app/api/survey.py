@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from analysis.errors import UnknownTokenError, WrongParticipantError
 from app.api.deps import (
     SettingsDep,
+    check_creation_allowed,
     in_session,
     participant_token,
     unknown_participant,
@@ -84,31 +85,60 @@ async def _as_participant(request: Request, work: Any, participant_id: str | Non
     try:
         return await in_session(request, run)
     except UnknownTokenError:  # counted as a failed authentication (app.api.deps)
-        raise unknown_participant(request) from None
+        raise unknown_participant(request, token) from None
+
+
+def _start_or_resume(
+    session: Session, settings: Any, fields: dict[str, Any], user_agent: str | None
+) -> tuple[ParticipantCreated, bool]:
+    """The participant of this platform attempt with a fresh token (resumed), or a new one."""
+    found = survey.find_resumable(
+        session,
+        **{k: fields[k] for k in ("external_id", "session_id", "study_id", "worker_id")},
+        assignment_id=fields["assignment_id"],
+    )
+    if found is not None:
+        token = survey.reissue_token(session, found)
+        _, total = survey.participant_progress(session, found)
+        return ParticipantCreated(participant_id=found.id, token=token, clips_total=total), False
+    started = survey.create_participant(
+        session, settings, platform="api", user_agent=user_agent, **fields
+    )
+    created = ParticipantCreated(
+        participant_id=started.participant.id, token=started.token, clips_total=started.clips_total
+    )
+    return created, True
 
 
 @router.post(
     "/participants",
     status_code=201,
     response_model=ParticipantCreated,
-    responses={503: {"description": "no clips imported yet, or the server is busy (Retry-After)"}},
+    responses={
+        200: {
+            "description": "resumed: this external_id + session_id (or worker_id + "
+            "assignment_id) has started already; a new token replaces the old one",
+            "model": ParticipantCreated,
+        },
+        409: {
+            "description": "this external_id (or worker_id) has started already, and the "
+            "request does not carry that attempt's session_id (assignment_id)"
+        },
+        429: {"description": "too many participants created from this client (Retry-After)"},
+        503: {"description": "no clips imported yet, or the server is busy (Retry-After)"},
+    },
 )
 async def create_participant(
     request: Request, settings: SettingsDep, body: ParticipantIn | None = None
-) -> ParticipantCreated:
+) -> JSONResponse:
     fields = (body or ParticipantIn()).model_dump()
     user_agent = request.headers.get("user-agent")
-
-    def run(session: Session) -> survey.Started:
-        return survey.create_participant(
-            session, settings, platform="api", user_agent=user_agent, **fields
-        )
-
+    check_creation_allowed(request)
     # Not retried on a lost connection: the first attempt may have committed.
-    started = await in_session(request, run, _retry=False)
-    return ParticipantCreated(
-        participant_id=started.participant.id, token=started.token, clips_total=started.clips_total
+    out, created = await in_session(
+        request, _start_or_resume, settings, fields, user_agent, _retry=False
     )
+    return JSONResponse(out.model_dump(), status_code=201 if created else 200)
 
 
 @router.get("/participants/{participant_id}", response_model=ParticipantStatus, responses=ERRORS)
@@ -166,7 +196,7 @@ async def post_response(body: ResponseIn, request: Request) -> JSONResponse:
             token=token,
         )
     except UnknownTokenError:
-        raise unknown_participant(request) from None
+        raise unknown_participant(request, token) from None
     return JSONResponse({"response_id": response_id}, status_code=201 if created else 200)
 
 

@@ -8,12 +8,17 @@ the one tree in :mod:`analysis.errors` (the web layer maps them to statuses in
     NotAssignedError        (NotPermittedError) the clip is not in this participant's assignment
     ResponseConflictError   (ConflictError) a different response for this clip is already stored
     ResumeNeedsSessionError (ConflictError) a known platform id came back without its attempt id
+    AlreadyStartedError     (ConflictError) a new participant under a platform id that has started
     UnknownTokenError       (AuthenticationError) a bearer token that is not the current one
     InvalidResponseError    (InputError) a field is well-formed but wrong here (``field`` names it)
 
 Assignment (fixed when the participant starts): each active clip's *load* is its stored
-responses plus unrated assignments of participants who started less than
-``assignment_hold_hours`` ago and have not finished (:func:`clip_loads` is that definition).
+responses plus the unrated assignments still *held*. A participant holds their unrated clips
+until they finish, or until a start finds their hold expired: ``assignment_hold_hours`` after
+they started, or already ``assignment_unanswered_minutes`` after they started when they have
+not answered any clip by then (a start that is never used, such as a flood of anonymous
+creations, blocks clips for minutes, not hours). A released hold stays released; the answers
+of a released participant still count as responses (:func:`clip_loads` is that definition).
 The participant gets the ``clips_per_participant`` clips of lowest load, ties broken by a
 random key drawn from the participant's own seed, shown in a random order from the same seed;
 a clip never twice (:func:`balanced_choice`, the balanced rule). With
@@ -26,9 +31,9 @@ them, so a start reads one number per clip instead of counting every assignment 
 - a start adds 1 to each clip it assigns;
 - a response leaves the load as it is (a held assignment becomes a response), except for a
   participant whose hold has already been released, where it adds 1;
-- a start first releases the holds that have expired (participants older than the hold time
-  who have not finished): their unrated clips lose 1 each, once, marked by
-  ``participants.hold_released_at``.
+- a start first releases the holds that have expired (unfinished participants older than the
+  hold time, or older than the unanswered time with no response): their unrated clips lose 1
+  each, once, marked by ``participants.hold_released_at``.
 
 :func:`recount_loads` rewrites the counters from the definition (the app does it at start-up,
 which also repairs them after a participant was deleted by hand); the tests check the counters
@@ -38,11 +43,17 @@ Resuming (:func:`find_resumable`) needs what only the participant has besides th
 platform's per-attempt id together with the participant's id (Prolific ``SESSION_ID`` with
 ``PROLIFIC_PID``; MTurk ``assignmentId`` with ``workerId``). A bare ``PROLIFIC_PID`` or
 ``workerId`` is public, so it never resumes or revokes anything (:class:`ResumeNeedsSessionError`).
+One platform id is one participant: :func:`create_participant` refuses an id that has started
+already (:class:`AlreadyStartedError`), checked inside the transaction that serialises starts,
+so two arrivals at the same instant cannot both pass. Ids are compared and stored normalised
+(:func:`app.text.normalise_platform_id`: NFKC, no zero-width characters, stripped, Prolific's
+hexadecimal ids in lower case, MTurk's in upper case).
 """
 
 from __future__ import annotations
 
 import hmac
+import re
 import secrets
 from dataclasses import dataclass
 from datetime import timedelta
@@ -55,6 +66,7 @@ from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from analysis.errors import (
+    AlreadyStartedError,
     InvalidResponseError,
     NoClipsError,
     NotAssignedError,
@@ -69,9 +81,11 @@ from app.schemas import ResponseIn
 from app.security import hash_token
 from app.services.assignment import choose_clips
 from app.settings import Settings
+from app.text import normalise_platform_id
 
 __all__ = [
     "CHECK_VALUES",
+    "AlreadyStartedError",
     "InvalidResponseError",
     "NextClip",
     "NoClipsError",
@@ -161,9 +175,12 @@ def clip_loads(session: Session, settings: Settings) -> dict[str, int]:
     ):
         if clip_id in loads:
             loads[clip_id] += n
-    cutoff = utcnow() - timedelta(hours=settings.assignment_hold_hours)
+    cutoff, unanswered_cutoff = _hold_cutoffs(settings, utcnow())
     held = _unrated_per_clip(
-        Participant.completed_at.is_(None), Participant.created_at > cutoff
+        Participant.completed_at.is_(None),
+        Participant.hold_released_at.is_(None),
+        Participant.created_at > cutoff,
+        ~and_(Participant.created_at <= unanswered_cutoff, ~_HAS_RESPONSE),
     ).join(Participant, Participant.id == Assignment.participant_id)
     for clip_id, n in session.execute(held):
         if clip_id in loads:
@@ -187,14 +204,37 @@ def _lock_assignment(session: Session) -> None:
         session.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": ASSIGNMENT_LOCK_KEY})
 
 
-#: Holds that have expired: unfinished participants started before the cutoff (the partial
-#: index ix_participants_holding), marked released; their ids come back.
+def _hold_cutoffs(settings: Settings, now: Any) -> tuple[Any, Any]:
+    """(start time before which every hold has expired, start time before which the hold of a
+    participant without a response has expired)."""
+    return (
+        now - timedelta(hours=settings.assignment_hold_hours),
+        now - timedelta(minutes=settings.assignment_unanswered_minutes),
+    )
+
+
+#: Whether the participant of the row has stored a response (the unanswered-hold rule); an
+#: alias, so that it correlates with the participant only in queries that join responses.
+_ANY_RESPONSE = Response.__table__.alias("any_response")
+_HAS_RESPONSE = (
+    select(_ANY_RESPONSE.c.id).where(_ANY_RESPONSE.c.participant_id == Participant.id).exists()
+)
+
+#: Holds that have expired (module docstring): unfinished participants, not released yet (the
+#: partial index ix_participants_holding), started before the cutoff, or before the unanswered
+#: cutoff without a response; marked released, their ids come back.
 _RELEASE_HOLDS = (
     update(_table(Participant))
     .where(
         Participant.__table__.c.completed_at.is_(None),
         Participant.__table__.c.hold_released_at.is_(None),
-        Participant.__table__.c.created_at <= bindparam("cutoff"),
+        (Participant.__table__.c.created_at <= bindparam("cutoff"))
+        | (
+            (Participant.__table__.c.created_at <= bindparam("unanswered_cutoff"))
+            & ~select(Response.__table__.c.id)
+            .where(Response.__table__.c.participant_id == Participant.__table__.c.id)
+            .exists()
+        ),
     )
     .values(hold_released_at=bindparam("now"))
     .returning(Participant.__table__.c.id)
@@ -205,8 +245,10 @@ def release_expired_holds(session: Session, settings: Settings) -> int:
     """Stop counting the unrated clips of participants whose hold has expired; returns how many
     participants were released. Runs inside the caller's write transaction."""
     now = utcnow()
-    cutoff = now - timedelta(hours=settings.assignment_hold_hours)
-    released = session.scalars(_RELEASE_HOLDS, {"cutoff": cutoff, "now": now}).all()
+    cutoff, unanswered_cutoff = _hold_cutoffs(settings, now)
+    released = session.scalars(
+        _RELEASE_HOLDS, {"cutoff": cutoff, "unanswered_cutoff": unanswered_cutoff, "now": now}
+    ).all()
     if not released:
         return 0
     unrated = session.execute(_unrated_per_clip(Assignment.participant_id.in_(released))).all()
@@ -245,19 +287,18 @@ def recount_loads(session: Session, settings: Settings) -> None:
     begin_write(session)
     _lock_assignment(session)
     now = utcnow()
-    cutoff = now - timedelta(hours=settings.assignment_hold_hours)
-    session.execute(
-        update(Participant)
-        .where(Participant.completed_at.is_(None), Participant.created_at <= cutoff)
-        .where(Participant.hold_released_at.is_(None))
-        .values(hold_released_at=now)
-        .execution_options(synchronize_session=False)
-    )
+    cutoff, unanswered_cutoff = _hold_cutoffs(settings, now)
+    # Holds that would not have expired under these settings (a longer hold time) come back;
+    # then the rule releases what it releases at a start.
     session.execute(
         update(Participant)
         .where(Participant.created_at > cutoff, Participant.hold_released_at.is_not(None))
+        .where((Participant.created_at > unanswered_cutoff) | _HAS_RESPONSE)
         .values(hold_released_at=None)
         .execution_options(synchronize_session=False)
+    )
+    session.execute(
+        _RELEASE_HOLDS, {"cutoff": cutoff, "unanswered_cutoff": unanswered_cutoff, "now": now}
     )
     loads = clip_loads(session, settings)
     session.execute(update(Clip).values(assignment_load=0))
@@ -307,8 +348,11 @@ def create_participant(
     participant and its assignments, add the new holds to the loads. The token
     (``"<participant_id>.<secret>"``) is returned once; only its hash is stored.
     """
+    external_id = normalise_platform_id(external_id)
+    worker_id = normalise_platform_id(worker_id, platform="mturk")
     begin_write(session)
     _lock_assignment(session)
+    _refuse_started(session, external_id=external_id, study_id=study_id, worker_id=worker_id)
     release_expired_holds(session, settings)
     loads = current_loads(session)
     if not loads:
@@ -364,6 +408,34 @@ def create_participant(
     return Started(participant, token, len(chosen))
 
 
+def _platform_match(
+    external_id: str | None, study_id: str | None, worker_id: str | None
+) -> Any | None:
+    """The WHERE clause of "this platform id" (None when there is none): a ``PROLIFIC_PID``
+    within its ``STUDY_ID`` when one is given, else an MTurk ``workerId``."""
+    if external_id:
+        public = Participant.external_id == external_id
+        return and_(public, Participant.study_id == study_id) if study_id else public
+    if worker_id:
+        return Participant.worker_id == worker_id
+    return None
+
+
+def _refuse_started(
+    session: Session, *, external_id: str | None, study_id: str | None, worker_id: str | None
+) -> None:
+    """Raise :class:`AlreadyStartedError` (rolling back) when this platform id has a participant."""
+    where = _platform_match(external_id, study_id, worker_id)
+    if where is None or session.scalar(select(Participant.id).where(where).limit(1)) is None:
+        return
+    session.rollback()
+    raise AlreadyStartedError(
+        f"platform id {external_id or worker_id!r} has already started this study; resume in "
+        "the browser you started in, or with the full link from the platform (it carries the "
+        "session id)"
+    )
+
+
 def reissue_token(session: Session, participant: Participant) -> str:
     """A fresh token for a participant resuming from a new browser (the old one stops working)."""
     token = f"{participant.id}.{secrets.token_urlsafe(24)}"
@@ -378,15 +450,19 @@ def reissue_token(session: Session, participant: Participant) -> str:
     return token
 
 
+#: What the id part of a token may be (participant ids are 24 hexadecimal digits).
+_TOKEN_ID = re.compile(r"[0-9A-Za-z_-]{1,32}")
+
+
 def authenticate(session: Session, token: str | None) -> Participant | None:
     """The participant whose bearer token (or cookie) this is; None for an unknown, malformed or
     revoked token. Ends the read transaction it opens."""
     if not token:
         return None
     participant_id = token.partition(".")[0]
-    participant = (
-        session.get(Participant, participant_id) if 0 < len(participant_id) <= 32 else None
-    )
+    if not _TOKEN_ID.fullmatch(participant_id):
+        return None  # never reaches the database (a cookie may carry NUL: PostgreSQL refuses it)
+    participant = session.get(Participant, participant_id)
     session.commit()
     if participant is None or not hmac.compare_digest(participant.token_hash, hash_token(token)):
         return None
@@ -413,17 +489,18 @@ def find_resumable(
     ResumeNeedsSessionError
         The platform id has taken part already but the attempt id is missing: resuming would
         hand the session to anyone who knows the (public) platform id.
+    AlreadyStartedError
+        The platform id has taken part already under another attempt id.
     """
-    if external_id:
-        public, attempt = Participant.external_id == external_id, session_id
-        same_attempt = Participant.session_id == session_id
-        if study_id:
-            public = and_(public, Participant.study_id == study_id)
-    elif worker_id:
-        public, attempt = Participant.worker_id == worker_id, assignment_id
-        same_attempt = Participant.assignment_id == assignment_id
-    else:
+    external_id = normalise_platform_id(external_id)
+    worker_id = normalise_platform_id(worker_id, platform="mturk")
+    public = _platform_match(external_id, study_id, worker_id)
+    if public is None:
         return None
+    if external_id:
+        attempt, same_attempt = session_id, Participant.session_id == session_id
+    else:
+        attempt, same_attempt = assignment_id, Participant.assignment_id == assignment_id
     if not attempt:
         known = session.scalar(select(Participant.id).where(public).limit(1))
         session.commit()
@@ -440,6 +517,8 @@ def find_resumable(
         .order_by(Participant.created_at.desc())
         .limit(1)
     ).first()
+    if found is None:  # another attempt of a known id would be a second participant
+        _refuse_started(session, external_id=external_id, study_id=study_id, worker_id=worker_id)
     session.commit()
     return found
 

@@ -20,6 +20,17 @@
    large planner bodies) bypass this queue and are bounded by :class:`app.heavy.HeavyPool`
    instead; ``/healthz`` and ``/static`` bypass it too (no database).
 
+5. **Text**: a path or a query parameter (name or value) holding NUL or another control
+   character is a 422 naming it (app.text), before any route sees it.
+
+**Refusals are read by the client.** A server that answers and closes while the request body
+is still arriving makes the client's kernel see a TCP reset, and most clients then report a
+broken connection, not the answer. So before a refusal the middleware reads and discards the
+rest of the body, up to :data:`DRAIN_MAX_BYTES` (or the route's limit when larger) within
+``body_timeout_s``, then answers with ``connection: close``. A body declared larger than that
+is answered without being read (the client may see the reset); a client that sends
+``Expect: 100-continue`` gets the answer before it sends any of its body.
+
 Why not Starlette's ``RequestBodyLimitMiddleware`` (or uvicorn's ``limit_concurrency``): the
 first answers a plain-text 413 that does not name the limit and has no read deadline; the second
 refuses with 503 at once rather than letting a burst wait a moment, which is what keeps a
@@ -29,13 +40,17 @@ participant arriving with 200 others from seeing an error at all.
 from __future__ import annotations
 
 import json
-from urllib.parse import urlsplit
+from typing import Any
+from urllib.parse import parse_qsl, urlsplit
 
 import anyio
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from analysis.errors import ControlCharacterError
+from app.api.errors import error_item
 from app.heavy import HeavyPool
 from app.settings import Settings
+from app.text import check_fields
 
 __all__ = ["PLANNER_PATH", "REFIT_PATH", "RequestLimits", "is_heavy", "origin_of"]
 
@@ -45,6 +60,10 @@ REFIT_PATH = "/api/v1/fits"
 #: Planner bodies up to this size are answered in the app process (a scene with scores is
 #: ~5 kB and takes ~4 ms); larger ones, or ones without a length, go to the heavy workers.
 PLANNER_INLINE_BYTES = 64_000
+
+#: The most a refusal reads (and discards) of a body still arriving, so that the client sees
+#: the answer instead of a reset; the route's own limit when that is larger [bytes].
+DRAIN_MAX_BYTES = 1_000_000
 
 UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 EXEMPT_PREFIXES = ("/static/",)
@@ -88,16 +107,29 @@ def origin_of(url: str) -> str | None:
 
 
 class _Refused(Exception):
-    def __init__(self, status: int, detail: str, headers: dict[str, str] | None = None) -> None:
+    def __init__(self, status: int, detail: Any, headers: dict[str, str] | None = None) -> None:
         self.status, self.detail, self.headers = status, detail, headers or {}
+        #: Whether the request's body has been read to its end (nothing left to drain).
+        self.body_read = False
 
 
-async def _answer(send: Send, status: int, detail: str, headers: dict[str, str]) -> None:
+def _check_text(scope: Scope) -> None:
+    """422 for a control character in the path or a query parameter (app.text)."""
+    try:
+        check_fields("path", [("path", scope["path"])])
+        query = scope.get("query_string", b"").decode("latin-1")
+        check_fields("query", parse_qsl(query, keep_blank_values=True))
+    except ControlCharacterError as exc:
+        item = error_item(exc.field, exc.detail, exc.error_type, [exc.location, exc.field])
+        raise _Refused(422, [item]) from None
+
+
+async def _answer(send: Send, status: int, detail: Any, headers: dict[str, str]) -> None:
     body = json.dumps({"detail": detail}).encode()
     raw = [
         (b"content-type", b"application/json"),
         (b"content-length", str(len(body)).encode()),
-        # The rest of a refused body may still be on its way: do not read it, close.
+        # Whatever the refused request still had to send is not wanted: close afterwards.
         (b"connection", b"close"),
         *((k.lower().encode(), v.encode()) for k, v in headers.items()),
     ]
@@ -171,9 +203,12 @@ class RequestLimits:
                         return messages  # the client went away; let the app see it
                     size += len(message.get("body", b""))
                     if size > limit:
-                        raise _Refused(
+                        refused = _Refused(
                             413, f"request body is larger than the limit of {limit:,} bytes"
                         )
+                        more = message.get("more_body", False)
+                        refused.body_read = not more or await self._drain(receive, limit, size)
+                        raise refused
                     if not message.get("more_body", False):
                         return messages
         except TimeoutError:
@@ -182,6 +217,34 @@ class RequestLimits:
                 f"the request body did not arrive within {self.settings.body_timeout_s:g} s",
             ) from None
 
+    async def _drain(self, receive: Receive, limit: int, size: int = 0) -> bool:
+        """Read and discard the rest of a refused body (module docstring); whether it all came
+        within the bound and the deadline."""
+        bound = max(limit, DRAIN_MAX_BYTES)
+        with anyio.move_on_after(self.settings.body_timeout_s):
+            while size <= bound:
+                message = await receive()
+                if message["type"] != "http.request":
+                    return False
+                size += len(message.get("body", b""))
+                if not message.get("more_body", False):
+                    return size <= bound
+        return False
+
+    async def _refuse(self, scope: Scope, receive: Receive, send: Send, refused: _Refused) -> None:
+        """Answer ``refused``, after draining what is left of the body when that is bounded."""
+        length = _content_length(scope)
+        limit = self._limit(scope)
+        drainable = (
+            not refused.body_read
+            and refused.status != 408
+            and _header(scope, b"expect") is None
+            and (length is None or length <= max(limit, DRAIN_MAX_BYTES))
+        )
+        if drainable:
+            await self._drain(receive, limit)
+        await _answer(send, refused.status, refused.detail, refused.headers)
+
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
@@ -189,8 +252,10 @@ class RequestLimits:
         path = scope["path"]
         heavy = is_heavy(scope)
         counted_heavy = False
+        body_read = False
         borrower: object | None = None
         try:
+            _check_text(scope)
             self._check_origin(scope)
             limit = self._limit(scope)
             length = _content_length(scope)
@@ -203,6 +268,7 @@ class RequestLimits:
                     raise self._busy("every worker for heavy requests is taken")
                 counted_heavy = True
             messages = await self._read_body(receive, limit)
+            body_read = True
             if not heavy and path not in EXEMPT_PATHS and not path.startswith(EXEMPT_PREFIXES):
                 stats = self.slots.statistics()
                 if (
@@ -219,9 +285,10 @@ class RequestLimits:
                         f"no slot became free within {self.settings.queue_timeout_s:g} s"
                     )
         except _Refused as refused:
+            refused.body_read = refused.body_read or body_read
             if counted_heavy:
                 self.heavy.leave()
-            await _answer(send, refused.status, refused.detail, refused.headers)
+            await self._refuse(scope, receive, send, refused)
             return
 
         pending = list(messages)

@@ -13,13 +13,20 @@ from __future__ import annotations
 from typing import Annotated, Any
 from urllib.parse import quote, urlencode, urlsplit, urlunsplit
 
-from fastapi import APIRouter, Depends, Request
-from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
+from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi.responses import (
+    FileResponse,
+    HTMLResponse,
+    JSONResponse,
+    RedirectResponse,
+    Response,
+)
 from pydantic import ValidationError
 from sqlalchemy import select
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.api.deps import SessionDep, SettingsDep, form_data
+from app.api.deps import SessionDep, SettingsDep, check_creation_allowed, form_data
+from app.api.errors import validation_detail
 from app.db import REPO_DIR, begin_write
 from app.models import Clip, Participant
 from app.schemas import PlaybackEventIn, ResponseIn
@@ -163,7 +170,7 @@ def _resume_or_refuse(
             worker_id=columns["worker_id"],
             assignment_id=columns["assignment_id"],
         )
-    except survey.ResumeNeedsSessionError:
+    except (survey.ResumeNeedsSessionError, survey.AlreadyStartedError):
         return _resume_help(request, ids)
     if found is None:
         return None
@@ -206,6 +213,20 @@ def consent(
         return resumed
     platform = "prolific" if "PROLIFIC_PID" in ids else "mturk" if "workerId" in ids else "direct"
     try:
+        check_creation_allowed(request)
+    except HTTPException as exc:
+        wait = (exc.headers or {}).get("Retry-After", "60")
+        busy = _page(
+            request,
+            "message.html",
+            429,
+            title="Too many people are starting from your network",
+            message="Many people have just started this study from the same network. Please "
+            f"try again in {wait} seconds.",
+        )
+        busy.headers["Retry-After"] = wait
+        return busy
+    try:
         _, token, _ = survey.create_participant(
             session,
             settings,
@@ -218,6 +239,8 @@ def consent(
             assignment_id=ids.get("assignmentId"),
             hit_id=ids.get("hitId"),
         )
+    except survey.AlreadyStartedError:  # another tab of this id started a moment ago
+        return _resume_help(request, ids)
     except survey.NoClipsError:
         return _page(
             request,
@@ -394,8 +417,10 @@ def playback_event(
         return Response(status_code=401)
     try:
         body = PlaybackEventIn.model_validate_json(raw)
-    except ValidationError:
-        return Response(status_code=422)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False, include_context=False)
+        detail = validation_detail({**e, "loc": ("body", *e["loc"])} for e in errors)
+        return JSONResponse({"detail": detail}, status_code=422)
     survey.log_playback_event(
         session, participant, clip_id=body.clip_id, kind=body.kind, detail=body.detail
     )

@@ -138,6 +138,9 @@ def test_every_documented_status_is_really_returned(
         pid, auth, _ = start(c)
         other, other_auth, _ = start(c)
         c.post("/api/v1/participants", json={"external_id": 5})  # 422
+        c.post("/api/v1/participants", json={"external_id": "p-1", "session_id": "s-1"})  # 201
+        c.post("/api/v1/participants", json={"external_id": "p-1", "session_id": "s-1"})  # 200
+        c.post("/api/v1/participants", json={"external_id": "p-1"})  # 409
         for path in (f"/api/v1/participants/{pid}", f"/api/v1/participants/{pid}/next"):
             c.get(path, headers=auth)  # 200
             c.get(path)  # 401
@@ -202,20 +205,39 @@ def test_every_documented_status_is_really_returned(
             c.get(poster, headers=headers)
         c.get(poster, headers={"If-None-Match": c.get(poster).headers["etag"]})
         c.get("/media/clips/no-such-clip/poster.png")
-    # --- 429: a client over the failure limit, on every authenticated operation
-    limited = create_app(make_settings(auth_failures_limit="1/minute"))
+    # --- 429: a client over each limit (admin failures, the participant's failures, creations)
+    limited = create_app(
+        make_settings(
+            auth_failures_limit="1/minute",
+            participant_failures_limit="1/minute",
+            create_limit="1/minute",
+        )
+    )
     with TestClient(limited, base_url="https://testserver", client=("192.0.2.9", 1)) as c:
         c.event_hooks = hooks
         c.get("/api/v1/clips", headers={"Authorization": "Bearer " + "z" * 40})
+        c.get(f"/api/v1/participants/{pid}", headers={"Authorization": f"Bearer {pid}.wrong"})
+        c.post("/api/v1/participants", json={})  # 201: the one creation allowed
         bodies = {
             "/api/v1/responses": answer(pid, clip),
             "/api/v1/participants/{participant_id}/events": {"kind": "stalled"},
         }
+        participant_paths = {"/api/v1/responses", *(p for p in bodies if "{participant_id}" in p)}
         for method, path, code in sorted(documented):
             if code == "429":
                 url = path.replace("{participant_id}", pid).replace("{fit_id}", "1")
                 body = bodies.get(path, {}) if method == "POST" else None
-                c.request(method, url.replace("{name}", "lasso"), headers=admin, json=body)
+                mine = path.startswith("/api/v1/participants/") or path in participant_paths
+                headers = (
+                    auth
+                    if mine and not (method == "GET" and path == "/api/v1/responses")
+                    else admin
+                )
+                c.request(method, url.replace("{name}", "lasso"), headers=headers, json=body)
+        # 422: a control character in the query string, on every operation (app.web.limits).
+        for method, path, _ in sorted(documented):
+            url = path.replace("{participant_id}", pid).replace("{fit_id}", "1")
+            c.request(method, url.replace("{name}", "lasso") + "?q=%00", headers=admin)
     missing = sorted(documented - observed.seen)
     assert missing == [], missing
     # And nothing undocumented was seen along the way.

@@ -196,14 +196,19 @@ def test_a_bare_prolific_id_from_another_browser_takes_over_nothing(
     assert text_of(html(client.get("/survey/clip").text), "#progress-text") == "Clip 2 of 3"
 
 
-def test_a_new_session_id_for_a_known_prolific_id_is_a_new_attempt(
+def test_a_new_session_id_for_a_known_prolific_id_starts_nothing(
     client: TestClient, imported_clips: list[str], db_session: Session, app: Any
 ) -> None:
+    # One platform id is one participant: a second attempt would be a duplicate rating set.
     consent(client)
     with TestClient(app, base_url="https://testserver") as other:
-        consent(other, "/survey/start?PROLIFIC_PID=pid-42&STUDY_ID=study-1&SESSION_ID=sess-10")
+        link = "/survey/start?PROLIFIC_PID=pid-42&STUDY_ID=study-1&SESSION_ID=sess-10"
+        assert other.get(link).status_code == 409
+        ids = {"PROLIFIC_PID": "pid-42", "STUDY_ID": "study-1", "SESSION_ID": "sess-10"}
+        r = other.post("/survey/consent", data={**ids, "consent": "yes"})
+        assert r.status_code == 409 and "tdbm_participant" not in r.headers.get("set-cookie", "")
     sessions = sorted(p.session_id for p in db_session.scalars(select(Participant)))
-    assert sessions == ["sess-10", "sess-9"]
+    assert sessions == ["sess-9"]
     # The first browser is still the first participant.
     assert text_of(html(client.get("/survey/clip").text), "#progress-text") == "Clip 1 of 3"
 

@@ -205,7 +205,7 @@ def test_logout_revokes_the_session_cookie(
         assert replay.post("/api/v1/fits", json={}).status_code in (401, 403)
 
 
-def test_failed_authentications_are_limited_per_client(
+def test_failed_admin_authentications_are_limited_per_client(
     make_settings: Any, imported_clips: list[str], admin_headers: dict[str, str]
 ) -> None:
     app = create_app(make_settings(auth_failures_limit="3/minute"))
@@ -217,15 +217,22 @@ def test_failed_authentications_are_limited_per_client(
         blocked = attacker.get("/api/v1/clips", headers=admin_headers)  # even the right token
         assert blocked.status_code == 429 and 1 <= int(blocked.headers["retry-after"]) <= 60
         assert dashboard_login(attacker, admin_headers["Authorization"][7:]).status_code == 429
-        pid_guess = {"Authorization": "Bearer abc.def"}
-        assert attacker.get("/api/v1/participants/abc/next", headers=pid_guess).status_code == 429
+        # Participant routes keep their own counter: a participant behind this address goes on.
+        started = attacker.post("/api/v1/participants", json={})
+        assert started.status_code == 201
+        pid, token = started.json()["participant_id"], started.json()["token"]
+        own = {"Authorization": f"Bearer {token}"}
+        assert attacker.get(f"/api/v1/participants/{pid}/next", headers=own).status_code == 200
     with TestClient(app, base_url=SITE, client=("198.51.100.7", 4000)) as researcher:
         assert researcher.get("/api/v1/clips", headers=admin_headers).status_code == 200
-        # Wrong logins and unknown participant tokens count too.
+        # Wrong logins count too; unknown participant tokens do not count here.
         assert dashboard_login(researcher, "nope").status_code == 401
         assert dashboard_login(researcher, "nope").status_code == 401
         bad = {"Authorization": "Bearer 0123.456"}
-        assert researcher.get("/api/v1/participants/0123/next", headers=bad).status_code == 401
+        for _ in range(5):
+            assert researcher.get("/api/v1/participants/0123/next", headers=bad).status_code == 401
+        assert researcher.get("/api/v1/clips", headers=admin_headers).status_code == 200
+        assert dashboard_login(researcher, "nope").status_code == 401
         assert researcher.get("/api/v1/clips", headers=admin_headers).status_code == 429
 
 
