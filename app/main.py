@@ -18,6 +18,7 @@ answered with a 500 and the generic :data:`INTERNAL_ERROR_DETAIL`, never a 4xx.
 from __future__ import annotations
 
 import logging
+import re
 import secrets
 import sys
 from collections.abc import AsyncIterator
@@ -164,6 +165,21 @@ def _internal_error(request: Request, exc: BaseException) -> Response:
     return JSONResponse({"detail": INTERNAL_ERROR_DETAIL}, status_code=500)
 
 
+_HTTP_METHODS = frozenset({"get", "put", "post", "delete", "options", "head", "patch", "trace"})
+
+
+def _allowed_methods(request: Request) -> str | None:
+    """The ``Allow`` header of a 405 on an API path: every method the schema documents for the
+    path (None for a path the schema does not describe)."""
+    path = request.url.path
+    for template, operations in request.app.openapi()["paths"].items():
+        pieces = re.split(r"\{[^}/]+\}", template)
+        if re.fullmatch("[^/]+".join(map(re.escape, pieces)), path):
+            methods = {m.upper() for m in operations if m in _HTTP_METHODS}
+            return ", ".join(sorted(methods | ({"HEAD"} if "GET" in methods else set())))
+    return None
+
+
 def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(TdbmError)
     async def _domain_error(request: Request, exc: TdbmError) -> Response:
@@ -191,9 +207,18 @@ def _install_error_handlers(app: FastAPI) -> None:
         if exc.status_code == 400 and exc.detail == FASTAPI_BODY_ERROR:
             # FastAPI's answer to a body its JSON parser gave up on for a reason other than
             # syntax: nested deeper than the parser's recursion limit, or not UTF-8.
-            msg = "the body is not JSON this API can read (nested too deeply, or not UTF-8)"
+            msg = (
+                "the body is not JSON this API can read (nested too deeply, not UTF-8, or an "
+                "integer of more than 4,300 digits)"
+            )
             detail = [error_item("", msg, "json_invalid")]
             return JSONResponse({"detail": detail}, status_code=422)
+        if exc.status_code == 405:
+            # Starlette names the methods of the first route with this path only; a path
+            # served by several routes (GET and POST /fits) must list them all.
+            allow = _allowed_methods(request)
+            headers = dict(exc.headers or {}) | ({"Allow": allow} if allow else {})
+            return JSONResponse({"detail": exc.detail}, status_code=405, headers=headers)
         return await http_exception_handler(request, exc)
 
     async def _database_unavailable(request: Request, exc: Exception) -> Response:

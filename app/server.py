@@ -6,6 +6,8 @@
   :class:`HeaderTimeoutProtocol` (uvicorn's httptools protocol plus a timer) answers 408 and
   closes a connection whose headers are not complete ``header_timeout_s`` after it opened or
   after its request's first byte. The body deadline is enforced by app.web.limits.
+- **Keep-alive**: an idle connection stays open :data:`KEEP_ALIVE_S` (330 s), longer than
+  any client or proxy in front of the server keeps one (the values are listed there).
 - **Open files**: the soft limit on open files is raised to the hard limit at start-up, so
   the connection count is bounded by the machine, not by a default of 1,024.
 - **Workers**: ``--workers N`` uses uvicorn's own supervisor (it restarts a worker that dies
@@ -30,14 +32,23 @@ from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 from app.heavy import watch_parent
 
 __all__ = [
+    "KEEP_ALIVE_S",
     "HeaderTimeoutProtocol",
     "MASTER_PID_ENV",
     "raise_open_file_limit",
     "serve",
+    "uvicorn_options",
     "watch_master",
 ]
 
 log = logging.getLogger("tdbm.app")
+
+#: Seconds the server keeps an idle connection open between requests. Longer than every client
+#: and proxy in front keeps one idle, so the server never closes a connection just as a client
+#: reuses it (the request would be lost without an answer): httpx 5 s, Firefox 115 s
+#: (``network.http.keep-alive.timeout``), Chromium 300 s (its longest idle-socket time),
+#: Caddy's upstream pool 60 s (``keepalive`` in deploy/Caddyfile).
+KEEP_ALIVE_S = 330
 
 #: Set by ``tdbm serve --workers N`` for its workers: the master's pid.
 MASTER_PID_ENV = "TDBM_SERVE_MASTER_PID"
@@ -116,25 +127,28 @@ def watch_master() -> None:
         watch_parent(int(master))
 
 
-def serve(app: Any, *, host: str, port: int, workers: int, header_timeout_s: float) -> None:
-    """Run uvicorn: ``app`` itself with one worker, else the ``app.main:create_served_app``
-    factory in ``workers`` processes (each builds its app from the TDBM_* environment)."""
-    import uvicorn
-
-    raise_open_file_limit()
+def uvicorn_options(header_timeout_s: float) -> dict[str, Any]:
+    """The options ``tdbm serve`` gives uvicorn (besides host, port and workers)."""
     HeaderTimeoutProtocol.header_timeout_s = header_timeout_s
-    common: dict[str, Any] = {
-        "host": host,
-        "port": port,
+    return {
         "http": HeaderTimeoutProtocol,
         "proxy_headers": True,
-        "timeout_keep_alive": 5,
+        "timeout_keep_alive": KEEP_ALIVE_S,
         "timeout_graceful_shutdown": 10,
         # A worker that is still importing on a loaded machine is not hung: uvicorn's 5 s
         # default killed and restarted workers in a loop under load.
         "timeout_worker_healthcheck": 30,
         "log_level": "info",
     }
+
+
+def serve(app: Any, *, host: str, port: int, workers: int, header_timeout_s: float) -> None:
+    """Run uvicorn: ``app`` itself with one worker, else the ``app.main:create_served_app``
+    factory in ``workers`` processes (each builds its app from the TDBM_* environment)."""
+    import uvicorn
+
+    raise_open_file_limit()
+    common: dict[str, Any] = {"host": host, "port": port, **uvicorn_options(header_timeout_s)}
     if workers > 1:
         os.environ[MASTER_PID_ENV] = str(os.getpid())
         os.environ["TDBM_HEADER_TIMEOUT_S"] = str(header_timeout_s)

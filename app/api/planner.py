@@ -101,6 +101,20 @@ _OPENAPI = {
 }
 
 
+def parse_body(raw: bytes) -> tuple[Any, str | None]:
+    """(the JSON of a planner body, None), or (None, why it cannot be read): not JSON, not
+    UTF-8, nested too deeply, or an integer longer than Python converts
+    (``sys.get_int_max_str_digits()``, 4,300 digits)."""
+    try:
+        return json.loads(raw), None
+    except RecursionError:
+        return None, "body nests too deeply"
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return None, f"body is not JSON: {exc}"
+    except ValueError as exc:  # the integer-length limit of int()
+        return None, f"body holds a number this API cannot read: {exc}"
+
+
 def _reply(status: int, detail: Any) -> tuple[int, bytes]:
     return status, json.dumps({"detail": detail}).encode()
 
@@ -113,12 +127,9 @@ def evaluate_raw(raw: bytes, sessionmaker: Any) -> tuple[int, bytes]:
     propagate to the app's handler, which answers them from ``app.main.ERROR_STATUS``, from a
     heavy-work process too (they pickle with their message). Anything else is a bug: a 500.
     """
-    try:
-        payload = json.loads(raw)
-    except RecursionError:
-        return _reply(422, [error_item("", "body nests too deeply", "json_invalid")])
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        return _reply(422, [error_item("", f"body is not JSON: {exc}", "json_invalid")])
+    payload, unreadable = parse_body(raw)
+    if unreadable is not None:
+        return _reply(422, [error_item("", unreadable, "json_invalid")])
     try:
         out = evaluate_payload(payload, session=sessionmaker)
     except ValidationError as exc:
@@ -155,10 +166,7 @@ async def evaluate(request: Request) -> Response:
     heavy = len(raw) > PLANNER_INLINE_BYTES
     payload: Any = None
     if not heavy:
-        try:
-            payload = json.loads(raw)
-        except (RecursionError, UnicodeDecodeError, json.JSONDecodeError):
-            payload = None  # evaluate_raw answers with the reason
+        payload, _ = parse_body(raw)  # when unreadable, evaluate_raw answers with the reason
         heavy = _has_history(payload)
     if heavy:
         status, body = await request.app.state.heavy.run(evaluate_in_worker, raw)

@@ -37,6 +37,7 @@ from analysis.navigation import (
     scores_from_histories,
 )
 from analysis.road import DEFAULT_LANE_WIDTH, DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH, Road
+from app.schemas import JsonInt
 
 if TYPE_CHECKING:  # imported when a model is first needed (start-up time)
     from analysis.mapping.record import Fit
@@ -129,7 +130,7 @@ class ScoresIn(_Model):
 
 
 class NeighborIn(_Model):
-    id: str | int = Field(description="any id, echoed back as a string")
+    id: str | JsonInt = Field(description="any id, echoed back as a string")
     x: float = Field(ge=-1e6, le=1e6)
     y: float = Field(ge=-100, le=150)
     speed: float = Field(ge=0, le=100)
@@ -169,7 +170,7 @@ class NeighborIn(_Model):
 
 
 class CandidateIn(_Model):
-    id: str | int
+    id: str | JsonInt
     steer: list[float] = Field(description="[rad] per step")
     accel: list[float] = Field(description="[m/s²] per step")
 
@@ -178,7 +179,8 @@ class SceneIn(_Model):
     road: RoadIn
     ego: EgoIn
     neighbors: list[NeighborIn] = Field(default_factory=list, max_length=LIMITS.neighbors)
-    model: str | int = "paper-2018"
+    # JsonInt: a fit id is an integer in JSON Schema's sense (3 or 3.0), never true or "3.5".
+    model: str | JsonInt = "paper-2018"
     cost: Literal["tdbm", "autonovi", "both"] = "both"
     horizon_s: float = Field(3.0, gt=0, le=LIMITS.horizon_s)
     dt: float = Field(0.1, ge=0.02, le=0.5)

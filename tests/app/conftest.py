@@ -32,7 +32,7 @@ Fixtures (function scope unless said otherwise):
 ``h264_mp4``      (session) a real 2 s 160×90 H.264 MP4 (yuv420p, +faststart) made with PyAV
 ``live_server``   ``live_server(**settings_overrides) -> LiveServer`` (``.url``, ``.settings``,
                   ``.admin_token``, ``.port``): the app under a real uvicorn in a thread, with
-                  the protocol ``tdbm serve`` uses (app.server.HeaderTimeoutProtocol), stopped
+                  the protocol and options ``tdbm serve`` uses (app.server.uvicorn_options), stopped
                   after the test; Secure cookies off (plain http on 127.0.0.1)
 
 One backend only: ``@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)``.
@@ -335,16 +335,20 @@ def live_server(make_settings: Callable[..., Settings]) -> Iterator[Callable[...
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        from app.server import HeaderTimeoutProtocol
+        from app.server import HeaderTimeoutProtocol, uvicorn_options
 
         protocol = type(
             "LiveProtocol",
             (HeaderTimeoutProtocol,),
             {"header_timeout_s": settings.header_timeout_s},
         )
-        config = uvicorn.Config(
-            create_app(settings), host="127.0.0.1", port=port, log_level="warning", http=protocol
-        )
+        # tdbm serve's own options (keep-alive, ...), with a protocol class of this server's
+        # own, so that servers of different settings in one test do not share a timeout.
+        options = uvicorn_options(settings.header_timeout_s) | {
+            "http": protocol,
+            "log_level": "warning",
+        }
+        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, **options)
         server = uvicorn.Server(config)
         thread = threading.Thread(target=server.run, daemon=True)
         thread.start()
