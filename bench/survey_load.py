@@ -117,6 +117,8 @@ def server_env(database_url: str, pythonpath: Path | None) -> dict[str, str]:
         "TDBM_ADMIN_TOKEN": ADMIN_TOKEN,
         "TDBM_CLIPS_PER_PARTICIPANT": str(CLIPS_EACH),
         "TDBM_SECURE_COOKIES": "0",
+        # Every virtual client is 127.0.0.1: the per-address creation limit is for strangers.
+        "TDBM_CREATE_LIMIT": "10000000/minute",
     }
     if pythonpath is not None:
         env["PYTHONPATH"] = str(pythonpath)

@@ -5,6 +5,9 @@
 // If the browser refuses to start the clip (play() rejected: autoplay blocked, as iOS Safari
 // does in Low Power Mode), a large "Tap to play" control covers the video; the tap is the user
 // gesture the browser wants. The questions stay locked until the clip has played to its end.
+// The same control comes back whenever the clip is paused before its end by anything but its
+// end (the browser saving power, a hidden tab, a system media key): without controls the
+// participant would otherwise be stuck in front of a still frame.
 //
 // Leaving the page is a plain form POST answered by a redirect, so the next page (and the
 // completion page, or the redirect to the study platform) comes only after the server has
@@ -24,6 +27,7 @@
   var isPractice = form.hasAttribute("data-practice");
   var unlocked = false;
   var mayLeave = false;  // the practice page when its clip cannot play
+  var leaving = false;  // the page is being left: a pause then is not the participant's problem
   var reported = {};
 
   // Seconds of the clip seen playing: the larger of the browser's own record (video.played)
@@ -92,13 +96,15 @@
     tryPlay();
   }
 
-  function showPlayButton() {
+  function showPlayButton(message) {
     playButton.hidden = false;
     if (!unlocked) {
-      status.textContent = "Your browser did not start the clip. Tap “Tap to play the clip” to start it; the questions unlock when it has played to the end.";
+      status.textContent = message;
       playButton.focus({ preventScroll: true });
     }
   }
+  var REFUSED = "Your browser did not start the clip. Tap “Tap to play the clip” to start it; the questions unlock when it has played to the end.";
+  var PAUSED = "The clip was paused. Tap “Tap to play the clip” to go on; the questions unlock when it has played to the end.";
 
   function tryPlay() {
     var p = video.play();
@@ -107,7 +113,7 @@
         var name = (err && err.name) || "error";
         // AbortError: a newer load or pause() superseded this call; not a refusal.
         if (name === "AbortError") return;
-        showPlayButton();
+        showPlayButton(REFUSED);
         report("autoplay_blocked", name + (err && err.message ? ": " + err.message : ""), true);
       });
     }
@@ -115,6 +121,13 @@
 
   video.addEventListener("ended", unlock);
   video.addEventListener("playing", function () { playButton.hidden = true; });
+  // "pause" also fires when the clip reaches its end (then video.ended is already true).
+  video.addEventListener("pause", function () {
+    if (video.ended || leaving || video.error) return;
+    showPlayButton(PAUSED);
+    report("paused", "at " + video.currentTime.toFixed(2) + " s" + (document.hidden ? " (page hidden)" : ""), true);
+  });
+  window.addEventListener("pagehide", function () { leaving = true; });
   // With <source> children a bad file fires "error" on the <source>, not on the <video>.
   function failed(detail) {
     playButton.hidden = true;
@@ -146,6 +159,7 @@
 
   form.addEventListener("submit", function (event) {
     if (next.disabled) { event.preventDefault(); return; }  // locked, or already saving
+    leaving = true;
     watched.value = Math.max(Number(watched.value), playedSeconds()).toFixed(3);
     next.disabled = true;  // one submission per click; the server is idempotent anyway
     next.setAttribute("data-label", next.textContent);
@@ -155,6 +169,7 @@
   // Back/forward cache: a restored page must not keep a "Saving…" button.
   window.addEventListener("pageshow", function (event) {
     if (!event.persisted) return;
+    leaving = false;
     next.disabled = !(unlocked || mayLeave);
     if (next.hasAttribute("data-label")) next.textContent = next.getAttribute("data-label");
   });

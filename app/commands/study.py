@@ -144,6 +144,9 @@ def run_study(
         "TDBM_CLIPS_DIR": str(clips_dir.resolve()),
         "TDBM_CLIPS_PER_PARTICIPANT": str(clips_per_participant),
         "TDBM_ATTENTION_CHECKS": str(attention_checks),
+        # Every simulated rater arrives from 127.0.0.1: the per-address creation limit, meant
+        # for strangers behind one address, would only slow the study down.
+        "TDBM_CREATE_LIMIT": "100000/minute",
     }
     log = (out / "server.log").open("wb")
     server = subprocess.Popen(

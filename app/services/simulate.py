@@ -18,6 +18,7 @@ mode) and their target vehicles (type mode) come from the researcher route
 
 from __future__ import annotations
 
+import time
 import zlib
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -93,6 +94,11 @@ def _request(client: httpx.Client, method: str, url: str, **kwargs: Any) -> http
             if attempt == RETRIES:
                 raise
             continue
+        if response.status_code == 429 and attempt < RETRIES:
+            # Every simulated rater comes from this one address: over the server's creation
+            # limit, wait as a well-behaved client would, then go on.
+            time.sleep(min(float(response.headers.get("retry-after", "1")), 60.0))
+            continue
         if response.status_code < 500 or attempt == RETRIES:
             return response
     raise AssertionError("unreachable")
@@ -118,9 +124,15 @@ def _one_participant(
         client,
         "POST",
         "/api/v1/participants",
-        json={"external_id": f"sim-{seed}-{index}", "study_id": "simulated"},
+        # The session id makes a repeated run (or a retried request) resume this rater instead
+        # of being refused: one platform id is one participant.
+        json={
+            "external_id": f"sim-{seed}-{index}",
+            "study_id": "simulated",
+            "session_id": f"sim-{seed}-{index}",
+        },
     )
-    if r.status_code != 201:
+    if r.status_code not in (200, 201):
         raise _fail(r, "POST /api/v1/participants")
     created = r.json()
     pid = created["participant_id"]

@@ -350,6 +350,41 @@ def test_refused_autoplay_shows_a_tap_to_play_control_and_keeps_the_questions_lo
         assert row.watched_s >= DURATION_S - 0.05
 
 
+def test_a_clip_paused_before_its_end_shows_the_play_control(
+    engine_page: Callable[[str], Any], site: LiveSite
+) -> None:
+    # As when the browser pauses the clip to save power or because the tab was hidden.
+    page = engine_page(site.url)
+    pid = f"{page.engine}-paused"
+    page.goto(f"{site.url}/survey/start?PROLIFIC_PID={pid}")
+    page.click("button[name=consent][value=yes]")
+    path_is(page, "/survey/instructions")
+    page.wait("document.getElementById('clip-video').currentTime > 0.4", 20)
+    at = page.js(
+        "(() => { const v = document.getElementById('clip-video'); v.pause();"
+        " return v.currentTime; })()"
+    )
+    assert at < DURATION_S - 0.2, (page.engine, at)
+    page.wait("!document.getElementById('play-button').hidden", 10)
+    time.sleep(DURATION_S)  # longer than what was left of the clip: nothing moves on its own
+    state = page.js(
+        "({paused: document.getElementById('clip-video').paused,"
+        " answers: document.getElementById('answers').disabled,"
+        " status: document.getElementById('gate-status').textContent,"
+        " focused: document.activeElement.id})"
+    )
+    assert state["paused"] and state["answers"], (page.engine, state)
+    assert state["status"].startswith("The clip was paused") and state["focused"] == "play-button"
+    page.click("#play-button")
+    watch_to_the_end(page)
+    with site.session() as db:
+        participant = db.scalars(select(Participant).where(Participant.external_id == pid)).one()
+        kinds = db.scalars(
+            select(PlaybackEvent.kind).where(PlaybackEvent.participant_id == participant.id)
+        ).all()
+    assert sorted(kinds) == ["paused", "play_tapped"], (page.engine, kinds)
+
+
 def test_participant_can_stay_on_the_completion_page(browser: Any, site: LiveSite) -> None:
     # A participant who rated everything (through the API) opens the completion page and
     # stops the countdown to the platform: a time limit they can turn off (WCAG 2.2.1).
