@@ -62,7 +62,17 @@
     // No controls, so no seeking: a forward step of up to 1.5 s between two timeupdate
     // events (about 4 a second) is playback; anything else (the loop back to 0) is not.
     if (lastTime !== null && now > lastTime && now - lastTime <= 1.5) seen.push([lastTime, now]);
+    // The end reached without "ended": WebKitGTK with GStreamer's h264parse (in
+    // gstreamer1.0-plugins-bad) restarts a clip that was paused and played again from 0 at
+    // its end, without firing "ended" and without video.loop (docs/survey.md, "Browsers").
+    // A jump back from the last 0.3 s while not looping is that end.
+    var wrapped = lastTime !== null && !video.loop && now < lastTime - 0.5 &&
+      lastTime >= video.duration - 0.3 && playedSeconds() >= video.duration - 0.3;
     lastTime = now;
+    if (wrapped && !unlocked) {
+      report("ended_missing", "restarted at the end without ended", true);
+      unlock();
+    }
   }
   video.addEventListener("playing", function () { lastTime = video.currentTime; });
   video.addEventListener("timeupdate", function () { advanced(video.currentTime); });

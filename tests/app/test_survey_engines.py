@@ -336,7 +336,8 @@ def test_refused_autoplay_shows_a_tap_to_play_control_and_keeps_the_questions_lo
         # On each page tapped: one refusal, then the tap, named by the clip concerned (the
         # practice clip may also be a rated one; the clip 2 page, where the test stopped, may
         # have reported its refusal too).
-        per_clip = [(e.clip_id, e.kind) for e in events]
+        # "ended_missing": WebKitGTK with gstreamer1.0-plugins-bad (static/survey.js).
+        per_clip = [(e.clip_id, e.kind) for e in events if e.kind != "ended_missing"]
         assert [k for _, k in per_clip].count("play_tapped") == len(tapped) == 2, per_clip
         for clip_id in set(tapped):
             assert per_clip.count((clip_id, "play_tapped")) == tapped.count(clip_id), per_clip
@@ -382,7 +383,9 @@ def test_a_clip_paused_before_its_end_shows_the_play_control(
         kinds = db.scalars(
             select(PlaybackEvent.kind).where(PlaybackEvent.participant_id == participant.id)
         ).all()
-    assert sorted(kinds) == ["paused", "play_tapped"], (page.engine, kinds)
+    # (WebKitGTK with gstreamer1.0-plugins-bad also logs "ended_missing": static/survey.js.)
+    assert sorted(set(kinds) - {"ended_missing"}) == ["paused", "play_tapped"], (page.engine, kinds)
+    assert kinds.count("paused") == kinds.count("play_tapped") == 1, (page.engine, kinds)
 
 
 def test_participant_can_stay_on_the_completion_page(browser: Any, site: LiveSite) -> None:
