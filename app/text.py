@@ -24,7 +24,6 @@ from __future__ import annotations
 import re
 import unicodedata
 from collections.abc import Iterable
-from functools import cache
 from typing import Annotated
 
 from pydantic import AfterValidator
@@ -80,12 +79,6 @@ def check_fields(location: str, fields: Iterable[tuple[str, str]]) -> None:
                 )
 
 
-@cache
-def _format_chars() -> dict[int, None]:
-    """``str.translate`` table deleting every character of Unicode category Cf (163 of them)."""
-    return dict.fromkeys(i for i in range(0x110000) if unicodedata.category(chr(i)) == "Cf")
-
-
 def normalise_platform_id(value: str | None, *, platform: str = "prolific") -> str | None:
     """The id as stored and compared (module docstring); None for None or an empty id.
 
@@ -93,7 +86,8 @@ def normalise_platform_id(value: str | None, *, platform: str = "prolific") -> s
     """
     if value is None:
         return None
-    text = unicodedata.normalize("NFKC", value).translate(_format_chars()).strip()
+    text = unicodedata.normalize("NFKC", value)
+    text = "".join(c for c in text if unicodedata.category(c) != "Cf").strip()
     if platform == "mturk":
         text = text.upper()
     elif _PROLIFIC_ID.fullmatch(text):

@@ -20,6 +20,11 @@ can be read as a fraction of what this machine, this client and this server can 
 ``burst``      ``--burst`` participants arrive spread over one second (open loop), each then
                submits its 10 responses; afterwards every acknowledged response is checked
                against the database: stored exactly once, with the acknowledged id
+``launch``     ``--launch N`` (600 for a study's opening minute): N participants arrive as a
+               Poisson process over ``--launch-seconds`` (60), each then answers its 10 clips
+               with a think time drawn uniformly from 2–4 s before each clip (open loop, as
+               a real launch); latency per request kind (p50, p95, p99, max) and the same
+               stored-once check as the burst
 
 An *error* is a transport failure, a 5xx other than 503-with-``Retry-After``, or any status the
 API does not document for that request. A 503 with ``Retry-After`` is honoured (the client
@@ -554,8 +559,8 @@ async def closed_loop(
 
 
 def http_client(url: str, n: int) -> httpx.AsyncClient:
-    # Idle connections are dropped after 2 s, before the server's 5 s keep-alive timeout: with
-    # equal timeouts a request can be sent on a connection the server is closing.
+    # Idle connections are dropped after 2 s, long before the server's keep-alive timeout
+    # (app.server.KEEP_ALIVE_S): a request sent on a connection the server is closing is lost.
     limits = httpx.Limits(
         max_connections=n + 20, max_keepalive_connections=n + 20, keepalive_expiry=2.0
     )
@@ -727,6 +732,113 @@ async def burst(backend: str, url: str, db_url: str, arrivals: int, run: str, ki
     )
 
 
+@dataclass
+class Launch:
+    backend: str
+    arrivals: int
+    seconds: float
+    wall_s: float
+    completed: int
+    acknowledged: int
+    stored: int
+    lost: int
+    duplicated: int
+    errors: int
+    retried: int
+    latency: dict[str, tuple[float, float, float, float, int]]  # kind -> p50, p95, p99, max, n
+    reasons: dict[str, int]
+    load: str
+
+
+async def launch(
+    backend: str, url: str, db_url: str, arrivals: int, seconds: float, run: str, kind: str
+) -> Launch:
+    """A study's opening: ``arrivals`` Poisson arrivals over ``seconds``, each participant then
+    answering its clips after a think time of 2–4 s each (open loop; seeded)."""
+    load0 = os.getloadavg()[0]
+    tally = Tally()
+    rng = np.random.default_rng(23)
+    starts = np.cumsum(rng.exponential(seconds / arrivals, arrivals))
+    think = rng.uniform(2.0, 4.0, (arrivals, CLIPS_EACH + 1))
+    async with virtual_clients(url, arrivals, kind) as clients:
+        t0 = time.perf_counter()
+
+        async def arrive(i: int) -> Person | None:
+            await asyncio.sleep(max(0.0, starts[i] - (time.perf_counter() - t0)))
+            person = await create(clients[i], tally, f"{run}-launch-{i}")
+            if person is None:
+                return None
+            answers = np.random.default_rng([23, i])
+            for k in range(CLIPS_EACH + 1):
+                await asyncio.sleep(think[i, k])  # watching the clip, answering
+                r = await call(
+                    clients[i],
+                    tally,
+                    "next",
+                    "GET",
+                    f"/api/v1/participants/{person.participant_id}/next",
+                    headers=person.auth,
+                )
+                if r is None or r.status_code == 204:
+                    break
+                clip = r.json()["clip_id"]
+                person.clips.append(clip)
+                await respond(clients[i], tally, person, clip, answers)
+            return person
+
+        people = await asyncio.gather(*(arrive(i) for i in range(arrivals)))
+        wall = time.perf_counter() - t0
+    present = [p for p in people if p is not None]
+    stored = stored_responses(db_url, [p.participant_id for p in present])
+    acknowledged = {
+        (p.participant_id, c): rid for p in present for c, rid in p.acknowledged.items()
+    }
+    latency = {
+        k: (tally.p(k, 50), tally.p(k, 95), tally.p(k, 99), max(v), len(v))
+        for k, v in tally.latency.items()
+    }
+    return Launch(
+        backend=backend,
+        arrivals=arrivals,
+        seconds=seconds,
+        wall_s=wall,
+        completed=sum(1 for p in present if len(p.acknowledged) == CLIPS_EACH),
+        acknowledged=len(acknowledged),
+        stored=sum(len(ids) for ids in stored.values()),
+        lost=sum(1 for pair in acknowledged if pair not in stored),
+        duplicated=sum(1 for ids in stored.values() if len(ids) > 1),
+        errors=tally.errors,
+        retried=tally.retried_503,
+        latency=latency,
+        reasons=dict(tally.reasons),
+        load=f"{load0:.1f}–{os.getloadavg()[0]:.1f}",
+    )
+
+
+def print_launches(launches: list[Launch]) -> None:
+    print(
+        "\n| backend | arrivals | over [s] | wall [s] | completed | acknowledged | stored | lost "
+        "| duplicated | errors | 503 retried | load avg |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for x in launches:
+        print(
+            f"| {x.backend} | {x.arrivals} | {x.seconds:g} | {x.wall_s:.1f} | {x.completed} "
+            f"| {x.acknowledged} | {x.stored} | {x.lost} | {x.duplicated} | {x.errors} "
+            f"| {x.retried} | {x.load} |"
+        )
+    print("\n| backend | request | n | p50 [ms] | p95 [ms] | p99 [ms] | max [ms] |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for x in launches:
+        for k in ("create", "next", "respond"):
+            if k in x.latency:
+                p50, p95, p99, top, n = x.latency[k]
+                print(
+                    f"| {x.backend} | {k} | {n} | {1e3 * p50:.1f} | {1e3 * p95:.1f} "
+                    f"| {1e3 * p99:.1f} | {1e3 * top:.1f} |"
+                )
+
+
 def py_spy(
     server: Server, out: Path, seconds: float, workers: int
 ) -> subprocess.Popen[bytes] | None:
@@ -754,7 +866,9 @@ def py_spy(
     return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def run_backend(backend: str, args: argparse.Namespace) -> tuple[list[Row], Burst | None]:
+def run_backend(
+    backend: str, args: argparse.Namespace
+) -> tuple[list[Row], Burst | None, Launch | None]:
     kind, workers = ("sqlite", 1) if backend == "sqlite" else ("postgresql", 1)
     if backend == "postgresql-workers":
         workers = args.workers
@@ -807,7 +921,26 @@ def run_backend(backend: str, args: argparse.Namespace) -> tuple[list[Row], Burs
                 )
                 for reason, k in result.reasons.items():
                     print(f"    {k} × {reason}")
-            return rows, result
+            opening = None
+            if args.launch:
+                opening = asyncio.run(
+                    launch(
+                        label,
+                        server.url,
+                        db_url,
+                        args.launch,
+                        args.launch_seconds,
+                        run,
+                        args.client,
+                    )
+                )
+                print(
+                    f"  {label}, launch of {args.launch} in {args.launch_seconds:g} s: "
+                    f"{opening.errors} errors, {opening.stored}/{opening.acknowledged} stored"
+                )
+                for reason, k in opening.reasons.items():
+                    print(f"    {k} × {reason}")
+            return rows, result, opening
         finally:
             if server is not None:
                 server.stop()
@@ -918,6 +1051,10 @@ def main() -> None:
     )
     parser.add_argument("--seconds", type=float, default=8.0, help="length of each phase [s]")
     parser.add_argument("--burst", type=int, default=200, help="arrivals within one second")
+    parser.add_argument(
+        "--launch", type=int, default=0, help="Poisson arrivals of the open-loop launch (600)"
+    )
+    parser.add_argument("--launch-seconds", type=float, default=60.0, help="over this long [s]")
     parser.add_argument("--workers", type=int, default=2, help="uvicorn workers (PostgreSQL)")
     parser.add_argument(
         "--postgres-url",
@@ -959,11 +1096,14 @@ def main() -> None:
     )
     rows: list[Row] = []
     bursts: list[Burst] = []
+    launches: list[Launch] = []
     for backend in backends:
-        got, result = run_backend(backend, args)
+        got, result, opening = run_backend(backend, args)
         rows += got
         if result is not None:
             bursts.append(result)
+        if opening is not None:
+            launches.append(opening)
     print(
         "\n| backend | clients | ceiling [req/s] | created/s | create p99 [ms] | responses/s "
         "| % of ceiling | response p50 / p99 [ms] | full flow responses/s | flow p99 [ms] "
@@ -991,6 +1131,8 @@ def main() -> None:
                 f"| {b.acknowledged} | {b.stored} | {b.lost} | {b.duplicated} | {b.mismatched} "
                 f"| {b.errors} | {b.retried} | {1e3 * b.p99:.0f} | {b.load} |"
             )
+    if launches:
+        print_launches(launches)
 
 
 if __name__ == "__main__":
