@@ -9,6 +9,7 @@ from typing import Any
 from fastapi.testclient import TestClient
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
+from app.text import normalise_platform_id
 from tests.app.test_survey_api import answer, start
 
 
@@ -130,7 +131,11 @@ def test_csv_export_neutralises_spreadsheet_formulas(
     for row in rows:
         payload = people[row["participant_id"]]
         expected = payload if payload == "pid-plain" else "'" + payload
-        assert row["external_id"] == expected and row["study_id"] == expected, row
+        # external_id is stored normalised (stripped: "\t=1+1" is "=1+1"), study_id as given.
+        stored_id = normalise_platform_id(payload)
+        assert stored_id is not None
+        expected_id = stored_id if payload == "pid-plain" else "'" + stored_id
+        assert row["external_id"] == expected_id and row["study_id"] == expected, row
         assert row["session_id"] == "s-1"
         assert (row["timid"], row["far"]) == ("-3", "-2")
     # No cell of the file starts a formula any more.
@@ -143,4 +148,4 @@ def test_csv_export_neutralises_spreadsheet_formulas(
         r["participant_id"]: r["external_id"]
         for r in client.get("/api/v1/responses", headers=admin_headers).json()
     }
-    assert exact == people
+    assert exact == {pid: normalise_platform_id(payload) for pid, payload in people.items()}

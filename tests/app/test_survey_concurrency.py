@@ -149,8 +149,12 @@ def test_two_hundred_arrivals_at_once_wait_briefly_and_all_start(
 ) -> None:
     # Fewer slots (4) than the thread pool has threads (40): before issue #12 a pool smaller
     # than the thread pool deadlocked here until the 30 s pool timeout gave 500s.
+    # All 200 arrive from 127.0.0.1 here: the per-address creation limit is lifted.
     server = live_server(
-        clips_per_participant=CLIPS_EACH, max_concurrent_requests=4, assignment=mode
+        clips_per_participant=CLIPS_EACH,
+        max_concurrent_requests=4,
+        assignment=mode,
+        create_limit="100000/minute",
     )
     n = 200
     start = threading.Barrier(n)
