@@ -28,8 +28,9 @@ participants behind the same address:
   there is nothing to gain by guessing across ids, and an honest participant's own id is never
   the one a stranger's failures count against. The admin token sent to a participant route is
   a 401 that counts nowhere (a researcher's script calling the wrong route locks out no one);
-- **creations** (a new participant, from the API or the consent form), keyed by the address:
-  every creation counts, and over the limit the address gets 429 until the window has passed.
+- **creations** (``POST /api/v1/participants``, resumes and refusals included since the count
+  comes before the database is asked, and a consent that would create a participant), keyed
+  by the address: over the limit the address gets 429 until the window has passed.
 """
 
 from __future__ import annotations
