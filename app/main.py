@@ -18,6 +18,7 @@ answered with a 500 and the generic :data:`INTERNAL_ERROR_DETAIL`, never a 4xx.
 from __future__ import annotations
 
 import logging
+import re
 import secrets
 import sys
 from collections.abc import AsyncIterator
@@ -51,7 +52,7 @@ from app.api import survey as survey_api
 from app.api.errors import error_item, validation_detail
 from app.db import REPO_DIR, check_migrated, make_engine, make_sessionmaker
 from app.heavy import HeavyPool
-from app.security import AuthFailures
+from app.security import ClientLimit
 from app.services.clips import import_manifest
 from app.services.survey import recount_loads
 from app.settings import MIN_ADMIN_TOKEN_LENGTH, Settings, get_settings
@@ -164,6 +165,21 @@ def _internal_error(request: Request, exc: BaseException) -> Response:
     return JSONResponse({"detail": INTERNAL_ERROR_DETAIL}, status_code=500)
 
 
+_HTTP_METHODS = frozenset({"get", "put", "post", "delete", "options", "head", "patch", "trace"})
+
+
+def _allowed_methods(request: Request) -> str | None:
+    """The ``Allow`` header of a 405 on an API path: every method the schema documents for the
+    path (None for a path the schema does not describe)."""
+    path = request.url.path
+    for template, operations in request.app.openapi()["paths"].items():
+        pieces = re.split(r"\{[^}/]+\}", template)
+        if re.fullmatch("[^/]+".join(map(re.escape, pieces)), path):
+            methods = {m.upper() for m in operations if m in _HTTP_METHODS}
+            return ", ".join(sorted(methods | ({"HEAD"} if "GET" in methods else set())))
+    return None
+
+
 def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(TdbmError)
     async def _domain_error(request: Request, exc: TdbmError) -> Response:
@@ -174,7 +190,8 @@ def _install_error_handlers(app: FastAPI) -> None:
             return _busy(request, f"the server is busy: {exc}")
         detail: Any = exc.detail
         if code == 422:
-            detail = [error_item(exc.field, exc.detail, exc.error_type)]
+            loc = [exc.location, *exc.field.split(".")] if exc.field else [exc.location]
+            detail = [error_item(exc.field, exc.detail, exc.error_type, loc)]
         return JSONResponse({"detail": detail}, status_code=code)
 
     @app.exception_handler(Exception)
@@ -190,9 +207,18 @@ def _install_error_handlers(app: FastAPI) -> None:
         if exc.status_code == 400 and exc.detail == FASTAPI_BODY_ERROR:
             # FastAPI's answer to a body its JSON parser gave up on for a reason other than
             # syntax: nested deeper than the parser's recursion limit, or not UTF-8.
-            msg = "the body is not JSON this API can read (nested too deeply, or not UTF-8)"
+            msg = (
+                "the body is not JSON this API can read (nested too deeply, not UTF-8, or an "
+                "integer of more than 4,300 digits)"
+            )
             detail = [error_item("", msg, "json_invalid")]
             return JSONResponse({"detail": detail}, status_code=422)
+        if exc.status_code == 405:
+            # Starlette names the methods of the first route with this path only; a path
+            # served by several routes (GET and POST /fits) must list them all.
+            allow = _allowed_methods(request)
+            headers = dict(exc.headers or {}) | ({"Allow": allow} if allow else {})
+            return JSONResponse({"detail": exc.detail}, status_code=405, headers=headers)
         return await http_exception_handler(request, exc)
 
     async def _database_unavailable(request: Request, exc: Exception) -> Response:
@@ -213,6 +239,10 @@ def _install_error_handlers(app: FastAPI) -> None:
 
 #: Statuses any operation may answer before it runs (app.web.limits, the error handlers).
 MIDDLEWARE_RESPONSES = {
+    "422": {
+        "description": "a field is invalid; in the path or the query string, a control "
+        "character (the detail names the field)"
+    },
     "503": {"description": "the server or its database is busy (Retry-After): retry"},
 }
 #: ... and any operation with a body, or that changes state.
@@ -223,23 +253,11 @@ MIDDLEWARE_WRITE_RESPONSES = {
 }
 
 
-def _no_invalid_input(operation: dict[str, Any]) -> bool:
-    if "requestBody" in operation:
-        return False
-    return all(
-        p.get("in") == "path"
-        and p.get("schema", {}).get("type") == "string"
-        and set(p["schema"]) <= {"type", "title"}
-        for p in operation.get("parameters", [])
-    )
-
-
 def _complete_openapi(app: FastAPI) -> None:
     """What FastAPI cannot know about the schema, added once when it is first built: the
-    planner's request models (its route reads the raw body, app.api.planner), the statuses the
-    middleware answers for every operation, and no 422 where no input can be invalid (FastAPI
-    lists one wherever there are parameters, but a plain string in the path is always valid:
-    an unknown id is a 404 or 403)."""
+    planner's request models (its route reads the raw body, app.api.planner) and the statuses
+    the middleware answers for every operation (a 422 too: any path or query string may hold a
+    control character, app.web.limits)."""
     default_openapi = app.openapi
 
     def openapi() -> dict[str, Any]:
@@ -257,8 +275,6 @@ def _complete_openapi(app: FastAPI) -> None:
                     extra |= MIDDLEWARE_WRITE_RESPONSES
                 for code, response in extra.items():
                     responses.setdefault(code, response)
-                if _no_invalid_input(operation):
-                    responses.pop("422", None)
         app.openapi_schema = schema
         return schema
 
@@ -323,7 +339,9 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
     app.state.engine = engine
     app.state.sessionmaker = make_sessionmaker(engine)
     app.state.heavy = heavy
-    app.state.auth_failures = AuthFailures(settings.auth_failures_limit)
+    app.state.auth_failures = ClientLimit(settings.auth_failures_limit)
+    app.state.participant_failures = ClientLimit(settings.participant_failures_limit)
+    app.state.creations = ClientLimit(settings.create_limit)
     _install_error_handlers(app)
 
     @app.get("/healthz", include_in_schema=False)

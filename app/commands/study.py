@@ -177,6 +177,9 @@ def run_study(
         "TDBM_ATTENTION_CHECKS": str(attention_checks),
         # participant k's assignment seed and id follow from the study seed and k ...
         "TDBM_ASSIGNMENT_SEED": str(seed),
+        # Every simulated rater arrives from 127.0.0.1: the per-address creation limit, meant
+        # for strangers behind one address, would only slow the study down.
+        "TDBM_CREATE_LIMIT": "100000/minute",
     }
     log = (out / "server.log").open("wb")
     server = subprocess.Popen(

@@ -336,7 +336,8 @@ def test_refused_autoplay_shows_a_tap_to_play_control_and_keeps_the_questions_lo
         # On each page tapped: one refusal, then the tap, named by the clip concerned (the
         # practice clip may also be a rated one; the clip 2 page, where the test stopped, may
         # have reported its refusal too).
-        per_clip = [(e.clip_id, e.kind) for e in events]
+        # "ended_missing": WebKitGTK with gstreamer1.0-plugins-bad (static/survey.js).
+        per_clip = [(e.clip_id, e.kind) for e in events if e.kind != "ended_missing"]
         assert [k for _, k in per_clip].count("play_tapped") == len(tapped) == 2, per_clip
         for clip_id in set(tapped):
             assert per_clip.count((clip_id, "play_tapped")) == tapped.count(clip_id), per_clip
@@ -348,6 +349,43 @@ def test_refused_autoplay_shows_a_tap_to_play_control_and_keeps_the_questions_lo
         assert practice is not None and practice.played_to_end is True
         (row,) = db.scalars(select(Response).where(Response.participant_id == participant.id)).all()
         assert row.watched_s >= DURATION_S - 0.05
+
+
+def test_a_clip_paused_before_its_end_shows_the_play_control(
+    engine_page: Callable[[str], Any], site: LiveSite
+) -> None:
+    # As when the browser pauses the clip to save power or because the tab was hidden.
+    page = engine_page(site.url)
+    pid = f"{page.engine}-paused"
+    page.goto(f"{site.url}/survey/start?PROLIFIC_PID={pid}")
+    page.click("button[name=consent][value=yes]")
+    path_is(page, "/survey/instructions")
+    page.wait("document.getElementById('clip-video').currentTime > 0.4", 20)
+    at = page.js(
+        "(() => { const v = document.getElementById('clip-video'); v.pause();"
+        " return v.currentTime; })()"
+    )
+    assert at < DURATION_S - 0.2, (page.engine, at)
+    page.wait("!document.getElementById('play-button').hidden", 10)
+    time.sleep(DURATION_S)  # longer than what was left of the clip: nothing moves on its own
+    state = page.js(
+        "({paused: document.getElementById('clip-video').paused,"
+        " answers: document.getElementById('answers').disabled,"
+        " status: document.getElementById('gate-status').textContent,"
+        " focused: document.activeElement.id})"
+    )
+    assert state["paused"] and state["answers"], (page.engine, state)
+    assert state["status"].startswith("The clip was paused") and state["focused"] == "play-button"
+    page.click("#play-button")
+    watch_to_the_end(page)
+    with site.session() as db:
+        participant = db.scalars(select(Participant).where(Participant.external_id == pid)).one()
+        kinds = db.scalars(
+            select(PlaybackEvent.kind).where(PlaybackEvent.participant_id == participant.id)
+        ).all()
+    # (WebKitGTK with gstreamer1.0-plugins-bad also logs "ended_missing": static/survey.js.)
+    assert sorted(set(kinds) - {"ended_missing"}) == ["paused", "play_tapped"], (page.engine, kinds)
+    assert kinds.count("paused") == kinds.count("play_tapped") == 1, (page.engine, kinds)
 
 
 def test_participant_can_stay_on_the_completion_page(browser: Any, site: LiveSite) -> None:
