@@ -29,7 +29,7 @@ def _row(vid: int, kind: str, **params: float) -> dict[str, object]:
         "tailgater": dict(tau=0.3, sigma=0.2, speed_factor_drawn=1.15, weave_amplitude_m=0.0),
         "cutter": dict(tau=0.6, sigma=0.2, speed_factor_drawn=1.2, weave_amplitude_m=0.0),
         "brake_checker": dict(tau=0.8, sigma=0.4, speed_factor_drawn=1.05, weave_amplitude_m=0.0),
-        "lane_switcher": dict(tau=1.0, sigma=0.4, speed_factor_drawn=1.05, weave_amplitude_m=0.0),
+        "lane_switcher": dict(tau=1.0, sigma=0.4, speed_factor_drawn=0.9, weave_amplitude_m=0.0),
     }[kind]
     return {"vehicle_id": vid, "driver_type": kind, **nominal, **params}
 

@@ -87,8 +87,8 @@ def test_one_seed_gives_the_same_study_and_the_same_fits(tmp_path: Path) -> None
 
     def run(name: str) -> tuple[dict[str, object], list[tuple[object, ...]]]:
         out = tmp_path / name
-        args = ["study", "simulate", "--out", str(out), "--minutes", "1", "--clips", "12"]
-        args += ["--raters", "14", "--clips-per-participant", "6", "--seed", "5"]
+        args = ["study", "simulate", "--out", str(out), "--minutes", "2", "--clips", "24"]
+        args += ["--raters", "20", "--clips-per-participant", "8", "--seed", "5"]
         args += ["--n-boot", "20", "--extended-threshold", "-1.0", "--workers", "2"]
         result = CliRunner().invoke(cli, args)
         assert result.exit_code == 0, result.output
