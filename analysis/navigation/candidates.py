@@ -59,12 +59,19 @@ class CandidateParams:
     keep_min_distance : float
         ... but over no less than this distance [m]: half a lane (1.85 m) of offset over 10 m
         curves at most 10/√3·1.85/10² = 0.11 1/m, a steering angle of 0.30 rad (limit 0.5).
+    keep_max_heading : float
+        ... and over no less than the distance that keeps the path's heading under this [rad]
+        (a quintic over ``L`` climbs at most ``1.875 Δy / L``): a nearly stopped ego making
+        room for a car reaching into its lane otherwise yawed up to 0.2 rad over 10 m, and its
+        front corner reached into the next lane (the one ego-at-fault collision of the
+        held-out run of the safety layer).
     """
 
     accelerations: tuple[float, ...] = (-8.0, -6.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0)
     lane_change_durations: tuple[float, ...] = (3.0, 4.5)
     keep_duration: float = 2.0
     keep_min_distance: float = 10.0
+    keep_max_heading: float = 0.08
 
 
 @dataclass(frozen=True)
@@ -195,10 +202,12 @@ def sample_candidates(
     keep = offset == 0
     dist = np.zeros((int(keep.sum()), n_steps + 2))
     np.cumsum(v[keep] * dt, axis=1, out=dist[:, 1:])
-    length = max(max(speed, 0.0) * params.keep_duration, params.keep_min_distance)
-    y_path[keep] = y + _quintic(
-        target[keep] - y, float(np.tan(heading)), np.full((int(keep.sum()), 1), length), dist
+    delta = target[keep] - y  # (K_keep, 1)
+    length = np.maximum(
+        max(max(speed, 0.0) * params.keep_duration, params.keep_min_distance),
+        1.875 * np.abs(delta) / np.tan(params.keep_max_heading),
     )
+    y_path[keep] = y + _quintic(delta, float(np.tan(heading)), length, dist)
     steer = steering_for_path(y_path, v, heading, dt=dt, params=bicycle)
     states = rollout(x, y, heading, speed, steer, acc, dt=dt, params=bicycle)
     feasible = _feasibility(states, road=road, ego_width=ego_width, params=bicycle)
