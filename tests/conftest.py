@@ -57,6 +57,15 @@ def _need(what: str, reason: str) -> None:
 
 
 @pytest.fixture(scope="session")
+def need_libsumo() -> None:
+    """libsumo (the `sim` extra) importable: skipped locally without it, a failure in CI."""
+    try:
+        import libsumo  # noqa: F401
+    except ImportError as err:
+        _need("libsumo (the `sim` extra)", f"libsumo not importable: {err}")
+
+
+@pytest.fixture(scope="session")
 def shared_dir() -> Path:
     """``../shared`` beside the checkout (DESIGN: tests read real data from there, never a copy)."""
     if not SHARED.is_dir():

@@ -3,8 +3,6 @@ fitted here by the repo's own fitting code, worker-count independence, and the c
 
 from __future__ import annotations
 
-import importlib.util
-import os
 import warnings
 from dataclasses import replace
 from pathlib import Path
@@ -18,18 +16,10 @@ from analysis.navigation.closed_loop import EpisodeConfig, run_episode
 from analysis.navigation.closed_loop.runner import read_episodes, run_episodes
 from analysis.simulation.release import sumo_release
 
-pytestmark = pytest.mark.sumo
+pytestmark = [pytest.mark.sumo, pytest.mark.usefixtures("need_libsumo")]
 
 #: Short episodes: a few seconds of simulated time each.
 SHORT: dict[str, Any] = {"duration_s": 8.0, "warmup_s": 20.0, "preroll_s": 6.0}
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _need_libsumo() -> None:
-    if importlib.util.find_spec("libsumo") is None:
-        if os.environ.get("CI"):
-            pytest.fail("libsumo is required in CI (the `sim` extra)")
-        pytest.skip("libsumo is not installed (the `sim` extra)")
 
 
 @pytest.fixture(scope="module")

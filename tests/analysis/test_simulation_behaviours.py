@@ -7,7 +7,6 @@ types is reproducible from its seed.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -17,17 +16,7 @@ import pytest
 from analysis.simulation import DRIVER_TYPES, PlacedVehicle, run_scenario, write_scenario
 from analysis.simulation.drivers import STUDY_MIX, parse_mix
 
-pytestmark = pytest.mark.sumo
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _need_libsumo() -> None:
-    try:
-        import libsumo  # noqa: F401
-    except ImportError as err:
-        if os.environ.get("CI"):
-            pytest.fail(f"libsumo is required in CI (the `sim` extra): {err}")
-        pytest.skip(f"libsumo not importable: {err}")
+pytestmark = [pytest.mark.sumo, pytest.mark.usefixtures("need_libsumo")]
 
 
 def _run(tmp_path: Path, placed: list[PlacedVehicle], end_s: float) -> pd.DataFrame:

@@ -7,7 +7,6 @@ Runs need the ``sim`` extra (libsumo); they are skipped without it locally and f
 from __future__ import annotations
 
 import hashlib
-import os
 import subprocess
 from pathlib import Path
 
@@ -31,17 +30,7 @@ from analysis.simulation import (
     write_traffic,
 )
 
-pytestmark = pytest.mark.sumo
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _need_libsumo() -> None:
-    try:
-        import libsumo  # noqa: F401
-    except ImportError as err:
-        if os.environ.get("CI"):
-            pytest.fail(f"libsumo is required in CI (the `sim` extra): {err}")
-        pytest.skip(f"libsumo not importable: {err}")
+pytestmark = [pytest.mark.sumo, pytest.mark.usefixtures("need_libsumo")]
 
 
 @pytest.fixture(scope="module")

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 from pathlib import Path
 
 import pandas as pd
@@ -33,11 +31,8 @@ def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
 
 
 @pytest.mark.sumo
+@pytest.mark.usefixtures("need_libsumo")
 def test_navigate_writes_episodes_summary_and_markdown(tmp_path: Path) -> None:
-    if importlib.util.find_spec("libsumo") is None:
-        if os.environ.get("CI"):
-            pytest.fail("libsumo is required in CI (the `sim` extra)")
-        pytest.skip("libsumo is not installed")
     out = tmp_path / "nav"
     args = [
         "navigate", "--situation", "a-scripted", "--policy", "autonovi,tdbm-blind", "--seeds", "2",
@@ -70,11 +65,8 @@ def test_navigate_writes_episodes_summary_and_markdown(tmp_path: Path) -> None:
 
 
 @pytest.mark.sumo
+@pytest.mark.usefixtures("need_libsumo")
 def test_navigate_measures_identification_in_the_blind_policys_episodes(tmp_path: Path) -> None:
-    if importlib.util.find_spec("libsumo") is None:
-        if os.environ.get("CI"):
-            pytest.fail("libsumo is required in CI (the `sim` extra)")
-        pytest.skip("libsumo is not installed")
     out = tmp_path / "nav"
     args = [
         "navigate", "--situation", "b", "--policy", "autonovi,tdbm-blind", "--seeds", "2",
