@@ -39,6 +39,7 @@ __all__ = [
     "auc_by_history",
     "auc_intervals",
     "clip_auc",
+    "resampled_aucs",
     "risk_by_history",
 ]
 
@@ -163,14 +164,16 @@ def auc_intervals(
     for h, g in table.groupby("history_s", sort=True):
         labels, rho = g["high_risk"].to_numpy(dtype=bool), g["rho"].to_numpy(dtype=float)
         groups, inverse = np.unique(g[cluster].to_numpy(), return_inverse=True)
-        members = [np.flatnonzero(inverse == k) for k in range(len(groups))]
-        draws = []
-        for _ in range(n_boot):
-            pick = np.concatenate([members[k] for k in rng.integers(len(groups), size=len(groups))])
-            value = auc(labels[pick], rho[pick])
-            if value is not None:
-                draws.append(value)
-        low, high = np.quantile(draws, [alpha, 1.0 - alpha]) if draws else (None, None)
+        k = len(groups)
+        picks = rng.integers(k, size=(n_boot, k))
+        counts = np.zeros((n_boot, k))
+        np.add.at(counts, (np.repeat(np.arange(n_boot), k), picks.ravel()), 1.0)
+        values = np.concatenate([
+            resampled_aucs(labels, rho, inverse, counts[b : b + 256])
+            for b in range(0, n_boot, 256)
+        ])  # fmt: skip
+        draws = values[np.isfinite(values)]
+        low, high = np.quantile(draws, [alpha, 1.0 - alpha]) if draws.size else (None, None)
         out[f"{float(h):g}"] = {
             "auc": auc(labels, rho),
             "low": None if low is None else float(low),
@@ -179,6 +182,26 @@ def auc_intervals(
             "n_clusters": int(len(groups)),
         }
     return out
+
+
+def resampled_aucs(
+    labels: np.ndarray, rho: np.ndarray, cluster: np.ndarray, counts: np.ndarray
+) -> np.ndarray:
+    """The AUC of every resample at once: resample ``b`` takes cluster ``c`` ``counts[b, c]``
+    times (rows of ``cluster`` index ``c``). The Mann-Whitney count with ties as halves, over
+    the distinct values of ``rho``, so each resample is two matrix products and a cumulative
+    sum rather than a sort; NaN where a resample has one class only.
+    """
+    levels, level_of = np.unique(rho, return_inverse=True)
+    shape = (counts.shape[1], len(levels))
+    pos, neg = np.zeros(shape), np.zeros(shape)
+    np.add.at(pos, (cluster[labels], level_of[labels]), 1.0)
+    np.add.at(neg, (cluster[~labels], level_of[~labels]), 1.0)
+    w_pos, w_neg = counts @ pos, counts @ neg  # (B, levels): weight of each value
+    below = np.cumsum(w_neg, axis=1) - w_neg  # negatives strictly below each value
+    pairs = w_pos.sum(axis=1) * w_neg.sum(axis=1)
+    wins = (w_pos * (below + 0.5 * w_neg)).sum(axis=1)
+    return np.where(pairs > 0, wins / np.where(pairs > 0, pairs, 1.0), np.nan)
 
 
 def clip_auc(fit: Fit, features: pd.DataFrame, high_risk: Sequence[bool]) -> float | None:

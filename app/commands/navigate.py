@@ -21,6 +21,8 @@ from analysis.errors import InputError
 from app.commands.common import fail
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from analysis.mapping import Fit
 
 __all__ = ["load_model", "register", "run_navigation"]
@@ -87,18 +89,13 @@ def _printer(total: int) -> Any:
     return show
 
 
-def identification_summary(
-    records: list[dict[str, Any]] | None, model: str, *, n_boot: int
-) -> dict[str, Any]:
+def identification_summary(table: pd.DataFrame, model: str, *, n_boot: int) -> dict[str, Any]:
     """Per situation, the AUC of the risk weight by history length (intervals over episodes),
     from the blind policy's episodes; and the offline AUC on the study's clips when ``model``
     is a fit file of a ``tdbm study simulate`` folder."""
-    import pandas as pd
-
     from analysis.navigation.identification import auc_intervals
 
     out: dict[str, Any] = {}
-    table = pd.DataFrame(records or [])
     if len(table):
         for sit, g in table.groupby("situation", sort=True):
             out[str(sit)] = {
@@ -134,7 +131,11 @@ def run_navigation(
 
     from analysis.navigation.closed_loop import EpisodeConfig
     from analysis.navigation.closed_loop.report import cells_frame, summary_markdown
-    from analysis.navigation.closed_loop.runner import releases_of, run_episodes
+    from analysis.navigation.closed_loop.runner import (
+        read_identification,
+        releases_of,
+        run_episodes,
+    )
     from analysis.navigation.closed_loop.stats import summarise, targets
     from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, load_tuned
 
@@ -193,7 +194,7 @@ def run_navigation(
         "preroll_s": tpl.preroll_s,
     }
     summary["identification"] = identification_summary(
-        episodes.attrs.get("identification"), model, n_boot=n_boot
+        read_identification(out / "episodes.csv", configs), model, n_boot=n_boot
     )
     summary["targets"] = targets(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")

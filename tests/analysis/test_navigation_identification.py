@@ -19,6 +19,7 @@ from analysis.navigation.identification import (
     auc_by_history,
     auc_intervals,
     clip_auc,
+    resampled_aucs,
     risk_by_history,
 )
 
@@ -109,3 +110,21 @@ def test_intervals_resample_whole_episodes() -> None:
     assert 0.0 < got["auc"] < 1.0
     assert got["low"] <= got["auc"] <= got["high"]
     assert got["high"] == pytest.approx(1.0)  # a resample of the two good episodes only
+
+
+def test_resampled_aucs_equal_the_auc_of_each_resample_built_row_by_row() -> None:
+    rng = np.random.default_rng(4)
+    n, k = 300, 12
+    cluster = rng.integers(k, size=n)
+    labels = rng.random(n) < 0.3
+    rho = np.round(rng.random(n) + 0.3 * labels, 2)  # rounded: ties between classes
+    picks = rng.integers(k, size=(20, k))
+    counts = np.stack([np.bincount(p, minlength=k) for p in picks]).astype(float)
+    got = resampled_aucs(labels, rho, cluster, counts)
+    for b, p in enumerate(picks):
+        rows = np.concatenate([np.flatnonzero(cluster == c) for c in p])
+        assert got[b] == pytest.approx(auc(labels[rows], rho[rows]), abs=1e-12)
+    # every cluster once is the sample itself
+    assert resampled_aucs(labels, rho, cluster, np.ones((1, k)))[0] == pytest.approx(
+        auc(labels, rho), abs=1e-12
+    )

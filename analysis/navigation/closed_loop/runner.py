@@ -42,6 +42,7 @@ __all__ = [
     "check_same_release",
     "episode_row",
     "read_episodes",
+    "read_identification",
     "releases_of",
     "run_episodes",
 ]
@@ -134,18 +135,15 @@ def _append_csv(path: Path, frame: pd.DataFrame) -> None:
         frame.reindex(columns=cols).to_csv(path, mode="a", header=False, index=False)
 
 
-def _identification_of(
-    out: Path | None, new: list[dict[str, Any]], keys: set[tuple[str, str, int, str]]
-) -> pd.DataFrame:
-    """The identification rows of these configs: from the file (resumed episodes included)."""
-    if out is not None and identification_path(out).exists():
-        table = pd.read_csv(
-            identification_path(out), dtype={"situation": str, "policy": str, "config_key": str}
-        )
-    else:
-        table = pd.DataFrame(new)
-    if not len(table):
-        return table
+def read_identification(out_csv: str | Path, configs: Sequence[EpisodeConfig]) -> pd.DataFrame:
+    """The identification rows of ``configs`` beside ``out_csv`` (resumed episodes included;
+    empty when none identified). Read from the file rather than carried in the episodes'
+    ``attrs``: pandas deep-copies ``attrs`` on every operation on a frame."""
+    path = identification_path(Path(out_csv))
+    if not path.exists():
+        return pd.DataFrame()
+    table = pd.read_csv(path, dtype={"situation": str, "policy": str, "config_key": str})
+    keys = {(c.situation, c.policy, c.seed, c.key()) for c in configs}
     mask = [
         (str(r.situation), str(r.policy), int(r.seed), str(r.config_key)) in keys
         for r in table.itertuples()
@@ -203,8 +201,7 @@ def run_episodes(
     out = Path(out_csv) if out_csv is not None else None
     have = read_episodes(out) if out is not None and out.exists() else pd.DataFrame()
     done: set[tuple[str, str, int, str]] = set()
-    if len(have):
-        assert out is not None
+    if out is not None and len(have):
         check_same_release(have, out, sumo_release())
         done = {
             (str(r.situation), str(r.policy), int(r.seed), str(r.config_key))
@@ -212,7 +209,6 @@ def run_episodes(
         }
     todo = [c for c in configs if (c.situation, c.policy, c.seed, c.key()) not in done]
     new_rows: list[dict[str, Any]] = []
-    new_ident: list[dict[str, Any]] = []
     errors: list[str] = []
 
     def finished(row: dict[str, Any]) -> None:
@@ -220,7 +216,6 @@ def run_episodes(
             errors.append(f"{row['situation']}/{row['policy']}/seed {row['seed']}: {row['error']}")
         else:
             ident = row.pop(IDENTIFICATION, [])
-            new_ident.extend(ident)
             if out is not None and ident:
                 _append_csv(identification_path(out), pd.DataFrame(ident))
             new_rows.append(row)
@@ -259,7 +254,6 @@ def run_episodes(
             ident.sort_values(order, kind="mergesort").to_csv(identification_path(out), index=False)
     if not len(rows):
         rows.attrs["failures"] = errors
-        rows.attrs["identification"] = new_ident
         return rows
     keys = {(c.situation, c.policy, c.seed, c.key()) for c in configs}
     mask = [
@@ -268,6 +262,4 @@ def run_episodes(
     ]
     got = _sorted(rows[mask])
     got.attrs["failures"] = errors
-    # records, not a frame: pandas compares the attrs of frames it combines
-    got.attrs["identification"] = _identification_of(out, new_ident, keys).to_dict("records")
     return got
