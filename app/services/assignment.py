@@ -4,7 +4,8 @@ The rules themselves are pure functions in :mod:`analysis.mapping.assignment`; t
 feeds them from the database, inside the participant's start transaction (which holds the
 assignment lock, so concurrent starts see each other's holds either way).
 
-* ``balanced`` (default): :func:`app.services.survey.balanced_choice`, the clips of lowest load.
+* ``balanced`` (default): :func:`balanced_choice`, the clips of lowest load
+  (:func:`analysis.mapping.assignment.choose_balanced` over the clips in sorted-id order).
 * ``adaptive``: :func:`analysis.mapping.assignment.choose_adaptive` over the design rows of the
   active clips, built from the *behaviour features the study's model uses*: those of the latest
   stored fit (and its feature set), or the paper's five before any fit exists. The loads (stored
@@ -31,7 +32,7 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from analysis.mapping.assignment import AdaptiveRule, choose_adaptive, design_rows
+from analysis.mapping.assignment import AdaptiveRule, choose_adaptive, choose_balanced, design_rows
 from analysis.mapping.errors import MappingError
 from analysis.mapping.record import FitParams
 from app.models import Clip
@@ -44,6 +45,7 @@ __all__ = [
     "AssignmentSummary",
     "adaptive_rule",
     "assignment_summary",
+    "balanced_choice",
     "choose_clips",
 ]
 
@@ -119,6 +121,20 @@ def _num(value: object) -> float:
         return float("nan")
 
 
+def balanced_choice(loads: dict[str, int], n: int, rng: np.random.Generator) -> list[str]:
+    """The balanced rule on the database's clip → load mapping: the ``n`` clips of lowest load,
+    in a random order drawn from ``rng``.
+
+    The rule is :func:`analysis.mapping.assignment.choose_balanced` (tested and benchmarked
+    there); this only fixes the clip order it sees. The ids are sorted so that the tie-break
+    keys, drawn one per clip in that order, depend on the participant's seed alone and not on
+    the order the database returned the clips in.
+    """
+    clip_ids = sorted(loads)
+    load = np.array([loads[c] for c in clip_ids], dtype=float)
+    return [clip_ids[i] for i in choose_balanced(load, n, rng)]
+
+
 def choose_clips(
     session: Session,
     settings: Settings,
@@ -138,8 +154,6 @@ def choose_clips(
     rng : numpy Generator
         The participant's own generator.
     """
-    from app.services.survey import balanced_choice  # the balanced rule lives with the flow
-
     n = settings.clips_per_participant
     if settings.assignment == "adaptive":
         clip_ids = tuple(sorted(loads))

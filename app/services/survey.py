@@ -21,9 +21,8 @@ creations, blocks clips for minutes, not hours). A released hold stays released;
 of a released participant still count as responses (:func:`clip_loads` is that definition).
 The participant gets the ``clips_per_participant`` clips of lowest load, ties broken by a
 random key drawn from the participant's own seed, shown in a random order from the same seed;
-a clip never twice (:func:`balanced_choice`, the balanced rule). With
-``TDBM_ASSIGNMENT=adaptive`` the same loads feed the adaptive rule instead
-(:mod:`app.services.assignment`).
+a clip never twice (the balanced rule, :func:`app.services.assignment.balanced_choice`). With
+``TDBM_ASSIGNMENT=adaptive`` the same loads feed the adaptive rule instead (same module).
 
 The loads are kept as a counter per clip (``clips.assignment_load``) by the writes that change
 them, so a start reads one number per clip instead of counting every assignment and response:
@@ -96,7 +95,6 @@ __all__ = [
     "Started",
     "UnknownTokenError",
     "authenticate",
-    "balanced_choice",
     "clip_loads",
     "create_participant",
     "current_loads",
@@ -313,20 +311,6 @@ def recount_loads(session: Session, settings: Settings) -> None:
     ).all()
     _add_load(session, dict(inactive))
     session.commit()
-
-
-def balanced_choice(loads: dict[str, int], n: int, rng: np.random.Generator) -> list[str]:
-    """The balanced rule: the ``n`` clips of lowest load, in a random order.
-
-    Ties are broken by random keys from ``rng`` (the participant's seed), drawn over the clip
-    ids in sorted order so that the seed alone decides them; the chosen clips are then shown in
-    an order drawn from the same generator.
-    """
-    ids = sorted(loads)
-    tie_keys = rng.random(len(ids))
-    ranked = sorted(range(len(ids)), key=lambda i: (loads[ids[i]], tie_keys[i]))
-    chosen = [ids[i] for i in ranked[:n]]
-    return [chosen[i] for i in rng.permutation(len(chosen))]
 
 
 def seeded_identity(assignment_seed: int, ordinal: int) -> tuple[int, str]:
