@@ -55,14 +55,21 @@ def risky_scores(fit: Fit, seeds: list[int], weights: Any) -> pd.DataFrame:
 
 
 def main() -> None:  # pragma: no cover - a command-line wrapper
+    from analysis.errors import InputError
+    from analysis.mapping.loading import load_model
     from analysis.navigation.closed_loop.tuning import load_tuned
-    from app.commands.navigate import load_model
 
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--model", default="paper-2018")
+    # The science layer reads no database: a stored fit is named by its JSON file here
+    # (``tdbm fit --out``, or ``GET /api/v1/fits/{id}``).
+    ap.add_argument("--model", default="paper-2018", help="paper-2018 or a fit JSON file")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002, 1003, 1004])
     a = ap.parse_args()
-    table = risky_scores(load_model(a.model), a.seeds, load_tuned()["tdbm-online"])
+    try:
+        fit = load_model(a.model)
+    except InputError as exc:
+        ap.error(str(exc))  # one line and exit status 2, like the tdbm commands
+    table = risky_scores(fit, a.seeds, load_tuned()["tdbm-online"])
     print(table.to_string(index=False))
     g = table.groupby(["situation", "risky_type"])
     print(g[["risky_rho_median", "careful_timid_rho_median"]].median().round(2).to_string())
