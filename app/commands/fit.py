@@ -211,20 +211,6 @@ def summary(payload: dict[str, Any]) -> str:
 ID_COLUMNS = ("source", "location", "vehicle_id", "start_frame", "end_frame", "t_start", "t_end")
 
 
-def _load_model(model: str) -> Fit:
-    from analysis.mapping import Fit, paper_2018
-
-    if model == "paper-2018":
-        return paper_2018()
-    path = Path(model)
-    try:
-        return Fit.from_dict(json.loads(path.read_text()))
-    except FileNotFoundError:
-        raise ValueError(f"--model {model}: not 'paper-2018' and no such fit file") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"--model {model}: not a fit JSON file ({exc})") from None
-
-
 def score_table(features: pd.DataFrame, fit: Fit) -> pd.DataFrame:
     """S_TDBM, the six behaviours and four attentions of every row of a feature table.
 
@@ -277,11 +263,16 @@ def register(cli: typer.Typer) -> None:
         ],
         out: Annotated[Path, typer.Option("--out", help="Scores table: .csv or .parquet.")],
         model: Annotated[
-            str, typer.Option(help="'paper-2018' or a fit JSON file (tdbm fit --out).")
+            str,
+            typer.Option(
+                help="'paper-2018', a fit JSON file (tdbm fit --out), latest or a fit id."
+            ),
         ] = "paper-2018",
     ) -> None:
         """Score every row of a feature table with a TDBM model (S_TDBM, behaviours, attention)."""
         import pandas as pd
+
+        from app.services.models import configured_session, resolve_model
 
         if out.suffix not in (".parquet", ".csv"):
             fail(f"--out {out}: expected a .parquet or .csv file name")
@@ -296,7 +287,9 @@ def register(cli: typer.Typer) -> None:
                 )
             except (ValueError, OSError, pd.errors.ParserError) as exc:
                 raise ValueError(f"{features}: not a feature table ({exc})") from None
-            scores = score_table(table, _load_model(model))
+            scores = score_table(
+                table, resolve_model(model, session=configured_session, files=True)
+            )
             write_table(scores, out)
         note = _imputation_note(scores)
         if note:

@@ -23,53 +23,9 @@ from app.commands.common import fail
 if TYPE_CHECKING:
     import pandas as pd
 
-    from analysis.mapping import Fit
-
-__all__ = ["load_model", "register", "run_navigation"]
+__all__ = ["register", "run_navigation"]
 
 HELD_OUT_OFFSET = 1000
-
-
-def load_model(model: str) -> Fit:
-    """The fit named by ``--model``: ``paper-2018``, a fit JSON file (as ``POST /api/v1/fits``
-    stores it), or ``latest`` / a fit id from the database.
-
-    Raises
-    ------
-    InputError
-        Naming the model and what is wrong.
-    """
-    from analysis.errors import InputError
-    from analysis.mapping import Fit, MappingError, paper_2018
-
-    if model == "paper-2018":
-        return paper_2018()
-    path = Path(model)
-    if path.suffix == ".json" or path.is_file():
-        try:
-            doc = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            raise InputError(f"--model {model}: cannot read a fit JSON ({exc})") from None
-        if isinstance(doc, dict) and "result" in doc and "model" not in doc:
-            doc = doc["result"]  # a stored row's wrapper
-        try:
-            return Fit.from_dict(doc)
-        except (MappingError, KeyError, TypeError) as exc:
-            raise InputError(f"--model {model}: not a fit ({exc})") from None
-    from sqlalchemy.orm import Session
-
-    from app.db import make_engine
-    from app.services.planner import PLANNER_ERRORS, load_fit
-    from app.settings import get_settings
-
-    engine = make_engine(get_settings().database_url)
-    try:
-        with Session(engine) as session:
-            return load_fit(session, int(model) if model.isdigit() else model)
-    except PLANNER_ERRORS as exc:
-        raise InputError(f"--model {model}: {exc}") from None
-    finally:
-        engine.dispose()
 
 
 def _printer(total: int) -> Any:
@@ -138,8 +94,9 @@ def run_navigation(
     )
     from analysis.navigation.closed_loop.stats import summarise, targets
     from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, load_tuned
+    from app.services.models import configured_session, resolve_model
 
-    fit = load_model(model)
+    fit = resolve_model(model, session=configured_session, files=True)
     tuned_from = None
     if weights == "default":
         from analysis.navigation.closed_loop import PolicyWeights
@@ -326,6 +283,7 @@ def _tune(
     from analysis.navigation.closed_loop import EpisodeConfig
     from analysis.navigation.closed_loop.config import TUNED_POLICIES
     from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, grid_points, tune
+    from app.services.models import configured_session, resolve_model
 
     if any(s >= HELD_OUT_OFFSET for s in seeds):
         raise InputError(
@@ -337,9 +295,10 @@ def _tune(
     if duration is not None:
         tpl = replace(tpl, duration_s=duration)
     total = len(sits) * len(seeds) * (1 + sum(len(grid_points(p)) for p in TUNED_POLICIES))
+    fit = resolve_model(model, session=configured_session, files=True)
     out.mkdir(parents=True, exist_ok=True)
     doc = tune(
-        seeds=seeds, situations=sits, fit=load_model(model), model=model, workers=workers,
+        seeds=seeds, situations=sits, fit=fit, model=model, workers=workers,
         work_csv=out / "tuning_episodes.csv", out_json=target, template=tpl,
         progress=_printer(total), scheduler=scheduler,
     )  # fmt: skip

@@ -1,11 +1,13 @@
 """Planner service: request payloads (DESIGN §10) to :func:`analysis.navigation.evaluate`.
 
 Knows nothing of HTTP: it validates sizes, resolves the model (``"paper-2018"``, ``"latest"``
-or a fit id, from the ``fits`` table), computes neighbour scores from ``scores``, ``features``
-or ``history``, evaluates and shapes the response. Problems raise errors of the tree in
-:mod:`analysis.errors` with a message naming the field: :class:`PayloadError` (the request cannot
-be evaluated), :class:`WorkLimitError` (it asks for too much work), :class:`FitNotFoundError`
-(the model names no stored fit). The app maps them to statuses (``app.main.ERROR_STATUS``).
+or a fit id, from the ``fits`` table: :func:`app.services.models.resolve_model`), computes
+neighbour scores from ``scores``, ``features`` or ``history``, evaluates and shapes the
+response. Problems raise errors of the tree in :mod:`analysis.errors` with a message naming
+the field: :class:`PayloadError` (the request cannot be evaluated), :class:`WorkLimitError` (it
+asks for too much work), :class:`InputError` (the model spec is wrong, or the stored fit it
+names is unusable), :class:`FitNotFoundError` (the model names no stored fit). The app maps
+them to statuses (``app.main.ERROR_STATUS``).
 """
 
 from __future__ import annotations
@@ -13,15 +15,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from analysis.errors import FitNotFoundError, PayloadError, SceneError, WorkLimitError
+from analysis.errors import FitNotFoundError, InputError, PayloadError, SceneError, WorkLimitError
 from analysis.keys import ATTENTION_KEYS, FEATURE_SETS
 from analysis.navigation import (
     POLICIES,
@@ -53,7 +53,6 @@ __all__ = [
     "evaluate_batch",
     "evaluate_payload",
     "evaluate_scene",
-    "load_fit",
     "needs_database",
 ]
 
@@ -73,8 +72,9 @@ class Limits:
 
 LIMITS = Limits()
 
-#: Every error the planner service raises on purpose (``except PLANNER_ERRORS``).
-PLANNER_ERRORS = (PayloadError, WorkLimitError, FitNotFoundError)
+#: Every error the planner service raises on purpose (``except PLANNER_ERRORS``): InputError
+#: covers PayloadError, WorkLimitError and the model resolver's errors.
+PLANNER_ERRORS = (InputError, FitNotFoundError)
 
 
 class _Model(BaseModel):
@@ -237,56 +237,6 @@ def check_work(scenes: Sequence[SceneIn]) -> None:
         )
 
 
-# --- models -----------------------------------------------------------------------------------
-
-
-@lru_cache(maxsize=1)
-def _paper() -> Fit:
-    from analysis.mapping import paper_2018
-
-    return paper_2018()
-
-
-@lru_cache(maxsize=64)
-def _fit_from_result(fit_id: int, created_at: str, result_json: str) -> Fit:
-    import json
-
-    from analysis.mapping import Fit
-
-    return Fit.from_dict(json.loads(result_json))
-
-
-def load_fit(session: Session | None, model: str | int) -> Fit:
-    """The mapping fit named by ``model``: ``"paper-2018"``, ``"latest"`` or a fit id."""
-    if model == "paper-2018":
-        return _paper()
-    if session is None:
-        raise PayloadError(f"model {model!r} needs the database")
-    from app.models import Fit as FitRow
-
-    if isinstance(model, str) and model != "latest" and not model.isdigit():
-        raise PayloadError(f"model must be 'paper-2018', 'latest' or a fit id; got {model!r}")
-    if model == "latest":
-        row = session.scalars(select(FitRow).order_by(FitRow.id.desc()).limit(1)).first()
-        if row is None:
-            raise FitNotFoundError(
-                "model 'latest': no fit is stored yet (POST /api/v1/fits, or use 'paper-2018')"
-            )
-    else:
-        # Ids beyond the database's integer range name no fit (and must not reach the driver).
-        row = session.get(FitRow, int(model)) if 0 < int(model) < 2**31 else None
-        if row is None:
-            raise FitNotFoundError(f"model {model!r}: no fit with that id")
-    import json
-
-    from analysis.mapping import MappingError
-
-    try:
-        return _fit_from_result(row.id, str(row.created_at), json.dumps(row.result, sort_keys=True))
-    except MappingError as exc:
-        raise PayloadError(f"model {model!r}: stored fit is unusable: {exc}") from None
-
-
 # --- evaluation -------------------------------------------------------------------------------
 
 
@@ -347,11 +297,12 @@ def evaluate_scene(
 
     def fit_loader() -> Fit:
         if not fit_cache:
-            if callable(session) and not isinstance(session, Session):
-                with session() as opened:  # open a session only when a model needs the DB
-                    fit_cache.append(load_fit(opened, s.model))
-            else:
-                fit_cache.append(load_fit(session, s.model))
+            # Imported here: the mapping package loads when a scene first needs a model (the
+            # app's start-up time). A factory opens a session only when the model needs the
+            # database; files are never read for a request (the spec is the client's).
+            from app.services.models import resolve_model
+
+            fit_cache.append(resolve_model(s.model, session=session))
         return fit_cache[0]
 
     scores = _neighbour_scores(s, fit_loader, where)
@@ -522,8 +473,10 @@ def evaluate_payload(
         The request asks for more work than the budget.
     FitNotFoundError
         The model names no stored fit.
+    InputError
+        The model spec is wrong, or the stored fit it names is unusable.
     PayloadError
-        The request cannot be evaluated (an unusable model, neighbours that cannot be scored).
+        The request cannot be evaluated (neighbours that cannot be scored).
     """
     if isinstance(payload, dict) and "scenes" in payload:
         return evaluate_batch(BatchIn.model_validate(payload), session=session)
