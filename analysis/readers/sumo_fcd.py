@@ -6,9 +6,9 @@ Each ``<timestep time="...">`` holds ``<vehicle id x y angle speed [acceleration
 
 Road frame (DESIGN §3), for a straight section:
 
-- with ``geometry`` (:class:`analysis.simulation.geometry.SumoRoad`, e.g. from
+- with ``geometry`` (:class:`analysis.sumo_geometry.SumoRoad`, e.g. from
   :func:`analysis.simulation.write_scenario` or ``SumoRoad.from_net``) the conversion is
-  exact (:func:`analysis.simulation.geometry.sumo_to_road`);
+  exact (:func:`analysis.sumo_geometry.sumo_to_road`);
 - without it the geometry is estimated from the file: the direction of travel is the mean
   heading; ``x`` is measured from the smallest front-bumper position along it; the lane width
   and the left edge come from the lateral positions of vehicles per SUMO lane (lane ids
@@ -39,7 +39,7 @@ from analysis.road import front_to_centre
 from analysis.tracks import CANONICAL_COLUMNS, TrackDataError, Tracks, from_frame
 
 if TYPE_CHECKING:
-    from analysis.simulation.geometry import SumoRoad
+    from analysis.sumo_geometry import SumoRoad
 
 __all__ = ["read_sumo_fcd"]
 
@@ -146,7 +146,7 @@ def _estimate_geometry(
     X: np.ndarray, Y: np.ndarray, angle: np.ndarray, length: np.ndarray, lanes: list[str]
 ) -> SumoRoad:
     """Straight-road geometry from the data themselves (see the module docstring)."""
-    from analysis.simulation.geometry import SumoRoad
+    from analysis.sumo_geometry import SumoRoad
 
     a = np.radians(angle)
     mean = np.array([np.sin(a).mean(), np.cos(a).mean()])
@@ -210,7 +210,7 @@ def read_sumo_fcd(
         Malformed XML, a missing or non-numeric attribute, timesteps not increasing, off a
         regular step, or no vehicles; the message names the file, line and attribute.
     """
-    from analysis.simulation.geometry import same_lane_neighbours, sumo_to_road
+    from analysis.sumo_geometry import same_lane_neighbours, sumo_to_road
 
     path = Path(path)
     source = str(path)

@@ -4,12 +4,16 @@
 module                 job
 =====================  ======================================================================
 ``drivers``            the driver types (:data:`DRIVER_TYPES`): SUMO vType parameters + why
-``geometry``           SUMO coordinates <-> canonical road frame (:func:`sumo_to_road`)
 ``scenario``           writes net / routes / sumocfg for the freeway (:func:`write_scenario`)
 ``run``                runs it in libsumo and records the section (:func:`simulate_traffic`)
 ``sample``             writes / reads NGSIM tracks + ``.types.csv`` (:func:`write_traffic`)
 ``figures``            box plots of the ten features per driver type
 =====================  ======================================================================
+
+SUMO coordinates <-> the canonical road frame (:func:`sumo_to_road`, :class:`SumoRoad`) live in
+:mod:`analysis.sumo_geometry`, beside this package, because the FCD reader
+(:mod:`analysis.readers.sumo_fcd`) needs them too and this package imports the readers; they
+are re-exported here.
 
 Importing this package never imports ``libsumo``; only running a simulation does.
 """
@@ -22,7 +26,6 @@ from analysis.simulation.drivers import (
     Weave,
     parse_mix,
 )
-from analysis.simulation.geometry import SumoRoad, road_to_sumo, sumo_to_road
 from analysis.simulation.run import (
     SimulationResult,
     WeavingController,
@@ -44,6 +47,7 @@ from analysis.simulation.scenario import (
     find_sumo_binary,
     write_scenario,
 )
+from analysis.sumo_geometry import SumoRoad, road_to_sumo, sumo_to_road
 
 __all__ = [
     "DEFAULT_MIX",

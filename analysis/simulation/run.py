@@ -3,7 +3,7 @@
 Every step (0.1 s) the position, heading, speed and acceleration of every vehicle are read
 through libsumo subscriptions; rows whose front bumper lies inside the section
 ``0 <= x <= length`` and whose time is inside the recording window are kept, then converted
-to the road frame by :func:`analysis.simulation.geometry.sumo_to_road` in one vectorised call.
+to the road frame by :func:`analysis.sumo_geometry.sumo_to_road` in one vectorised call.
 
 ``preceding``/``following`` are derived like NGSIM's: the nearest recorded vehicle ahead /
 behind in the same lane in the same frame (0 = none), so vehicles outside the section do not
@@ -33,7 +33,6 @@ import pandas as pd
 
 from analysis.simulation.behaviours import BehaviourController
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, Weave
-from analysis.simulation.geometry import same_lane_neighbours, sumo_to_road
 from analysis.simulation.release import sumo_release
 from analysis.simulation.scenario import (
     FreewayLayout,
@@ -41,6 +40,7 @@ from analysis.simulation.scenario import (
     SimulationError,
     write_scenario,
 )
+from analysis.sumo_geometry import same_lane_neighbours, sumo_to_road
 from analysis.tracks import CANONICAL_COLUMNS, Tracks, from_frame
 
 __all__ = [

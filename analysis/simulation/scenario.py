@@ -28,7 +28,7 @@ from xml.sax.saxutils import quoteattr
 from analysis.errors import SimulationError
 from analysis.road import Road
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, DriverType, parse_mix
-from analysis.simulation.geometry import SumoRoad
+from analysis.sumo_geometry import SumoRoad
 
 __all__ = [
     "FreewayLayout",

@@ -92,8 +92,8 @@ def test_every_road_type_extends_the_one_road() -> None:
     """The planner's, the renderer's, SUMO's and the simulated freeway's roads are Roads: the
     same rules, the same names (``lanes``, ``lane_width``)."""
     pytest.importorskip("cv2")
-    from analysis.simulation.geometry import SumoRoad
     from analysis.simulation.scenario import FreewayLayout
+    from analysis.sumo_geometry import SumoRoad
     from renderer.road import RoadSection
 
     roads = [

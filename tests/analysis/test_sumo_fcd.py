@@ -10,7 +10,7 @@ import pytest
 
 from analysis.readers import read_tracks
 from analysis.readers.sumo_fcd import read_sumo_fcd
-from analysis.simulation.geometry import SumoRoad
+from analysis.sumo_geometry import SumoRoad
 from analysis.tracks import TrackDataError
 
 # A 3-lane road along +X, left edge on Y = 0, lanes 3.2 m wide (SUMO's default), so SUMO lane

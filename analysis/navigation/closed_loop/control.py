@@ -2,11 +2,11 @@
 
 Every step (0.1 s) the planner reads every vehicle within the sensing range through the
 simulation's subscriptions, converted to the road frame by
-:func:`analysis.simulation.geometry.sumo_to_road`, predicts them at the acceleration observed
+:func:`analysis.sumo_geometry.sumo_to_road`, predicts them at the acceleration observed
 over their last 0.5 s (:func:`analysis.navigation.safety.observed_acceleration`, the
 endpoint's rule for histories),
 evaluates the candidates with the episode's policy and moves the ego to the best candidate's
-next state (:func:`analysis.simulation.geometry.road_to_sumo`, ``vehicle.moveToXY`` with
+next state (:func:`analysis.sumo_geometry.road_to_sumo`, ``vehicle.moveToXY`` with
 ``keepRoute=2``, and ``setSpeed``). SUMO's own safety checks and lane changing are off for the
 ego (``speedMode 0``, ``laneChangeMode 0``), so only the planner keeps it safe.
 
@@ -48,7 +48,7 @@ from analysis.navigation.planner import (
 from analysis.navigation.safety import observed_acceleration
 from analysis.navigation.scores import NeighborScores, ScoreError, scores_from_histories
 from analysis.road import centre_to_front, front_to_centre
-from analysis.simulation.geometry import SumoRoad, road_to_sumo, sumo_to_road
+from analysis.sumo_geometry import SumoRoad, road_to_sumo, sumo_to_road
 
 if TYPE_CHECKING:
     from analysis.mapping import Fit

@@ -66,7 +66,7 @@ import numpy as np
 
 from analysis.navigation.closed_loop.config import EpisodeConfig
 from analysis.road import Road
-from analysis.simulation.geometry import SumoRoad, road_to_sumo
+from analysis.sumo_geometry import SumoRoad, road_to_sumo
 
 __all__ = [
     "EGO_ID",
