@@ -36,11 +36,24 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from analysis.errors import HeavyBusyError
 
-__all__ = ["HeavyBusyError", "HeavyPool", "watch_parent", "worker_sessionmaker"]
+__all__ = [
+    "PLANNER_INLINE_BYTES",
+    "HeavyBusyError",
+    "HeavyPool",
+    "watch_parent",
+    "worker_sessionmaker",
+]
 
 log = logging.getLogger("tdbm.app")
 
 T = TypeVar("T")
+
+#: Planner bodies up to this size are answered in the app process (a scene with scores is
+#: ~5 kB and takes ~4 ms); larger ones, or ones without a length, go to the heavy workers.
+#: Defined here, where heavy work is decided, so that both the request middleware
+#: (app.web.limits) and the planner route (app.api.planner) read it without app.api
+#: importing app.web (which imports app.api: a cycle).
+PLANNER_INLINE_BYTES = 64_000
 
 #: How often a worker checks that its parent is alive [s].
 PARENT_POLL_S = 0.5

@@ -20,14 +20,13 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
 from app.api.errors import error_item, validation_detail
-from app.heavy import worker_sessionmaker
+from app.heavy import PLANNER_INLINE_BYTES, worker_sessionmaker
 from app.services.planner import (
     BatchIn,
     SceneIn,
     evaluate_payload,
     needs_database,
 )
-from app.web.limits import PLANNER_INLINE_BYTES
 
 router = APIRouter(tags=["planner"])
 

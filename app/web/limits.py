@@ -48,7 +48,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from analysis.errors import ControlCharacterError
 from app.api.errors import error_item
-from app.heavy import HeavyPool
+from app.heavy import PLANNER_INLINE_BYTES, HeavyPool
 from app.settings import Settings
 from app.text import check_fields
 
@@ -56,10 +56,6 @@ __all__ = ["PLANNER_PATH", "REFIT_PATH", "RequestLimits", "is_heavy", "origin_of
 
 PLANNER_PATH = "/api/v1/planner/evaluate"
 REFIT_PATH = "/api/v1/fits"
-
-#: Planner bodies up to this size are answered in the app process (a scene with scores is
-#: ~5 kB and takes ~4 ms); larger ones, or ones without a length, go to the heavy workers.
-PLANNER_INLINE_BYTES = 64_000
 
 #: The most a refusal reads (and discards) of a body still arriving, so that the client sees
 #: the answer instead of a reset; the route's own limit when that is larger [bytes].
