@@ -48,11 +48,13 @@ test: install
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
-# mypy with the configuration in pyproject.toml ([tool.mypy]; ~20 s cold, ~2 s from its cache).
+# mypy with the configuration in pyproject.toml ([tool.mypy]; ~20 s cold, ~2 s from its cache);
+# lint-imports checks the import contracts of [tool.importlinter] (docs/architecture.md; < 1 s).
 lint: install
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-logo
 
 # Regenerate the committed SUMO sample traffic and its figure (needs the `sim` extra; ~10 s).
 sample: install
