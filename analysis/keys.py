@@ -7,7 +7,9 @@ from __future__ import annotations
 
 __all__ = [
     "ATTENTION_KEYS",
+    "ATTENTION_RANGE",
     "BEHAVIOR_KEYS",
+    "BEHAVIOR_RANGE",
     "DEFAULT_FEATURE_SET",
     "EXTENDED_KEYS",
     "FEATURE_KEYS",
@@ -16,6 +18,8 @@ __all__ = [
     "TRANSFORMS",
     "NEGATIVE_BEHAVIORS",
     "RATE_KEYS",
+    "RATING_KEYS",
+    "RATING_RANGES",
     "feature_keys",
 ]
 
@@ -117,6 +121,23 @@ BEHAVIOR_KEYS: tuple[str, ...] = (
 #: Attention b6..b9 (attention the rater would pay when *they* follow the target, precede it,
 #: drive next to it, are far from it), rated on a 5-point scale encoded -2..2.
 ATTENTION_KEYS: tuple[str, ...] = ("following", "preceding", "adjacent", "far")
+
+#: The rating scales (DESIGN §6), inclusive bounds of the integer codes: behaviours on a
+#: 7-point agreement scale coded -3..3 (Strongly disagree .. Strongly agree), attention on a
+#: 5-point scale coded -2..2 (Not at all .. A lot). Centred codes, because the paper's
+#: intercepts only make sense with them. The questionnaire's wording of each point is in
+#: app.services.questions; the database's check constraints, the API's schemas, the fit's
+#: input checks and the simulated raters all read these bounds.
+BEHAVIOR_RANGE: tuple[int, int] = (-3, 3)
+ATTENTION_RANGE: tuple[int, int] = (-2, 2)
+
+#: The ten rated quantities in the survey's order: six behaviours, four attentions.
+RATING_KEYS: tuple[str, ...] = (*BEHAVIOR_KEYS, *ATTENTION_KEYS)
+#: Every rated key -> the (low, high) bounds of its scale, in :data:`RATING_KEYS` order.
+RATING_RANGES: dict[str, tuple[int, int]] = {
+    **{k: BEHAVIOR_RANGE for k in BEHAVIOR_KEYS},
+    **{k: ATTENTION_RANGE for k in ATTENTION_KEYS},
+}
 
 #: The adjectives whose agreement marks an unsafe driver (paper §IV-D).
 NEGATIVE_BEHAVIORS: frozenset[str] = frozenset({"aggressive", "reckless", "threatening"})

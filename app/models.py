@@ -41,11 +41,9 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
+from analysis.keys import ATTENTION_KEYS, ATTENTION_RANGE, BEHAVIOR_KEYS, BEHAVIOR_RANGE
 
 __all__ = [
-    "ATTENTION_RANGE",
-    "BEHAVIOR_RANGE",
     "AdminSession",
     "Assignment",
     "Base",
@@ -60,9 +58,6 @@ __all__ = [
     "utcnow",
 ]
 
-#: Encodings of DESIGN §6: 7-point agreement −3…3, 5-point attention −2…2 (inclusive bounds).
-BEHAVIOR_RANGE = (-3, 3)
-ATTENTION_RANGE = (-2, 2)
 
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",

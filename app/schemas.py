@@ -12,8 +12,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.models import ATTENTION_RANGE, BEHAVIOR_RANGE
+from analysis.keys import ATTENTION_KEYS, ATTENTION_RANGE, BEHAVIOR_KEYS, BEHAVIOR_RANGE
 from app.text import SafeText
 
 __all__ = [

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, DEFAULT_FEATURE_SET
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, DEFAULT_FEATURE_SET, RATING_RANGES
 from analysis.mapping.bootstrap import (
     bootstrap_estimates,
     participant_stats,
@@ -43,12 +43,6 @@ from analysis.mapping.scaling import (
 )
 
 __all__ = ["NAN_TREATMENT", "RATING_RANGES", "fit_tdbm", "validate_inputs"]
-
-#: Allowed integer range of every rated key (DESIGN §6 encodings).
-RATING_RANGES: dict[str, tuple[int, int]] = {
-    **{k: (-3, 3) for k in BEHAVIOR_KEYS},
-    **{k: (-2, 2) for k in ATTENTION_KEYS},
-}
 
 NAN_TREATMENT = (
     "s_front NaN (no leader) -> p95 of the rated clips (scaled 1.0: 'no leader' = "

@@ -65,7 +65,13 @@ from typing import TypeVar
 import numpy as np
 import pandas as pd
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
+from analysis.keys import (
+    ATTENTION_KEYS,
+    BEHAVIOR_KEYS,
+    BEHAVIOR_RANGE,
+    RATING_KEYS,
+    RATING_RANGES,
+)
 from analysis.simulation.drivers import DRIVER_TYPES
 
 __all__ = [
@@ -78,11 +84,9 @@ __all__ = [
     "latent_style",
 ]
 
-#: The ten rated quantities in the survey's order: six behaviours, four attentions.
-RATING_KEYS: tuple[str, ...] = (*BEHAVIOR_KEYS, *ATTENTION_KEYS)
 STYLE_KEYS: tuple[str, str] = ("aggression", "erratic")
-_LOW = np.array([-3.0] * len(BEHAVIOR_KEYS) + [-2.0] * len(ATTENTION_KEYS))
-_HIGH = -_LOW
+_LOW = np.array([RATING_RANGES[k][0] for k in RATING_KEYS], dtype=float)
+_HIGH = np.array([RATING_RANGES[k][1] for k in RATING_KEYS], dtype=float)
 T = TypeVar("T")
 #: Columns of ``*.types.csv`` the model reads (and nothing else).
 TYPE_COLUMNS: tuple[str, ...] = (
@@ -297,7 +301,8 @@ def answer(
         check = None
         if instructed_value is not None:
             fail = rng.random() < model.inattentive_check_fail
-            others = [v for v in range(-3, 4) if v != instructed_value]
+            low, high = BEHAVIOR_RANGE  # the check is an agreement item
+            others = [v for v in range(low, high + 1) if v != instructed_value]
             check = int(rng.choice(others)) if fail else int(instructed_value)
         return ratings.astype(int), check
     bias = np.array(

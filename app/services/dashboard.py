@@ -9,8 +9,8 @@ from sqlalchemy import and_, func, select
 from sqlalchemy.orm import Session
 
 from analysis.errors import InputError
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.models import ATTENTION_RANGE, BEHAVIOR_RANGE, Clip, Participant, PlaybackEvent, Response
+from analysis.keys import ATTENTION_KEYS, ATTENTION_RANGE, BEHAVIOR_KEYS, BEHAVIOR_RANGE
+from app.models import Clip, Participant, PlaybackEvent, Response
 
 __all__ = ["DashboardStats", "clip_histograms", "dashboard_stats", "scale_of"]
 

@@ -5,7 +5,7 @@ One place for the text, so the HTML pages, the JSON API and the docs cannot drif
 
 from __future__ import annotations
 
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
+from analysis.keys import ATTENTION_KEYS, ATTENTION_RANGE, BEHAVIOR_KEYS, BEHAVIOR_RANGE
 
 __all__ = [
     "AGREEMENT_SCALE",
@@ -16,25 +16,32 @@ __all__ = [
     "label_of",
 ]
 
-#: 7-point agreement, code −3…3 (paper §IV; "nor" where the paper's typesetting says "or").
-AGREEMENT_SCALE: tuple[tuple[int, str], ...] = (
-    (-3, "Strongly disagree"),
-    (-2, "Disagree"),
-    (-1, "Somewhat disagree"),
-    (0, "Neither agree nor disagree"),
-    (1, "Somewhat agree"),
-    (2, "Agree"),
-    (3, "Strongly agree"),
+
+def _scale(bounds: tuple[int, int], labels: tuple[str, ...]) -> tuple[tuple[int, str], ...]:
+    """(code, label) pairs: the codes are the scale's (analysis.keys), one label each."""
+    low, high = bounds
+    return tuple(zip(range(low, high + 1), labels, strict=True))
+
+
+#: 7-point agreement, codes BEHAVIOR_RANGE = −3…3 (paper §IV; "nor" where the paper's
+#: typesetting says "or").
+AGREEMENT_SCALE: tuple[tuple[int, str], ...] = _scale(
+    BEHAVIOR_RANGE,
+    (
+        "Strongly disagree",
+        "Disagree",
+        "Somewhat disagree",
+        "Neither agree nor disagree",
+        "Somewhat agree",
+        "Agree",
+        "Strongly agree",
+    ),
 )
 
-#: 5-point attention, code −2…2: the paper names −2 "not at all", 0 "a moderate amount" and
-#: 2 "a lot"; the two steps between are the usual Likert amount labels.
-ATTENTION_SCALE: tuple[tuple[int, str], ...] = (
-    (-2, "Not at all"),
-    (-1, "A little"),
-    (0, "A moderate amount"),
-    (1, "Quite a bit"),
-    (2, "A lot"),
+#: 5-point attention, codes ATTENTION_RANGE = −2…2: the paper names −2 "not at all", 0 "a
+#: moderate amount" and 2 "a lot"; the two steps between are the usual Likert amount labels.
+ATTENTION_SCALE: tuple[tuple[int, str], ...] = _scale(
+    ATTENTION_RANGE, ("Not at all", "A little", "A moderate amount", "Quite a bit", "A lot")
 )
 
 #: Paper Table I-b0..b5: agreement with "The driver of the red car is <adjective>."

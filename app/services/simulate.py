@@ -30,8 +30,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.errors import RaterSimulationError
-from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
-from app.models import ATTENTION_RANGE, BEHAVIOR_RANGE
+from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS, RATING_KEYS, RATING_RANGES
 
 if TYPE_CHECKING:
     from analysis.simulation.perception import PerceptionModel
@@ -80,9 +79,10 @@ def model_ratings(features: pd.DataFrame, model: str = "paper-2018") -> pd.DataF
 
 
 def _to_scales(scores: np.ndarray) -> np.ndarray:
-    """Round to the nearest scale point and clip to −3…3 (first six) and −2…2 (last four)."""
-    low = np.array([BEHAVIOR_RANGE[0]] * 6 + [ATTENTION_RANGE[0]] * 4)
-    high = np.array([BEHAVIOR_RANGE[1]] * 6 + [ATTENTION_RANGE[1]] * 4)
+    """Round to the nearest scale point and clip to each key's scale (analysis.keys), the
+    columns in :data:`~analysis.keys.RATING_KEYS` order: −3…3 (first six), −2…2 (last four)."""
+    low = np.array([RATING_RANGES[k][0] for k in RATING_KEYS])
+    high = np.array([RATING_RANGES[k][1] for k in RATING_KEYS])
     return np.clip(np.rint(scores), low, high).astype(int)
 
 
