@@ -10,6 +10,13 @@
   any client or proxy in front of the server keeps one (the values are listed there).
 - **Open files**: the soft limit on open files is raised to the hard limit at start-up, so
   the connection count is bounded by the machine, not by a default of 1,024.
+- **The port**: the command binds the listening socket itself (:func:`listen_on`) before it
+  does any other work, and hands that socket to uvicorn (``Server.run(sockets=[sock])``).
+  A port another program holds is then a one-line error before anything starts, and no later
+  step (the demo's simulated raters, the study's client) can end up talking to that other
+  program: between the check and the serving there is no moment where the port is free.
+  (A bind-and-close check would leave one, and uvicorn's own bind failure is a log line
+  after the app has started up.)
 - **Workers**: ``--workers N`` uses uvicorn's own supervisor (it restarts a worker that dies
   and stops them all on SIGINT/SIGTERM). A master killed with SIGKILL cannot stop anything,
   so every worker also watches its parent (:func:`watch_master`) and shuts down when it is
@@ -22,9 +29,11 @@ timeouts and the body cap in front of these (docs/survey.md, "Deployment").
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import os
 import resource
+import socket
 from typing import Any
 
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
@@ -33,6 +42,7 @@ from app.heavy import watch_parent
 
 __all__ = [
     "KEEP_ALIVE_S",
+    "listen_on",
     "HeaderTimeoutProtocol",
     "MASTER_PID_ENV",
     "raise_open_file_limit",
@@ -142,16 +152,64 @@ def uvicorn_options(header_timeout_s: float) -> dict[str, Any]:
     }
 
 
-def serve(app: Any, *, host: str, port: int, workers: int, header_timeout_s: float) -> None:
-    """Run uvicorn: ``app`` itself with one worker, else the ``app.main:create_served_app``
-    factory in ``workers`` processes (each builds its app from the TDBM_* environment)."""
+def listen_on(host: str, port: int) -> socket.socket:
+    """A TCP socket bound to ``host:port`` and already listening, for :func:`serve`.
+
+    ``port`` 0 lets the system choose a free port (``sock.getsockname()[1]`` tells which).
+    ``SO_REUSEADDR`` as uvicorn sets it: a restart may reuse a port whose old connections are
+    still closing, but never one another program listens on. Listening at once (not only
+    binding) matters on Linux, where two sockets with that option may both bind a port until
+    one of them listens.
+
+    Raises
+    ------
+    OSError
+        ``errno.EADDRINUSE`` when another program holds the port; others for an address this
+        machine does not have or a port it may not use.
+    """
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(2048)  # uvicorn's default backlog; it listens again with its own
+    except OSError:
+        sock.close()
+        raise
+    sock.set_inheritable(True)  # --workers: the worker processes serve on it too
+    return sock
+
+
+def serve(
+    app: Any,
+    *,
+    sock: socket.socket,
+    workers: int,
+    header_timeout_s: float,
+) -> None:
+    """Run uvicorn on the listening socket ``sock`` (:func:`listen_on`): ``app`` itself with
+    one worker, else the ``app.main:create_served_app`` factory in ``workers`` processes (each
+    builds its app from the TDBM_* environment)."""
     import uvicorn
+    from uvicorn.config import STARTUP_FAILURE
+    from uvicorn.supervisors import Multiprocess
 
     raise_open_file_limit()
+    host, port = sock.getsockname()[:2]
     common: dict[str, Any] = {"host": host, "port": port, **uvicorn_options(header_timeout_s)}
     if workers > 1:
         os.environ[MASTER_PID_ENV] = str(os.getpid())
         os.environ["TDBM_HEADER_TIMEOUT_S"] = str(header_timeout_s)
-        uvicorn.run("app.main:create_served_app", factory=True, workers=workers, **common)
-    else:
-        uvicorn.run(app, **common)
+        config = uvicorn.Config(
+            "app.main:create_served_app", factory=True, workers=workers, **common
+        )
+        # What uvicorn.run does for workers, on our socket instead of one it binds itself.
+        with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how a server is stopped
+            Multiprocess(config, sockets=[sock]).run()
+        return
+    config = uvicorn.Config(app, **common)
+    server = uvicorn.Server(config)
+    with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how a server is stopped
+        server.run(sockets=[sock])
+    if not server.started:  # as uvicorn.run: a failed start-up is a failed command
+        raise SystemExit(STARTUP_FAILURE)

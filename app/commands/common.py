@@ -8,18 +8,22 @@ that needs them (``tests/app/test_cli_startup.py`` checks it).
 
 from __future__ import annotations
 
+import errno
 import subprocess
 import sys
 import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from typing import NoReturn, TypeVar
+from typing import TYPE_CHECKING, NoReturn, TypeVar
 
 import typer
 
 from analysis.errors import TdbmError
 
-__all__ = ["cli_errors", "fail", "progress", "wait_until_up"]
+if TYPE_CHECKING:
+    import socket
+
+__all__ = ["cli_errors", "fail", "listen_or_fail", "progress", "wait_until_up"]
 
 T = TypeVar("T")
 
@@ -39,6 +43,23 @@ def cli_errors() -> Iterator[None]:
     # the argument checks of the library that are not (yet) InputErrors.
     except (TdbmError, ValueError, FileNotFoundError, PermissionError) as exc:
         fail(str(exc))
+
+
+def listen_or_fail(host: str, port: int) -> socket.socket:
+    """The listening socket a server command will serve on (:func:`app.server.listen_on`), or
+    a one-line error and exit 1 when it cannot have it. Called before the command does any
+    other work, so a taken port costs nothing and nothing talks to the program holding it."""
+    from app.server import listen_on
+
+    try:
+        return listen_on(host, port)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            fail(f"port {port} is in use by another program: choose another with --port", code=1)
+        fail(
+            f"cannot listen on {host}:{port} ({exc.strerror or exc}): check --host and --port",
+            code=1,
+        )
 
 
 def progress(items: Iterable[T], *, total: int, description: str) -> Iterator[T]:

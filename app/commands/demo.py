@@ -5,7 +5,9 @@
 2. a dozen clips of diverse drivers rendered from it (finished clips are skipped on a rerun);
 3. the survey: the demo's own SQLite database (``demo_out/demo.db``, so simulated answers never
    mix with a real study's) migrated, the clips imported, the server started on 127.0.0.1:8000
-   with the admin token and survey link printed;
+   (``--host``, ``--port``) with the admin token and survey link printed. The port is taken
+   before step 1: when another program holds it the demo stops at once with one line, and the
+   simulated raters of step 4 can never reach another program;
 4. once the server answers, ``--raters`` simulated participants (default 20) take the survey
    over HTTP as a participant's page would, and the model is refitted (``POST /api/v1/fits``),
    so the dashboard opens with ratings and a fit. ``--raters 0`` leaves the study empty.
@@ -23,7 +25,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from app.commands.common import cli_errors, wait_until_up
+from app.commands.common import cli_errors, listen_or_fail, wait_until_up
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -113,21 +115,29 @@ def register(cli: typer.Typer) -> None:
         from app.db import upgrade
         from app.settings import get_settings
 
-        with cli_errors():
-            out.mkdir(parents=True, exist_ok=True)
-            (tracks,) = read_tracks(SAMPLE_TRAFFIC)
-            _features(tracks, out)
-            clips_dir = _render(tracks, out, clips, workers)
-        # The demo's own database and token, unless the environment names them.
-        os.environ.setdefault("TDBM_DATABASE_URL", f"sqlite:///{(out / 'demo.db').resolve()}")
-        os.environ.setdefault("TDBM_ADMIN_TOKEN", secrets.token_urlsafe(32))
-        get_settings.cache_clear()
-        if not serve:
-            upgrade(get_settings().database_url)
-            typer.echo("database migrated; not serving (--no-serve)")
-            return
-        if raters:
-            url = f"http://{host}:{port}"
-            token = os.environ["TDBM_ADMIN_TOKEN"]
-            threading.Thread(target=_rate_and_fit, args=(url, token, raters), daemon=True).start()
-        serve_demo(clips_dir, host=host, port=port)
+        # The port before anything else: a taken one is a one-line error now, not after the
+        # rendering, and the simulated raters below can only ever reach this demo's server.
+        sock = listen_or_fail(host, port) if serve else None
+        try:
+            with cli_errors():
+                out.mkdir(parents=True, exist_ok=True)
+                (tracks,) = read_tracks(SAMPLE_TRAFFIC)
+                _features(tracks, out)
+                clips_dir = _render(tracks, out, clips, workers)
+            # The demo's own database and token, unless the environment names them.
+            os.environ.setdefault("TDBM_DATABASE_URL", f"sqlite:///{(out / 'demo.db').resolve()}")
+            os.environ.setdefault("TDBM_ADMIN_TOKEN", secrets.token_urlsafe(32))
+            get_settings.cache_clear()
+            if not serve:
+                upgrade(get_settings().database_url)
+                typer.echo("database migrated; not serving (--no-serve)")
+                return
+            if raters:
+                url = f"http://{host}:{port}"
+                token = os.environ["TDBM_ADMIN_TOKEN"]
+                args = (url, token, raters)
+                threading.Thread(target=_rate_and_fit, args=args, daemon=True).start()
+            serve_demo(clips_dir, host=host, port=port, sock=sock)
+        finally:
+            if sock is not None:  # also when the rendering fails (serve_demo closes it too)
+                sock.close()

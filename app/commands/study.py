@@ -7,7 +7,9 @@
 2. **diverse clips** of it (:func:`renderer.clips.render_clips`, ``select="diverse"``), each
    carrying the paper's and the extended features in its manifest;
 3. **the survey server**, ``tdbm serve`` in its own process on its own SQLite database
-   (``DIR/study.db``) with the clips imported at start-up;
+   (``DIR/study.db``) with the clips imported at start-up, serving on the port the command
+   took before step 1 (``--port``, default any free one) and handed over as an open socket, so
+   a port in use stops the study at once and no other program can take it meanwhile;
 4. **style-perceiving raters** over HTTP (:func:`app.services.simulate.simulate_raters` with
    ``answer_from="type"``): answers come from each clip target's SUMO type and parameters
    through the perception model (:mod:`analysis.simulation.perception`), never from features;
@@ -38,18 +40,12 @@ from typing import Annotated, Any
 
 import typer
 
-from app.commands.common import cli_errors, fail, wait_until_up
+from app.commands.common import cli_errors, fail, listen_or_fail, wait_until_up
 
 __all__ = ["register", "FIT_FILES"]
 
 #: Feature set -> file the study writes its fit to.
 FIT_FILES = {"paper": "fit_paper.json", "extended": "fit_extended.json"}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 #: Rate twins of the integral features: over clips of one length each is the other times a
@@ -119,8 +115,13 @@ def run_study(
     n_boot: int,
     seed: int,
     render_workers: int | None,
+    sock: socket.socket,
 ) -> dict[str, Any]:
-    """Run the simulated study into ``out`` (module docstring); returns ``study.json``'s dict."""
+    """Run the simulated study into ``out`` (module docstring); returns ``study.json``'s dict.
+
+    ``sock`` is the listening socket the server process serves on (it inherits it), taken by
+    the command before any work: the port is this study's from then on, so the raters can
+    only reach this study's server."""
     import httpx
 
     from analysis.simulation import (
@@ -166,7 +167,7 @@ def run_study(
         (out / "study.db").unlink()  # a rerun starts a fresh study, never mixes two
     upgrade(db_url)
     token = secrets.token_urlsafe(32)
-    port = _free_port()
+    port = int(sock.getsockname()[1])
     url = f"http://127.0.0.1:{port}"
     env = {
         **os.environ,
@@ -182,12 +183,18 @@ def run_study(
         "TDBM_CREATE_LIMIT": "100000/minute",
     }
     log = (out / "server.log").open("wb")
+    fd = sock.fileno()
     server = subprocess.Popen(
-        [sys.executable, "-c", "from app.cli import main; main()", "serve", "--port", str(port)],
+        [
+            sys.executable, "-c", "from app.cli import main; main()",
+            "serve", "--port", str(port), "--socket-fd", str(fd),
+        ],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=log,
-    )
+        pass_fds=(fd,),
+    )  # fmt: skip
+    sock.close()  # the server process holds the port now
     try:
         if not wait_until_up(url, timeout_s=120.0, process=server):
             if server.poll() is not None:
@@ -309,12 +316,18 @@ def register(cli: typer.Typer) -> None:
         n_boot: Annotated[int, typer.Option(min=0, help="Bootstrap replicates per fit.")] = 200,
         seed: Annotated[int, typer.Option(help="Seed of traffic, clips and raters.")] = 0,
         workers: Annotated[int | None, typer.Option(help="Render processes.")] = None,
+        port: Annotated[
+            int,
+            typer.Option(min=0, max=65535, help="Port of the study's server (0: any free one)."),
+        ] = 0,
     ) -> None:
         """Simulate a whole study: traffic, clips, server, style-perceiving raters, two fits."""
         from analysis.simulation import SimulationError as TrafficError
         from app.services.simulate import RaterSimulationError as RaterError
 
-        with cli_errors():
+        # The port before the traffic and the clips: a taken one stops the study at once.
+        sock = listen_or_fail("127.0.0.1", port)
+        with sock, cli_errors():
             try:
                 done = run_study(
                     out,
@@ -329,6 +342,7 @@ def register(cli: typer.Typer) -> None:
                     n_boot=n_boot,
                     seed=seed,
                     render_workers=workers,
+                    sock=sock,
                 )
             except (TrafficError, RaterError) as exc:
                 fail(f"study: {exc}", code=1)

@@ -7,13 +7,14 @@ admin token and the survey link, serve on 127.0.0.1:8000.
 from __future__ import annotations
 
 import secrets
+import socket
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
 
-from app.commands.common import fail
+from app.commands.common import fail, listen_or_fail
 
 if TYPE_CHECKING:
     from app.settings import Settings
@@ -31,40 +32,62 @@ def _build_app(settings: Settings, *, prewarm: bool = False):  # type: ignore[no
         fail(str(exc), code=1)
 
 
-def _run(settings: Settings, host: str, port: int, workers: int = 1) -> None:
+def _run(
+    settings: Settings,
+    host: str,
+    port: int,
+    workers: int = 1,
+    *,
+    sock: socket.socket | None = None,
+) -> None:
+    """Serve on ``sock`` when the caller holds the port already, else on ``host:port``."""
     from app.server import serve
     from app.services.clips import ManifestError
 
-    app = _build_app(settings, prewarm=workers == 1)  # also checks the set-up, clearly
-    if settings.clips_dir is not None:
-        # Import here first so a bad manifest is a one-line error, not a start-up traceback
-        # from uvicorn; the app's own start-up import then finds every clip unchanged.
-        from app.services.clips import import_manifest
-
-        try:
-            with app.state.sessionmaker() as session:
-                report = import_manifest(session, settings.clips_dir / "manifest.json")
-        except ManifestError as exc:
-            fail(str(exc), code=1)
-        finally:
-            app.state.engine.dispose()
-        typer.echo(f"{report.manifest}: {report.total} clips ({report.added} new)")
     try:
-        # With several workers each process builds its own app from the TDBM_* environment;
-        # the app is stateless behind the database, so they share nothing else (DESIGN §9).
-        serve(
-            app, host=host, port=port, workers=workers, header_timeout_s=settings.header_timeout_s
-        )
-    except ManifestError as exc:  # raised from the start-up import of TDBM_CLIPS_DIR
-        fail(str(exc), code=1)
+        app = _build_app(settings, prewarm=workers == 1)  # also checks the set-up, clearly
+        # Then the port, before the clips or anything that prints: a taken one is the only line.
+        sock = sock if sock is not None else listen_or_fail(host, port)
+        if settings.clips_dir is not None:
+            # Import here first so a bad manifest is a one-line error, not a start-up traceback
+            # from uvicorn; the app's own start-up import then finds every clip unchanged.
+            from app.services.clips import import_manifest
+
+            try:
+                with app.state.sessionmaker() as session:
+                    report = import_manifest(session, settings.clips_dir / "manifest.json")
+            except ManifestError as exc:
+                fail(str(exc), code=1)
+            finally:
+                app.state.engine.dispose()
+            typer.echo(f"{report.manifest}: {report.total} clips ({report.added} new)")
+        try:
+            # With several workers each process builds its own app from the TDBM_* environment;
+            # the app is stateless behind the database, so they share nothing else (DESIGN §9).
+            serve(app, sock=sock, workers=workers, header_timeout_s=settings.header_timeout_s)
+        except ManifestError as exc:  # raised from the start-up import of TDBM_CLIPS_DIR
+            fail(str(exc), code=1)
+    finally:
+        # Closed whichever way this ends (a failed check, Ctrl-C), the caller's socket too.
+        if sock is not None:
+            sock.close()
 
 
-def serve_demo(clips_dir: Path | None, host: str = "127.0.0.1", port: int = 8000) -> None:
+def serve_demo(
+    clips_dir: Path | None,
+    host: str = "127.0.0.1",
+    port: int = 8000,
+    *,
+    sock: socket.socket | None = None,
+) -> None:
     """Migrate the (default SQLite) database, import ``clips_dir``, print links, serve.
 
     Uses the environment's settings with demo mode on; an admin token is generated unless
-    ``TDBM_ADMIN_TOKEN`` is set. Blocks until the server is stopped (Ctrl-C).
+    ``TDBM_ADMIN_TOKEN`` is set. Serves on ``sock`` when the caller took the port already
+    (``tdbm demo`` does, before its long work), else on ``host:port``. Blocks until the server
+    is stopped (Ctrl-C).
     """
+
     from app.db import redact_url, upgrade
     from app.settings import get_settings
 
@@ -90,7 +113,7 @@ def serve_demo(clips_dir: Path | None, host: str = "127.0.0.1", port: int = 8000
         f"  admin token:  {token}\n"
         f"  API docs:     http://{shown}:{port}/docs\n"
     )
-    _run(settings, host, port)
+    _run(settings, host, port, sock=sock)
 
 
 def _secret(value: str):  # type: ignore[no-untyped-def]
@@ -116,11 +139,19 @@ def register(cli: typer.Typer) -> None:
             "TDBM_MAX_CONCURRENT_REQUESTS connections). They stop when the master does, "
             "even if it is killed.",
         ),
+        socket_fd: int | None = typer.Option(
+            None,
+            hidden=True,
+            help="Serve on this inherited listening socket instead of binding --host/--port "
+            "(tdbm study: it holds the port from its check to the serving, so no other "
+            "program can take it in between).",
+        ),
     ) -> None:
         """Serve the survey, dashboard and REST API (settings from TDBM_* variables)."""
         from app.settings import get_settings
 
-        _run(get_settings(), host, port, workers)
+        sock = None if socket_fd is None else socket.socket(fileno=socket_fd)
+        _run(get_settings(), host, port, workers, sock=sock)
 
     @db.command("upgrade")
     def db_upgrade(
