@@ -246,8 +246,9 @@ def register(cli: typer.Typer) -> None:
         situation: Annotated[
             str,
             typer.Option(
-                help="a (lane switcher), b (tailgater), c (dense, braking leader), "
-                "d (cut-in), stress (attacks on the safety layer), comma-separated, or all"
+                help="a (lane switcher), b (tailgater), c (dense, brake checker), "
+                "d (cutter), e (free traffic), a-scripted..d-scripted (the scripted transfer "
+                "test), stress (attacks on the safety layer), comma-separated, or all"
             ),  # fmt: skip
         ] = "all",
         policy: Annotated[

@@ -30,8 +30,9 @@ def _episodes(tmp_path: Path) -> pd.DataFrame:
             ("tdbm-oracle", 2.0 + seed, 28.0),
         ):
             rows.append({"situation": "b", "policy": policy, "seed": seed,
-                         "exposure_high_risk_s": e, "collisions": 0.0, "mean_speed_mps": v,
-                         "config_key": "k"})  # fmt: skip
+                         "exposure_high_risk_s": e, "exposure_all_s": 2.0 * e,
+                         "collisions": 0.0, "collisions_ego_at_fault": 0.0,
+                         "mean_speed_mps": v, "config_key": "k"})  # fmt: skip
     path = tmp_path / "episodes.csv"
     pd.DataFrame(rows).sample(frac=1.0, random_state=1).to_csv(path, index=False)  # any order
     return read_episodes(path)
@@ -73,18 +74,41 @@ def test_means_intervals_and_paired_differences(tmp_path: Path) -> None:
 
 def test_targets_say_met_or_not_with_the_numbers(tmp_path: Path) -> None:
     s = summarise(_episodes(tmp_path), n_boot=1000, seed=0)
+    s["identification"] = {
+        "b": {"auc_by_history_s": {"5": {"auc": 0.84, "low": 0.8, "high": 0.88}}}
+    }
     t = {(x["situation"], x["target"]): x for x in targets(s)}
+    auc = t[("b", "online AUC >= 0.85 at 5 s of history")]
+    assert not auc["met"] and auc["value"] == 0.84 and auc["ci"] == [0.8, 0.88]
     vs_auto = t[("b", "exposure -50% vs autonovi, CI excludes 0")]
     assert vs_auto["met"] and vs_auto["value"] == pytest.approx(8.5 / 23.5 - 1)
+    assert vs_auto["applies"]  # the oracle halves AutonoVi's exposure: 5.5 against 23.5
     vs_blind = t[("b", "exposure -50% vs tdbm-blind, CI excludes 0")]
     assert not vs_blind["met"]  # -37 %: not half
-    assert t[("b", "0 collisions")]["met"]
+    assert vs_blind["applies"]  # the oracle gets there: 5.5 against 13.5 is -59 %
+    assert t[("b", "0 ego-at-fault collisions")]["met"]
     speed = t[("b", "mean speed loss <= 5% vs autonovi")]
     assert speed["met"] and speed["value"] == pytest.approx(27 / 28 - 1)
     assert t[("b", "recovers >= 70% of oracle's reduction vs autonovi")]["met"]  # 83 %
     assert not t[("b", "recovers >= 70% of oracle's reduction vs tdbm-blind")]["met"]  # 62 %
+    # exposure_all_s is twice the high-risk exposure here: online - blind = 2 x (-5) = -10
+    everyone = t[("b", "exposure_all_s no worse than tdbm-blind")]
+    assert everyone["met"] and everyone["value"] == pytest.approx(-10.0)
     md = summary_markdown(s)
     assert "| b | tdbm-online − tdbm-blind |" in md and "NOT met" in md
+    # where the oracle does not halve the reference either, the target does not apply
+    for c in s["paired"]:
+        if (c["policy"], c["reference"], c["metric"]) == (
+            "tdbm-oracle",
+            "tdbm-blind",
+            "exposure_high_risk_s",
+        ):
+            c["rel"] = -0.4
+    t = {(x["situation"], x["target"]): x for x in targets(s)}
+    assert not t[("b", "exposure -50% vs tdbm-blind, CI excludes 0")]["applies"]
+    assert "does not apply" in summary_markdown(s)
+    assert "**Paired differences of exposure_all_s**" in md
+    assert "| b | 0.84 [0.80, 0.88] |" in md  # the identification table
 
 
 def test_summary_is_reproducible_and_order_free(tmp_path: Path) -> None:

@@ -78,28 +78,8 @@ def summary_markdown(summary: dict[str, Any], *, header: str = "") -> str:
                 continue
             lines.append(f"| {row[0]} | {n} | " + " | ".join(row[1:]) + " |")
         lines.append("")
-    lines.append(
-        "**Paired differences of exposure_high_risk_s** (policy − reference over the same "
-        "seeds: mean [95 % CI]; relative change of the means [95 % CI])\n"
-    )
-    lines.append("| situation | comparison | measures | n | difference [s] | relative change |")
-    lines.append("|---|---|---|---|---|---|")
-    for sit in sits:
-        for p, ref, what in PAIRS:
-            c = paired.get((sit, p, ref, "exposure_high_risk_s"))
-            if c is None:
-                continue
-            rel = (
-                f"{_f(100 * c['rel'], 0)} % [{_f(100 * c['rel_low'], 0)}, "
-                f"{_f(100 * c['rel_high'], 0)}]"
-                if np.isfinite(c["rel"])
-                else "—"
-            )
-            lines.append(
-                f"| {sit} | {p} − {ref} | {what} | {c['n']} | {_f(c['diff'], 2)} "
-                f"[{_f(c['diff_low'], 2)}, {_f(c['diff_high'], 2)}] | {rel} |"
-            )
-    lines.append("")
+    for metric in ("exposure_high_risk_s", "exposure_all_s"):
+        lines.extend(_paired_lines(paired, sits, metric))
     if summary["oracle_recovery"]:
         lines.append(
             "**Share of the oracle's exposure reduction that tdbm-online achieves** "
@@ -124,16 +104,83 @@ def summary_markdown(summary: dict[str, Any], *, header: str = "") -> str:
             vals.append("—" if e is None else f"{e['seeds_exposed']}/{e['n']}")
         lines.append(f"| {sit} | " + " | ".join(vals) + " |")
     lines.append("")
+    lines.extend(_identification_lines(summary.get("identification", {})))
     tg = targets(summary)
     if tg:
-        lines.append("**Targets of issue #11 (tdbm-online)**\n")
+        lines.append("**Targets (tdbm-online)**\n")
         lines.append("| situation | target | value | met |")
         lines.append("|---|---|---|---|")
         for t in tg:
-            v = t["value"]
-            # collisions are a count; the others are relative changes or shares
-            shown = _f(v, 0) if t["target"] == "0 collisions" else _f(100 * v, 1) + " %"
-            lines.append(f"| {t['situation']} | {t['target']} | {shown} | "
-                         f"{'met' if t['met'] else 'NOT met'} |")  # fmt: skip
+            verdict = "met" if t["met"] else "NOT met"
+            if not t.get("applies", True):
+                verdict += " (does not apply: the oracle does not halve it either)"
+            lines.append(f"| {t['situation']} | {t['target']} | {_target_value(t)} | {verdict} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _paired_lines(
+    paired: dict[tuple[str, str, str, str], dict[str, Any]], sits: list[str], metric: str
+) -> list[str]:
+    """The table of :data:`PAIRS` for one metric: paired difference and relative change."""
+    lines = [
+        f"**Paired differences of {metric}** (policy − reference over the same "
+        "seeds: mean [95 % CI]; relative change of the means [95 % CI])\n",
+        "| situation | comparison | measures | n | difference [s] | relative change |",
+        "|---|---|---|---|---|---|",
+    ]
+    for sit in sits:
+        for p, ref, what in PAIRS:
+            c = paired.get((sit, p, ref, metric))
+            if c is None:
+                continue
+            rel = (
+                f"{_f(100 * c['rel'], 0)} % [{_f(100 * c['rel_low'], 0)}, "
+                f"{_f(100 * c['rel_high'], 0)}]"
+                if np.isfinite(c["rel"])
+                else "—"
+            )
+            lines.append(
+                f"| {sit} | {p} − {ref} | {what} | {c['n']} | {_f(c['diff'], 2)} "
+                f"[{_f(c['diff_low'], 2)}, {_f(c['diff_high'], 2)}] | {rel} |"
+            )
+    lines.append("")
+    return lines
+
+
+def _target_value(t: dict[str, Any]) -> str:
+    """A target's number as the table shows it: a count, an AUC, seconds or a percentage."""
+    v, name = t["value"], t["target"]
+    if "collisions" in name:
+        return _f(v, 0)
+    ci = t.get("ci")
+    if "AUC" in name:
+        return f"{_f(v, 2)}" + (f" [{_f(ci[0], 2)}, {_f(ci[1], 2)}]" if ci else "")
+    if "exposure_all_s" in name:
+        return f"{_f(v, 2)} s" + (f" [{_f(ci[0], 2)}, {_f(ci[1], 2)}]" if ci else "")
+    return _f(100 * v, 1) + " %"
+
+
+def _identification_lines(ident: dict[str, Any]) -> list[str]:
+    """The AUC of ρ (high-risk type against the others) by history, per situation."""
+    rows = {k: v for k, v in ident.items() if "auc_by_history_s" in v}
+    if not rows:
+        return []
+    hist = list(next(iter(rows.values()))["auc_by_history_s"])
+    lines = [
+        "**Identification online** (AUC of ρ, high-risk type against the others, in the "
+        "tdbm-blind episodes, by seconds of history [95 % CI over episodes])\n",
+        "| situation | " + " | ".join(f"{h} s" for h in hist) + " |",
+        "|---" * (len(hist) + 1) + "|",
+    ]
+    for sit, v in sorted(rows.items()):
+        cells = []
+        for h in hist:
+            a = v["auc_by_history_s"].get(h, {})
+            cells.append(f"{_f(a.get('auc'), 2)} [{_f(a.get('low'), 2)}, {_f(a.get('high'), 2)}]")
+        lines.append(f"| {sit} | " + " | ".join(cells) + " |")
+    off = ident.get("offline_clips", {}).get("clip_auc")
+    if off is not None:
+        lines.append(f"\nOffline, on the study's own clips (in sample): AUC {_f(off, 3)}.")
+    lines.append("")
+    return lines

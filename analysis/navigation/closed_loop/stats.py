@@ -27,6 +27,8 @@ import pandas as pd
 __all__ = [
     "REFERENCES",
     "SUMMARY_METRICS",
+    "TARGET_AUC",
+    "TARGET_HISTORY_S",
     "bootstrap_mean",
     "bootstrap_paired",
     "summarise",
@@ -255,27 +257,73 @@ def _pair(summary: dict[str, Any], sit: str, p: str, ref: str, m: str) -> dict[s
     return None
 
 
+#: Least online AUC of the risk weight at :data:`TARGET_HISTORY_S` of history.
+TARGET_AUC = 0.85
+#: The history [s] at which the AUC target is read (a key of ``auc_by_history_s``).
+TARGET_HISTORY_S = "5"
+
+
+def _halves(pr: dict[str, Any] | None) -> bool:
+    """A paired exposure comparison that halves the reference's mean, its interval below 0."""
+    return pr is not None and bool(pr["rel"] <= -0.5 and pr["diff_high"] < 0)
+
+
 def targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
-    """Issue #11's targets per situation, each met or not, with the numbers (no goalposts
-    moved: ≥ 50 % less exposure than both references with the paired interval excluding 0,
-    0 collisions, ≤ 5 % mean-speed loss, ≥ 70 % of the oracle's reduction)."""
+    """The closed loop's targets for ``tdbm-online`` per situation, each met or not, with the
+    numbers (docs/navigation.md, "Targets"; written down before the held-out run):
+
+    - online AUC of ``ρ`` >= 0.85 at 5 s of history (``summary["identification"]``);
+    - exposure to high-risk drivers <= 50 % of AutonoVi's and of blind's, the paired interval
+      excluding 0; the target applies only where the oracle itself gets there
+      (``applies`` False otherwise: the scene leaves identification nothing to halve);
+    - >= 70 % of the oracle's reduction, against either reference;
+    - ``exposure_all_s`` no worse than blind's (mean paired difference <= 0);
+    - 0 ego-at-fault collisions;
+    - mean speed loss <= 5 % against either reference.
+    """
     out: list[dict[str, Any]] = []
     sits = sorted({c["situation"] for c in summary["cells"]})
+    ident = summary.get("identification", {})
     for sit in sits:
+        row = ident.get(sit, {}).get("auc_by_history_s", {}).get(TARGET_HISTORY_S)
+        if row is not None:
+            auc = row["auc"]
+            out.append(
+                {"situation": sit, "target": f"online AUC >= {TARGET_AUC} at "
+                 f"{TARGET_HISTORY_S} s of history", "value": auc,
+                 "ci": [row["low"], row["high"]],
+                 "met": bool(auc is not None and np.isfinite(auc) and auc >= TARGET_AUC)}
+            )  # fmt: skip
         for ref in REFERENCES:
             pr = _pair(summary, sit, "tdbm-online", ref, "exposure_high_risk_s")
             if pr is None:
                 continue
-            met = bool(pr["rel"] <= -0.5 and pr["diff_high"] < 0)
+            oracle = _pair(summary, sit, "tdbm-oracle", ref, "exposure_high_risk_s")
             out.append(
                 {"situation": sit, "target": f"exposure -50% vs {ref}, CI excludes 0",
-                 "value": pr["rel"], "ci": [pr["diff_low"], pr["diff_high"]], "met": met}
+                 "value": pr["rel"], "ci": [pr["diff_low"], pr["diff_high"]],
+                 "met": _halves(pr), "applies": oracle is None or _halves(oracle)}
             )  # fmt: skip
-        col = _cell(summary, sit, "tdbm-online", "collisions")
+        for rec in summary["oracle_recovery"]:
+            if rec["situation"] == sit:
+                v = rec["recovery"]
+                out.append(
+                    {"situation": sit, "target": f"recovers >= 70% of oracle's reduction vs "
+                     f"{rec['reference']}", "value": v, "ci": [rec["ci_low"], rec["ci_high"]],
+                     "met": bool(np.isfinite(v) and v >= 0.7)}
+                )  # fmt: skip
+        pa = _pair(summary, sit, "tdbm-online", "tdbm-blind", "exposure_all_s")
+        if pa is not None:
+            out.append(
+                {"situation": sit, "target": "exposure_all_s no worse than tdbm-blind",
+                 "value": pa["diff"], "ci": [pa["diff_low"], pa["diff_high"]],
+                 "met": bool(pa["diff"] <= 0)}
+            )  # fmt: skip
+        col = _cell(summary, sit, "tdbm-online", "collisions_ego_at_fault")
         if col is not None:
             out.append(
-                {"situation": sit, "target": "0 collisions", "value": col["mean"] * col["n"],
-                 "met": bool(col["mean"] == 0)}
+                {"situation": sit, "target": "0 ego-at-fault collisions",
+                 "value": col["mean"] * col["n"], "met": bool(col["mean"] == 0)}
             )  # fmt: skip
         for ref in REFERENCES:
             sp = _pair(summary, sit, "tdbm-online", ref, "mean_speed_mps")
@@ -283,12 +331,5 @@ def targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
                 out.append(
                     {"situation": sit, "target": f"mean speed loss <= 5% vs {ref}",
                      "value": sp["rel"], "met": bool(sp["rel"] >= -0.05)}
-                )  # fmt: skip
-        for rec in summary["oracle_recovery"]:
-            if rec["situation"] == sit:
-                v = rec["recovery"]
-                out.append(
-                    {"situation": sit, "target": f"recovers >= 70% of oracle's reduction vs "
-                     f"{rec['reference']}", "value": v, "met": bool(np.isfinite(v) and v >= 0.7)}
                 )  # fmt: skip
     return out
