@@ -91,6 +91,7 @@ def run_navigation(
         read_identification,
         releases_of,
         run_episodes,
+        stamp_model,
     )
     from analysis.navigation.closed_loop.stats import summarise, targets
     from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, load_tuned
@@ -128,6 +129,7 @@ def run_navigation(
         for k in seeds
     ]
     out.mkdir(parents=True, exist_ok=True)
+    stamp_model(out, fit, model, policies)
     episodes = run_episodes(
         configs, fit=fit, workers=workers, out_csv=out / "episodes.csv",
         progress=_printer(len(configs)), scheduler=scheduler,

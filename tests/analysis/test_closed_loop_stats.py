@@ -129,3 +129,23 @@ def test_bootstrap_helpers() -> None:
         bootstrap_paired(np.zeros(2), np.zeros(3), n_boot=10, rng=rng)
     with pytest.raises(ValueError, match="lack column"):
         summarise(pd.DataFrame({"policy": ["a"]}))
+
+
+def test_a_results_folder_keeps_to_one_model(tmp_path: Path) -> None:
+    """Rows are resumed by config_key, which holds no model: the folder's stamp refuses a
+    run of another model that would mix its online, oracle and identification rows."""
+    from dataclasses import replace
+
+    from analysis.errors import InputError
+    from analysis.mapping import LinearMap, paper_2018
+    from analysis.navigation.closed_loop.runner import fit_digest, stamp_model
+
+    one = paper_2018()
+    other = replace(one, s_tdbm=LinearMap(("v_avg",), ("s_tdbm",), np.array([[-1.0, 0.0]])))
+    assert fit_digest(one) == fit_digest(paper_2018()) != fit_digest(other)
+    stamp_model(tmp_path, one, "paper-2018", ["tdbm-online"])
+    assert (tmp_path / "model.json").exists()
+    stamp_model(tmp_path, paper_2018(), "paper-2018", ["tdbm-online"])  # the same model: fine
+    stamp_model(tmp_path, other, "other.json", ["autonovi"])  # AutonoVi's rows use no model
+    with pytest.raises(InputError, match=r"another model \('paper-2018'.*use a new --out"):
+        stamp_model(tmp_path, other, "other.json", ["autonovi", "tdbm-blind"])

@@ -38,13 +38,16 @@ if TYPE_CHECKING:
     from analysis.mapping import Fit
 
 __all__ = [
+    "MODEL_POLICIES",
     "ORDER",
     "check_same_release",
     "episode_row",
+    "fit_digest",
     "read_episodes",
     "read_identification",
     "releases_of",
     "run_episodes",
+    "stamp_model",
 ]
 
 #: Where a row carries its episode's identification rows (written to ``identification.csv``
@@ -118,6 +121,54 @@ def _run_on_dask(
         futures = client.map(_run_one, list(todo), fit=shared_fit, pure=False)
         for future in as_completed(futures):
             finished(future.result())
+
+
+#: Policies whose rows depend on the model: the online and oracle scores, and the blind
+#: policy's identification rows (its driving does not use the model).
+MODEL_POLICIES: frozenset[str] = frozenset({"tdbm-blind", "tdbm-online", "tdbm-oracle"})
+
+
+def fit_digest(fit: Fit) -> str:
+    """A sha256 of the fit's JSON form: the identity of a model across files and runs."""
+    import hashlib
+    import json
+
+    text = json.dumps(fit.to_dict(), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def stamp_model(out_dir: Path, fit: Fit, spec: str, policies: Sequence[str]) -> None:
+    """Record which model a results folder's model-dependent rows came from (``model.json``),
+    and refuse to add rows of another model to it.
+
+    A row's ``config_key`` holds every setting of its episode but not the model (the model is
+    an argument of the run, not of an episode), so without this check a rerun with another
+    ``--model`` would resume past the online and oracle rows of the first model and report
+    them as the second's.
+
+    Raises
+    ------
+    InputError
+        When the folder's stamp names another model and this run has a policy of
+        :data:`MODEL_POLICIES`.
+    """
+    import json
+
+    if not MODEL_POLICIES & set(policies):
+        return
+    path = Path(out_dir) / "model.json"
+    digest = fit_digest(fit)
+    if path.exists():
+        before = json.loads(path.read_text())
+        if before.get("sha256") != digest:
+            raise InputError(
+                f"{out_dir} holds results of another model ({before.get('model')!r}, sha256 "
+                f"{str(before.get('sha256'))[:12]}…) and --model {spec!r} is a different one: "
+                "its online, oracle and identification rows would be mixed; use a new --out"
+            )
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"model": spec, "sha256": digest}, indent=1) + "\n")
 
 
 def identification_path(out_csv: Path) -> Path:
