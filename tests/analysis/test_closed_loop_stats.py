@@ -91,6 +91,7 @@ def test_targets_say_met_or_not_with_the_numbers(tmp_path: Path) -> None:
     assert speed["met"] and speed["value"] == pytest.approx(27 / 28 - 1)
     assert t[("b", "recovers >= 70% of oracle's reduction vs autonovi")]["met"]  # 83 %
     assert not t[("b", "recovers >= 70% of oracle's reduction vs tdbm-blind")]["met"]  # 62 %
+    assert t[("b", "recovers >= 70% of oracle's reduction vs tdbm-blind")]["applies"]
     # exposure_all_s is twice the high-risk exposure here: online - blind = 2 x (-5) = -10
     everyone = t[("b", "exposure_all_s no worse than tdbm-blind")]
     assert everyone["met"] and everyone["value"] == pytest.approx(-10.0)
@@ -107,6 +108,10 @@ def test_targets_say_met_or_not_with_the_numbers(tmp_path: Path) -> None:
     t = {(x["situation"], x["target"]): x for x in targets(s)}
     assert not t[("b", "exposure -50% vs tdbm-blind, CI excludes 0")]["applies"]
     assert "does not apply" in summary_markdown(s)
+    # where the oracle does not lower the exposure there is no reduction to recover
+    s["oracle_recovery"][0]["recovery"] = float("nan")
+    rec = [x for x in targets(s) if x["target"].startswith("recovers")]
+    assert not rec[0]["met"] and not rec[0]["applies"]
     assert "**Paired differences of exposure_all_s**" in md
     assert "| b | 0.84 [0.80, 0.88] |" in md  # the identification table
 

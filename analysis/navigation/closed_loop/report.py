@@ -113,7 +113,7 @@ def summary_markdown(summary: dict[str, Any], *, header: str = "") -> str:
         for t in tg:
             verdict = "met" if t["met"] else "NOT met"
             if not t.get("applies", True):
-                verdict += " (does not apply: the oracle does not halve it either)"
+                verdict += " (does not apply: the oracle does not get there either)"
             lines.append(f"| {t['situation']} | {t['target']} | {_target_value(t)} | {verdict} |")
         lines.append("")
     return "\n".join(lines)

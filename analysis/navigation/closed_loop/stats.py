@@ -276,7 +276,8 @@ def targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
     - exposure to high-risk drivers <= 50 % of AutonoVi's and of blind's, the paired interval
       excluding 0; the target applies only where the oracle itself gets there
       (``applies`` False otherwise: the scene leaves identification nothing to halve);
-    - >= 70 % of the oracle's reduction, against either reference;
+    - >= 70 % of the oracle's reduction, against either reference (``applies`` False where
+      the oracle does not lower the reference's exposure: there is no reduction to recover);
     - ``exposure_all_s`` no worse than blind's (mean paired difference <= 0);
     - 0 ego-at-fault collisions;
     - mean speed loss <= 5 % against either reference.
@@ -310,7 +311,7 @@ def targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
                 out.append(
                     {"situation": sit, "target": f"recovers >= 70% of oracle's reduction vs "
                      f"{rec['reference']}", "value": v, "ci": [rec["ci_low"], rec["ci_high"]],
-                     "met": bool(np.isfinite(v) and v >= 0.7)}
+                     "met": bool(np.isfinite(v) and v >= 0.7), "applies": bool(np.isfinite(v))}
                 )  # fmt: skip
         pa = _pair(summary, sit, "tdbm-online", "tdbm-blind", "exposure_all_s")
         if pa is not None:
