@@ -181,6 +181,10 @@ def run_study(
         # Every simulated rater arrives from 127.0.0.1: the per-address creation limit, meant
         # for strangers behind one address, would only slow the study down.
         "TDBM_CREATE_LIMIT": "100000/minute",
+        # The study's own server runs one fit at a time for its one client. The 120 s cap on a
+        # heavy request protects a shared server; here it only failed the study (503) when the
+        # extended fit took longer on a machine busy with other simulations.
+        "TDBM_HEAVY_TIMEOUT_S": "3600",
     }
     log = (out / "server.log").open("wb")
     fd = sock.fileno()
