@@ -91,7 +91,6 @@ def run_navigation(
         read_identification,
         releases_of,
         run_episodes,
-        stamp_model,
     )
     from analysis.navigation.closed_loop.stats import summarise, targets
     from analysis.navigation.closed_loop.tuning import DEFAULT_TUNED_PATH, load_tuned
@@ -129,10 +128,9 @@ def run_navigation(
         for k in seeds
     ]
     out.mkdir(parents=True, exist_ok=True)
-    stamp_model(out, fit, model, policies)
     episodes = run_episodes(
         configs, fit=fit, workers=workers, out_csv=out / "episodes.csv",
-        progress=_printer(len(configs)), scheduler=scheduler,
+        progress=_printer(len(configs)), scheduler=scheduler, model=model,
     )  # fmt: skip
     failures = list(episodes.attrs.get("failures", []))
     for f in failures:

@@ -22,6 +22,8 @@ are two simulations, and a table mixing them would differ silently from either.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -130,9 +132,6 @@ MODEL_POLICIES: frozenset[str] = frozenset({"tdbm-blind", "tdbm-online", "tdbm-o
 
 def fit_digest(fit: Fit) -> str:
     """A sha256 of the fit's JSON form: the identity of a model across files and runs."""
-    import hashlib
-    import json
-
     text = json.dumps(fit.to_dict(), sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -144,7 +143,8 @@ def stamp_model(out_dir: Path, fit: Fit, spec: str, policies: Sequence[str]) -> 
     A row's ``config_key`` holds every setting of its episode but not the model (the model is
     an argument of the run, not of an episode), so without this check a rerun with another
     ``--model`` would resume past the online and oracle rows of the first model and report
-    them as the second's.
+    them as the second's. :func:`run_episodes` stamps the folder of every results file it
+    resumes (the evaluation's ``episodes.csv`` and the tuning's ``tuning_episodes.csv``).
 
     Raises
     ------
@@ -152,8 +152,6 @@ def stamp_model(out_dir: Path, fit: Fit, spec: str, policies: Sequence[str]) -> 
         When the folder's stamp names another model and this run has a policy of
         :data:`MODEL_POLICIES`.
     """
-    import json
-
     if not MODEL_POLICIES & set(policies):
         return
     path = Path(out_dir) / "model.json"
@@ -222,6 +220,7 @@ def run_episodes(
     out_csv: str | Path | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
     scheduler: str | None = None,
+    model: str = "the given fit",
 ) -> pd.DataFrame:
     """Run every config not already in ``out_csv``; return all rows of these configs, sorted.
 
@@ -238,6 +237,9 @@ def run_episodes(
         Called with each finished row (also rows that failed, with an ``error`` column).
     scheduler : str, optional
         Run as Dask tasks on the cluster at this address, or on a LocalCluster (``"local"``).
+    model : str
+        How the caller names ``fit`` (its ``--model``), for the folder's stamp
+        (:func:`stamp_model`: a results folder keeps to one model).
 
     Returns
     -------
@@ -250,6 +252,8 @@ def run_episodes(
     if workers < 1:
         raise ValueError(f"workers must be >= 1; got {workers}")
     out = Path(out_csv) if out_csv is not None else None
+    if out is not None:
+        stamp_model(out.parent, fit, model, [c.policy for c in configs])
     have = read_episodes(out) if out is not None and out.exists() else pd.DataFrame()
     done: set[tuple[str, str, int, str]] = set()
     if out is not None and len(have):

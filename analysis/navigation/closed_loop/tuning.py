@@ -217,7 +217,7 @@ def tune(
     def run(configs: list[EpisodeConfig]) -> pd.DataFrame:
         return run_episodes(
             configs, fit=fit, workers=workers, out_csv=work_csv, progress=progress,
-            scheduler=scheduler,
+            scheduler=scheduler, model=model,
         )  # fmt: skip
 
     base = run(episodes("base", [{}]))
