@@ -149,16 +149,14 @@ def _paired_lines(
 
 
 def _target_value(t: dict[str, Any]) -> str:
-    """A target's number as the table shows it: a count, an AUC, seconds or a percentage."""
-    v, name = t["value"], t["target"]
-    if "collisions" in name:
+    """A target's number as the table shows it, by its ``unit`` (:func:`.stats.targets`)."""
+    v, unit, ci = t["value"], t["unit"], t.get("ci")
+    if unit == "count":
         return _f(v, 0)
-    ci = t.get("ci")
-    if "AUC" in name:
-        return f"{_f(v, 2)}" + (f" [{_f(ci[0], 2)}, {_f(ci[1], 2)}]" if ci else "")
-    if "exposure_all_s" in name:
-        return f"{_f(v, 2)} s" + (f" [{_f(ci[0], 2)}, {_f(ci[1], 2)}]" if ci else "")
-    return _f(100 * v, 1) + " %"
+    if unit == "share":
+        return _f(100 * v, 1) + " %"
+    shown = _f(v, 2) + (" s" if unit == "s" else "")
+    return shown + (f" [{_f(ci[0], 2)}, {_f(ci[1], 2)}]" if ci else "")
 
 
 def _identification_lines(ident: dict[str, Any]) -> list[str]:

@@ -281,6 +281,9 @@ def targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
     - ``exposure_all_s`` no worse than blind's (mean paired difference <= 0);
     - 0 ego-at-fault collisions;
     - mean speed loss <= 5 % against either reference.
+
+    Each row's ``unit`` says what its ``value`` is: ``auc``, ``share`` (a relative change or
+    a fraction), ``s`` (seconds) or ``count``.
     """
     out: list[dict[str, Any]] = []
     sits = sorted({c["situation"] for c in summary["cells"]})
@@ -290,7 +293,7 @@ def targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
         if row is not None:
             auc = row["auc"]
             out.append(
-                {"situation": sit, "target": f"online AUC >= {TARGET_AUC} at "
+                {"situation": sit, "unit": "auc", "target": f"online AUC >= {TARGET_AUC} at "
                  f"{TARGET_HISTORY_S} s of history", "value": auc,
                  "ci": [row["low"], row["high"]],
                  "met": bool(auc is not None and np.isfinite(auc) and auc >= TARGET_AUC)}
@@ -301,7 +304,8 @@ def targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
                 continue
             oracle = _pair(summary, sit, "tdbm-oracle", ref, "exposure_high_risk_s")
             out.append(
-                {"situation": sit, "target": f"exposure -50% vs {ref}, CI excludes 0",
+                {"situation": sit, "unit": "share",
+                 "target": f"exposure -50% vs {ref}, CI excludes 0",
                  "value": pr["rel"], "ci": [pr["diff_low"], pr["diff_high"]],
                  "met": _halves(pr), "applies": oracle is None or _halves(oracle)}
             )  # fmt: skip
@@ -309,28 +313,29 @@ def targets(summary: dict[str, Any]) -> list[dict[str, Any]]:
             if rec["situation"] == sit:
                 v = rec["recovery"]
                 out.append(
-                    {"situation": sit, "target": f"recovers >= 70% of oracle's reduction vs "
-                     f"{rec['reference']}", "value": v, "ci": [rec["ci_low"], rec["ci_high"]],
+                    {"situation": sit, "unit": "share",
+                     "target": f"recovers >= 70% of oracle's reduction vs {rec['reference']}",
+                     "value": v, "ci": [rec["ci_low"], rec["ci_high"]],
                      "met": bool(np.isfinite(v) and v >= 0.7), "applies": bool(np.isfinite(v))}
                 )  # fmt: skip
         pa = _pair(summary, sit, "tdbm-online", "tdbm-blind", "exposure_all_s")
         if pa is not None:
             out.append(
-                {"situation": sit, "target": "exposure_all_s no worse than tdbm-blind",
+                {"situation": sit, "unit": "s", "target": "exposure_all_s no worse than tdbm-blind",
                  "value": pa["diff"], "ci": [pa["diff_low"], pa["diff_high"]],
                  "met": bool(pa["diff"] <= 0)}
             )  # fmt: skip
         col = _cell(summary, sit, "tdbm-online", "collisions_ego_at_fault")
         if col is not None:
             out.append(
-                {"situation": sit, "target": "0 ego-at-fault collisions",
+                {"situation": sit, "unit": "count", "target": "0 ego-at-fault collisions",
                  "value": col["mean"] * col["n"], "met": bool(col["mean"] == 0)}
             )  # fmt: skip
         for ref in REFERENCES:
             sp = _pair(summary, sit, "tdbm-online", ref, "mean_speed_mps")
             if sp is not None:
                 out.append(
-                    {"situation": sit, "target": f"mean speed loss <= 5% vs {ref}",
+                    {"situation": sit, "unit": "share", "target": f"mean speed loss <= 5% vs {ref}",
                      "value": sp["rel"], "met": bool(sp["rel"] >= -0.05)}
                 )  # fmt: skip
     return out
