@@ -87,7 +87,6 @@ def serve_demo(
     (``tdbm demo`` does, before its long work), else on ``host:port``. Blocks until the server
     is stopped (Ctrl-C).
     """
-
     from app.db import redact_url, upgrade
     from app.settings import get_settings
 
