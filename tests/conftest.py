@@ -2,8 +2,10 @@
 
 ``browser``      (session) Playwright's Chromium on Debian's ``chromium``
 ``firefox``      (session) a Selenium WebDriver for Debian's ``firefox-esr`` (geckodriver)
-``webkit``       (session) a Selenium WebDriver for WebKitGTK's MiniBrowser (WebKitWebDriver),
-                 on a private Xvfb display
+``webkit``       a Selenium WebDriver for WebKitGTK's MiniBrowser (WebKitWebDriver), on a
+                 private Xvfb display: one for the session, replaced when it stops answering
+                 (a test that hit such an engine hang is rerun once; see
+                 :func:`pytest_collection_modifyitems`)
 ``survey_clips`` (session) four real 2 s clips of the sample traffic, 960×540; their manifest
 ``engine_page``  parametrized over the three engines: ``engine_page(base_url) -> page``, a
                  fresh page with no cookies (a new participant), with the API of
@@ -22,8 +24,10 @@ from typing import Any
 
 import pytest
 from browsers import (  # tests/helpers
+    ENGINE_HANG,
     ENGINES,
     BrowserUnavailable,
+    DriverKeeper,
     PlaywrightPage,
     SeleniumPage,
     VirtualDisplay,
@@ -131,10 +135,35 @@ def virtual_display() -> Iterator[VirtualDisplay]:
 
 
 @pytest.fixture(scope="session")
-def webkit(virtual_display: VirtualDisplay) -> Iterator[Any]:
-    """WebKitGTK's MiniBrowser through WebKitWebDriver (Selenium); media may autoplay."""
-    with running("WebKitGTK's WebKitWebDriver", lambda: webkit_driver(virtual_display)) as driver:
-        yield driver
+def webkit_keeper(virtual_display: VirtualDisplay) -> Iterator[DriverKeeper]:
+    keeper = DriverKeeper("WebKitGTK's WebKitWebDriver", lambda: webkit_driver(virtual_display))
+    try:
+        yield keeper
+    finally:
+        keeper.close()
+
+
+@pytest.fixture
+def webkit(webkit_keeper: DriverKeeper) -> Any:
+    """WebKitGTK's MiniBrowser through WebKitWebDriver (Selenium); media may autoplay. The
+    session's driver, or a new one where it stopped answering."""
+    return webkit_keeper.get()
+
+
+def _runs_webkit(item: pytest.Item) -> bool:
+    callspec = getattr(item, "callspec", None)
+    params = callspec.params.values() if callspec is not None else ()
+    return "webkit" in getattr(item, "fixturenames", ()) or "webkit" in params
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """A WebKit test that failed because WebKitWebDriver stopped answering (:data:`ENGINE_HANG`,
+    "Read timed out") runs once more, with a new driver (pytest-rerunfailures). WebKitGTK
+    hangs so at times on an unchanged page and test (docs/survey.md, "Browsers"); any other
+    failure, and every failure in the other engines, fails at once."""
+    for item in items:
+        if _runs_webkit(item):
+            item.add_marker(pytest.mark.flaky(reruns=1, only_rerun=[ENGINE_HANG]))
 
 
 @pytest.fixture(params=ENGINES)

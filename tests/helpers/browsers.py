@@ -41,8 +41,10 @@ from typing import Any
 __all__ = [
     "AXE_JS",
     "ENGINES",
+    "ENGINE_HANG",
     "GECKODRIVER_SHA256",
     "BrowserUnavailable",
+    "DriverKeeper",
     "PlaywrightPage",
     "SeleniumPage",
     "VirtualDisplay",
@@ -52,6 +54,7 @@ __all__ = [
     "minibrowser_path",
     "no_selenium_manager",
     "running",
+    "start_or_skip",
     "webkit_driver",
 ]
 
@@ -170,10 +173,23 @@ class VirtualDisplay:
 PAGE_LOAD_STRATEGY = "eager"
 COMMAND_LIMIT_S = 30
 
+#: How long the Selenium client waits for any one answer from a driver. Selenium's default is
+#: no limit, and WebKitWebDriver at times stops answering altogether (an engine hang, see
+#: docs/survey.md, "Browsers"): the test then blocked until pytest's 600 s timeout, and every
+#: later WebKit test wedged behind it. With this limit a hung command fails in at most
+#: 4 × CLIENT_LIMIT_S (urllib3 retries three times) with "Read timed out" (:data:`ENGINE_HANG`).
+CLIENT_LIMIT_S = 45
+
+#: The error text of a driver that stopped answering (urllib3's ReadTimeoutError, inside
+#: Selenium's MaxRetryError). tests/conftest.py reruns a WebKit test once on it, with a new
+#: driver, and on nothing else.
+ENGINE_HANG = "Read timed out"
+
 
 def _bounded(driver: Any) -> Any:
     driver.set_page_load_timeout(COMMAND_LIMIT_S)
     driver.set_script_timeout(COMMAND_LIMIT_S)
+    driver.command_executor.client_config.timeout = CLIENT_LIMIT_S
     return driver
 
 
@@ -243,22 +259,93 @@ def webkit_driver(
     return _bounded(driver)
 
 
-@contextlib.contextmanager
-def running(what: str, start: Callable[[], Any]) -> Iterator[Any]:
-    """A started WebDriver, quit on exit. One that cannot start skips the test locally and
-    fails it in CI (``CI`` set), as every missing resource does."""
+def start_or_skip(what: str, start: Callable[[], Any]) -> Any:
+    """``start()``'s WebDriver. One that cannot start skips the test locally and fails it in
+    CI (``CI`` set), as every missing resource does."""
     import pytest
 
     try:
-        driver = start()
+        return start()
     except BrowserUnavailable as exc:
         if os.environ.get("CI"):
             pytest.fail(f"{what} is required in CI: {exc}")
         pytest.skip(str(exc))
+
+
+@contextlib.contextmanager
+def running(what: str, start: Callable[[], Any]) -> Iterator[Any]:
+    """A started WebDriver (:func:`start_or_skip`), quit on exit."""
+    driver = start_or_skip(what, start)
     try:
         yield driver
     finally:
         driver.quit()
+
+
+def _process_tree(pid: int) -> list[int]:
+    """``pid`` and its descendants, from /proc (WebKitWebDriver starts MiniBrowser, which
+    starts WebKit's web and network processes)."""
+    tree, i = [pid], 0
+    while i < len(tree):
+        for children in glob.glob(f"/proc/{tree[i]}/task/*/children"):
+            with contextlib.suppress(OSError):
+                tree += [int(c) for c in Path(children).read_text().split()]
+        i += 1
+    return tree
+
+
+class DriverKeeper:
+    """One WebDriver for a whole session, replaced when it stops answering.
+
+    :meth:`get` asks the current driver a trivial question under a short limit first. A driver
+    that does not answer is killed with every process it started (a hung WebKitWebDriver
+    cannot be asked to quit), and a new one is started, so one engine hang fails at most the
+    test it happened in, not every test after it.
+    """
+
+    #: The limit on the health question: a healthy driver answers in milliseconds.
+    PROBE_LIMIT_S = 5
+
+    def __init__(self, what: str, start: Callable[[], Any]) -> None:
+        self.what = what
+        self.start = start
+        self.driver: Any = None
+        self.restarts = 0
+
+    def get(self) -> Any:
+        if self.driver is not None and not self._answers():
+            self._kill()
+            self.restarts += 1
+        if self.driver is None:
+            self.driver = start_or_skip(self.what, self.start)
+        return self.driver
+
+    def _answers(self) -> bool:
+        config = self.driver.command_executor.client_config
+        config.timeout = self.PROBE_LIMIT_S
+        try:
+            return bool(self.driver.execute_script("return 1;") == 1)
+        except Exception:  # noqa: BLE001 - any failure to answer means "replace it"
+            return False
+        finally:
+            config.timeout = CLIENT_LIMIT_S
+
+    def _kill(self) -> None:
+        process = self.driver.service.process
+        for pid in reversed(_process_tree(process.pid)):
+            with contextlib.suppress(OSError):
+                os.kill(pid, 9)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            process.wait(10)
+        self.driver = None
+
+    def close(self) -> None:
+        if self.driver is not None:
+            try:
+                self.driver.quit()
+            except Exception:  # noqa: BLE001 - a driver that cannot quit is killed
+                self._kill()
+            self.driver = None
 
 
 # -- one page API over Playwright and Selenium -----------------------------------------------
