@@ -1,4 +1,4 @@
-"""Adaptive against balanced clip assignment, by simulation (issue #15, docs/survey.md).
+"""Adaptive against balanced clip assignment, by simulation (docs/survey.md).
 
     .venv/bin/python bench/assignment.py [--seeds 20] [--seed-offset 100] [--clips 300]
                                          [--sweep 1.5,2,2.5,3,inf] [--raters model|type]

@@ -1,4 +1,4 @@
-"""Mapping refit speed (issue #6): a refit of 100,000 responses, and the closed-form
+"""Mapping refit speed: a refit of 100,000 responses, and the closed-form
 leave-one-out against a plain scikit-learn ``LeaveOneOut`` loop on 2,000 responses.
 
     .venv/bin/python bench/fit.py [--responses 100000] [--loop-responses 2000] [--repeat 5]

@@ -4,7 +4,7 @@ server on loopback.
 
     .venv/bin/python bench/planner.py [--requests 400]
 
-Targets (issue #7): kernel ≤ 10 ns per element; endpoint p50 ≤ 5 ms, p99 ≤ 20 ms for 30
+Targets (set with the planner): kernel ≤ 10 ns per element; endpoint p50 ≤ 5 ms, p99 ≤ 20 ms for 30
 neighbours with scores and the default candidate set. Figures are printed, never asserted.
 """
 

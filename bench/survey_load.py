@@ -5,7 +5,7 @@ subprocess on a free loopback port, driven by httpx/asyncio clients in this proc
     .venv/bin/python bench/survey_load.py --backends sqlite --concurrency 50 --seconds 5
     .venv/bin/python bench/survey_load.py --sql                 # statements per request (no HTTP)
     .venv/bin/python bench/survey_load.py --py-spy /tmp/prof    # flame graphs of the server
-    git archive 2481ad7 | tar -x -C /tmp/before                 # the code before issue #12 ...
+    git archive 2481ad7 | tar -x -C /tmp/before     # the code before the load hardening ...
     .venv/bin/python bench/survey_load.py --pythonpath /tmp/before   # ... measured the same way
 
 Every run measures its own **ceiling** first: the same server's no-op route (``/healthz``, or
@@ -28,10 +28,11 @@ can be read as a fraction of what this machine, this client and this server can 
 
 An *error* is a transport failure, a 5xx other than 503-with-``Retry-After``, or any status the
 API does not document for that request. A 503 with ``Retry-After`` is honoured (the client
-waits and retries, as the participant's page does) and counted apart. Targets (issue #12):
-0 errors in the burst with every response stored once; ``respond`` ≥ 50% of the ceiling at 50
-clients; p99 < 250 ms at 50 clients. Figures are printed, never asserted; the load average is
-printed beside them because other jobs may share the machine.
+waits and retries, as the participant's page does) and counted apart. Targets (set when the
+survey was hardened for load): 0 errors in the burst with every response stored once;
+``respond`` ≥ 50% of the ceiling at 50 clients; p99 < 250 ms at 50 clients. Figures are
+printed, never asserted; the load average is printed beside them because other jobs may share
+the machine.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ CLIP_SECONDS = 2.0
 ADMIN_TOKEN = secrets.token_urlsafe(32)
 DEFAULT_POSTGRES = "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"
 
-#: Statuses each request may answer without being an error (DESIGN §10, issue #12).
+#: Statuses each request may answer without being an error (DESIGN §10).
 EXPECTED = {
     "create": {201},
     "next": {200, 204},
@@ -378,7 +379,8 @@ def _json_bytes(value: Any) -> bytes:
 
 class HttpxClient:
     """The same interface over one ``httpx.AsyncClient`` shared by every virtual client: the
-    load generator of issue #12, kept to reproduce its figures (``--client httpx``)."""
+    load generator the first load measurements used, kept to reproduce their figures
+    (``--client httpx``)."""
 
     def __init__(self, shared: httpx.AsyncClient) -> None:
         self._shared = shared

@@ -1,4 +1,4 @@
-"""API fuzzing with Schemathesis against the app's own OpenAPI schema (issue #12).
+"""API fuzzing with Schemathesis against the app's own OpenAPI schema.
 
 Every operation gets up to :data:`MAX_EXAMPLES` generated requests (valid and invalid bodies,
 odd path and query values), authenticated as the API expects: researcher routes with the admin

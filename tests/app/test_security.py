@@ -1,4 +1,4 @@
-"""Hardening of the web app (issue #12): security headers and a strict CSP on every page type,
+"""Hardening of the web app: security headers and a strict CSP on every page type,
 no inline script or style anywhere, cross-site POSTs and CSRF refused, logout revoking the
 session, the per-client limit on failed authentications, body caps named in 413s, JSON too
 deep for the parser, and a lost database answered 503 + Retry-After instead of 500."""

@@ -1,4 +1,4 @@
-"""Limits that need a real server and raw sockets (issue #12): header and body deadlines, a
+"""Limits that need a real server and raw sockets: header and body deadlines, a
 body refused before it is sent, a participant answered while a 13 MB planner batch runs, and
 ``tdbm serve --workers 2`` leaving nothing behind when its master is killed."""
 

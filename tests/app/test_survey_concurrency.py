@@ -147,8 +147,8 @@ def test_fifty_participants_submitting_at_once_lose_nothing(
 def test_two_hundred_arrivals_at_once_wait_briefly_and_all_start(
     live_server: Any, imported_clips: list[str], db_session: Session, mode: str
 ) -> None:
-    # Fewer slots (4) than the thread pool has threads (40): before issue #12 a pool smaller
-    # than the thread pool deadlocked here until the 30 s pool timeout gave 500s.
+    # Fewer slots (4) than the thread pool has threads (40): before the load hardening a pool
+    # smaller than the thread pool deadlocked here until the 30 s pool timeout gave 500s.
     # All 200 arrive from 127.0.0.1 here: the per-address creation limit is lifted.
     server = live_server(
         clips_per_participant=CLIPS_EACH,

@@ -1,4 +1,4 @@
-"""Durability under faults (issue #12), checked against the database afterwards:
+"""Durability under faults, checked against the database afterwards:
 
 - ``kill -9`` of a live ``tdbm serve`` while clients submit responses, then a restart on the
   same port (SQLite and PostgreSQL);
