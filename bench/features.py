@@ -16,7 +16,7 @@ also prints the CPU seconds of each part of the pipeline, one thread each (the f
 times exist on older commits too, so it can time them: ``PYTHONPATH=<checkout> python
 bench/features.py --parts``). The load
 average is printed before and after: other jobs on the machine slow every figure. Figures go in
-the README.
+a dated docs/results file, linked from docs/benchmarks.md.
 
 ``--interaction`` times only the 2-D interaction measures of the extended set (2-D TTC, ACT,
 DRAC; :mod:`analysis.interaction`) on the whole synthetic traffic, then the paper and the

@@ -10,7 +10,7 @@ upgrade`` is timed twice: on a database already at head (the fast path of app/re
 deployment's every start does) and on a new file per run (Alembic migrates it). Medians and
 ranges are printed with the load average: other jobs on the machine inflate the wall and import
 times, much less the CPU time, which is what the process costs on an idle core. Figures go in
-the README.
+a dated docs/results file, linked from docs/benchmarks.md.
 """
 
 from __future__ import annotations
