@@ -27,7 +27,7 @@ ALL_IMAGES_DECODED = "() => [...document.images].every(i => i.complete && i.natu
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description="Retake docs/figures/demo_dashboard.png.")
     parser.add_argument("--url", default="http://127.0.0.1:8765", help="the demo's address")
     parser.add_argument("--token", required=True, help="the demo's admin token")
     parser.add_argument("--chromium", default="/usr/bin/chromium", help="browser executable")
