@@ -1069,7 +1069,7 @@ def main() -> None:
         choices=("raw", "httpx"),
         default="raw",
         help="raw: one lean keep-alive connection per virtual client (LoopbackClient); httpx: "
-        "one shared httpx pool, as the issue's measurements were made",
+        "one shared httpx pool (how the first load measurements were made)",
     )
     parser.add_argument("--sql", action="store_true", help="only count SQL per request")
     parser.add_argument(
