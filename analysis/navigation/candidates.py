@@ -132,6 +132,66 @@ def _feasibility(
     return raw_ok
 
 
+def _manoeuvres(
+    lane: int, lanes: int, params: CandidateParams
+) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """The default set's names, lane offsets, lateral durations [s] and accelerations [m/s²]:
+    per acceleration, keep, then left and right (those that stay on the road) × durations."""
+    offsets: list[int] = []
+    durations: list[float] = []
+    accels: list[float] = []
+    ids: list[str] = []
+    for a in params.accelerations:  # a few dozen names; building them is not the hot path
+        offsets.append(0)
+        durations.append(params.keep_duration)
+        accels.append(a)
+        ids.append(f"keep/a={a:+.1f}")
+        for off, name in ((-1, "left"), (1, "right")):
+            if not 1 <= lane + off <= lanes:
+                continue
+            for dur in params.lane_change_durations:
+                offsets.append(off)
+                durations.append(dur)
+                accels.append(a)
+                ids.append(f"{name}/T={dur:.1f}/a={a:+.1f}")
+    return (
+        ids,
+        np.asarray(offsets, dtype=np.int64),
+        np.asarray(durations),
+        np.asarray(accels, dtype=np.float64),
+    )
+
+
+def _lateral_paths(
+    y: float,
+    heading: float,
+    speed: float,
+    offset: np.ndarray,
+    target: np.ndarray,
+    durations: np.ndarray,
+    v: np.ndarray,
+    *,
+    dt: float,
+    n_steps: int,
+    params: CandidateParams,
+) -> np.ndarray:
+    """The lateral path [m] of every candidate at the steps 0..T+1: a lane change's quintic in
+    time; keeping the lane's quintic over the distance travelled (module docstring)."""
+    t_path = np.arange(n_steps + 2) * dt
+    vy0 = float(max(speed, 0.0) * np.sin(heading))
+    y_path = y + _quintic(target - y, vy0, durations[:, None], t_path)
+    keep = offset == 0
+    dist = np.zeros((int(keep.sum()), n_steps + 2))
+    np.cumsum(v[keep] * dt, axis=1, out=dist[:, 1:])
+    delta = target[keep] - y  # (K_keep, 1)
+    length = np.maximum(
+        max(max(speed, 0.0) * params.keep_duration, params.keep_min_distance),
+        1.875 * np.abs(delta) / np.tan(params.keep_max_heading),
+    )
+    y_path[keep] = y + _quintic(delta, float(np.tan(heading)), length, dist)
+    return y_path
+
+
 def sample_candidates(
     *,
     x: float,
@@ -172,42 +232,15 @@ def sample_candidates(
     Candidates
     """
     n_steps = int(round(horizon_s / dt))
-    offsets: list[int] = []
-    durations: list[float] = []
-    accels: list[float] = []
-    ids: list[str] = []
-    for a in params.accelerations:  # a few dozen names; building them is not the hot path
-        offsets.append(0)
-        durations.append(params.keep_duration)
-        accels.append(a)
-        ids.append(f"keep/a={a:+.1f}")
-        for off, name in ((-1, "left"), (1, "right")):
-            if not 1 <= lane + off <= road.lanes:
-                continue
-            for dur in params.lane_change_durations:
-                offsets.append(off)
-                durations.append(dur)
-                accels.append(a)
-                ids.append(f"{name}/T={dur:.1f}/a={a:+.1f}")
-    offset = np.asarray(offsets, dtype=np.int64)
-    acc = np.repeat(np.asarray(accels, dtype=np.float64)[:, None], n_steps, axis=1)
+    ids, offset, durations, accels = _manoeuvres(lane, road.lanes, params)
+    acc = np.repeat(accels[:, None], n_steps, axis=1)
     v = saturated_speed(max(speed, 0.0), acc, dt, bicycle.max_speed)
     target = road.lane_centre(lane + offset)[:, None]
     if keep_y is not None:
         target = np.where(offset[:, None] == 0, keep_y, target)
-    t_path = np.arange(n_steps + 2) * dt
-    vy0 = float(max(speed, 0.0) * np.sin(heading))
-    y_path = y + _quintic(target - y, vy0, np.asarray(durations)[:, None], t_path)
-    # keeping the lane: the same quintic over the distance travelled (module docstring)
-    keep = offset == 0
-    dist = np.zeros((int(keep.sum()), n_steps + 2))
-    np.cumsum(v[keep] * dt, axis=1, out=dist[:, 1:])
-    delta = target[keep] - y  # (K_keep, 1)
-    length = np.maximum(
-        max(max(speed, 0.0) * params.keep_duration, params.keep_min_distance),
-        1.875 * np.abs(delta) / np.tan(params.keep_max_heading),
+    y_path = _lateral_paths(
+        y, heading, speed, offset, target, durations, v, dt=dt, n_steps=n_steps, params=params
     )
-    y_path[keep] = y + _quintic(delta, float(np.tan(heading)), length, dist)
     steer = steering_for_path(y_path, v, heading, dt=dt, params=bicycle)
     states = rollout(x, y, heading, speed, steer, acc, dt=dt, params=bicycle)
     feasible = _feasibility(states, road=road, ego_width=ego_width, params=bicycle)

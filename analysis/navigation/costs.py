@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.errors import InputError
 from analysis.road import DEFAULT_BESIDE_BAND, PLACE_AHEAD, PLACE_BEHIND, PLACE_BESIDE, Road
 
 __all__ = [
@@ -119,9 +120,9 @@ class ProximityParams:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.d_t < self.d_t2:
-            raise ValueError(f"need 0 < d_t < d_t2; got d_t={self.d_t}, d_t2={self.d_t2}")
+            raise InputError(f"need 0 < d_t < d_t2; got d_t={self.d_t}, d_t2={self.d_t2}")
         if self.lateral_scale <= 0 or self.risk_scale <= 0 or self.autonovi_scale <= 0:
-            raise ValueError("`lateral_scale`, `risk_scale` and `autonovi_scale` must be > 0")
+            raise InputError("`lateral_scale`, `risk_scale` and `autonovi_scale` must be > 0")
 
 
 def risk_weight(s_tdbm: np.ndarray | float, scale: float = 1.0) -> np.ndarray:
@@ -220,12 +221,25 @@ def proximity_integrals(
     -------
     (tdbm, autonovi) : ndarray of shape (K,) or None each
     """
-    kappa = params.lateral_scale
-    # float32 after moving the origin to the ego: centimetre precision within kilometres, half
-    # the memory traffic and twice the SIMD width of float64 for the K×N×T arrays.
     if ex.size == 0 or nx.size == 0:
         zeros = np.zeros(ex.shape[0])
         return (None if place_weights is None else zeros), (None if f_vehicle is None else zeros)
+    d, dx, dys = _effective_distances_f32(ex, ey, nx, ny, params.lateral_scale)
+    autonovi = None
+    if f_vehicle is not None:
+        autonovi = _autonovi_integral(d, f_vehicle, dt, params.autonovi_scale)
+    if place_weights is None or far_weight is None:
+        return None, autonovi
+    return dt * _tdbm_sum(d, dx, dys, place_weights, far_weight, road, params), autonovi
+
+
+def _effective_distances_f32(
+    ex: np.ndarray, ey: np.ndarray, nx: np.ndarray, ny: np.ndarray, kappa: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Effective distances ``d`` (K, N, T) with their ``dx`` and ``κ·dy``, in float32.
+
+    float32 after moving the origin to the ego: centimetre precision within kilometres, half
+    the memory traffic and twice the SIMD width of float64 for the K×N×T arrays."""
     x0, y0 = float(ex.flat[0]), float(ey.flat[0])
     f32 = np.float32
     exs, nxs = (ex - x0).astype(f32), (nx - x0).astype(f32)
@@ -235,18 +249,34 @@ def proximity_integrals(
     d = dx * dx
     d += dys * dys
     np.sqrt(d, out=d)
+    return d, dx, dys
+
+
+def _autonovi_integral(d: np.ndarray, f_vehicle: float, dt: float, scale: float) -> np.ndarray:
+    """``∫ Σ_n F exp(-d / scale) dt`` per candidate, from the float32 distances (K, N, T)."""
+    # float32 exp over the whole block: SIMD, ~1 ns per element; per-candidate sums of
+    # n·t ≤ 6000 terms keep float32's relative error near 1e-6
+    e = np.multiply(d, np.float32(-1.0 / scale))
+    np.exp(e, out=e)
+    out: np.ndarray = f_vehicle * dt * e.reshape(d.shape[0], -1).sum(axis=1).astype(np.float64)
+    return out
+
+
+def _tdbm_sum(
+    d: np.ndarray,
+    dx: np.ndarray,
+    dys: np.ndarray,
+    place_weights: np.ndarray,
+    far_weight: np.ndarray,
+    road: Road,
+    params: ProximityParams,
+) -> np.ndarray:
+    """``Σ_t Σ_n c(n)`` per candidate (the TDBM integral before ``dt``).
+
+    The far ramp runs on every element, the near ramp only where d < d_t: few elements in
+    real scenes, so the place look-up runs on a small gathered subset."""
+    f32 = np.float32
     k, n, t = d.shape
-    tdbm = autonovi = None
-    if f_vehicle is not None:
-        # float32 exp over the whole block: SIMD, ~1 ns per element; per-candidate sums of
-        # n·t ≤ 6000 terms keep float32's relative error near 1e-6
-        e = np.multiply(d, f32(-1.0 / params.autonovi_scale))
-        np.exp(e, out=e)
-        autonovi = f_vehicle * dt * e.reshape(k, -1).sum(axis=1).astype(np.float64)
-    if place_weights is None or far_weight is None:
-        return tdbm, autonovi
-    # Far ramp on every element, the near ramp only where d < d_t: few elements in real
-    # scenes, so the place look-up runs on a small gathered subset.
     m_far = np.subtract(f32(params.d_t2), d)
     m_far *= f32(1.0 / (params.d_t2 - params.d_t))
     np.clip(m_far, f32(0.0), f32(1.0), out=m_far)
@@ -254,26 +284,29 @@ def proximity_integrals(
         # The printed middle piece has d_t2 as denominator; the near subset below then
         # replaces whatever this ramp gave there with the printed inner piece.
         m_far *= f32((params.d_t2 - params.d_t) / params.d_t2)
-    total = m_far.reshape(k, n, t).sum(axis=2, dtype=np.float64) @ np.asarray(far_weight, float)
+    total: np.ndarray = m_far.reshape(k, n, t).sum(axis=2, dtype=np.float64) @ np.asarray(
+        far_weight, float
+    )
     near = d <= params.d_t if params.paper_literal else d < params.d_t
     flat = np.flatnonzero(near)
-    if flat.size:
-        kk, rest = np.divmod(flat, n * t)
-        nn = rest // t
-        dn = d.ravel()[flat].astype(np.float64)
-        dxn = dx.ravel()[flat]
-        # the place of the gathered near subset only, with dy recovered from κ·dy
-        dyn = dys.ravel()[flat].astype(np.float64) / kappa
-        place = road.relative_place(dxn, dyn, beside_band=params.beside_band)
-        b_r = place_weights[nn, place]
-        far = far_weight[nn]
-        if params.paper_literal:
-            inner = (params.d_t - dn) * (b_r - far) / params.d_t + far
-            contrib = inner - far * m_far.ravel()[flat]
-        else:
-            contrib = (b_r - far) * ((params.d_t - dn) / params.d_t)
-        total += np.bincount(kk, weights=contrib, minlength=k)
-    return dt * total, autonovi
+    if not flat.size:
+        return total
+    kk, rest = np.divmod(flat, n * t)
+    nn = rest // t
+    dn = d.ravel()[flat].astype(np.float64)
+    dxn = dx.ravel()[flat]
+    # the place of the gathered near subset only, with dy recovered from κ·dy
+    dyn = dys.ravel()[flat].astype(np.float64) / params.lateral_scale
+    place = road.relative_place(dxn, dyn, beside_band=params.beside_band)
+    b_r = place_weights[nn, place]
+    far = far_weight[nn]
+    if params.paper_literal:
+        inner = (params.d_t - dn) * (b_r - far) / params.d_t + far
+        contrib = inner - far * m_far.ravel()[flat]
+    else:
+        contrib = (b_r - far) * ((params.d_t - dn) / params.d_t)
+    total += np.bincount(kk, weights=contrib, minlength=k)
+    return total
 
 
 def cost_field(

@@ -22,6 +22,7 @@ from analysis.navigation.candidates import (
 )
 from analysis.navigation.collision import (
     CollisionParams,
+    Predicted,
     first_collision,
     predict_constant_acceleration,
 )
@@ -82,7 +83,7 @@ class PlannerRoad(Road):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.route_lane is not None and not 1 <= self.route_lane <= self.lanes:
-            raise ValueError(f"`route_lane` must be in 1..{self.lanes}; got {self.route_lane}")
+            raise SceneError(f"`route_lane` must be in 1..{self.lanes}; got {self.route_lane}")
 
 
 @dataclass(frozen=True)
@@ -262,137 +263,20 @@ def evaluate(
     unknown = [p for p in policies if p not in POLICIES]
     if unknown or not policies:
         raise SceneError(f"policies must be a non-empty subset of {POLICIES}; got {list(policies)}")
-    road, ego, dt = scene.road, scene.ego, scene.dt
+    road, ego = scene.road, scene.ego
     lane = ego.lane if ego.lane is not None else int(road.lane_of(ego.y))
-    if controls is None:
-        cands = sample_candidates(
-            x=ego.x,
-            y=ego.y,
-            heading=ego.heading,
-            speed=ego.speed,
-            lane=lane,
-            road=road,
-            horizon_s=scene.horizon_s,
-            dt=dt,
-            ego_width=ego.width,
-            params=config.candidates,
-            bicycle=config.bicycle,
-            keep_y=_keep_target(road, lane, ego, scene.neighbors, config.safety, scene.horizon_s),
-        )
-    else:
-        ids, steer, accel = controls
-        cands = candidates_from_controls(
-            ids,
-            steer,
-            accel,
-            x=ego.x,
-            y=ego.y,
-            heading=ego.heading,
-            speed=ego.speed,
-            lane=lane,
-            road=road,
-            dt=dt,
-            ego_width=ego.width,
-            bicycle=config.bicycle,
-        )
-    st = cands.states
-    k, n_steps = st.steer.shape
+    cands = _candidates(scene, lane, config, controls)
     nbrs = list(scene.neighbors)
-    n = len(nbrs)
-    pred = predict_constant_acceleration(
-        np.array([b.x for b in nbrs], dtype=np.float64),
-        np.array([b.y for b in nbrs], dtype=np.float64),
-        np.array([b.speed for b in nbrs], dtype=np.float64),
-        np.array([b.heading for b in nbrs], dtype=np.float64),
-        np.array([b.accel for b in nbrs], dtype=np.float64),
-        np.array([b.length for b in nbrs], dtype=np.float64),
-        np.array([b.width for b in nbrs], dtype=np.float64),
-        n_steps=n_steps,
-        dt=dt,
-    )
-
-    s_tdbm = np.full(n, np.nan)
-    attention = np.full((n, 4), np.nan)
-    for i, b in enumerate(nbrs):  # N ≤ 200 small records: copying fields, not maths
-        if b.scores is not None:
-            s_tdbm[i] = b.scores.s_tdbm
-            attention[i] = b.scores.attention
-    prox = config.proximity
-    risk = risk_weight(s_tdbm, prox.risk_scale)
-    place_w = far_w = None
-    if "tdbm" in policies and n:
-        missing = [b.id for b in nbrs if b.scores is None]
-        if missing:
-            raise SceneError(f"the TDBM cost needs scores for every neighbour; none for {missing}")
-        if prox.paper_literal:
-            place_w = s_tdbm[:, None] * attention[:, :3]
-            far_w = s_tdbm * attention[:, 3]
-        else:
-            aw = attention_weight(attention)
-            place_w = risk[:, None] * aw[:, :3]
-            far_w = risk * aw[:, 3]
-
-    # Cost the steps 1..T: the state at t = 0 is the same for every candidate.
-    ex, ey, epsi = st.x[:, 1:], st.y[:, 1:], st.psi
+    pred = _predict(nbrs, n_steps=cands.states.steer.shape[1], dt=scene.dt)
+    s_tdbm, attention = _scores(nbrs)
+    risk = risk_weight(s_tdbm, config.proximity.risk_scale)
+    place_w, far_w = _tdbm_weights(nbrs, s_tdbm, attention, risk, policies, config.proximity)
     f_vehicle = config.weights.f_vehicle if "autonovi" in policies else None
-    prox_tdbm = np.zeros(k)
-    prox_auto = np.zeros(k)
-    collision_step = np.full(k, -1, dtype=np.int64)
-    block = max(1, _BLOCK // max(1, n * n_steps))
-    for lo in range(0, k, block):  # blocks bound memory for the largest scenes (see _BLOCK)
-        sl = slice(lo, lo + block)
-        collision_step[sl] = first_collision(
-            st.x[sl],
-            st.y[sl],
-            epsi[sl],
-            ego.length,
-            ego.width,
-            pred,
-            params=config.collision,
-            ev=st.v[sl],
-            dt=dt,
-        )
-        if n:
-            t_cost, a_cost = proximity_integrals(
-                ex[sl],
-                ey[sl],
-                pred.x[:, 1:],
-                pred.y[:, 1:],
-                place_w,
-                far_w,
-                dt=dt,
-                road=road,
-                params=prox,
-                f_vehicle=f_vehicle,
-            )
-            if t_cost is not None:
-                prox_tdbm[sl] = t_cost
-            if a_cost is not None:
-                prox_auto[sl] = a_cost
-    prox_tdbm *= config.weights.proximity
-
-    if road.route_lane is not None:
-        y_ref = np.full(k, float(road.lane_centre(road.route_lane)))
-    else:
-        y_ref = road.lane_centre(cands.end_lane)
-    v_des = ego.desired_speed
-    if v_des is None:
-        v_des = road.speed_limit if road.speed_limit is not None else ego.speed
-    route, smooth, speed = smoothness_route_speed(
-        ey,
-        st.v[:, 1:],
-        st.steer,
-        st.accel,
-        y_ref=y_ref,
-        v_desired=float(v_des),
-        steer0=ego.steer,
-        accel0=ego.accel,
-        dt=dt,
-        weights=config.weights,
+    collision_step, prox_tdbm, prox_auto = _collisions_and_proximity(
+        scene, cands, pred, place_w, far_w, f_vehicle, config
     )
-    lane_change = config.weights.lane_change * np.abs(cands.end_lane - lane).astype(np.float64)
-    terms = {"route": route, "smoothness": smooth, "lane_change": lane_change, "speed": speed}
-    base = route + smooth + lane_change + speed
+    prox_tdbm *= config.weights.proximity
+    terms = _base_terms(scene, cands, lane, config)
     ok = cands.feasible & (collision_step < 0)
     # the safety layer (one for the endpoint and the closed loop): RSS rules, then the cost's
     # choice among the safe candidates, or the harm-limiting fallback
@@ -401,6 +285,7 @@ def evaluate(
     impact = (
         impact_speed(cands, ego.length, ego.width, pred, state.followers) if needs_impact else None
     )
+    base = terms["route"] + terms["smoothness"] + terms["lane_change"] + terms["speed"]
     total: dict[str, np.ndarray] = {}
     best: dict[str, int] = {}
     safety: dict[str, SafetyDecision] = {}
@@ -426,3 +311,176 @@ def evaluate(
         safety=safety,
         rss_violated=[b.id for b, v in zip(nbrs, state.violated_now, strict=True) if v],
     )
+
+
+def _candidates(
+    scene: Scene,
+    lane: int,
+    config: PlannerConfig,
+    controls: tuple[list[str], np.ndarray, np.ndarray] | None,
+) -> Candidates:
+    """The default candidate set of the scene, or the client's controls rolled out."""
+    road, ego, dt = scene.road, scene.ego, scene.dt
+    if controls is None:
+        return sample_candidates(
+            x=ego.x,
+            y=ego.y,
+            heading=ego.heading,
+            speed=ego.speed,
+            lane=lane,
+            road=road,
+            horizon_s=scene.horizon_s,
+            dt=dt,
+            ego_width=ego.width,
+            params=config.candidates,
+            bicycle=config.bicycle,
+            keep_y=_keep_target(road, lane, ego, scene.neighbors, config.safety, scene.horizon_s),
+        )
+    ids, steer, accel = controls
+    return candidates_from_controls(
+        ids,
+        steer,
+        accel,
+        x=ego.x,
+        y=ego.y,
+        heading=ego.heading,
+        speed=ego.speed,
+        lane=lane,
+        road=road,
+        dt=dt,
+        ego_width=ego.width,
+        bicycle=config.bicycle,
+    )
+
+
+def _predict(nbrs: Sequence[Neighbor], *, n_steps: int, dt: float) -> Predicted:
+    """Every neighbour at its constant acceleration over the candidates' steps."""
+
+    def field_of(name: str) -> np.ndarray:
+        return np.array([getattr(b, name) for b in nbrs], dtype=np.float64)
+
+    return predict_constant_acceleration(
+        *(field_of(f) for f in ("x", "y", "speed", "heading", "accel", "length", "width")),
+        n_steps=n_steps,
+        dt=dt,
+    )
+
+
+def _scores(nbrs: Sequence[Neighbor]) -> tuple[np.ndarray, np.ndarray]:
+    """``S_TDBM`` (N,) and the raw attentions (N, 4) of the neighbours, NaN without scores."""
+    n = len(nbrs)
+    s_tdbm = np.full(n, np.nan)
+    attention = np.full((n, 4), np.nan)
+    for i, b in enumerate(nbrs):  # N ≤ 200 small records: copying fields, not maths
+        if b.scores is not None:
+            s_tdbm[i] = b.scores.s_tdbm
+            attention[i] = b.scores.attention
+    return s_tdbm, attention
+
+
+def _tdbm_weights(
+    nbrs: Sequence[Neighbor],
+    s_tdbm: np.ndarray,
+    attention: np.ndarray,
+    risk: np.ndarray,
+    policies: Sequence[str],
+    prox: ProximityParams,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The TDBM cost's place (N, 3) and far (N,) weights; None when it is not evaluated.
+
+    Raises
+    ------
+    SceneError
+        When a neighbour has no scores.
+    """
+    if "tdbm" not in policies or not nbrs:
+        return None, None
+    missing = [b.id for b in nbrs if b.scores is None]
+    if missing:
+        raise SceneError(f"the TDBM cost needs scores for every neighbour; none for {missing}")
+    if prox.paper_literal:
+        return s_tdbm[:, None] * attention[:, :3], s_tdbm * attention[:, 3]
+    aw = attention_weight(attention)
+    return risk[:, None] * aw[:, :3], risk * aw[:, 3]
+
+
+def _collisions_and_proximity(
+    scene: Scene,
+    cands: Candidates,
+    pred: Predicted,
+    place_w: np.ndarray | None,
+    far_w: np.ndarray | None,
+    f_vehicle: float | None,
+    config: PlannerConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per candidate: its first colliding step (-1: none) and the unweighted TDBM and the
+    AutonoVi proximity integrals (zeros for a cost not evaluated), in blocks of candidates."""
+    st, ego, dt = cands.states, scene.ego, scene.dt
+    k, n_steps = st.steer.shape
+    n = len(scene.neighbors)
+    # Cost the steps 1..T: the state at t = 0 is the same for every candidate.
+    ex, ey = st.x[:, 1:], st.y[:, 1:]
+    prox_tdbm = np.zeros(k)
+    prox_auto = np.zeros(k)
+    collision_step = np.full(k, -1, dtype=np.int64)
+    block = max(1, _BLOCK // max(1, n * n_steps))
+    for lo in range(0, k, block):  # blocks bound memory for the largest scenes (see _BLOCK)
+        sl = slice(lo, lo + block)
+        collision_step[sl] = first_collision(
+            st.x[sl],
+            st.y[sl],
+            st.psi[sl],
+            ego.length,
+            ego.width,
+            pred,
+            params=config.collision,
+            ev=st.v[sl],
+            dt=dt,
+        )
+        if not n:
+            continue
+        t_cost, a_cost = proximity_integrals(
+            ex[sl],
+            ey[sl],
+            pred.x[:, 1:],
+            pred.y[:, 1:],
+            place_w,
+            far_w,
+            dt=dt,
+            road=scene.road,
+            params=config.proximity,
+            f_vehicle=f_vehicle,
+        )
+        if t_cost is not None:
+            prox_tdbm[sl] = t_cost
+        if a_cost is not None:
+            prox_auto[sl] = a_cost
+    return collision_step, prox_tdbm, prox_auto
+
+
+def _base_terms(
+    scene: Scene, cands: Candidates, lane: int, config: PlannerConfig
+) -> dict[str, np.ndarray]:
+    """The terms every policy shares: ``route``, ``smoothness``, ``lane_change``, ``speed``."""
+    road, ego, st = scene.road, scene.ego, cands.states
+    if road.route_lane is not None:
+        y_ref = np.full(len(cands), float(road.lane_centre(road.route_lane)))
+    else:
+        y_ref = road.lane_centre(cands.end_lane)
+    v_des = ego.desired_speed
+    if v_des is None:
+        v_des = road.speed_limit if road.speed_limit is not None else ego.speed
+    route, smooth, speed = smoothness_route_speed(
+        st.y[:, 1:],
+        st.v[:, 1:],
+        st.steer,
+        st.accel,
+        y_ref=y_ref,
+        v_desired=float(v_des),
+        steer0=ego.steer,
+        accel0=ego.accel,
+        dt=scene.dt,
+        weights=config.weights,
+    )
+    lane_change = config.weights.lane_change * np.abs(cands.end_lane - lane).astype(np.float64)
+    return {"route": route, "smoothness": smooth, "lane_change": lane_change, "speed": speed}

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.errors import InputError
 from analysis.navigation.candidates import Candidates
 from analysis.navigation.collision import Predicted
 
@@ -377,7 +378,7 @@ def choose(
             reason = "proper_response" if state.emergency_now else "rss_distance"
         return SafetyDecision(chosen, cost_choice, reason, state.emergency_now)
     if impact is None:
-        raise ValueError("no candidate is safe: the impact speeds are needed")
+        raise InputError("no candidate is safe: the impact speeds are needed")
     chosen = _fallback(total, cands, ok, state, impact, p)
     return SafetyDecision(chosen, cost_choice, "no_safe_candidate", True)
 

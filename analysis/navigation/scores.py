@@ -272,13 +272,6 @@ def scores_from_histories(
     list of NeighborScores
         One per neighbour, in order, ``source="history"``, naming the features it imputed.
     """
-    from analysis.features import (
-        FeatureParams,
-        MissingLateralWarning,
-        MissingLengthWarning,
-        compute_features,
-    )
-
     histories = [np.asarray(h, dtype=np.float64) for h in neighbors]
     if not histories:
         return []
@@ -291,19 +284,7 @@ def scores_from_histories(
     tracks = histories_to_tracks(
         histories, lane_width=lane_width, lanes=lanes, lengths=sizes_l, widths=sizes_w
     )
-    with warnings.catch_warnings():
-        # Histories that never move sideways give NaN lateral features by design; the
-        # mapping's missing-value rule handles them and the scores name them as imputed.
-        warnings.simplefilter("ignore", MissingLateralWarning)
-        warnings.simplefilter("ignore", MissingLengthWarning)
-        try:
-            feats = compute_features(
-                tracks,
-                params=feature_params or FeatureParams(),
-                feature_set=fit.feature_set,
-            )
-        except TrackDataError as exc:  # any other ValueError is a bug, not the caller's input
-            raise ScoreError(f"features of the histories failed: {exc}") from None
+    feats = _history_features(tracks, fit, feature_params)
     feats = feats.sort_values("vehicle_id").reset_index(drop=True).iloc[: len(neighbors)]
     if len(feats) != len(neighbors):
         raise ScoreError(f"features came back for {len(feats)} of {len(neighbors)} histories")
@@ -317,3 +298,33 @@ def scores_from_histories(
         for row in feats.loc[:, keys].to_dict("records")
     ]
     return scores_from_features(fit, rows, source="history", duration_s=duration.tolist())
+
+
+def _history_features(tracks: Any, fit: Fit, feature_params: Any) -> pd.DataFrame:
+    """The features of the fit's set for every vehicle of ``tracks`` (one row each).
+
+    Raises
+    ------
+    ScoreError
+        When the tracks' features cannot be computed (a malformed history)."""
+    from analysis.features import (
+        FeatureParams,
+        MissingLateralWarning,
+        MissingLengthWarning,
+        compute_features,
+    )
+
+    with warnings.catch_warnings():
+        # Histories that never move sideways give NaN lateral features by design; the
+        # mapping's missing-value rule handles them and the scores name them as imputed.
+        warnings.simplefilter("ignore", MissingLateralWarning)
+        warnings.simplefilter("ignore", MissingLengthWarning)
+        try:
+            feats: pd.DataFrame = compute_features(
+                tracks,
+                params=feature_params or FeatureParams(),
+                feature_set=fit.feature_set,
+            )
+        except TrackDataError as exc:  # any other ValueError is a bug, not the caller's input
+            raise ScoreError(f"features of the histories failed: {exc}") from None
+    return feats

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import savgol_filter
 
+from analysis.errors import InputError
 from analysis.navigation.closed_loop.config import MetricParams
 from analysis.navigation.costs import effective_distance
 from analysis.road import Road
@@ -321,7 +322,7 @@ def episode_metrics(
     ev = np.asarray(ego_v, dtype=np.float64)
     n = len(conflicts)
     if n != ev.size:
-        raise ValueError(f"need one conflict record per step; got {n} for {ev.size} steps")
+        raise InputError(f"need one conflict record per step; got {n} for {ev.size} steps")
     col = {f: np.array([getattr(c, f) for c in conflicts]) for f in Conflicts.__dataclass_fields__}
     lead_gap, lead_v = col["lead_gap"].astype(float), col["lead_speed"].astype(float)
     fol_gap, fol_v = col["follow_gap"].astype(float), col["follow_speed"].astype(float)

@@ -250,7 +250,7 @@ def run_episodes(
         policies have.
     """
     if workers < 1:
-        raise ValueError(f"workers must be >= 1; got {workers}")
+        raise InputError(f"workers must be >= 1; got {workers}")
     out = Path(out_csv) if out_csv is not None else None
     if out is not None:
         stamp_model(out.parent, fit, model, [c.policy for c in configs])

@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
+
 __all__ = [
     "REFERENCES",
     "SUMMARY_METRICS",
@@ -112,7 +114,7 @@ def bootstrap_paired(
     """
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if a.shape != b.shape:
-        raise ValueError(f"paired samples must have the same shape; got {a.shape}, {b.shape}")
+        raise InputError(f"paired samples must have the same shape; got {a.shape}, {b.shape}")
     if a.size == 0:
         return {k: np.nan for k in ("diff", "diff_low", "diff_high", "rel", "rel_low", "rel_high")}
     idx = rng.integers(0, a.size, size=(n_boot, a.size))
@@ -151,13 +153,13 @@ def summarise(
 
     Raises
     ------
-    ValueError
+    InputError
         If a needed column is missing (naming it).
     """
     need = ["situation", "policy", "seed"]
     missing = [c for c in need if c not in episodes.columns]
     if missing:
-        raise ValueError(f"episodes lack column(s) {missing}")
+        raise InputError(f"episodes lack column(s) {missing}")
     metrics = [m for m in metrics if m in episodes.columns]
     ep = episodes.copy()
     ep["situation"] = ep["situation"].astype(str)

@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.navigation.closed_loop.config import (
     POLICIES,
     TUNED_POLICIES,
@@ -265,7 +266,7 @@ def load_tuned(path: str | Path = DEFAULT_TUNED_PATH) -> dict[str, PolicyWeights
 
     Raises
     ------
-    ValueError
+    InputError
         If the file is not a tuned-weights file (naming the file and what is wrong).
     """
     p = Path(path)
@@ -273,5 +274,5 @@ def load_tuned(path: str | Path = DEFAULT_TUNED_PATH) -> dict[str, PolicyWeights
         doc = json.loads(p.read_text())
         got = {name: PolicyWeights(**entry["weights"]) for name, entry in doc["policies"].items()}
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{p}: not a tuned-weights file ({exc})") from None
+        raise InputError(f"{p}: not a tuned-weights file ({exc})") from None
     return {name: got.get(name, PolicyWeights()) for name in ("base", *POLICIES)}
