@@ -52,6 +52,7 @@ from analysis.sumo_geometry import SumoRoad, road_to_sumo, sumo_to_road
 
 if TYPE_CHECKING:
     from analysis.mapping import Fit
+    from analysis.navigation.bicycle import Rollout
 
 __all__ = ["NEUTRAL", "Controller", "Frame", "Observation", "online_scores", "type_scores"]
 
@@ -392,19 +393,43 @@ class Controller:
         """Plan from the last observation, measure, and move the ego for the next step."""
         cfg, obs, ego = self.cfg, self.obs, self.ego
         assert obs is not None and ego is not None
-        near = np.flatnonzero(np.abs(obs.x - ego.x) <= cfg.sensing_range_m)
-        near = near[np.argsort(np.hypot(obs.x[near] - ego.x, obs.y[near] - ego.y))][
-            : cfg.max_neighbors
-        ]
+        near = self._sensed(obs, ego)
         near_ids = [obs.ids[i] for i in near]
         every = max(1, int(round(cfg.score_every_s / self.dt)))
         self._scores(near_ids, self.k % every == 0)
         if cfg.identify and self.k % max(1, int(round(cfg.identify_every_s / self.dt))) == 0:
             self._identify(t, near_ids)
-        neutral = cfg.scores == "neutral"
+        nbrs = self._neighbors(obs, near, near_ids)
+        ego = replace(ego, lane=self.target_lane)
+        scene = Scene(road=self.road, ego=ego, neighbors=nbrs, horizon_s=cfg.horizon_s, dt=self.dt)
+        # a recorded episode (the clip) also evaluates the other cost, to draw both routes
+        costs = ("tdbm", "autonovi") if cfg.record else (cfg.cost,)
+        ev = evaluate(scene, policies=costs, config=self.planner)
+        b = ev.best[cfg.cost]
+        self.target_lane = int(ev.candidates.end_lane[b])
+        self._measure(t, ego, near, near_ids, ev)
+        if cfg.record:
+            self._record(t, ego, near, near_ids, nbrs, ev)
+        self._act(ls, ev.candidates.states, b, ego)
+        self.k += 1
+
+    def _sensed(self, obs: Observation, ego: Ego) -> np.ndarray:
+        """Indices of the neighbours the planner sees: within the sensing range along the
+        road, the ``max_neighbors`` nearest, nearest first."""
+        cfg = self.cfg
+        near = np.flatnonzero(np.abs(obs.x - ego.x) <= cfg.sensing_range_m)
+        near = near[np.argsort(np.hypot(obs.x[near] - ego.x, obs.y[near] - ego.y))][
+            : cfg.max_neighbors
+        ]
+        return near
+
+    def _neighbors(self, obs: Observation, near: np.ndarray, near_ids: list[str]) -> list[Neighbor]:
+        """The planner's neighbours: observed state, observed acceleration and the policy's
+        scores (neutral for ``tdbm-blind`` and for vehicles not scored yet)."""
+        neutral = self.cfg.scores == "neutral"
         acc = observed_acceleration([np.asarray(self.hist[v]) for v in near_ids],
                                     self.planner.safety)  # fmt: skip
-        nbrs = [
+        return [
             Neighbor(
                 id=obs.ids[i], x=float(obs.x[i]), y=float(obs.y[i]), speed=float(obs.speed[i]),
                 heading=float(obs.heading[i]), length=float(obs.length[i]),
@@ -414,16 +439,13 @@ class Controller:
             )
             for i, a in zip(near, acc, strict=True)
         ]  # fmt: skip
-        ego = replace(ego, lane=self.target_lane)
-        scene = Scene(road=self.road, ego=ego, neighbors=nbrs, horizon_s=cfg.horizon_s, dt=self.dt)
-        # a recorded episode (the clip) also evaluates the other cost, to draw both routes
-        costs = ("tdbm", "autonovi") if cfg.record else (cfg.cost,)
-        ev = evaluate(scene, policies=costs, config=self.planner)
-        b = ev.best[cfg.cost]
-        st = ev.candidates.states
-        self.target_lane = int(ev.candidates.end_lane[b])
 
-        # --- metrics at time t -----------------------------------------------------------------
+    def _measure(
+        self, t: float, ego: Ego, near: np.ndarray, near_ids: list[str], ev: Evaluation
+    ) -> None:
+        """The metrics at time ``t``: conflicts, contacts (and whose fault), the safety layer."""
+        cfg, obs = self.cfg, self.obs
+        assert obs is not None
         hr = np.array([self.types.get(v, "") in HIGH_RISK_TYPES for v in near_ids], dtype=bool)
         touching = (
             rectangles_overlap(
@@ -449,10 +471,9 @@ class Controller:
             rss_short=bool(ev.rss_violated),
         )
         self.metrics.add((ego.x, ego.y, ego.heading, ego.speed), conf)
-        if cfg.record:
-            self._record(t, ego, near, near_ids, nbrs, ev)
 
-        # --- act: move the ego to the chosen candidate's next state -------------------------
+    def _act(self, ls: Any, st: Rollout, b: int, ego: Ego) -> None:
+        """Move the ego to candidate ``b``'s next state, in the planner and in SUMO."""
         self.ego = Ego(
             x=float(st.x[b, 1]), y=float(st.y[b, 1]), speed=float(st.v[b, 1]),
             heading=float(st.psi[b, 1]), accel=float(st.accel[b, 0]),
@@ -469,7 +490,6 @@ class Controller:
                         angle=float(np.ravel(ang)[0]),
                             keepRoute=2)  # fmt: skip
         ls.vehicle.setSpeed("ego", e.speed)
-        self.k += 1
 
     def _at_fault(self, t: float, ego: Ego, touching: np.ndarray) -> bool:
         """Whether any contact now is the ego's doing (:func:`.metrics.contact_at_fault`)."""

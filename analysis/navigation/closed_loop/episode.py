@@ -1,16 +1,18 @@
 """One closed-loop episode, driven through :func:`analysis.simulation.run.run_scenario`.
 
-The episode is a small state machine in ``run_scenario``'s ``on_step`` hook (called after
-every SUMO step and after the weaving commands):
+The episode is a small state machine (``_Episode``, one method per phase) in
+``run_scenario``'s ``on_step`` hook (called after every SUMO step and after the weaving
+commands):
 
 1. ``warmup``: the ambient traffic (Poisson flows of the default mix, seeded) runs.
 2. ``insert``: the scene is placed (:func:`.scene.place_scene`); once SUMO has inserted every
    placed vehicle the ego is moved to its place relative to them.
-3. ``preroll``: SUMO drives the ego (in its lane, capped at the desired speed) so that every
+3. ``settle``: one step later the ego's speed, pinned for the move, is handed back to SUMO.
+4. ``preroll``: SUMO drives the ego (in its lane, capped at the desired speed) so that every
    neighbour has a history and the situation forms; the scene's script already runs.
-4. ``control``: the planner drives the ego every step (:class:`.control.Controller`) and the
+5. ``control``: the planner drives the ego every step (:class:`.control.Controller`) and the
    metrics accumulate (:mod:`.metrics`).
-5. ``done``: the remaining ``tail_s`` of SUMO time pass unmeasured.
+6. ``done``: the remaining ``tail_s`` of SUMO time pass unmeasured.
 
 ``libsumo`` is imported only when an episode runs (the ``sim`` extra).
 """
@@ -19,17 +21,20 @@ from __future__ import annotations
 
 import tempfile
 import zlib
+from collections.abc import Collection
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from analysis.errors import SimulationError
 from analysis.navigation.closed_loop.config import EpisodeConfig, planner_config
 from analysis.navigation.closed_loop.control import Controller, Frame, type_scores
 from analysis.navigation.closed_loop.scene import (
     EGO_ID,
     SCRIPTED,
+    Placement,
     SceneScript,
     clear_stretch,
     companion_moves,
@@ -42,6 +47,8 @@ from analysis.navigation.planner import PlannerConfig, PlannerRoad
 
 if TYPE_CHECKING:
     from analysis.mapping import Fit
+    from analysis.simulation import FreewayLayout
+    from analysis.sumo_geometry import SumoRoad
 
 __all__ = ["EpisodeResult", "run_episode"]
 
@@ -63,6 +70,181 @@ def _situation_code(situation: str) -> int:
     # the placement-only situations and stress: a checksum of the name
     script = SCRIPTED.get(situation)
     return ord(script) if script else zlib.crc32(situation.encode())
+
+
+class _Episode:
+    """The state machine of one running episode (module docstring), one method per phase;
+    :meth:`on_step` is ``run_scenario``'s hook and calls the method of the current phase."""
+
+    def __init__(
+        self,
+        cfg: EpisodeConfig,
+        ctl: Controller,
+        geometry: SumoRoad,
+        rng: np.random.Generator,
+        *,
+        lane_width: float,
+        v_des: float,
+        dt: float,
+    ) -> None:
+        self.cfg = cfg
+        self.ctl = ctl
+        self.geometry = geometry
+        self.rng = rng
+        self.lane_width = lane_width
+        self.v_des = v_des
+        self.dt = dt
+        self.free = cfg.situation == "e"
+        self.n_control = int(round(cfg.controlled_s / dt))
+        self.phase = "warmup"
+        self.wait = 0
+        self.recleared = False
+        self.placement: Placement | None = None
+        self.script: SceneScript | None = None
+        self.preroll_end = 0.0
+
+    def on_step(self, ls: Any, t: float) -> None:
+        """After every SUMO step: the current phase's work (its method may move to the next)."""
+        if self.phase == "done":
+            return
+        if self.phase == "warmup":
+            self._warmup(ls, t)
+            return
+        present = set(ls.vehicle.getIDList())
+        if self.phase == "insert":
+            self._insert(ls, t, present)
+            return
+        if EGO_ID not in present:
+            raise SimulationError(f"the ego left the simulation at t = {t:.1f} s")
+        self.ctl.observe(ls, t)
+        if self.phase == "settle":
+            self._settle(ls, t)
+            return
+        assert self.script is not None
+        self.script.update(ls, t, self.ctl.ego_state(), self.phase == "control")
+        if self.phase == "preroll":
+            self._preroll(ls, t)
+        else:
+            self._control(ls, t)
+
+    def _warmup(self, ls: Any, t: float) -> None:
+        """Ambient traffic only; at the end of the warm-up the scene is placed."""
+        if t >= self.cfg.warmup_s - 1e-9:
+            self.placement = place_scene(ls, self.cfg, self.rng)
+            self.phase = "insert"
+
+    def _insert(self, ls: Any, t: float, present: set[str]) -> None:
+        """Wait until SUMO has inserted every placed vehicle, then start the scene's script
+        and move the ego (and its companions) to their places."""
+        assert self.placement is not None
+        placed = self.placement.vehicles
+        if not set(placed) <= present:
+            self._wait_for_insertion(ls, placed, present)
+            return
+        cfg, ctl, sp = self.cfg, self.ctl, self.cfg.scene
+        ctl.observe(ls, t)
+        sc = SceneScript(
+            cfg, self.rng, self.placement, ctl.vehicle_state, ctl.vehicle_y, self.lane_width
+        )
+        sc.after_insertion(ls, t, self.v_des)
+        self.script = sc
+        front = {v: ctl.vehicle_state(v)[0] for v in placed if v != EGO_ID}
+        lengths = {v: ctl.sizes[v][0] for v in placed}
+        if not self.free:  # in free traffic the ego stays where SUMO inserted it
+            x = ego_place_x(cfg, self.rng, front, lengths, ctl.sizes[EGO_ID][0])
+            move_ego(ls, x, cfg.ego_lane, ctl.sizes[EGO_ID][0], self.geometry)
+            for vid, (vx, vlane) in companion_moves(cfg, self.rng, x, self.placement).items():
+                move_ego(ls, vx, vlane, ctl.sizes[vid][0], self.geometry, vid=vid)
+        ls.vehicle.setLaneChangeMode(EGO_ID, 0)
+        # SUMO derives a moved vehicle's speed from the distance moved in the step: pin the
+        # speed for that step, then hand it back to SUMO's car following, capped at the
+        # desired speed (after a moveToXY SUMO no longer applies the lane's limit to it)
+        ls.vehicle.setSpeed(EGO_ID, sp.ego_start_speed)
+        ls.vehicle.setMaxSpeed(EGO_ID, self.v_des)
+        self.phase = "settle"
+
+    def _wait_for_insertion(self, ls: Any, placed: Collection[str], present: set[str]) -> None:
+        """One more step without every placed vehicle; clear the stretch once more, and in
+        the end give up."""
+        cfg, sp = self.cfg, self.cfg.scene
+        self.wait += 1
+        if self.wait > sp.insert_wait_steps and not self.recleared:
+            # SUMO waits until an insertion spot is safe; traffic flowing in from behind may
+            # have filled the cleared stretch meanwhile: clear it once more and wait at most
+            # what the tail leaves (the end time is fixed)
+            clear_stretch(ls, with_clearance(cfg), keep=set(placed))
+            self.recleared = True
+            self.wait = sp.insert_wait_steps - int(round(cfg.tail_s / self.dt)) + 1
+        elif self.wait > sp.insert_wait_steps:
+            missing = sorted(set(placed) - present)
+            raise SimulationError(
+                f"SUMO could not insert {missing} (situation {cfg.situation}, seed {cfg.seed})"
+            )
+
+    def _settle(self, ls: Any, t: float) -> None:
+        """The step after the move: SUMO's car following drives the ego again."""
+        ls.vehicle.setSpeed(EGO_ID, -1)
+        self.phase = "preroll"
+        self.preroll_end = t + self.cfg.preroll_s
+
+    def _preroll(self, ls: Any, t: float) -> None:
+        """SUMO drives the ego until the pre-roll ends; then the planner takes over."""
+        if t >= self.preroll_end - 1e-9:
+            self.ctl.take_over(ls, t)
+            self.phase = "control"
+            self.ctl.step(ls, t)
+
+    def _control(self, ls: Any, t: float) -> None:
+        """The planner drives every step until the controlled time has run."""
+        if self.ctl.k >= self.n_control:
+            self.phase = "done"
+            return
+        self.ctl.step(ls, t)
+
+
+def _layout(cfg: EpisodeConfig) -> FreewayLayout:
+    """The episode's freeway: free traffic drives for longer, so its road must hold the whole
+    drive at the ego's top speed."""
+    from analysis.simulation import FreewayLayout
+
+    top_speed = cfg.max_speed_factor * FreewayLayout().speed_limit
+    reach_m = cfg.ego_x_m + (cfg.preroll_s + cfg.controlled_s + 10.0) * top_speed + 200.0
+    free = cfg.situation == "e"
+    length_m = max(cfg.road_length_m, reach_m) if free else cfg.road_length_m
+    return FreewayLayout(lanes=cfg.lanes, length_m=length_m)
+
+
+def _planner(
+    cfg: EpisodeConfig, planner: PlannerConfig | None, layout: FreewayLayout
+) -> PlannerConfig:
+    """The policy's planner settings (:func:`planner_config`), the ego capped at the speed
+    limit (+5 %), like AutonoVi's traffic rules."""
+    pcfg = planner_config(cfg, planner)
+    return replace(
+        pcfg, bicycle=replace(pcfg.bicycle, max_speed=cfg.max_speed_factor * layout.speed_limit)
+    )
+
+
+def _end_s(cfg: EpisodeConfig, dt: float) -> float:
+    """SUMO's end time [s]: warm-up, the insertion's longest wait, pre-roll, control, tail."""
+    return (
+        cfg.warmup_s
+        + (cfg.scene.insert_wait_steps + 2) * dt
+        + cfg.preroll_s
+        + cfg.controlled_s
+        + cfg.tail_s
+    )
+
+
+def _identification_rows(ctl: Controller) -> list[dict[str, Any]]:
+    """The controller's identification records as rows, with each score's risk weight."""
+    from analysis.navigation.costs import risk_weight
+
+    return [
+        {"t_s": t, "history_s": h, "vehicle": v, "s_tdbm": s, "rho": float(risk_weight(s)),
+         "high_risk": hr}
+        for t, h, v, s, hr in ctl.identification
+    ]  # fmt: skip
 
 
 def run_episode(
@@ -89,7 +271,7 @@ def run_episode(
     analysis.simulation.SimulationError
         When SUMO is missing or fails, the scene could not be placed or the ego left the road.
     """
-    from analysis.simulation import FreewayLayout, SimulationError, write_scenario
+    from analysis.simulation import write_scenario
     from analysis.simulation.run import run_scenario
 
     if fit is None:
@@ -99,22 +281,11 @@ def run_episode(
     from analysis.simulation.drivers import DEFAULT_MIX, STUDY_MIX
 
     free = cfg.situation == "e"
-    controlled_s = cfg.controlled_s
-    # free traffic drives for longer: the road must hold the whole drive at the ego's top speed
-    top_speed = cfg.max_speed_factor * FreewayLayout().speed_limit
-    reach_m = cfg.ego_x_m + (cfg.preroll_s + controlled_s + 10.0) * top_speed + 200.0
-    length_m = max(cfg.road_length_m, reach_m) if free else cfg.road_length_m
-    layout = FreewayLayout(lanes=cfg.lanes, length_m=length_m)
-    pcfg = planner_config(cfg, planner)
-    # the ego keeps to the speed limit (+5 %), like AutonoVi's traffic rules
-    pcfg = replace(
-        pcfg, bicycle=replace(pcfg.bicycle, max_speed=cfg.max_speed_factor * layout.speed_limit)
-    )
+    layout = _layout(cfg)
+    pcfg = _planner(cfg, planner, layout)
     sp = cfg.scene
     dt = 0.1
-    end_s = (
-        cfg.warmup_s + (sp.insert_wait_steps + 2) * dt + cfg.preroll_s + controlled_s + cfg.tail_s
-    )
+    end_s = _end_s(cfg, dt)
     if cfg.scores == "by-type" or cfg.record:
         # the per-type scores may need a SUMO run of their own: before this one starts
         # (libsumo runs one simulation per process)
@@ -135,95 +306,16 @@ def run_episode(
         v_des = layout.speed_limit
         rng = np.random.default_rng([cfg.seed, _situation_code(cfg.situation)])
         ctl = Controller(cfg, pcfg, files.geometry, road, fit, dt, v_des)
-        n_control = int(round(controlled_s / dt))
-        state: dict[str, Any] = {"phase": "warmup", "wait": 0}
-        script: list[SceneScript] = []
-
-        def on_step(ls: Any, t: float) -> None:
-            phase = state["phase"]
-            if phase == "done":
-                return
-            if phase == "warmup":
-                if t >= cfg.warmup_s - 1e-9:
-                    state["placement"] = place_scene(ls, cfg, rng)
-                    state["phase"] = "insert"
-                return
-            present = set(ls.vehicle.getIDList())
-            if phase == "insert":
-                placed = state["placement"].vehicles
-                if not set(placed) <= present:
-                    state["wait"] += 1
-                    if state["wait"] > sp.insert_wait_steps and not state.get("recleared"):
-                        # SUMO waits until an insertion spot is safe; traffic flowing in from
-                        # behind may have filled the cleared stretch meanwhile: clear it once
-                        # more and wait at most what the tail leaves (the end time is fixed)
-                        clear_stretch(ls, with_clearance(cfg), keep=set(placed))
-                        state["recleared"] = True
-                        state["wait"] = sp.insert_wait_steps - int(round(cfg.tail_s / dt)) + 1
-                    elif state["wait"] > sp.insert_wait_steps:
-                        missing = sorted(set(placed) - present)
-                        raise SimulationError(
-                            f"SUMO could not insert {missing} (situation {cfg.situation}, "
-                            f"seed {cfg.seed})"
-                        )
-                    return
-                ctl.observe(ls, t)
-                sc = SceneScript(cfg, rng, state["placement"], ctl.vehicle_state, ctl.vehicle_y, lw)
-                sc.after_insertion(ls, t, v_des)
-                script.append(sc)
-                front = {v: ctl.vehicle_state(v)[0] for v in placed if v != EGO_ID}
-                lengths = {v: ctl.sizes[v][0] for v in placed}
-                if not free:  # in free traffic the ego stays where SUMO inserted it
-                    x = ego_place_x(cfg, rng, front, lengths, ctl.sizes[EGO_ID][0])
-                    move_ego(ls, x, cfg.ego_lane, ctl.sizes[EGO_ID][0], files.geometry)
-                    for vid, (vx, vlane) in companion_moves(
-                        cfg, rng, x, state["placement"]
-                    ).items():
-                        move_ego(ls, vx, vlane, ctl.sizes[vid][0], files.geometry, vid=vid)
-                ls.vehicle.setLaneChangeMode(EGO_ID, 0)
-                # SUMO derives a moved vehicle's speed from the distance moved in the step:
-                # pin the speed for that step, then hand it back to SUMO's car following,
-                # capped at the desired speed (after a moveToXY SUMO no longer applies the
-                # lane's limit to it)
-                ls.vehicle.setSpeed(EGO_ID, sp.ego_start_speed)
-                ls.vehicle.setMaxSpeed(EGO_ID, v_des)
-                state["phase"] = "settle"
-                return
-            if EGO_ID not in present:
-                raise SimulationError(f"the ego left the simulation at t = {t:.1f} s")
-            ctl.observe(ls, t)
-            if phase == "settle":
-                ls.vehicle.setSpeed(EGO_ID, -1)
-                state["phase"] = "preroll"
-                state["preroll_end"] = t + cfg.preroll_s
-                return
-            sc = script[0]
-            control = phase == "control"
-            sc.update(ls, t, ctl.ego_state(), control)
-            if phase == "preroll":
-                if t >= state["preroll_end"] - 1e-9:
-                    ctl.take_over(ls, t)
-                    state["phase"] = "control"
-                    ctl.step(ls, t)
-                return
-            if ctl.k >= n_control:
-                state["phase"] = "done"
-                return
-            ctl.step(ls, t)
-
-        run_scenario(files, record_from_s=end_s - dt, record_to_s=end_s, on_step=on_step)
-    if ctl.k < n_control:
+        episode = _Episode(cfg, ctl, files.geometry, rng, lane_width=lw, v_des=v_des, dt=dt)
+        run_scenario(files, record_from_s=end_s - dt, record_to_s=end_s, on_step=episode.on_step)
+    if ctl.k < episode.n_control:
         raise SimulationError(
             f"episode {cfg.situation}/{cfg.policy}/seed {cfg.seed}: only {ctl.k} of "
-            f"{n_control} controlled steps ran"
+            f"{episode.n_control} controlled steps ran"
         )
-    from analysis.navigation.costs import risk_weight
-
-    ident = [
-        {"t_s": t, "history_s": h, "vehicle": v, "s_tdbm": s, "rho": float(risk_weight(s)),
-         "high_risk": hr}
-        for t, h, v, s, hr in ctl.identification
-    ]  # fmt: skip
     return EpisodeResult(
-        config=cfg, metrics=ctl.metrics.result(), frames=ctl.frames, identification=ident
+        config=cfg,
+        metrics=ctl.metrics.result(),
+        frames=ctl.frames,
+        identification=_identification_rows(ctl),
     )

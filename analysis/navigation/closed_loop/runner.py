@@ -252,33 +252,82 @@ def run_episodes(
     if workers < 1:
         raise InputError(f"workers must be >= 1; got {workers}")
     out = Path(out_csv) if out_csv is not None else None
-    if out is not None:
-        stamp_model(out.parent, fit, model, [c.policy for c in configs])
-    have = read_episodes(out) if out is not None and out.exists() else pd.DataFrame()
-    done: set[tuple[str, str, int, str]] = set()
-    if out is not None and len(have):
-        check_same_release(have, out, sumo_release())
-        done = {
-            (str(r.situation), str(r.policy), int(r.seed), str(r.config_key))
-            for r in have.itertuples()
-        }
+    have = _resumable(out, fit, model, configs)
+    done = {_row_key(r) for r in have.itertuples()}
     todo = [c for c in configs if (c.situation, c.policy, c.seed, c.key()) not in done]
-    new_rows: list[dict[str, Any]] = []
-    errors: list[str] = []
+    finished = _Finished(out, progress)
+    _dispatch(todo, fit, workers, scheduler, finished)
+    rows = (
+        pd.concat([have, pd.DataFrame(finished.rows)], ignore_index=True)
+        if len(have)
+        else (pd.DataFrame(finished.rows))
+    )
+    if out is not None and len(rows):
+        _rewrite_sorted(out, rows)
+    if not len(rows):
+        rows.attrs["failures"] = finished.errors
+        return rows
+    keys = {(c.situation, c.policy, c.seed, c.key()) for c in configs}
+    got = _sorted(rows[[_row_key(r) in keys for r in rows.itertuples()]])
+    got.attrs["failures"] = finished.errors
+    return got
 
-    def finished(row: dict[str, Any]) -> None:
+
+def _row_key(r: Any) -> tuple[str, str, int, str]:
+    """The identity of a row (from ``itertuples``): situation, policy, seed, config key."""
+    return (str(r.situation), str(r.policy), int(r.seed), str(r.config_key))
+
+
+def _resumable(
+    out: Path | None, fit: Fit, model: str, configs: Sequence[EpisodeConfig]
+) -> pd.DataFrame:
+    """The rows already in ``out`` (empty without one), after stamping its folder with the
+    model and checking its rows are of this SUMO release."""
+    if out is None:
+        return pd.DataFrame()
+    stamp_model(out.parent, fit, model, [c.policy for c in configs])
+    have = read_episodes(out) if out.exists() else pd.DataFrame()
+    if len(have):
+        check_same_release(have, out, sumo_release())
+    return have
+
+
+class _Finished:
+    """Takes each finished row: keeps it (appending it and its identification rows to the
+    files at once, so an interrupted run loses only the episodes in flight) or notes its
+    failure, then reports it to ``progress``."""
+
+    def __init__(self, out: Path | None, progress: Callable[[dict[str, Any]], None] | None) -> None:
+        self.out = out
+        self.progress = progress
+        self.rows: list[dict[str, Any]] = []
+        self.errors: list[str] = []
+
+    def __call__(self, row: dict[str, Any]) -> None:
+        out = self.out
         if "error" in row:
-            errors.append(f"{row['situation']}/{row['policy']}/seed {row['seed']}: {row['error']}")
+            self.errors.append(
+                f"{row['situation']}/{row['policy']}/seed {row['seed']}: {row['error']}"
+            )
         else:
             ident = row.pop(IDENTIFICATION, [])
             if out is not None and ident:
                 _append_csv(identification_path(out), pd.DataFrame(ident))
-            new_rows.append(row)
+            self.rows.append(row)
             if out is not None:
                 _append_csv(out, pd.DataFrame([row]))
-        if progress is not None:
-            progress(row)
+        if self.progress is not None:
+            self.progress(row)
 
+
+def _dispatch(
+    todo: Sequence[EpisodeConfig],
+    fit: Fit,
+    workers: int,
+    scheduler: str | None,
+    finished: Callable[[dict[str, Any]], None],
+) -> None:
+    """Run ``todo`` on Dask, in this process (one worker) or in a pool of spawned processes."""
     if scheduler is not None:
         if todo:
             _run_on_dask(todo, fit, scheduler, finished)
@@ -296,25 +345,13 @@ def run_episodes(
                 ready, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in ready:
                     finished(f.result())
-    rows = (
-        pd.concat([have, pd.DataFrame(new_rows)], ignore_index=True)
-        if len(have)
-        else (pd.DataFrame(new_rows))
-    )
-    if out is not None and len(rows):
-        _sorted(rows).to_csv(out, index=False)
-        if identification_path(out).exists():  # the same file for any worker count
-            ident = pd.read_csv(identification_path(out), dtype={"situation": str})
-            order = [*ORDER, "t_s", "history_s", "vehicle"]
-            ident.sort_values(order, kind="mergesort").to_csv(identification_path(out), index=False)
-    if not len(rows):
-        rows.attrs["failures"] = errors
-        return rows
-    keys = {(c.situation, c.policy, c.seed, c.key()) for c in configs}
-    mask = [
-        (str(r.situation), str(r.policy), int(r.seed), str(r.config_key)) in keys
-        for r in rows.itertuples()
-    ]
-    got = _sorted(rows[mask])
-    got.attrs["failures"] = errors
-    return got
+
+
+def _rewrite_sorted(out: Path, rows: pd.DataFrame) -> None:
+    """Rewrite the episodes file, and the identification file beside it, sorted: the same
+    files for any worker count and order."""
+    _sorted(rows).to_csv(out, index=False)
+    if identification_path(out).exists():
+        ident = pd.read_csv(identification_path(out), dtype={"situation": str})
+        order = [*ORDER, "t_s", "history_s", "vehicle"]
+        ident.sort_values(order, kind="mergesort").to_csv(identification_path(out), index=False)
