@@ -1,5 +1,5 @@
 """Closed-loop experiment: AutonoVi's and TDBM's proximity costs driving an ego in SUMO
-(paper §V, DESIGN §7, issue #11; docs/navigation.md, "Closed loop").
+(paper §V, DESIGN §7; docs/navigation.md, "Closed loop").
 
 ==============  ==============================================================================
 module          job

@@ -72,36 +72,36 @@ def _situation_code(situation: str) -> int:
     return ord(script) if script else zlib.crc32(situation.encode())
 
 
+@dataclass
 class _Episode:
     """The state machine of one running episode (module docstring), one method per phase;
     :meth:`on_step` is ``run_scenario``'s hook and calls the method of the current phase."""
 
-    def __init__(
-        self,
-        cfg: EpisodeConfig,
-        ctl: Controller,
-        geometry: SumoRoad,
-        rng: np.random.Generator,
-        *,
-        lane_width: float,
-        v_des: float,
-        dt: float,
-    ) -> None:
-        self.cfg = cfg
-        self.ctl = ctl
-        self.geometry = geometry
-        self.rng = rng
-        self.lane_width = lane_width
-        self.v_des = v_des
-        self.dt = dt
-        self.free = cfg.situation == "e"
-        self.n_control = int(round(cfg.controlled_s / dt))
-        self.phase = "warmup"
-        self.wait = 0
-        self.recleared = False
-        self.placement: Placement | None = None
-        self.script: SceneScript | None = None
-        self.preroll_end = 0.0
+    cfg: EpisodeConfig
+    ctl: Controller
+    geometry: SumoRoad
+    rng: np.random.Generator
+    lane_width: float
+    v_des: float
+    dt: float
+    phase: str = "warmup"
+    #: steps waited for SUMO to insert the placed vehicles, and whether the stretch was
+    #: cleared a second time
+    wait: int = 0
+    recleared: bool = False
+    placement: Placement | None = None
+    script: SceneScript | None = None
+    preroll_end: float = 0.0
+
+    @property
+    def free(self) -> bool:
+        """Free traffic (e): nothing is placed around the ego."""
+        return self.cfg.situation == "e"
+
+    @property
+    def n_control(self) -> int:
+        """Controlled steps."""
+        return int(round(self.cfg.controlled_s / self.dt))
 
     def on_step(self, ls: Any, t: float) -> None:
         """After every SUMO step: the current phase's work (its method may move to the next)."""
