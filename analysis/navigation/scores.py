@@ -306,7 +306,8 @@ def _history_features(tracks: Any, fit: Fit, feature_params: Any) -> pd.DataFram
     Raises
     ------
     ScoreError
-        When the tracks' features cannot be computed (a malformed history)."""
+        When the tracks' features cannot be computed (a malformed history).
+    """
     from analysis.features import (
         FeatureParams,
         MissingLateralWarning,

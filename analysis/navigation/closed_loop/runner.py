@@ -257,11 +257,8 @@ def run_episodes(
     todo = [c for c in configs if (c.situation, c.policy, c.seed, c.key()) not in done]
     finished = _Finished(out, progress)
     _dispatch(todo, fit, workers, scheduler, finished)
-    rows = (
-        pd.concat([have, pd.DataFrame(finished.rows)], ignore_index=True)
-        if len(have)
-        else (pd.DataFrame(finished.rows))
-    )
+    new = pd.DataFrame(finished.rows)
+    rows = pd.concat([have, new], ignore_index=True) if len(have) else new
     if out is not None and len(rows):
         _rewrite_sorted(out, rows)
     if not len(rows):
