@@ -33,6 +33,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.keys import DEFAULT_FEATURE_SET, EXTENDED_KEYS, feature_keys
 from analysis.kinematics import DEFAULT_MAX_GAP_S, _kinematics, track_bounds
 from analysis.road import DEFAULT_LANE_WIDTH, Road, front_to_centre
@@ -75,7 +76,7 @@ HARD_BRAKE_MPS2 = 3.0
 #: Time headway is capped here [s]: beyond it a leader no longer constrains the follower, and
 #: one far leader at a crawl (100 m at 2 m/s = 50 s) would otherwise dominate ``thw_mean``.
 THW_CAP_S = 10.0
-#: Time to collision is capped here [s], and is this value when not closing (issue #10).
+#: Time to collision is capped here [s], and is this value when not closing.
 TTC_CAP_S = 20.0
 #: Below this speed [m/s] a car has no time headway (gap / speed grows without bound).
 THW_MIN_SPEED_MPS = 1.0
@@ -166,7 +167,7 @@ class FeatureParams:
             lower_ok = value >= 0 if may_be_zero else value > 0
             if not (isinstance(value, int | float) and np.isfinite(value) and lower_ok):
                 bound = "≥ 0" if may_be_zero else "> 0"
-                raise ValueError(f"`{f.name}` must be a finite number {bound}; got {value!r}")
+                raise InputError(f"`{f.name}` must be a finite number {bound}; got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -520,7 +521,7 @@ def _center_integrand(
     y_l = centres.reindex(lane).to_numpy()
     if np.isnan(y_l).any():
         missing = sorted(set(lane[np.isnan(y_l)].tolist()))
-        raise ValueError(f"`lane_centres_m` has no centre for lane(s) {missing}")
+        raise InputError(f"`lane_centres_m` has no centre for lane(s) {missing}")
 
     # s_C = 0 within ±k of a lane change of the same vehicle (by frame, so gaps are honoured).
     k_frames = int(np.floor(params.k_s * tracks.fps + 1e-9))
@@ -714,7 +715,7 @@ def tumbling_windows(tracks: Tracks, window_s: float) -> pd.DataFrame:
     """
     n = int(round(window_s * tracks.fps))
     if n < 1:
-        raise ValueError(
+        raise InputError(
             f"`window_s` must be at least one frame (1/{tracks.fps} s); got {window_s}"
         )
     g = tracks.data.groupby("vehicle_id", sort=True)["frame"]
@@ -843,7 +844,7 @@ def aggregate(
     """
     extended = _is_extended(feature_set)
     if extended and q.thw is None:
-        raise ValueError("the frame quantities were computed for the paper set, not 'extended'")
+        raise InputError("the frame quantities were computed for the paper set, not 'extended'")
     lo, hi = _window_rows(tracks, windows)
     dt = 1.0 / tracks.fps
     n_frames = hi - lo
@@ -1010,7 +1011,7 @@ def _window_rows(tracks: Tracks, windows: pd.DataFrame) -> tuple[np.ndarray, np.
     """Row range [lo, hi) of each window in ``tracks.data``; errors name the bad window."""
     missing = {"vehicle_id", "start_frame", "end_frame"} - set(windows.columns)
     if missing:
-        raise ValueError(
+        raise InputError(
             f"`windows` lacks column(s) {sorted(missing)}; expected vehicle_id, "
             "start_frame, end_frame"
         )
@@ -1025,10 +1026,10 @@ def _window_rows(tracks: Tracks, windows: pd.DataFrame) -> tuple[np.ndarray, np.
     unknown = v_hi == v_lo
     if unknown.any():
         i = int(np.flatnonzero(unknown)[0])
-        raise ValueError(f"window {i}: vehicle {w_vid[i]} is not in {tracks.source}")
+        raise InputError(f"window {i}: vehicle {w_vid[i]} is not in {tracks.source}")
     if (w_end < w_start).any():
         i = int(np.flatnonzero(w_end < w_start)[0])
-        raise ValueError(f"window {i}: end_frame {w_end[i]} is before start_frame {w_start[i]}")
+        raise InputError(f"window {i}: end_frame {w_end[i]} is before start_frame {w_start[i]}")
     key, stride = _vehicle_frame_key(vid, frame)
     rank = key[v_lo] // stride
     base = rank * stride - frame.min()
@@ -1039,7 +1040,7 @@ def _window_rows(tracks: Tracks, windows: pd.DataFrame) -> tuple[np.ndarray, np.
     empty = hi <= lo
     if empty.any():
         i = int(np.flatnonzero(empty)[0])
-        raise ValueError(
+        raise InputError(
             f"window {i}: vehicle {w_vid[i]} has no frames in [{w_start[i]}, {w_end[i]}]"
         )
     return lo, hi

@@ -5,6 +5,8 @@ Code, database columns, API payloads and docs all use exactly these keys, in thi
 
 from __future__ import annotations
 
+from analysis.errors import InputError
+
 __all__ = [
     "ATTENTION_KEYS",
     "ATTENTION_RANGE",
@@ -99,11 +101,11 @@ DEFAULT_FEATURE_SET = "paper"
 
 
 def feature_keys(feature_set: str) -> tuple[str, ...]:
-    """The keys of a named feature set; a clear ``ValueError`` for an unknown name."""
+    """The keys of a named feature set; a clear ``InputError`` for an unknown name."""
     try:
         return FEATURE_SETS[feature_set]
     except (KeyError, TypeError):
-        raise ValueError(
+        raise InputError(
             f"`feature_set` must be one of {sorted(FEATURE_SETS)}; got {feature_set!r}"
         ) from None
 

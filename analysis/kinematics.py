@@ -29,6 +29,7 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.savgol import savgol_interp, savgol_matrix
 from analysis.tracks import Tracks
 
@@ -64,7 +65,7 @@ def savgol_window(window_s: float, fps: float) -> int:
         Sampling rate [Hz].
     """
     if not window_s > 0:
-        raise ValueError(f"`smooth_window_s` must be > 0; got {window_s}")
+        raise InputError(f"`smooth_window_s` must be > 0; got {window_s}")
     n = int(round(window_s * fps))
     if n % 2 == 0:
         n += 1 if window_s * fps >= n else -1

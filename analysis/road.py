@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.errors import InputError
+
 __all__ = [
     "DEFAULT_BESIDE_BAND",
     "DEFAULT_LANE_WIDTH",
@@ -70,7 +72,7 @@ class Road:
 
     Raises
     ------
-    ValueError
+    InputError
         If ``lanes < 1`` or ``lane_width`` is not a positive finite number [m].
     """
 
@@ -79,9 +81,9 @@ class Road:
 
     def __post_init__(self) -> None:
         if isinstance(self.lanes, bool) or int(self.lanes) != self.lanes or self.lanes < 1:
-            raise ValueError(f"`lanes` must be an integer >= 1; got {self.lanes!r}")
+            raise InputError(f"`lanes` must be an integer >= 1; got {self.lanes!r}")
         if not (np.isfinite(self.lane_width) and self.lane_width > 0):
-            raise ValueError(f"`lane_width` must be > 0 [m]; got {self.lane_width!r}")
+            raise InputError(f"`lane_width` must be > 0 [m]; got {self.lane_width!r}")
 
     @property
     def width(self) -> float:

@@ -25,6 +25,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from analysis.errors import InputError
+
 __all__ = ["savgol_interp", "savgol_matrix"]
 
 
@@ -72,13 +74,13 @@ def savgol_matrix(window: int, polyorder: int, *, deriv: int = 0, delta: float =
         In units of [1/s^deriv] when ``delta`` is in seconds.
     """
     if window < 1 or window % 2 == 0:
-        raise ValueError(f"`window` must be a positive odd number of samples; got {window}")
+        raise InputError(f"`window` must be a positive odd number of samples; got {window}")
     if not 0 <= polyorder < window:
-        raise ValueError(f"`polyorder` must be in [0, window); got {polyorder} for {window}")
+        raise InputError(f"`polyorder` must be in [0, window); got {polyorder} for {window}")
     if deriv < 0:
-        raise ValueError(f"`deriv` must be >= 0; got {deriv}")
+        raise InputError(f"`deriv` must be >= 0; got {deriv}")
     if not delta > 0:
-        raise ValueError(f"`delta` must be > 0; got {delta}")
+        raise InputError(f"`delta` must be > 0; got {delta}")
     if window == 1:
         return np.ones((1, 1)) if deriv == 0 else np.zeros((1, 1))
     return _matrix(int(window), int(polyorder), int(deriv), float(delta))
@@ -105,7 +107,7 @@ def savgol_interp(
     """
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 1 or len(values) < window:
-        raise ValueError(
+        raise InputError(
             f"`values` must be 1-D with at least `window` = {window} samples; got shape "
             f"{values.shape}"
         )

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.features import (
     FeatureParams,
     FrameQuantities,
@@ -71,7 +72,7 @@ def time_partitions(
 ) -> list[tuple[int, int, int, int]]:
     """``(core_lo, core_hi, halo_lo, halo_hi)`` frame ranges (half-open) covering ``frames``."""
     if not partition_s > 0:
-        raise ValueError(f"`partition_s` must be > 0; got {partition_s}")
+        raise InputError(f"`partition_s` must be > 0; got {partition_s}")
     step = max(1, int(round(partition_s * fps)))
     halo = int(np.ceil(halo_s * fps))
     first, last = int(frames.min()), int(frames.max()) + 1

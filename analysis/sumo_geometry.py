@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.road import Road, centre_to_front, front_to_centre
 
 __all__ = ["SumoRoad", "road_to_sumo", "same_lane_neighbours", "sumo_to_road"]
@@ -81,14 +82,14 @@ class SumoRoad(Road):
 
         Raises
         ------
-        ValueError
+        InputError
             If an edge is missing from the file, naming the edge and the file.
         """
         root = ET.parse(net_path).getroot()
         found = {e.get("id"): e for e in root.iter("edge") if e.get("id") in edges}
         for name in edges:
             if name not in found:
-                raise ValueError(f"{net_path}: edge {name!r} not found; expected edges {edges}")
+                raise InputError(f"{net_path}: edge {name!r} not found; expected edges {edges}")
         first = sorted(found[edges[0]].iter("lane"), key=lambda ln: int(ln.get("index", "0")))
         left = first[-1]
         width = float(left.get("width", "3.2"))

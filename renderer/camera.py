@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from analysis.errors import InputError
+
 __all__ = ["Camera"]
 
 
@@ -40,9 +42,9 @@ class Camera:
         for name in ("width", "height"):
             value = getattr(self, name)
             if value < 16 or value % 2:
-                raise ValueError(f"`{name}` must be an even number >= 16 [px]; got {value}")
+                raise InputError(f"`{name}` must be an even number >= 16 [px]; got {value}")
         if not self.px_per_m > 0:
-            raise ValueError(f"`px_per_m` must be > 0 [px/m]; got {self.px_per_m}")
+            raise InputError(f"`px_per_m` must be > 0 [px/m]; got {self.px_per_m}")
 
     @property
     def anchor_px(self) -> tuple[float, float]:

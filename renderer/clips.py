@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.features import MissingLateralWarning, MissingLengthWarning, compute_features
 from analysis.road import DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH
 from analysis.tracks import Tracks
@@ -106,9 +107,9 @@ class RenderSettings:
 
     def __post_init__(self) -> None:
         if not self.seconds > 0:
-            raise ValueError(f"`seconds` must be > 0 [s]; got {self.seconds}")
+            raise InputError(f"`seconds` must be > 0 [s]; got {self.seconds}")
         if int(self.fps) != self.fps or self.fps < 1:
-            raise ValueError(f"`fps` must be a positive integer [Hz]; got {self.fps}")
+            raise InputError(f"`fps` must be a positive integer [Hz]; got {self.fps}")
         Camera(self.width, self.height, self.px_per_m)  # validates size and scale
 
     @property

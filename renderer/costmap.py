@@ -20,6 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from analysis.errors import InputError
 from analysis.navigation.costs import ProximityParams, cost_field
 from analysis.road import DEFAULT_LANE_WIDTH, DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH
 from renderer.camera import Camera
@@ -72,12 +73,12 @@ def render_episode_clip(
 
     Raises
     ------
-    ValueError
+    InputError
         If the episode has no frames (it was not run with ``record=True``).
     """
     frames = result.frames
     if not frames:
-        raise ValueError("episode has no frames; run it with EpisodeConfig(record=True)")
+        raise InputError("episode has no frames; run it with EpisodeConfig(record=True)")
     lanes = result.config.lanes
     road = RoadSection(lanes=lanes, lane_width=lane_width)
     camera = Camera(

@@ -23,6 +23,8 @@ import av
 import cv2
 import numpy as np
 
+from analysis.errors import InputError
+
 __all__ = ["EncoderSettings", "H264Writer", "temporary_path"]
 
 # libavutil enum values (AVColorSpace / AVColorPrimaries / AVColorTransferCharacteristic /
@@ -95,9 +97,9 @@ class H264Writer:
         settings: EncoderSettings | None = None,
     ) -> None:
         if width % 2 or height % 2 or width < 16 or height < 16:
-            raise ValueError(f"frame size must be even and >= 16 px; got {width}x{height}")
+            raise InputError(f"frame size must be even and >= 16 px; got {width}x{height}")
         if int(fps) != fps or fps < 1:
-            raise ValueError(f"`fps` must be a positive integer [Hz]; got {fps}")
+            raise InputError(f"`fps` must be a positive integer [Hz]; got {fps}")
         self.path = Path(path)
         self.width, self.height, self.fps = int(width), int(height), int(fps)
         self.settings = settings or EncoderSettings()
@@ -131,7 +133,7 @@ class H264Writer:
     def write(self, image: np.ndarray) -> None:
         """Append one frame: a BGR uint8 image of shape (height, width, 3)."""
         if image.shape != (self.height, self.width, 3) or image.dtype != np.uint8:
-            raise ValueError(
+            raise InputError(
                 f"frame must be uint8 of shape ({self.height}, {self.width}, 3); "
                 f"got {image.dtype} {image.shape}"
             )
@@ -146,7 +148,7 @@ class H264Writer:
         """Flush the encoder, finish the file and move it to :attr:`path`."""
         if self.frames_written == 0:
             self._discard()
-            raise ValueError(f"{self.path}: no frames were written")
+            raise InputError(f"{self.path}: no frames were written")
         try:
             self._container.mux(self._stream.encode(None))
             self._container.close()

@@ -24,6 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from analysis.errors import InputError
 from renderer.road import RoadSection
 
 __all__ = [
@@ -60,7 +61,7 @@ def study_px_per_m(roads: Sequence[RoadSection], height: int, *, verge_m: float)
         Paved shoulder drawn outside each road edge [m] (``Style.verge_m``).
     """
     if not roads:
-        raise ValueError("`roads` must name at least one road")
+        raise InputError("`roads` must name at least one road")
     widest = max(r.width for r in roads) + 2 * verge_m
     fit = ROAD_FILL * height / widest
     scale = min(MAX_PX_PER_M, max(MIN_PX_PER_M, fit))

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.errors import InputError
+
 __all__ = ["Motion", "interpolate_motion", "output_track_frames"]
 
 
@@ -93,7 +95,7 @@ def interpolate_motion(
         Track rate and video rate [Hz].
     """
     if n_out < 1:
-        raise ValueError(f"`n_out` must be >= 1; got {n_out}")
+        raise InputError(f"`n_out` must be >= 1; got {n_out}")
     t = output_track_frames(start_frame, n_out, fps_in, fps_out)
     # Guard the floor against k * (1/3) landing a hair below an integer.
     i0 = np.floor(t - start_frame + 1e-9).astype(np.int64)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.features import lane_centres as observed_lane_centres
 from analysis.road import (
     DEFAULT_LANE_WIDTH,
@@ -59,7 +60,7 @@ class RoadSection(Road):
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.x_end > self.x_start:
-            raise ValueError(f"`x_end` must be > `x_start` [m]; got {self.x_start} .. {self.x_end}")
+            raise InputError(f"`x_end` must be > `x_start` [m]; got {self.x_start} .. {self.x_end}")
 
 
 def lane_centres(road: Road, lane: np.ndarray) -> np.ndarray:

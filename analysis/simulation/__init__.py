@@ -1,4 +1,4 @@
-"""SUMO freeway traffic with drivers of known style (issue #3).
+"""SUMO freeway traffic with drivers of known style.
 
 =====================  ======================================================================
 module                 job

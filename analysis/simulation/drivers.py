@@ -46,6 +46,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from types import MappingProxyType
 
+from analysis.errors import InputError
 from analysis.road import DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH
 from analysis.simulation.behaviours import BrakeCheck, LaneSwitch, Surge
 
@@ -450,7 +451,7 @@ def parse_mix(text: str | Mapping[str, float]) -> dict[str, float]:
 
     Raises
     ------
-    ValueError
+    InputError
         Naming the offending item: an unknown type, a non-number, a negative share, or all zero.
     """
     if isinstance(text, Mapping):
@@ -462,22 +463,22 @@ def parse_mix(text: str | Mapping[str, float]) -> dict[str, float]:
                 continue
             name, sep, value = part.partition("=")
             if not sep:
-                raise ValueError(f"mix item {part!r} must look like TYPE=SHARE")
+                raise InputError(f"mix item {part!r} must look like TYPE=SHARE")
             try:
                 share = float(value)
             except ValueError:
-                raise ValueError(f"mix item {part!r}: share {value!r} is not a number") from None
+                raise InputError(f"mix item {part!r}: share {value!r} is not a number") from None
             items.append((name.strip(), share))
     mix = dict.fromkeys(DRIVER_TYPES, 0.0)
     for name, share in items:
         if name not in DRIVER_TYPES:
-            raise ValueError(
+            raise InputError(
                 f"mix: unknown driver type {name!r}; expected one of {list(DRIVER_TYPES)}"
             )
         if not (share >= 0.0) or share == float("inf"):
-            raise ValueError(f"mix: share of {name!r} must be a finite number >= 0; got {share}")
+            raise InputError(f"mix: share of {name!r} must be a finite number >= 0; got {share}")
         mix[name] = float(share)
     total = sum(mix.values())
     if total <= 0.0:
-        raise ValueError("mix: at least one share must be > 0")
+        raise InputError("mix: at least one share must be > 0")
     return {k: v / total for k, v in mix.items()}

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.features import compute_features
 from analysis.keys import FEATURE_KEYS
 from analysis.tracks import TrackDataError, Tracks
@@ -51,14 +52,14 @@ def mann_whitney_auc(positive: np.ndarray, negative: np.ndarray) -> float:
 
     Raises
     ------
-    ValueError
+    InputError
         If either sample is empty after dropping NaNs.
     """
     a = np.asarray(positive, dtype=float)
     b = np.asarray(negative, dtype=float)
     a, b = a[np.isfinite(a)], b[np.isfinite(b)]
     if len(a) == 0 or len(b) == 0:
-        raise ValueError(f"AUC needs two non-empty samples; got {len(a)} and {len(b)} values")
+        raise InputError(f"AUC needs two non-empty samples; got {len(a)} and {len(b)} values")
     ranks = pd.Series(np.concatenate([a, b])).rank(method="average").to_numpy()
     u = ranks[: len(a)].sum() - len(a) * (len(a) + 1) / 2.0
     return float(u / (len(a) * len(b)))
@@ -82,12 +83,12 @@ def window_features(tracks: Tracks, vehicles: pd.DataFrame, *, window_s: float) 
     """
     n = int(round(window_s * tracks.fps))
     if n < 2:
-        raise ValueError(f"`window_s` must cover at least 2 frames; got {window_s}")
+        raise InputError(f"`window_s` must cover at least 2 frames; got {window_s}")
     d = tracks.data
     first = d.groupby("vehicle_id")["frame"].agg(["min", "count"])
     first = first[first["count"] >= n]
     if first.empty:
-        raise ValueError(f"no vehicle has a track of {window_s} s ({n} frames)")
+        raise InputError(f"no vehicle has a track of {window_s} s ({n} frames)")
     windows = pd.DataFrame(
         {
             "vehicle_id": first.index.to_numpy(),

@@ -65,6 +65,7 @@ from typing import TypeVar
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.keys import (
     ATTENTION_KEYS,
     BEHAVIOR_KEYS,
@@ -152,13 +153,13 @@ class PerceptionModel:
     def __post_init__(self) -> None:
         missing = set(RATING_KEYS) - set(self.loadings)
         if missing:
-            raise ValueError(f"PerceptionModel.loadings lacks {sorted(missing)}")
+            raise InputError(f"PerceptionModel.loadings lacks {sorted(missing)}")
         for name in ("bias_sd", "scale_use_sd", "noise_sd"):
             if getattr(self, name) < 0:
-                raise ValueError(f"PerceptionModel.{name} must be >= 0; got {getattr(self, name)}")
+                raise InputError(f"PerceptionModel.{name} must be >= 0; got {getattr(self, name)}")
         for name in ("inattentive_share", "inattentive_check_fail"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(
+                raise InputError(
                     f"PerceptionModel.{name} must be in [0, 1]; got {getattr(self, name)}"
                 )
 
@@ -186,23 +187,23 @@ def latent_style(types: pd.DataFrame, model: PerceptionModel | None = None) -> p
 
     Raises
     ------
-    ValueError
+    InputError
         If a column is missing, a driver type has no base style, or a parameter is not finite.
     """
     model = model or PerceptionModel()
     missing = [c for c in TYPE_COLUMNS if c not in types.columns]
     if missing:
-        raise ValueError(f"the driver-types table lacks the columns {missing}")
+        raise InputError(f"the driver-types table lacks the columns {missing}")
     unknown = sorted(set(types["driver_type"]) - set(model.base_style))
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"no perceived style for driver types {unknown}; known: {sorted(model.base_style)}"
         )
     params = types[list(TYPE_COLUMNS[2:])].to_numpy(dtype=float)
     bad = ~np.isfinite(params)
     if bad.any():
         row, col = np.argwhere(bad)[0]
-        raise ValueError(
+        raise InputError(
             f"driver-types table: {TYPE_COLUMNS[2 + col]} of vehicle "
             f"{types['vehicle_id'].iloc[row]} is not a finite number"
         )

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.simulation.behaviours import BehaviourController
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, Weave
 from analysis.simulation.release import sumo_release
@@ -168,7 +169,7 @@ def run_scenario(
         If libsumo is missing, SUMO fails, or nothing was recorded.
     """
     if not 0 <= record_from_s < record_to_s <= files.end_s:
-        raise ValueError(
+        raise InputError(
             f"need 0 <= record_from_s < record_to_s <= end_s={files.end_s}; "
             f"got {record_from_s}, {record_to_s}"
         )
@@ -331,9 +332,9 @@ def simulate_traffic(
         Where the SUMO files go; a temporary folder (deleted afterwards) when None.
     """
     if not minutes > 0:
-        raise ValueError(f"`minutes` must be > 0; got {minutes}")
+        raise InputError(f"`minutes` must be > 0; got {minutes}")
     if not warmup_s >= 0:
-        raise ValueError(f"`warmup_s` must be >= 0; got {warmup_s}")
+        raise InputError(f"`warmup_s` must be >= 0; got {warmup_s}")
     end_s = warmup_s + 60.0 * minutes
     with tempfile.TemporaryDirectory(prefix="tdbm-sumo-") as tmp:
         files = write_scenario(

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from analysis.errors import SimulationError
+from analysis.errors import InputError, SimulationError
 from analysis.road import Road
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, DriverType, parse_mix
 from analysis.sumo_geometry import SumoRoad
@@ -76,9 +76,9 @@ class FreewayLayout(Road):
         super().__post_init__()
         for name in ("length_m", "approach_m", "exit_m", "speed_limit"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"`{name}` must be > 0; got {getattr(self, name)}")
+                raise InputError(f"`{name}` must be > 0; got {getattr(self, name)}")
         if self.on_ramp and not 0 < self.ramp_merge_m < self.length_m:
-            raise ValueError(
+            raise InputError(
                 f"`ramp_merge_m` must be in (0, length_m={self.length_m}); got {self.ramp_merge_m}"
             )
 
@@ -262,17 +262,17 @@ def _placed_route(layout: FreewayLayout, v: PlacedVehicle) -> tuple[list[str], s
     """Edges, departure edge, position on it [m] and SUMO lane index for a placed vehicle."""
     if v.x_m < 0:
         if v.x_m < -layout.approach_m:
-            raise ValueError(f"vehicle {v.id!r}: x_m={v.x_m} is before the road start")
+            raise InputError(f"vehicle {v.id!r}: x_m={v.x_m} is before the road start")
         edge, pos = "approach", layout.approach_m + v.x_m
     elif layout.on_ramp and v.x_m < layout.ramp_merge_m:
         edge, pos = "merge", v.x_m
     elif v.x_m <= layout.length_m:
         edge, pos = "section", v.x_m - (layout.ramp_merge_m if layout.on_ramp else 0.0)
     else:
-        raise ValueError(f"vehicle {v.id!r}: x_m={v.x_m} is past the section end")
+        raise InputError(f"vehicle {v.id!r}: x_m={v.x_m} is past the section end")
     lanes_here = layout.lanes + (1 if edge == "merge" else 0)
     if not 1 <= v.lane <= lanes_here:
-        raise ValueError(f"vehicle {v.id!r}: lane {v.lane} not in 1..{lanes_here} on edge {edge}")
+        raise InputError(f"vehicle {v.id!r}: lane {v.lane} not in 1..{lanes_here} on edge {edge}")
     order = ["approach", *layout.section_edges, "exit"]
     return order[order.index(edge) :], edge, pos, lanes_here - v.lane
 
@@ -316,17 +316,17 @@ def write_scenario(
 
     Raises
     ------
-    ValueError
+    InputError
         On a bad argument, naming it. :class:`SimulationError` if netconvert fails.
     """
     if not demand_vphpl >= 0:
-        raise ValueError(f"`demand_vphpl` must be >= 0; got {demand_vphpl}")
+        raise InputError(f"`demand_vphpl` must be >= 0; got {demand_vphpl}")
     if not end_s > 0:
-        raise ValueError(f"`end_s` must be > 0; got {end_s}")
+        raise InputError(f"`end_s` must be > 0; got {end_s}")
     if not 0 < step_s <= 1:
-        raise ValueError(f"`step_s` must be in (0, 1]; got {step_s}")
+        raise InputError(f"`step_s` must be in (0, 1]; got {step_s}")
     if not 0 < lateral_resolution_m <= layout.lane_width:
-        raise ValueError(
+        raise InputError(
             f"`lateral_resolution_m` must be in (0, lane width]; got {lateral_resolution_m}"
         )
     shares = parse_mix(mix)
@@ -375,9 +375,9 @@ def write_scenario(
         body = ["<routes>\n"]
         for v in sorted(extra_vehicles, key=lambda v: (v.depart_s, v.id)):
             if v.vtype not in known:
-                raise ValueError(f"vehicle {v.id!r}: unknown vtype {v.vtype!r}; expected {known}")
+                raise InputError(f"vehicle {v.id!r}: unknown vtype {v.vtype!r}; expected {known}")
             if v.id.startswith("f_"):
-                raise ValueError(f"vehicle {v.id!r}: ids starting with 'f_' are the flows'")
+                raise InputError(f"vehicle {v.id!r}: ids starting with 'f_' are the flows'")
             edges, _, pos, lane_index = _placed_route(layout, v)
             body.append(
                 f'    <vehicle id={quoteattr(v.id)} type="{v.vtype}" depart="{v.depart_s:g}" '

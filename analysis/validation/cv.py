@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.mapping.record import METHODS
 from analysis.mapping.scaling import (
     SCALED_CLIP,
@@ -55,7 +56,7 @@ def outer_folds(groups: np.ndarray, n_splits: int) -> list[tuple[np.ndarray, np.
     n_groups = len(np.unique(groups))
     k = min(n_splits, n_groups)
     if k < 2:
-        raise ValueError(f"cross-validation needs at least 2 groups; got {n_groups}")
+        raise InputError(f"cross-validation needs at least 2 groups; got {n_groups}")
     x = np.zeros((len(groups), 1))
     return [(tr, te) for tr, te in GroupKFold(n_splits=k).split(x, groups=groups)]
 
@@ -179,7 +180,7 @@ def _penalised(
     if method == "elastic_net":
         search = ElasticNetCV(l1_ratio=list(L1_RATIOS), cv=inner, max_iter=100_000)
         return search.fit(x, y, sample_weight=w)
-    raise ValueError(f"method must be one of {list(METHODS)}; got {method!r}")
+    raise InputError(f"method must be one of {list(METHODS)}; got {method!r}")
 
 
 def ols_oof(

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.features import TTC_CAP_S
 from analysis.keys import FEATURE_SETS
 from analysis.validation.cv import (
@@ -72,7 +73,7 @@ MODELS = (
     PRIMARY_MODEL,
 )
 BASELINES = ("ttc", "dnda")
-#: The four "plain headway / TTC / gap / distance" features that issue #10 reports reaching
+#: The four "plain headway / TTC / gap / distance" features the project's brief reports reaching
 #: r ≈ 0.72, named there before this validation ran; fitted by OLS with no selection. An
 #: exploratory model: its features were not chosen out of sample, so it is not the method.
 HEADWAY4 = ("ego_thw_min", "ego_ttc_min", "ego_s_front_min", "ego_d_nei_min")
@@ -118,7 +119,7 @@ class ValidationSettings:
         from analysis.mapping.record import METHODS
 
         if self.method not in METHODS:
-            raise ValueError(f"method must be one of {list(METHODS)}; got {self.method!r}")
+            raise InputError(f"method must be one of {list(METHODS)}; got {self.method!r}")
 
 
 @dataclass
@@ -180,7 +181,7 @@ def validate_risee(
     tracks = read_scenarios(data_dir, scenarios)
     missing = [s for s in tracks if s not in ratings.index]
     if missing:
-        raise ValueError(f"ratings.csv has no row for scenario(s) {missing[:5]}")
+        raise InputError(f"ratings.csv has no row for scenario(s) {missing[:5]}")
     table = scenario_table(tracks).join(ratings, how="left")
     pairs = same_vehicle_pairs(track_signatures(tracks))
     groups = scenario_groups(list(table.index), pairs)
