@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["BehaviourController", "BrakeCheck", "LaneSwitch", "Surge"]
+__all__ = ["BehaviourController", "BrakeCheck", "LaneSwitch", "StepController", "Surge"]
 
 
 @dataclass(frozen=True)
@@ -80,14 +80,17 @@ class _State:
     next_switch_s: float = math.inf
 
 
-class BehaviourController:
-    """Commands :class:`Surge`, :class:`BrakeCheck` and :class:`LaneSwitch` every step.
+class StepController:
+    """Base of the controllers that command vehicles through the SUMO API after every step
+    (this module's :class:`BehaviourController`, the weaving controller of
+    :mod:`analysis.simulation.run`).
 
     Parameters
     ----------
     sumo : module
         ``libsumo`` or ``traci`` (connected).
     seed : int
+        Seeds each vehicle's random draws, with its insertion number.
     step_s : float
         Simulation step [s].
     """
@@ -96,6 +99,14 @@ class BehaviourController:
         self.sumo = sumo
         self.seed = int(seed)
         self.step_s = float(step_s)
+
+
+class BehaviourController(StepController):
+    """Commands :class:`Surge`, :class:`BrakeCheck` and :class:`LaneSwitch` every step
+    (parameters: :class:`StepController`)."""
+
+    def __init__(self, sumo: Any, *, seed: int, step_s: float) -> None:
+        super().__init__(sumo, seed=seed, step_s=step_s)
         self._types: dict[str, Any] = {}
         self._state: dict[str, _State] = {}
         #: braking events commanded so far: (time [s], vehicle, follower, its headway [s])

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.errors import InputError
-from analysis.simulation.behaviours import BehaviourController
+from analysis.simulation.behaviours import BehaviourController, StepController
 from analysis.simulation.drivers import DEFAULT_MIX, DRIVER_TYPES, EGO_TYPE, Weave
 from analysis.simulation.release import sumo_release
 from analysis.simulation.scenario import (
@@ -76,7 +76,7 @@ class SimulationResult:
     sumo_release: str
 
 
-class WeavingController:
+class WeavingController(StepController):
     """Commands in-lane weaving of vehicles whose type has a :class:`Weave`.
 
     Each weaving vehicle gets, from ``numpy.random.default_rng([seed, number])``, a period drawn
@@ -85,20 +85,11 @@ class WeavingController:
     standard deviation ``weave.noise_m`` and correlation time 1 s. Every step the controller asks
     SUMO to move by the difference (``vehicle.changeSublane``); SUMO's sublane model carries it
     out within ``maxSpeedLat``. Works with ``libsumo`` and ``traci`` alike (same API).
-
-    Parameters
-    ----------
-    sumo : module
-        ``libsumo`` or ``traci`` (connected).
-    seed : int
-    step_s : float
-        Simulation step [s].
+    Parameters: :class:`~analysis.simulation.behaviours.StepController`.
     """
 
     def __init__(self, sumo: Any, *, seed: int, step_s: float) -> None:
-        self.sumo = sumo
-        self.seed = int(seed)
-        self.step_s = float(step_s)
+        super().__init__(sumo, seed=seed, step_s=step_s)
         self._decay = math.exp(-self.step_s / WEAVE_NOISE_TIME_S)
         # keeps the stationary standard deviation of the noise equal to weave.noise_m
         self._kick = math.sqrt(1.0 - self._decay**2)
@@ -165,6 +156,8 @@ def run_scenario(
 
     Raises
     ------
+    InputError
+        If the recording window is not inside ``[0, files.end_s]``.
     SimulationError
         If libsumo is missing, SUMO fails, or nothing was recorded.
     """
@@ -174,12 +167,7 @@ def run_scenario(
             f"got {record_from_s}, {record_to_s}"
         )
     ls = _import_libsumo()
-    from libsumo import constants as tc
-
     release = sumo_release()  # refuses a mix of two releases before anything runs
-
-    vars_ = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION)
-    types = {**DRIVER_TYPES, EGO_TYPE.name: EGO_TYPE}
     try:
         ls.start([
             "sumo", "-c", str(files.config), "--seed", str(files.seed),
@@ -187,116 +175,158 @@ def run_scenario(
         ])  # fmt: skip
     except Exception as err:  # libsumo raises its own TraCIException / FatalSumoError
         raise SimulationError(f"SUMO failed to start on {files.config}: {err}") from None
-    weaver = WeavingController(ls, seed=files.seed, step_s=files.step_s)
-    behaviours = BehaviourController(ls, seed=files.seed, step_s=files.step_s)
-    numbers: dict[str, int] = {}
-    info: dict[str, tuple[str, float, float, float, float]] = {}
-    cols: dict[str, list[float]] = {k: [] for k in ("num", "frame", "X", "Y", "a", "v", "acc")}
-    length_m = files.layout.length_m
-    g = files.geometry
-    ux, uy = g.direction
+    recorder = _Recorder(ls, files)
     n_steps = int(round(record_to_s / files.step_s))
     try:
         for step in range(n_steps):
-            # SUMO labels the state after a step with the time the step started (as its FCD
-            # output and departure times do): frame = that time / step
-            ls.simulationStep()
-            t = step * files.step_s
-            for v in ls.simulation.getDepartedIDList():
-                numbers[v] = len(numbers) + 1
-                tname = ls.vehicle.getTypeID(v)
-                info[v] = (
-                    tname,
-                    t,
-                    ls.vehicle.getLength(v),
-                    ls.vehicle.getWidth(v),
-                    ls.vehicle.getSpeedFactor(v),
-                )
-                ls.vehicle.subscribe(v, vars_)
-                weave = types[tname].weave if tname in types else None
-                if weave is not None:
-                    weaver.add(v, numbers[v], weave)
-                if tname in types:
-                    behaviours.add(v, numbers[v], types[tname], t)
-            results = ls.vehicle.getAllSubscriptionResults()
-            weaver.update(t, set(results))
-            behaviours.update(t, set(results))
-            if on_step is not None:
-                on_step(ls, t)
-            if t < record_from_s - 1e-9:
-                continue
-            # the API hands vehicles over one dict at a time; collect plain lists, convert once
-            for v, r in results.items():
-                x, y = r[tc.VAR_POSITION]
-                if 0.0 <= (x - g.origin_x) * ux + (y - g.origin_y) * uy <= length_m:
-                    cols["num"].append(numbers[v])
-                    cols["frame"].append(step)
-                    cols["X"].append(x)
-                    cols["Y"].append(y)
-                    cols["a"].append(r[tc.VAR_ANGLE])
-                    cols["v"].append(r[tc.VAR_SPEED])
-                    cols["acc"].append(r[tc.VAR_ACCELERATION])
-            if progress is not None and step % 100 == 0:
+            recording = step * files.step_s >= record_from_s - 1e-9
+            recorder.step(step, record=recording, on_step=on_step)
+            # reported from the recording window on (the warm-up goes unreported)
+            if recording and progress is not None and step % 100 == 0:
                 progress((step + 1) / n_steps)
     except (ls.TraCIException, ls.FatalTraCIError) as err:
         raise SimulationError(f"SUMO failed while running {files.config}: {err}") from None
     finally:
         ls.close()
-    if not cols["num"]:
+    if not recorder.cols["num"]:
         raise SimulationError(
             f"no vehicle was recorded in {files.config} between {record_from_s} s and "
             f"{record_to_s} s; raise the demand or the duration"
         )
-    by_number = {numbers[v]: v for v in numbers}
-    num = np.asarray(cols["num"], dtype=np.int64)
-    lengths = np.array([info[by_number[k]][2] for k in range(1, len(numbers) + 1)])
-    widths = np.array([info[by_number[k]][3] for k in range(1, len(numbers) + 1)])
-    x_road, y_road, lane = sumo_to_road(
-        np.asarray(cols["X"]),
-        np.asarray(cols["Y"]),
-        np.asarray(cols["a"]),
-        lengths[num - 1],
-        files.geometry,
+    return SimulationResult(
+        tracks=recorder.tracks(), vehicles=recorder.vehicles(), sumo_release=release
     )
-    df = pd.DataFrame(
-        {
-            "vehicle_id": num,
-            "frame": np.asarray(cols["frame"], dtype=np.int64),
-            "x": x_road,
-            "y": y_road,
-            "speed": np.asarray(cols["v"]),
-            "accel": np.asarray(cols["acc"]),
-            "lane": lane,
-            "length": lengths[num - 1],
-            "width": widths[num - 1],
+
+
+class _Recorder:
+    """One run's state: steps SUMO, starts the controllers on each departing vehicle, and
+    collects the rows inside the section as plain lists (converted once, at the end)."""
+
+    def __init__(self, ls: Any, files: ScenarioFiles) -> None:
+        from libsumo import constants as tc
+
+        self.ls, self.tc, self.files = ls, tc, files
+        self.vars = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION)
+        self.types = {**DRIVER_TYPES, EGO_TYPE.name: EGO_TYPE}
+        self.weaver = WeavingController(ls, seed=files.seed, step_s=files.step_s)
+        self.behaviours = BehaviourController(ls, seed=files.seed, step_s=files.step_s)
+        self.numbers: dict[str, int] = {}
+        #: per SUMO id: type, departure [s], length, width, drawn speed factor
+        self.info: dict[str, tuple[str, float, float, float, float]] = {}
+        self.cols: dict[str, list[float]] = {
+            k: [] for k in ("num", "frame", "X", "Y", "a", "v", "acc")
         }
-    )
-    df["preceding"], df["following"] = same_lane_neighbours(df)
-    tracks = from_frame(
-        df[list(CANONICAL_COLUMNS)],
-        fps=1.0 / files.step_s,
-        source=str(files.config),
-        meta={"generator": "analysis.simulation", "seed": files.seed},
-    )
-    recorded = np.unique(num)
-    rows = []
-    for k in recorded:
-        sid = by_number[int(k)]
-        tname, depart, _, _, drawn_factor = info[sid]
-        rec: dict[str, object] = {
-            "vehicle_id": int(k),
-            "sumo_id": sid,
-            "driver_type": tname,
-            "depart_s": round(depart, 3),
-        }
-        rec.update(types[tname].as_record() if tname in types else {})
-        rec["speed_factor_drawn"] = round(drawn_factor, 4)
-        period, phase = weaver.drawn.get(sid, (0.0, 0.0))
-        rec["weave_period_s"] = round(period, 4)
-        rec["weave_phase_rad"] = round(phase, 4)
-        rows.append(rec)
-    vehicles = pd.DataFrame(rows).drop(columns=["name"], errors="ignore")
-    return SimulationResult(tracks=tracks, vehicles=vehicles, sumo_release=release)
+
+    def step(
+        self, step: int, *, record: bool, on_step: Callable[[Any, float], None] | None
+    ) -> None:
+        """One SUMO step, the controllers' commands, then (when ``record``) the section's rows."""
+        ls = self.ls
+        # SUMO labels the state after a step with the time the step started (as its FCD
+        # output and departure times do): frame = that time / step
+        ls.simulationStep()
+        t = step * self.files.step_s
+        for v in ls.simulation.getDepartedIDList():
+            self._depart(v, t)
+        results = ls.vehicle.getAllSubscriptionResults()
+        self.weaver.update(t, set(results))
+        self.behaviours.update(t, set(results))
+        if on_step is not None:
+            on_step(ls, t)
+        if record:
+            self._record(step, results)
+
+    def _depart(self, v: str, t: float) -> None:
+        ls = self.ls
+        self.numbers[v] = len(self.numbers) + 1
+        tname = ls.vehicle.getTypeID(v)
+        self.info[v] = (
+            tname,
+            t,
+            ls.vehicle.getLength(v),
+            ls.vehicle.getWidth(v),
+            ls.vehicle.getSpeedFactor(v),
+        )
+        ls.vehicle.subscribe(v, self.vars)
+        weave = self.types[tname].weave if tname in self.types else None
+        if weave is not None:
+            self.weaver.add(v, self.numbers[v], weave)
+        if tname in self.types:
+            self.behaviours.add(v, self.numbers[v], self.types[tname], t)
+
+    def _record(self, step: int, results: Mapping[str, Any]) -> None:
+        tc, cols, g = self.tc, self.cols, self.files.geometry
+        ux, uy = g.direction
+        length_m = self.files.layout.length_m
+        # the API hands vehicles over one dict at a time; collect plain lists, convert once
+        for v, r in results.items():
+            x, y = r[tc.VAR_POSITION]
+            if 0.0 <= (x - g.origin_x) * ux + (y - g.origin_y) * uy <= length_m:
+                cols["num"].append(self.numbers[v])
+                cols["frame"].append(step)
+                cols["X"].append(x)
+                cols["Y"].append(y)
+                cols["a"].append(r[tc.VAR_ANGLE])
+                cols["v"].append(r[tc.VAR_SPEED])
+                cols["acc"].append(r[tc.VAR_ACCELERATION])
+
+    def _by_number(self) -> dict[int, str]:
+        return {self.numbers[v]: v for v in self.numbers}
+
+    def tracks(self) -> Tracks:
+        """The recorded rows as canonical tracks in the road frame."""
+        files, cols, by_number = self.files, self.cols, self._by_number()
+        num = np.asarray(cols["num"], dtype=np.int64)
+        lengths = np.array([self.info[by_number[k]][2] for k in range(1, len(self.numbers) + 1)])
+        widths = np.array([self.info[by_number[k]][3] for k in range(1, len(self.numbers) + 1)])
+        x_road, y_road, lane = sumo_to_road(
+            np.asarray(cols["X"]),
+            np.asarray(cols["Y"]),
+            np.asarray(cols["a"]),
+            lengths[num - 1],
+            files.geometry,
+        )
+        df = pd.DataFrame(
+            {
+                "vehicle_id": num,
+                "frame": np.asarray(cols["frame"], dtype=np.int64),
+                "x": x_road,
+                "y": y_road,
+                "speed": np.asarray(cols["v"]),
+                "accel": np.asarray(cols["acc"]),
+                "lane": lane,
+                "length": lengths[num - 1],
+                "width": widths[num - 1],
+            }
+        )
+        df["preceding"], df["following"] = same_lane_neighbours(df)
+        return from_frame(
+            df[list(CANONICAL_COLUMNS)],
+            fps=1.0 / files.step_s,
+            source=str(files.config),
+            meta={"generator": "analysis.simulation", "seed": files.seed},
+        )
+
+    def vehicles(self) -> pd.DataFrame:
+        """One row per recorded vehicle (see :class:`SimulationResult`)."""
+        by_number, types = self._by_number(), self.types
+        rows = []
+        for k in np.unique(np.asarray(self.cols["num"], dtype=np.int64)):
+            sid = by_number[int(k)]
+            tname, depart, _, _, drawn_factor = self.info[sid]
+            rec: dict[str, object] = {
+                "vehicle_id": int(k),
+                "sumo_id": sid,
+                "driver_type": tname,
+                "depart_s": round(depart, 3),
+            }
+            rec.update(types[tname].as_record() if tname in types else {})
+            rec["speed_factor_drawn"] = round(drawn_factor, 4)
+            period, phase = self.weaver.drawn.get(sid, (0.0, 0.0))
+            rec["weave_period_s"] = round(period, 4)
+            rec["weave_phase_rad"] = round(phase, 4)
+            rows.append(rec)
+        return pd.DataFrame(rows).drop(columns=["name"], errors="ignore")
 
 
 def simulate_traffic(

@@ -167,34 +167,14 @@ def _xml_element(tag: str, attrs: Mapping[str, object], indent: str = "    ") ->
     return f"{indent}<{tag} {body}/>\n"
 
 
+_Node = tuple[str, float, float]  # id, x, y [m]
+_Edge = tuple[str, str, str, int]  # id, from node, to node, lanes
+_Connection = tuple[str, str, int, int]  # from edge, to edge, from lane, to lane
+
+
 def _write_network(directory: Path, layout: FreewayLayout) -> Path:
-    n, w, v = layout.lanes, layout.lane_width, layout.speed_limit
-    start_x = layout.ramp_merge_m if layout.on_ramp else 0.0
-    nodes = [
-        ("in", -layout.approach_m, 0.0),
-        ("start", 0.0, 0.0),
-        ("end", layout.length_m, 0.0),
-        ("out", layout.length_m + layout.exit_m, 0.0),
-    ]
-    edges = [
-        ("approach", "in", "start", n),
-        ("section", "merge_end" if layout.on_ramp else "start", "end", n),
-        ("exit", "end", "out", n),
-    ]
-    connections: list[tuple[str, str, int, int]] = []
-    ramp_shape = ""
-    if layout.on_ramp:
-        # the ramp comes in at a slant and runs parallel for its last 100 m, so the junction
-        # at the section start stays small (a slanted end would make netconvert build a
-        # junction tens of metres long)
-        nodes += [("ramp_in", -250.0, -n * w - 40.0), ("merge_end", start_x, 0.0)]
-        ramp_shape = f"-250,{-n * w - 40:g} -100,{-n * w:g} 0,{-n * w:g}"
-        edges += [("ramp", "ramp_in", "start", 1), ("merge", "start", "merge_end", n + 1)]
-        # through lanes keep their place counted from the left; the ramp feeds the new lane 0
-        connections += [("approach", "merge", i, i + 1) for i in range(n)]
-        connections += [("ramp", "merge", 0, 0)]
-        # the auxiliary lane (merge lane 0) has no continuation: its vehicles must merge left
-        connections += [("merge", "section", i + 1, i) for i in range(n)]
+    """Write the plain node/edge/connection files of ``layout`` and netconvert them."""
+    nodes, edges, connections, ramp_shape = _network_parts(layout)
     nod = directory / "freeway.nod.xml"
     edg = directory / "freeway.edg.xml"
     con = directory / "freeway.con.xml"
@@ -216,8 +196,8 @@ def _write_network(directory: Path, layout: FreewayLayout) -> Path:
                     "from": a,
                     "to": b,
                     "numLanes": k,
-                    "speed": f"{v:g}",
-                    "width": f"{w:g}",
+                    "speed": f"{layout.speed_limit:g}",
+                    "width": f"{layout.lane_width:g}",
                     "spreadType": "right",
                 }
                 | ({"shape": ramp_shape} if e == "ramp" else {}),
@@ -234,7 +214,45 @@ def _write_network(directory: Path, layout: FreewayLayout) -> Path:
         )
         + "</connections>\n"
     )
-    net = directory / "freeway.net.xml"
+    return _netconvert(nod, edg, con, directory / "freeway.net.xml")
+
+
+def _network_parts(
+    layout: FreewayLayout,
+) -> tuple[list[_Node], list[_Edge], list[_Connection], str]:
+    """Nodes, edges, lane connections and the ramp's shape of the freeway (with its ramp)."""
+    n, w = layout.lanes, layout.lane_width
+    start_x = layout.ramp_merge_m if layout.on_ramp else 0.0
+    nodes: list[_Node] = [
+        ("in", -layout.approach_m, 0.0),
+        ("start", 0.0, 0.0),
+        ("end", layout.length_m, 0.0),
+        ("out", layout.length_m + layout.exit_m, 0.0),
+    ]
+    edges: list[_Edge] = [
+        ("approach", "in", "start", n),
+        ("section", "merge_end" if layout.on_ramp else "start", "end", n),
+        ("exit", "end", "out", n),
+    ]
+    connections: list[_Connection] = []
+    ramp_shape = ""
+    if layout.on_ramp:
+        # the ramp comes in at a slant and runs parallel for its last 100 m, so the junction
+        # at the section start stays small (a slanted end would make netconvert build a
+        # junction tens of metres long)
+        nodes += [("ramp_in", -250.0, -n * w - 40.0), ("merge_end", start_x, 0.0)]
+        ramp_shape = f"-250,{-n * w - 40:g} -100,{-n * w:g} 0,{-n * w:g}"
+        edges += [("ramp", "ramp_in", "start", 1), ("merge", "start", "merge_end", n + 1)]
+        # through lanes keep their place counted from the left; the ramp feeds the new lane 0
+        connections += [("approach", "merge", i, i + 1) for i in range(n)]
+        connections += [("ramp", "merge", 0, 0)]
+        # the auxiliary lane (merge lane 0) has no continuation: its vehicles must merge left
+        connections += [("merge", "section", i + 1, i) for i in range(n)]
+    return nodes, edges, connections, ramp_shape
+
+
+def _netconvert(nod: Path, edg: Path, con: Path, net: Path) -> Path:
+    """Build ``net`` from the plain files with SUMO's netconvert."""
     cmd = [
         find_sumo_binary("netconvert"),
         "--node-files", str(nod),
@@ -319,6 +337,61 @@ def write_scenario(
     InputError
         On a bad argument, naming it. :class:`SimulationError` if netconvert fails.
     """
+    _check_run_settings(layout, demand_vphpl, end_s, step_s, lateral_resolution_m)
+    shares = parse_mix(mix)
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    net = _write_network(directory, layout)
+    routes = directory / "freeway.rou.xml"
+    flows = _flows(layout, shares, demand_vphpl, ramp_demand_vph)
+    routes.write_text(_routes_xml(layout, flows, end_s))
+    extra_routes: Path | None = None
+    if extra_vehicles:
+        extra_routes = directory / "freeway.extra.rou.xml"
+        extra_routes.write_text(_extra_routes_xml(layout, extra_vehicles))
+    route_files = routes.name + (f",{extra_routes.name}" if extra_routes else "")
+    config = directory / "freeway.sumocfg"
+    config.write_text(_config_xml(net, route_files, end_s, step_s, lateral_resolution_m, seed))
+    return ScenarioFiles(
+        directory=directory,
+        net=net,
+        routes=routes,
+        extra_routes=extra_routes,
+        config=config,
+        geometry=_section_geometry(layout),
+        layout=layout,
+        step_s=step_s,
+        lateral_resolution_m=lateral_resolution_m,
+        end_s=end_s,
+        seed=int(seed),
+        types=dict(DRIVER_TYPES),
+    )
+
+
+def _section_geometry(layout: FreewayLayout) -> SumoRoad:
+    """The recorded section in SUMO's coordinates, from the layout.
+
+    netconvert trims edges back by the junction sizes, so the section's edges do not start
+    exactly at X = 0; the layout itself is exact: left edge on Y = 0, travel along +X.
+    """
+    return SumoRoad(
+        origin_x=0.0,
+        origin_y=0.0,
+        angle_deg=90.0,
+        lane_width=layout.lane_width,
+        lanes=layout.total_lanes,
+        length_m=layout.length_m,
+    )
+
+
+def _check_run_settings(
+    layout: FreewayLayout,
+    demand_vphpl: float,
+    end_s: float,
+    step_s: float,
+    lateral_resolution_m: float,
+) -> None:
+    """Refuse a bad argument of :func:`write_scenario`, naming it."""
     if not demand_vphpl >= 0:
         raise InputError(f"`demand_vphpl` must be >= 0; got {demand_vphpl}")
     if not end_s > 0:
@@ -329,17 +402,15 @@ def write_scenario(
         raise InputError(
             f"`lateral_resolution_m` must be in (0, lane width]; got {lateral_resolution_m}"
         )
-    shares = parse_mix(mix)
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    net = _write_network(directory, layout)
-    main_route = ["approach", *layout.section_edges, "exit"]
-    lines = ["<routes>\n"]
-    lines += [_vtype_xml(t) for t in (*DRIVER_TYPES.values(), EGO_TYPE)]
-    lines.append(_xml_element("route", {"id": "main", "edges": " ".join(main_route)}))
-    if layout.on_ramp:
-        ramp_route = ["ramp", *layout.section_edges, "exit"]
-        lines.append(_xml_element("route", {"id": "ramp", "edges": " ".join(ramp_route)}))
+
+
+def _flows(
+    layout: FreewayLayout,
+    shares: Mapping[str, float],
+    demand_vphpl: float,
+    ramp_demand_vph: float,
+) -> list[tuple[str, str, str, float]]:
+    """(flow id, driver type, route, rate [veh/s]) of every flow with traffic."""
     flows: list[tuple[str, str, str, float]] = []
     for name, share in shares.items():
         rate = demand_vphpl * layout.lanes * share / 3600.0
@@ -347,6 +418,20 @@ def write_scenario(
             flows.append((f"f_{name}", name, "main", rate))
         if layout.on_ramp and ramp_demand_vph > 0 and share > 0:
             flows.append((f"f_ramp_{name}", name, "ramp", ramp_demand_vph * share / 3600.0))
+    return flows
+
+
+def _routes_xml(
+    layout: FreewayLayout, flows: Sequence[tuple[str, str, str, float]], end_s: float
+) -> str:
+    """The route file: every vehicle type, the main (and ramp) route, the flows."""
+    main_route = ["approach", *layout.section_edges, "exit"]
+    lines = ["<routes>\n"]
+    lines += [_vtype_xml(t) for t in (*DRIVER_TYPES.values(), EGO_TYPE)]
+    lines.append(_xml_element("route", {"id": "main", "edges": " ".join(main_route)}))
+    if layout.on_ramp:
+        ramp_route = ["ramp", *layout.section_edges, "exit"]
+        lines.append(_xml_element("route", {"id": "ramp", "edges": " ".join(ramp_route)}))
     for fid, vtype, route, rate in flows:
         lines.append(
             _xml_element(
@@ -366,32 +451,39 @@ def write_scenario(
             )
         )
     lines.append("</routes>\n")
-    routes = directory / "freeway.rou.xml"
-    routes.write_text("".join(lines))
+    return "".join(lines)
 
-    extra_routes: Path | None = None
-    if extra_vehicles:
-        known = {*DRIVER_TYPES, EGO_TYPE.name}
-        body = ["<routes>\n"]
-        for v in sorted(extra_vehicles, key=lambda v: (v.depart_s, v.id)):
-            if v.vtype not in known:
-                raise InputError(f"vehicle {v.id!r}: unknown vtype {v.vtype!r}; expected {known}")
-            if v.id.startswith("f_"):
-                raise InputError(f"vehicle {v.id!r}: ids starting with 'f_' are the flows'")
-            edges, _, pos, lane_index = _placed_route(layout, v)
-            body.append(
-                f'    <vehicle id={quoteattr(v.id)} type="{v.vtype}" depart="{v.depart_s:g}" '
-                f'departLane="{lane_index}" departPos="{pos:g}" '
-                f'departSpeed="{"max" if v.speed is None else f"{v.speed:g}"}">\n'
-                f'        <route edges="{" ".join(edges)}"/>\n    </vehicle>\n'
-            )
-        body.append("</routes>\n")
-        extra_routes = directory / "freeway.extra.rou.xml"
-        extra_routes.write_text("".join(body))
 
-    route_files = routes.name + (f",{extra_routes.name}" if extra_routes else "")
-    config = directory / "freeway.sumocfg"
-    config.write_text(
+def _extra_routes_xml(layout: FreewayLayout, extra_vehicles: Sequence[PlacedVehicle]) -> str:
+    """The second route file: the placed vehicles, in order of departure."""
+    known = {*DRIVER_TYPES, EGO_TYPE.name}
+    body = ["<routes>\n"]
+    for v in sorted(extra_vehicles, key=lambda v: (v.depart_s, v.id)):
+        if v.vtype not in known:
+            raise InputError(f"vehicle {v.id!r}: unknown vtype {v.vtype!r}; expected {known}")
+        if v.id.startswith("f_"):
+            raise InputError(f"vehicle {v.id!r}: ids starting with 'f_' are the flows'")
+        edges, _, pos, lane_index = _placed_route(layout, v)
+        body.append(
+            f'    <vehicle id={quoteattr(v.id)} type="{v.vtype}" depart="{v.depart_s:g}" '
+            f'departLane="{lane_index}" departPos="{pos:g}" '
+            f'departSpeed="{"max" if v.speed is None else f"{v.speed:g}"}">\n'
+            f'        <route edges="{" ".join(edges)}"/>\n    </vehicle>\n'
+        )
+    body.append("</routes>\n")
+    return "".join(body)
+
+
+def _config_xml(
+    net: Path,
+    route_files: str,
+    end_s: float,
+    step_s: float,
+    lateral_resolution_m: float,
+    seed: int,
+) -> str:
+    """The ``.sumocfg``: inputs, times, sublane width, seed, quiet reports."""
+    return (
         "<configuration>\n"
         "    <input>\n"
         f'        <net-file value="{net.name}"/>\n'
@@ -416,28 +508,4 @@ def write_scenario(
         '        <duration-log.disable value="true"/>\n'
         "    </report>\n"
         "</configuration>\n"
-    )
-    # netconvert trims edges back by the junction sizes, so the section's edges do not start
-    # exactly at X = 0; the layout itself is exact: left edge on Y = 0, travel along +X
-    geometry = SumoRoad(
-        origin_x=0.0,
-        origin_y=0.0,
-        angle_deg=90.0,
-        lane_width=layout.lane_width,
-        lanes=layout.total_lanes,
-        length_m=layout.length_m,
-    )
-    return ScenarioFiles(
-        directory=directory,
-        net=net,
-        routes=routes,
-        extra_routes=extra_routes,
-        config=config,
-        geometry=geometry,
-        layout=layout,
-        step_s=step_s,
-        lateral_resolution_m=lateral_resolution_m,
-        end_s=end_s,
-        seed=int(seed),
-        types=dict(DRIVER_TYPES),
     )
