@@ -347,95 +347,29 @@ def _nei_rates(
     pairs, not frames or cars.
     """
     n = len(x)
-    order = np.lexsort((-speed, frame))
-    f_sorted = frame[order]
-    first = np.flatnonzero(np.r_[True, f_sorted[1:] != f_sorted[:-1]])
-    counts = np.diff(np.r_[first, n])
-    slot = np.arange(n) - np.repeat(first, counts)
-    frame_idx = np.repeat(np.arange(len(counts)), counts)
+    slots = _FrameSlots.build(frame, speed)
     everyone_in_reach = float(np.ptp(x)) ** 2 + float(np.ptp(y)) ** 2 <= r_nei**2
     rate_sorted = np.empty(n)
     has_sorted = np.empty(n, dtype=bool)
     gap_sorted = np.empty(n) if sizes is not None else None
 
-    chunks = []
-    b = 0
-    while b < len(counts):
-        width = int(counts[b : b + max(1, budget // int(counts[b]) ** 2)].max())
-        e = min(len(counts), b + max(1, budget // (width * width)))
-        chunks.append((b, e, int(counts[b:e].max())))
-        b = e
-
     def run(chunk: tuple[int, int, int]) -> None:
-        b, e, width = chunk
-        rows = slice(first[b], first[e - 1] + counts[e - 1])
-        fi = frame_idx[rows] - b
-        si = slot[rows]
-        shape = (e - b, width)
-        xs = np.full(shape, np.inf)
-        ys = np.zeros(shape)
-        vs = np.zeros(shape)
-        src = order[rows]
-        xs[fi, si] = x[src]
-        ys[fi, si] = y[src]
-        vs[fi, si] = speed[src]
-        rate = np.zeros(shape)
-        within_count = None if everyone_in_reach else np.zeros(shape, dtype=np.int64)
-        nearest = None
-        if sizes is not None:
-            half_l = np.zeros(shape)
-            half_w = np.zeros(shape)
-            half_l[fi, si] = sizes[0][src] / 2
-            half_w[fi, si] = sizes[1][src] / 2
-            nearest = np.full(shape, np.inf)  # squared outline gap to the nearest other car
-        edges = [*range(0, width, block), width]
-        blocks = [slice(lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
-        with np.errstate(invalid="ignore"):  # padding minus padding: inf - inf, never read
-            for a, bi in enumerate(blocks):
-                xi, yi, vi = xs[:, bi, None], ys[:, bi, None], vs[:, bi, None]
-                for bj in blocks[a:]:
-                    dx = xi - xs[:, None, bj]
-                    dy = yi - ys[:, None, bj]
-                    if nearest is not None:
-                        gx = np.maximum(
-                            np.abs(dx) - (half_l[:, bi, None] + half_l[:, None, bj]), 0.0
-                        )
-                        gy = np.maximum(
-                            np.abs(dy) - (half_w[:, bi, None] + half_w[:, None, bj]), 0.0
-                        )
-                        gap2 = gx * gx + gy * gy
-                        if bj is bi:  # a car is not its own neighbour
-                            diag = np.arange(bi.stop - bi.start)
-                            gap2[:, diag, diag] = np.inf
-                        np.minimum(nearest[:, bi], gap2.min(axis=2), out=nearest[:, bi])
-                        if bj is not bi:
-                            np.minimum(nearest[:, bj], gap2.min(axis=1), out=nearest[:, bj])
-                    dist = np.multiply(dx, dx, out=dx)
-                    dy *= dy
-                    dist += dy
-                    np.sqrt(dist, out=dist)
-                    term = np.subtract(vi, vs[:, None, bj], out=dy)
-                    if bj is bi:
-                        np.maximum(term, 0.0, out=term)
-                    if within_count is not None:
-                        within = dist <= r_nei
-                        term *= within
-                        within_count[:, bi] += within.sum(axis=2)
-                        if bj is not bi:
-                            within_count[:, bj] += within.sum(axis=1)
-                    np.maximum(dist, d_min, out=dist)
-                    term /= dist
-                    rate[:, bi] += term.sum(axis=2)
-        rate_sorted[rows] = rate[fi, si]
+        b, e, _ = chunk
+        p = _PaddedChunk.build(slots, chunk, x, y, speed, sizes)
+        rate, within_count, nearest = _chunk_pair_sums(
+            p, r_nei=r_nei, d_min=d_min, block=block, count_within=not everyone_in_reach
+        )
+        rate_sorted[p.rows] = rate[p.fi, p.si]
         if within_count is None:
-            has_sorted[rows] = np.repeat(counts[b:e] > 1, counts[b:e])
+            has_sorted[p.rows] = np.repeat(slots.counts[b:e] > 1, slots.counts[b:e])
         else:
-            has_sorted[rows] = within_count[fi, si] > 1  # each row is within reach of itself
+            has_sorted[p.rows] = within_count[p.fi, p.si] > 1  # each row is within its reach
         if gap_sorted is not None:
             assert nearest is not None
-            gap2_row = nearest[fi, si]
-            gap_sorted[rows] = np.where(np.isfinite(gap2_row), np.sqrt(gap2_row), np.nan)
+            gap2_row = nearest[p.fi, p.si]
+            gap_sorted[p.rows] = np.where(np.isfinite(gap2_row), np.sqrt(gap2_row), np.nan)
 
+    chunks = slots.chunks(budget)
     workers = workers or min(2, os.cpu_count() or 1)
     if workers > 1 and len(chunks) > 1:
         with ThreadPoolExecutor(workers) as pool:
@@ -443,6 +377,7 @@ def _nei_rates(
     else:
         for chunk in chunks:
             run(chunk)
+    order = slots.order
     rate_out = np.empty(n)
     has_out = np.empty(n, dtype=bool)
     rate_out[order] = rate_sorted
@@ -452,6 +387,154 @@ def _nei_rates(
         gap_out = np.empty(n)
         gap_out[order] = gap_sorted
     return rate_out, has_out, gap_out
+
+
+@dataclass(frozen=True)
+class _FrameSlots:
+    """Rows sorted by frame, then by decreasing speed (``order``), and each sorted row's place
+    in the padded (frames × vehicles) layout of :func:`_nei_rates`: its frame (``frame_idx``,
+    counted from 0) and its slot in that frame (``slot``). ``first`` and ``counts`` are each
+    frame's first sorted row and its number of rows."""
+
+    order: np.ndarray
+    first: np.ndarray
+    counts: np.ndarray
+    slot: np.ndarray
+    frame_idx: np.ndarray
+
+    @classmethod
+    def build(cls, frame: np.ndarray, speed: np.ndarray) -> _FrameSlots:
+        n = len(frame)
+        order = np.lexsort((-speed, frame))
+        f_sorted = frame[order]
+        first = np.flatnonzero(np.r_[True, f_sorted[1:] != f_sorted[:-1]])
+        counts = np.diff(np.r_[first, n])
+        slot = np.arange(n) - np.repeat(first, counts)
+        frame_idx = np.repeat(np.arange(len(counts)), counts)
+        return cls(order=order, first=first, counts=counts, slot=slot, frame_idx=frame_idx)
+
+    def chunks(self, budget: int) -> list[tuple[int, int, int]]:
+        """(first frame, end frame, width) of consecutive frames holding about ``budget``
+        pair entries each, the width being the chunk's busiest frame."""
+        counts = self.counts
+        chunks = []
+        b = 0
+        while b < len(counts):
+            width = int(counts[b : b + max(1, budget // int(counts[b]) ** 2)].max())
+            e = min(len(counts), b + max(1, budget // (width * width)))
+            chunks.append((b, e, int(counts[b:e].max())))
+            b = e
+        return chunks
+
+
+@dataclass(frozen=True)
+class _PaddedChunk:
+    """One chunk of frames as padded (frames × width) arrays: centre ``xs`` (``inf`` in
+    padding slots), ``ys``, speed ``vs`` and, when sizes are given, half length and width; and
+    the sorted rows it holds (``rows``) with their frame ``fi`` and slot ``si`` in it."""
+
+    rows: slice
+    fi: np.ndarray
+    si: np.ndarray
+    xs: np.ndarray
+    ys: np.ndarray
+    vs: np.ndarray
+    half_l: np.ndarray | None
+    half_w: np.ndarray | None
+
+    @classmethod
+    def build(
+        cls,
+        slots: _FrameSlots,
+        chunk: tuple[int, int, int],
+        x: np.ndarray,
+        y: np.ndarray,
+        speed: np.ndarray,
+        sizes: tuple[np.ndarray, np.ndarray] | None,
+    ) -> _PaddedChunk:
+        b, e, width = chunk
+        rows = slice(slots.first[b], slots.first[e - 1] + slots.counts[e - 1])
+        fi = slots.frame_idx[rows] - b
+        si = slots.slot[rows]
+        src = slots.order[rows]
+
+        def padded(values: np.ndarray, fill: float) -> np.ndarray:
+            out = np.full((e - b, width), fill)
+            out[fi, si] = values[src]
+            return out
+
+        half_l = half_w = None
+        if sizes is not None:
+            half_l = padded(sizes[0] / 2, 0.0)
+            half_w = padded(sizes[1] / 2, 0.0)
+        return cls(
+            rows, fi, si, padded(x, np.inf), padded(y, 0.0), padded(speed, 0.0), half_l, half_w
+        )
+
+
+def _chunk_pair_sums(
+    p: _PaddedChunk, *, r_nei: float, d_min: float, block: int, count_within: bool
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Per slot of one chunk: the rate sum, the count of cars within ``r_nei`` (when
+    ``count_within``) and the squared outline gap to the nearest other car (with sizes), over
+    the block pairs I ≤ J of :func:`_nei_rates`."""
+    shape = p.xs.shape
+    width = shape[1]
+    xs, ys, vs = p.xs, p.ys, p.vs
+    rate = np.zeros(shape)
+    within_count = np.zeros(shape, dtype=np.int64) if count_within else None
+    # squared outline gap to the nearest other car
+    nearest = np.full(shape, np.inf) if p.half_l is not None else None
+    edges = [*range(0, width, block), width]
+    blocks = [slice(lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+    with np.errstate(invalid="ignore"):  # padding minus padding: inf - inf, never read
+        for a, bi in enumerate(blocks):
+            xi, yi, vi = xs[:, bi, None], ys[:, bi, None], vs[:, bi, None]
+            for bj in blocks[a:]:
+                dx = xi - xs[:, None, bj]
+                dy = yi - ys[:, None, bj]
+                if nearest is not None:
+                    _update_nearest(p, nearest, bi, bj, dx, dy)
+                dist = np.multiply(dx, dx, out=dx)
+                dy *= dy
+                dist += dy
+                np.sqrt(dist, out=dist)
+                term = np.subtract(vi, vs[:, None, bj], out=dy)
+                if bj is bi:
+                    np.maximum(term, 0.0, out=term)
+                if within_count is not None:
+                    within = dist <= r_nei
+                    term *= within
+                    within_count[:, bi] += within.sum(axis=2)
+                    if bj is not bi:
+                        within_count[:, bj] += within.sum(axis=1)
+                np.maximum(dist, d_min, out=dist)
+                term /= dist
+                rate[:, bi] += term.sum(axis=2)
+    return rate, within_count, nearest
+
+
+def _update_nearest(
+    p: _PaddedChunk,
+    nearest: np.ndarray,
+    bi: slice,
+    bj: slice,
+    dx: np.ndarray,
+    dy: np.ndarray,
+) -> None:
+    """Lower ``nearest`` (squared outline gaps) of both blocks by the pairs of (``bi``, ``bj``),
+    whose centre offsets are ``dx``, ``dy``: the gap is symmetric, so one pass serves both."""
+    assert p.half_l is not None and p.half_w is not None
+    half_l, half_w = p.half_l, p.half_w
+    gx = np.maximum(np.abs(dx) - (half_l[:, bi, None] + half_l[:, None, bj]), 0.0)
+    gy = np.maximum(np.abs(dy) - (half_w[:, bi, None] + half_w[:, None, bj]), 0.0)
+    gap2 = gx * gx + gy * gy
+    if bj is bi:  # a car is not its own neighbour
+        diag = np.arange(bi.stop - bi.start)
+        gap2[:, diag, diag] = np.inf
+    np.minimum(nearest[:, bi], gap2.min(axis=2), out=nearest[:, bi])
+    if bj is not bi:
+        np.minimum(nearest[:, bj], gap2.min(axis=1), out=nearest[:, bj])
 
 
 def _vehicle_frame_key(vehicle_id: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, int]:
@@ -571,11 +654,7 @@ def frame_quantities(
     kin = _kinematics(tracks, params.smooth_window_s, params.max_gap_s)
     speed = _speed(tracks, kin.vx, kin.vy)
     length = d["length"].to_numpy()
-    if tracks.has_lateral:
-        y_dist = d["y"].to_numpy()
-    else:
-        # No lateral position: put every car on its lane's nominal centre for distances only.
-        y_dist = Road(lanes=max(1, int(lane.max())), lane_width=params.lane_width).lane_centre(lane)
+    y_dist = _distance_y(tracks, lane, params)
     # Centre to centre: x is the front bumper, the centre is half a length behind it.
     x_centre, _ = front_to_centre(x, 0.0, length)
     # v_nei's pairwise terms are most of the work; they run in the background (numpy releases
@@ -603,10 +682,6 @@ def frame_quantities(
             abs_jy = np.full(len(x), np.nan)
             integrand = np.full(len(x), np.nan)
         nei_rate, has_nei, d_nei = nei.result()
-    no_length = length <= 0
-    if no_length.any():
-        has_leader = leader >= 0
-        no_length[has_leader] |= length[leader[has_leader]] <= 0
     extra: dict[str, np.ndarray | None] = {}
     if extended:
         extra = _extended_quantities(
@@ -637,10 +712,28 @@ def frame_quantities(
         has_nei=has_nei,
         center_integrand=integrand,
         change=change,
-        no_length=no_length,
+        no_length=_no_length(length, leader),
         span=kin.span,
         **extra,
     )
+
+
+def _distance_y(tracks: Tracks, lane: np.ndarray, params: FeatureParams) -> np.ndarray:
+    """Lateral position [m] for distances: the recorded ``y``, or without lateral positions
+    every car on its lane's nominal centre (for distances only)."""
+    if tracks.has_lateral:
+        return tracks.data["y"].to_numpy()
+    return Road(lanes=max(1, int(lane.max())), lane_width=params.lane_width).lane_centre(lane)
+
+
+def _no_length(length: np.ndarray, leader: np.ndarray) -> np.ndarray:
+    """Rows whose own length, or whose leader's, is not recorded (their gap is front to
+    front)."""
+    no_length = length <= 0
+    if no_length.any():
+        has_leader = leader >= 0
+        no_length[has_leader] |= length[leader[has_leader]] <= 0
+    return no_length
 
 
 def _interaction(
@@ -845,72 +938,44 @@ def aggregate(
     extended = _is_extended(feature_set)
     if extended and q.thw is None:
         raise InputError("the frame quantities were computed for the paper set, not 'extended'")
-    lo, hi = _window_rows(tracks, windows)
+    w = _WindowSums.of(tracks, q, windows)
+    lo, hi, n_frames = w.lo, w.hi, w.n_frames
     dt = 1.0 / tracks.fps
-    n_frames = hi - lo
-    frame = tracks.data["frame"].to_numpy()
-    w_start = windows["start_frame"].to_numpy(np.int64)
-    w_end = windows["end_frame"].to_numpy(np.int64)
-
-    def time_sum(values: np.ndarray) -> np.ndarray:
-        """Σ value × frames it stands for, inside the window (× dt gives the integral)."""
-        if q.span is None:
-            return _segment_sum(values, lo, hi)
-        return _span_sum(values, q.span, frame, lo, hi, w_start, w_end, tracks)
-
-    def mean_where(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ok = np.isfinite(values)
-        total = _segment_sum(np.where(ok, values, 0.0), lo, hi)
-        count = _segment_sum(ok.astype(np.float64), lo, hi)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(count > 0, total / count, np.nan), count.astype(np.int64)
-
-    def mean_all(values: np.ndarray) -> np.ndarray:
-        """Mean that is NaN if any frame lacks the value (a missing jerk is not a zero jerk)."""
-        m, count = mean_where(values)
-        return np.where(count == n_frames, m, np.nan)
-
-    v_front, n_front = mean_where(q.rel_front)
-    v_back, n_back = mean_where(q.rel_back)
-    v_left, n_left = mean_where(q.rel_left)
-    v_right, n_right = mean_where(q.rel_right)
-    s_front, _ = mean_where(q.gap_front)
-    center = time_sum(np.nan_to_num(q.center_integrand, nan=0.0)) * dt
+    v_front, n_front = w.mean_where(q.rel_front)
+    v_back, n_back = w.mean_where(q.rel_back)
+    v_left, n_left = w.mean_where(q.rel_left)
+    v_right, n_right = w.mean_where(q.rel_right)
+    s_front, _ = w.mean_where(q.gap_front)
+    center = w.time_sum(np.nan_to_num(q.center_integrand, nan=0.0)) * dt
     center_ok = _segment_sum(np.isfinite(q.center_integrand).astype(np.float64), lo, hi)
-    v_nei = time_sum(q.nei_rate) * dt
+    v_nei = w.time_sum(q.nei_rate) * dt
     s_center = np.where(center_ok == n_frames, center, np.nan)
-    lane_changes = _segment_sum(q.change.astype(np.float64), lo, hi).astype(np.int64)
+    lane_changes = w.count(q.change)
     out = pd.DataFrame(
         {
-            "location": tracks.location,
-            "vehicle_id": windows["vehicle_id"].to_numpy(np.int64),
-            "start_frame": windows["start_frame"].to_numpy(np.int64),
-            "end_frame": windows["end_frame"].to_numpy(np.int64),
-            "t_start": windows["start_frame"].to_numpy() / tracks.fps,
-            "t_end": (windows["end_frame"].to_numpy() + 1) / tracks.fps,
-            "n_frames": n_frames,
+            **_window_columns(tracks, windows, n_frames),
             "v_front": v_front,
             "v_back": v_back,
             "v_left": v_left,
             "v_right": v_right,
             "v_nei": v_nei,
-            "v_avg": mean_all(q.speed),
+            "v_avg": w.mean_all(q.speed),
             "s_front": s_front,
-            "j_l": mean_all(q.abs_jy),
-            "j_p": mean_all(q.abs_jx),
+            "j_l": w.mean_all(q.abs_jy),
+            "j_p": w.mean_all(q.abs_jx),
             "s_center": s_center,
         }
     )
     if extended:
-        duration = time_sum(np.ones(len(frame))) * dt  # [s] the time the window's rows cover
+        duration = w.time_sum(np.ones(len(w.frame))) * dt  # [s] the time the window's rows cover
         extra = _aggregate_extended(
             q,
             lo=lo,
             hi=hi,
             duration=duration,
-            time_share=lambda mask: time_sum(mask.astype(np.float64)) * dt / duration,
-            mean_where=mean_where,
-            mean_all=mean_all,
+            time_share=lambda mask: w.time_sum(mask.astype(np.float64)) * dt / duration,
+            mean_where=w.mean_where,
+            mean_all=w.mean_all,
             lane_changes=lane_changes,
             v_nei=v_nei,
             s_center=s_center,
@@ -922,10 +987,80 @@ def aggregate(
     out["n_back"] = n_back
     out["n_left"] = n_left
     out["n_right"] = n_right
-    out["n_nei"] = _segment_sum(q.has_nei.astype(np.float64), lo, hi).astype(np.int64)
+    out["n_nei"] = w.count(q.has_nei)
     out["lengths_missing"] = _segment_sum(q.no_length.astype(np.float64), lo, hi) > 0
     assert tuple(out.columns[7 : 7 + len(feature_keys(feature_set))]) == feature_keys(feature_set)
     return out
+
+
+def _window_columns(
+    tracks: Tracks, windows: pd.DataFrame, n_frames: np.ndarray
+) -> dict[str, object]:
+    """The identifying columns of the feature table: site, vehicle, frames, times [s]."""
+    return {
+        "location": tracks.location,
+        "vehicle_id": windows["vehicle_id"].to_numpy(np.int64),
+        "start_frame": windows["start_frame"].to_numpy(np.int64),
+        "end_frame": windows["end_frame"].to_numpy(np.int64),
+        "t_start": windows["start_frame"].to_numpy() / tracks.fps,
+        "t_end": (windows["end_frame"].to_numpy() + 1) / tracks.fps,
+        "n_frames": n_frames,
+    }
+
+
+@dataclass(frozen=True)
+class _WindowSums:
+    """Sums and means of per-row values over each window's rows ``[lo, hi)`` of a site."""
+
+    tracks: Tracks
+    span: np.ndarray | None
+    frame: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    w_start: np.ndarray
+    w_end: np.ndarray
+
+    @classmethod
+    def of(cls, tracks: Tracks, q: FrameQuantities, windows: pd.DataFrame) -> _WindowSums:
+        lo, hi = _window_rows(tracks, windows)
+        return cls(
+            tracks=tracks,
+            span=q.span,
+            frame=tracks.data["frame"].to_numpy(),
+            lo=lo,
+            hi=hi,
+            w_start=windows["start_frame"].to_numpy(np.int64),
+            w_end=windows["end_frame"].to_numpy(np.int64),
+        )
+
+    @property
+    def n_frames(self) -> np.ndarray:
+        return self.hi - self.lo
+
+    def time_sum(self, values: np.ndarray) -> np.ndarray:
+        """Σ value × frames it stands for, inside the window (× dt gives the integral)."""
+        if self.span is None:
+            return _segment_sum(values, self.lo, self.hi)
+        return _span_sum(
+            values, self.span, self.frame, self.lo, self.hi, self.w_start, self.w_end, self.tracks
+        )
+
+    def mean_where(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean over the frames where the value is finite, and the number of those frames."""
+        ok = np.isfinite(values)
+        total = _segment_sum(np.where(ok, values, 0.0), self.lo, self.hi)
+        count = _segment_sum(ok.astype(np.float64), self.lo, self.hi)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(count > 0, total / count, np.nan), count.astype(np.int64)
+
+    def mean_all(self, values: np.ndarray) -> np.ndarray:
+        """Mean that is NaN if any frame lacks the value (a missing jerk is not a zero jerk)."""
+        m, count = self.mean_where(values)
+        return np.where(count == self.n_frames, m, np.nan)
+
+    def count(self, mask: np.ndarray) -> np.ndarray:
+        """Rows of each window where ``mask`` holds."""
+        return _segment_sum(mask.astype(np.float64), self.lo, self.hi).astype(np.int64)
 
 
 def _aggregate_extended(
