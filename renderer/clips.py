@@ -236,62 +236,89 @@ def plan_clips(
     roads = [road_from_tracks(t, section_quantile=settings.section_quantile) for t in tracks_list]
     for t in tracks_list:
         window_frames(settings.seconds, t.fps)  # W must be whole track frames at every site
+    candidates = _candidates(tracks_list, roads, settings.seconds, kind)
+    spread = None
+    if kind == "diverse":
+        chosen, spread = _choose_diverse(tracks_list, candidates, 12 if n is None else n, seed)
+    elif kind == "all":
+        chosen = candidates if n is None else candidates.iloc[:n]
+    else:
+        chosen = _choose_ids(tracks_list, candidates, ids)
+    return ClipPlan(
+        jobs=_unique_ids(_jobs(tracks_list, chosen, with_features=kind == "diverse")),
+        roads=roads,
+        n_candidates=len(candidates),
+        spread=spread,
+        notes=_notes(tracks_list),
+    )
+
+
+def _candidates(
+    tracks_list: Sequence[Tracks], roads: list[RoadSection], seconds: float, kind: str
+) -> pd.DataFrame:
+    """Every site's candidate windows, with its ``site`` number; refuses none at all."""
     # Overlapping candidates (a third of W apart) give diverse more to choose from; 'all'
     # and 'ids' want whole, non-overlapping windows.
-    stride = settings.seconds / 3 if kind == "diverse" else settings.seconds
+    stride = seconds / 3 if kind == "diverse" else seconds
     cands = []
     for site, (t, road) in enumerate(zip(tracks_list, roads, strict=True)):
-        c = candidate_windows(t, road, seconds=settings.seconds, stride_s=stride)
+        c = candidate_windows(t, road, seconds=seconds, stride_s=stride)
         cands.append(c.assign(site=site))
     candidates = pd.concat(cands, ignore_index=True)
     if len(candidates) == 0:
         raise SelectionError(
-            f"no vehicle stays whole inside the recorded section for {settings.seconds:g} s in "
+            f"no vehicle stays whole inside the recorded section for {seconds:g} s in "
             f"{', '.join(t.source for t in tracks_list)}; use a shorter --seconds"
         )
+    return candidates
 
-    spread = None
-    if kind == "diverse":
-        n_pick = 12 if n is None else n
-        with_features = pd.concat(
-            [
-                _features(tracks_list[s], g.drop(columns="site")).assign(site=s)
-                for s, g in candidates.groupby("site", sort=True)
-            ],
-            ignore_index=True,
-        )
-        selection = select_diverse(
-            with_features, n_pick, seed=seed, vehicle_key=("site", "vehicle_id")
-        )
-        # The chosen windows' features were computed with every candidate's: reuse them.
-        keys = ["site", "vehicle_id", "start_frame", "end_frame"]
-        chosen = selection.chosen[keys].merge(
-            with_features, on=keys, how="left", validate="one_to_one"
-        )
-        spread = selection.spread
-    elif kind == "all":
-        chosen = candidates if n is None else candidates.iloc[:n]
-    else:
-        parts = []
-        for s, t in enumerate(tracks_list):
-            site_cands = candidates[candidates["site"] == s]
-            present = [v for v in ids if v in set(site_cands["vehicle_id"])]
-            if present:
-                parts.append(select_ids(site_cands, present, source=t.source).assign(site=s))
-        found = set().union(*(set(p["vehicle_id"]) for p in parts)) if parts else set()
-        missing = [v for v in ids if v not in found]
-        if missing:
-            select_ids(
-                candidates.iloc[:0], missing, source=", ".join(t.source for t in tracks_list)
-            )
-        chosen = pd.concat(parts, ignore_index=True)
 
+def _choose_diverse(
+    tracks_list: Sequence[Tracks], candidates: pd.DataFrame, n_pick: int, seed: int
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The diverse choice of ``n_pick`` windows, with their features, and its spread."""
+    with_features = pd.concat(
+        [
+            _features(tracks_list[s], g.drop(columns="site")).assign(site=s)
+            for s, g in candidates.groupby("site", sort=True)
+        ],
+        ignore_index=True,
+    )
+    selection = select_diverse(with_features, n_pick, seed=seed, vehicle_key=("site", "vehicle_id"))
+    # The chosen windows' features were computed with every candidate's: reuse them.
+    keys = ["site", "vehicle_id", "start_frame", "end_frame"]
+    chosen = selection.chosen[keys].merge(with_features, on=keys, how="left", validate="one_to_one")
+    return chosen, selection.spread
+
+
+def _choose_ids(
+    tracks_list: Sequence[Tracks], candidates: pd.DataFrame, ids: list[int]
+) -> pd.DataFrame:
+    """The earliest candidate window of each listed vehicle, at whichever sites it is;
+    refuses a vehicle no site has a window of."""
+    parts = []
+    for s, t in enumerate(tracks_list):
+        site_cands = candidates[candidates["site"] == s]
+        present = [v for v in ids if v in set(site_cands["vehicle_id"])]
+        if present:
+            parts.append(select_ids(site_cands, present, source=t.source).assign(site=s))
+    found = set().union(*(set(p["vehicle_id"]) for p in parts)) if parts else set()
+    missing = [v for v in ids if v not in found]
+    if missing:
+        select_ids(candidates.iloc[:0], missing, source=", ".join(t.source for t in tracks_list))
+    return pd.concat(parts, ignore_index=True)
+
+
+def _jobs(
+    tracks_list: Sequence[Tracks], chosen: pd.DataFrame, *, with_features: bool
+) -> list[ClipJob]:
+    """One job per chosen window; its features computed here unless ``with_features``."""
     jobs = []
     for s, g in chosen.groupby("site", sort=False):
         t = tracks_list[int(s)]
         # The manifest's features: compute_features over exactly the clip windows (for
-        # 'diverse' already done above, over every candidate window).
-        feats = g if kind == "diverse" else _features(t, g.drop(columns="site"))
+        # 'diverse' already done, over every candidate window).
+        feats = g if with_features else _features(t, g.drop(columns="site"))
         for row in feats.to_dict("records"):
             vid, a, b = int(row["vehicle_id"]), int(row["start_frame"]), int(row["end_frame"])
             jobs.append(
@@ -304,6 +331,11 @@ def plan_clips(
                     features=features_json(row),
                 )
             )
+    return jobs
+
+
+def _unique_ids(jobs: list[ClipJob]) -> list[ClipJob]:
+    """``jobs`` with a clip id seen before suffixed by its site."""
     ids_seen: dict[str, int] = {}
     for i, job in enumerate(jobs):
         if job.clip_id in ids_seen:
@@ -311,7 +343,12 @@ def plan_clips(
             # and frames: keep every id unique by naming the site.
             jobs[i] = dataclasses.replace(job, clip_id=f"{job.clip_id}-s{job.site}")
         ids_seen[jobs[i].clip_id] = i
-    notes = [
+    return jobs
+
+
+def _notes(tracks_list: Sequence[Tracks]) -> list[str]:
+    """What the user should know about the sources: no lateral positions, no sizes."""
+    return [
         f"{t.source}: no lateral positions; cars are drawn on lane centres and j_l, s_center "
         "are null"
         for t in tracks_list
@@ -322,9 +359,6 @@ def plan_clips(
         for t in tracks_list
         if not t.has_size
     ]
-    return ClipPlan(
-        jobs=jobs, roads=roads, n_candidates=len(candidates), spread=spread, notes=notes
-    )
 
 
 @dataclass(frozen=True)
@@ -582,13 +616,14 @@ def render_clips(
         ``out_dir/manifest.json``.
     """
     settings = settings if settings is not None else ClipsSettings()
-    n, select, seed = settings.n, settings.select, settings.seed
     pixels = settings.pixels
     # Absolute: task paths must mean the same on Dask workers started elsewhere. Created
     # first, so an unusable folder fails before the planning work.
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    plan = plan_clips(tracks_list, n=n, select=select, seed=seed, settings=pixels)
+    plan = plan_clips(
+        tracks_list, n=settings.n, select=settings.select, seed=settings.seed, settings=pixels
+    )
     if settings.study_scale:
         # One scale for the whole study, from its widest road (renderer/framing.py).
         pixels = dataclasses.replace(
@@ -598,13 +633,49 @@ def render_clips(
     if on_plan is not None:
         on_plan(plan)
     manifest_path = out / MANIFEST_NAME
-
     pixel_settings = {"version": __version__, **pixels.as_json()}
     previous = read_manifest(manifest_path)
     same_pixels = previous is None or (
         previous.get("renderer", {}).get("settings", {}).get("pixels") == pixel_settings
     )
+    todo, skipped, anchors = _tasks(tracks_list, plan, out, pixels, keep_existing=same_pixels)
+    _run_tasks(todo, skipped, len(plan.jobs), settings, on_progress)
+    manifest = {
+        "schema_version": 1,
+        "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "renderer": {
+            "version": __version__,
+            "settings": {
+                "seconds": pixels.seconds,
+                "fps": pixels.fps,
+                "width": pixels.width,
+                "height": pixels.height,
+                "px_per_m": pixels.px_per_m,
+                "select": settings.select,
+                "seed": int(settings.seed),
+                "n": settings.n,
+                "encoder": pixels.encoder.as_dict(),
+                "lane_change_s": pixels.lane_change_s,
+                "section_quantile": pixels.section_quantile,
+                "roads": [_road_json(r) for r in plan.roads],
+                "pixels": pixel_settings,
+            },
+        },
+        "clips": _manifest_clips(tracks_list, plan, pixels, anchors),
+    }
+    return write_manifest(manifest_path, manifest)
 
+
+def _tasks(
+    tracks_list: Sequence[Tracks],
+    plan: ClipPlan,
+    out: Path,
+    pixels: RenderSettings,
+    *,
+    keep_existing: bool,
+) -> tuple[list[_Task], list[str], dict[str, tuple[float, float]]]:
+    """The clips to render, those kept (both files present and ``keep_existing``), and every
+    clip's target pixel."""
     poses = [
         row_poses(t, road, lane_change_s=pixels.lane_change_s)
         for t, road in zip(tracks_list, plan.roads, strict=True)
@@ -622,7 +693,7 @@ def render_clips(
             end_frame=job.end_frame,
             settings=pixels,
         )
-        if same_pixels and video.is_file() and poster.is_file():
+        if keep_existing and video.is_file() and poster.is_file():
             skipped.append(job.clip_id)
             continue
         site_poses = poses[job.site]
@@ -643,8 +714,19 @@ def render_clips(
                 anchor=anchors[job.clip_id],
             )
         )
+    return todo, skipped, anchors
 
-    total, done = len(plan.jobs), 0
+
+def _run_tasks(
+    todo: list[_Task],
+    skipped: list[str],
+    total: int,
+    settings: ClipsSettings,
+    on_progress: ProgressFn | None,
+) -> None:
+    """Render ``todo`` on Dask, in this process or in worker processes, reporting every clip
+    (the ``skipped`` ones first)."""
+    done = 0
     for clip_id in skipped:
         done += 1
         if on_progress is not None:
@@ -671,6 +753,14 @@ def render_clips(
             for fut in as_completed(futures):
                 finished(fut.result())
 
+
+def _manifest_clips(
+    tracks_list: Sequence[Tracks],
+    plan: ClipPlan,
+    pixels: RenderSettings,
+    anchors: dict[str, tuple[float, float]],
+) -> list[dict[str, Any]]:
+    """The manifest's entry of every planned clip."""
     hashes = {t.source: file_sha256(Path(t.source)) for t in tracks_list}
     clips = []
     for job in plan.jobs:
@@ -694,27 +784,4 @@ def render_clips(
                 "features": job.features,
             }
         )
-    manifest = {
-        "schema_version": 1,
-        "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-        "renderer": {
-            "version": __version__,
-            "settings": {
-                "seconds": pixels.seconds,
-                "fps": pixels.fps,
-                "width": pixels.width,
-                "height": pixels.height,
-                "px_per_m": pixels.px_per_m,
-                "select": select,
-                "seed": int(seed),
-                "n": n,
-                "encoder": pixels.encoder.as_dict(),
-                "lane_change_s": pixels.lane_change_s,
-                "section_quantile": pixels.section_quantile,
-                "roads": [_road_json(r) for r in plan.roads],
-                "pixels": pixel_settings,
-            },
-        },
-        "clips": clips,
-    }
-    return write_manifest(manifest_path, manifest)
+    return clips

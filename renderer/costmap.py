@@ -24,7 +24,7 @@ from analysis.errors import InputError
 from analysis.navigation.costs import ProximityParams, cost_field
 from analysis.road import DEFAULT_LANE_WIDTH, DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH
 from renderer.camera import Camera
-from renderer.draw import Boxes, FramePainter
+from renderer.draw import Boxes, FramePainter, Layer
 from renderer.encode import H264Writer
 from renderer.road import RoadSection
 
@@ -36,6 +36,10 @@ AUTONOVI_ROUTE = (245, 245, 245)
 HIGH_RISK = (0, 140, 255)
 OTHER = (185, 185, 185)
 EGO = (30, 30, 220)
+#: Cost shown at the top colour. The largest cost one neighbour can add is ρ·max(B) ≤ 1; a fixed
+#: scale keeps colours comparable across frames and clips (0.5: typical risky neighbours reach
+#: the top colours).
+HEAT_SCALE = 0.5
 
 
 def render_episode_clip(
@@ -79,98 +83,135 @@ def render_episode_clip(
     frames = result.frames
     if not frames:
         raise InputError("episode has no frames; run it with EpisodeConfig(record=True)")
-    lanes = result.config.lanes
-    road = RoadSection(lanes=lanes, lane_width=lane_width)
+    road = RoadSection(lanes=result.config.lanes, lane_width=lane_width)
     camera = Camera(
         width=width, height=height, px_per_m=px_per_m, anchor=(width * 0.35, height / 2)
     )
     painter = FramePainter(road, camera)
     view_y = road.width / 2
-    gw, gh = width // grid_px, height // grid_px
-    gu = (np.arange(gw) + 0.5) * grid_px - 0.5
-    gv = (np.arange(gh) + 0.5) * grid_px - 0.5
-    uu, vv = np.meshgrid(gu, gv)
-    on_road_rows = None
-    # The largest cost one neighbour can add is ρ·max(B) ≤ 1; a fixed scale keeps colours
-    # comparable across frames and clips (0.5: typical risky neighbours reach the top colours).
-    scale = 0.5
+    heat = _HeatGrid(camera, road, width=width, height=height, grid_px=grid_px, params=params)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     image = np.empty((height, width, 3), np.uint8)
     with H264Writer(path, width=width, height=height, fps=fps) as writer:
         for f in frames:  # one image per recorded step: encoding is sequential
             ex, ey, epsi, espeed = f.ego
-            gx, gy = camera.to_road(uu, vv, np.asarray(ex), np.asarray(view_y))
-            field = cost_field(
-                gx.ravel(),
-                gy.ravel(),
-                f.x,
-                f.y,
-                f.place_w,
-                f.far_w,
-                road=road,
-                params=params,
-            ).reshape(gh, gw)
-            if on_road_rows is None:
-                on_road_rows = ((gy >= 0) & (gy <= road.width)).astype(np.float32)
-            heat = np.clip(field / scale, 0.0, 1.0).astype(np.float32) * on_road_rows
-            heat_full = cv2.resize(heat, (width, height), interpolation=cv2.INTER_LINEAR)
-            colour = cv2.applyColorMap((heat_full * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
-            alpha = (0.85 * np.sqrt(heat_full))[..., None]
-
-            def underlay(img: np.ndarray, cam: Camera, vx: float, vy: float) -> None:
-                img[:] = (img * (1 - alpha) + colour * alpha).astype(np.uint8)  # noqa: B023
-
-            def overlay(img: np.ndarray, cam: Camera, vx: float, vy: float) -> None:
-                # white drawn wider under red: where both policies agree the red line has a
-                # white rim, where they differ both lines show
-                for policy, col, thick in (
-                    ("autonovi", AUTONOVI_ROUTE, 6),
-                    ("tdbm", TDBM_ROUTE, 2),
-                ):
-                    if policy not in f.routes:  # noqa: B023
-                        continue
-                    rx, ry = f.routes[policy]  # noqa: B023
-                    u, v = cam.to_pixels(rx, ry, np.asarray(vx), np.asarray(vy))
-                    pts = np.round(np.stack([u, v], -1) * 16).astype(np.int32)
-                    cv2.polylines(img, [pts], False, col, thick, cv2.LINE_AA, shift=4)
-                text = (
-                    f"situation {result.config.situation}  t = {f.t:4.1f} s  "  # noqa: B023
-                    f"ego {espeed:4.1f} m/s   red: TDBM route   white: AutonoVi route   "  # noqa: B023
-                    f"heat: TDBM cost c(n)   orange: aggressive/weaving"
-                )
-                cv2.putText(
-                    img,
-                    text,
-                    (10, 22),
-                    cv2.FONT_HERSHEY_SIMPLEX,
-                    0.5,
-                    (255, 255, 255),
-                    1,
-                    cv2.LINE_AA,
-                )
-
-            n = len(f.x)
-            boxes = Boxes(
-                cx=np.r_[f.x, ex],
-                cy=np.r_[f.y, ey],
-                length=np.r_[f.length, DEFAULT_VEHICLE_LENGTH],  # the episode's ego size
-                width=np.r_[f.width, DEFAULT_VEHICLE_WIDTH],
-                heading=np.r_[f.heading, epsi],
-            )
-            colors = np.array(
-                [HIGH_RISK if t in ("aggressive", "weaving") else OTHER for t in f.vtype] + [EGO],
-                dtype=np.uint8,
-            ).reshape(n + 1, 3)
+            colour, alpha = heat.layer(f, ex, view_y)
+            boxes, colors = _vehicles(f, ex, ey, epsi)
             painter.draw(
                 ex,
                 view_y,
                 boxes,
-                target=n,
+                target=len(f.x),
                 colors=colors,
-                underlay=underlay,
-                overlay=overlay,
+                underlay=_heat_underlay(colour, alpha),
+                overlay=_routes_overlay(f, result.config.situation, espeed),
                 out=image,
             )
             writer.write(image)
     return path
+
+
+class _HeatGrid:
+    """The cost map sampled every ``grid_px`` pixels, upsampled to the frame as colours."""
+
+    def __init__(
+        self,
+        camera: Camera,
+        road: RoadSection,
+        *,
+        width: int,
+        height: int,
+        grid_px: int,
+        params: ProximityParams,
+    ) -> None:
+        self.camera, self.road, self.params = camera, road, params
+        self.width, self.height = width, height
+        self.gw, self.gh = width // grid_px, height // grid_px
+        gu = (np.arange(self.gw) + 0.5) * grid_px - 0.5
+        gv = (np.arange(self.gh) + 0.5) * grid_px - 0.5
+        self.uu, self.vv = np.meshgrid(gu, gv)
+        self.on_road_rows: np.ndarray | None = None
+
+    def layer(self, f: Any, ex: float, view_y: float) -> tuple[np.ndarray, np.ndarray]:
+        """BGR colour and alpha of frame ``f``'s heat layer, the camera following ``ex``."""
+        road = self.road
+        gx, gy = self.camera.to_road(self.uu, self.vv, np.asarray(ex), np.asarray(view_y))
+        field = cost_field(
+            gx.ravel(),
+            gy.ravel(),
+            f.x,
+            f.y,
+            f.place_w,
+            f.far_w,
+            road=road,
+            params=self.params,
+        ).reshape(self.gh, self.gw)
+        if self.on_road_rows is None:
+            self.on_road_rows = ((gy >= 0) & (gy <= road.width)).astype(np.float32)
+        heat = np.clip(field / HEAT_SCALE, 0.0, 1.0).astype(np.float32) * self.on_road_rows
+        heat_full = cv2.resize(heat, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
+        colour = cv2.applyColorMap((heat_full * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
+        alpha = (0.85 * np.sqrt(heat_full))[..., None]
+        return colour, alpha
+
+
+def _heat_underlay(colour: np.ndarray, alpha: np.ndarray) -> Layer:
+    """The heat layer blended over the road, under the vehicles."""
+
+    def underlay(img: np.ndarray, cam: Camera, vx: float, vy: float) -> None:
+        img[:] = (img * (1 - alpha) + colour * alpha).astype(np.uint8)
+
+    return underlay
+
+
+def _routes_overlay(f: Any, situation: str, espeed: float) -> Layer:
+    """Both policies' routes of frame ``f`` and the caption, over the vehicles."""
+
+    def overlay(img: np.ndarray, cam: Camera, vx: float, vy: float) -> None:
+        # white drawn wider under red: where both policies agree the red line has a
+        # white rim, where they differ both lines show
+        for policy, col, thick in (
+            ("autonovi", AUTONOVI_ROUTE, 6),
+            ("tdbm", TDBM_ROUTE, 2),
+        ):
+            if policy not in f.routes:
+                continue
+            rx, ry = f.routes[policy]
+            u, v = cam.to_pixels(rx, ry, np.asarray(vx), np.asarray(vy))
+            pts = np.round(np.stack([u, v], -1) * 16).astype(np.int32)
+            cv2.polylines(img, [pts], False, col, thick, cv2.LINE_AA, shift=4)
+        text = (
+            f"situation {situation}  t = {f.t:4.1f} s  "
+            f"ego {espeed:4.1f} m/s   red: TDBM route   white: AutonoVi route   "
+            f"heat: TDBM cost c(n)   orange: aggressive/weaving"
+        )
+        cv2.putText(
+            img,
+            text,
+            (10, 22),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
+
+    return overlay
+
+
+def _vehicles(f: Any, ex: float, ey: float, epsi: float) -> tuple[Boxes, np.ndarray]:
+    """The neighbours of frame ``f`` and the ego (last) as boxes, and their colours."""
+    n = len(f.x)
+    boxes = Boxes(
+        cx=np.r_[f.x, ex],
+        cy=np.r_[f.y, ey],
+        length=np.r_[f.length, DEFAULT_VEHICLE_LENGTH],  # the episode's ego size
+        width=np.r_[f.width, DEFAULT_VEHICLE_WIDTH],
+        heading=np.r_[f.heading, epsi],
+    )
+    colors = np.array(
+        [HIGH_RISK if t in ("aggressive", "weaving") else OTHER for t in f.vtype] + [EGO],
+        dtype=np.uint8,
+    ).reshape(n + 1, 3)
+    return boxes, colors

@@ -117,7 +117,34 @@ def interpolate_motion(
     gx, gy, gh = grid(cx), grid(cy), grid(heading)
     present = np.zeros((n_grid, n_veh), bool)
     present[row, col] = True
+    out_x, out_y, out_h, visible = _resample(gx, gy, gh, present, i0, a)
+    if n_veh == 0:
+        sizes = np.full((2, n_veh), np.nan)
+        return Motion(ids, out_x, out_y, out_h, visible, sizes[0], sizes[1])
+    kept_length = np.asarray(length, dtype=np.float64)[keep]
+    kept_width = np.asarray(width, dtype=np.float64)[keep]
+    return Motion(
+        vehicle_id=ids,
+        cx=out_x,
+        cy=out_y,
+        heading=out_h,
+        visible=visible,
+        length=_median_per_vehicle(kept_length, col, n_veh),
+        width=_median_per_vehicle(kept_width, col, n_veh),
+    )
 
+
+def _resample(
+    gx: np.ndarray,
+    gy: np.ndarray,
+    gh: np.ndarray,
+    present: np.ndarray,
+    i0: np.ndarray,
+    a: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Centre, heading (along the shorter arc) and visibility at each output frame, from the
+    (track frame × vehicle) grids: output frame k lies ``a[k]`` of the way from grid row
+    ``i0[k]`` to the next."""
     a2 = a[:, None]
     visible = present[i0] & ((a2 == 0) | present[i0 + 1])
     # Where a == 0 the next sample may be missing (NaN): weight it out explicitly.
@@ -133,24 +160,17 @@ def interpolate_motion(
     out_h = gh[i0] + a2 * dh
     for arr in (out_x, out_y, out_h):
         arr[~visible] = np.nan
+    return out_x, out_y, out_h, visible
 
-    sizes = np.full((2, n_veh), np.nan)
-    if n_veh == 0:
-        return Motion(ids, out_x, out_y, out_h, visible, sizes[0], sizes[1])
+
+def _median_per_vehicle(values: np.ndarray, col: np.ndarray, n_veh: int) -> np.ndarray:
+    """The median of ``values`` over each vehicle's rows (``col``: its column), shape (n_veh,)."""
+    out = np.full(n_veh, np.nan)
     order = np.argsort(col, kind="stable")
     bounds = np.flatnonzero(np.r_[True, np.diff(col[order]) != 0, True])
-    for k, values in enumerate((length, width)):
-        v = np.asarray(values, dtype=np.float64)[keep][order]
-        # One median per vehicle: a short loop over the clip's vehicles (tens), not frames.
-        sizes[k, col[order][bounds[:-1]]] = [
-            np.median(v[s:e]) for s, e in zip(bounds[:-1], bounds[1:], strict=True)
-        ]
-    return Motion(
-        vehicle_id=ids,
-        cx=out_x,
-        cy=out_y,
-        heading=out_h,
-        visible=visible,
-        length=sizes[0],
-        width=sizes[1],
-    )
+    v = values[order]
+    # One median per vehicle: a short loop over the clip's vehicles (tens), not frames.
+    out[col[order][bounds[:-1]]] = [
+        np.median(v[s:e]) for s, e in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
+    return out

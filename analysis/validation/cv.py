@@ -115,8 +115,6 @@ def lasso_ols_oof(
         to :data:`~analysis.mapping.scaling.SCALED_CLIP` (:mod:`analysis.mapping.scaling`);
         False: linear and unclipped, as the mapping scaled before transforms existed.
     """
-    from sklearn.linear_model import LassoCV
-
     keys = list(features.columns)
     raw = features.to_numpy(float)
     pred = np.full(len(y), np.nan)
@@ -125,42 +123,68 @@ def lasso_ols_oof(
         usable, x_train, x_test = _scaled(raw[train], raw[test], keys, transformed=transformed)
         names = [keys[j] for j in usable]
         w, yt = weights[train], y[train]
-        selected: list[int] = []
-        alpha = float("nan")
         if method != "lasso_ols" and x_train.shape[1]:
             inner = outer_folds(groups[train], inner_splits)
-            fit = _penalised(method, x_train, yt, w, inner)
-            pred[test] = fit.predict(x_test)
-            fits.append(
-                FoldFit(
-                    selected=tuple(n for n, c in zip(names, fit.coef_, strict=True) if c != 0),
-                    alpha=float(fit.alpha_),
-                    coef=tuple(float(c) for c in fit.coef_),
-                    intercept=float(fit.intercept_),
-                )
-            )
-            continue
-        if x_train.shape[1]:
-            inner = outer_folds(groups[train], inner_splits)
-            model = LassoCV(cv=inner, max_iter=100_000, random_state=seed)
-            model.fit(x_train, yt, sample_weight=w)
-            alpha = float(model.alpha_)
-            selected = [k for k, c in enumerate(model.coef_) if abs(c) > 0]
-        if selected:
-            coef = _wls(x_train[:, selected], yt, w)
-            pred[test] = x_test[:, selected] @ coef[:-1] + coef[-1]
+            pred[test], fold_fit = _penalised_fold(method, x_train, x_test, yt, w, inner, names)
         else:
-            coef = np.array([np.average(yt, weights=w)])
-            pred[test] = coef[0]
-        fits.append(
-            FoldFit(
-                selected=tuple(names[k] for k in selected),
-                alpha=alpha,
-                coef=tuple(float(c) for c in coef[:-1]),
-                intercept=float(coef[-1]),
-            )
-        )
+            inner = outer_folds(groups[train], inner_splits) if x_train.shape[1] else []
+            pred[test], fold_fit = _lasso_ols_fold(x_train, x_test, yt, w, inner, names, seed)
+        fits.append(fold_fit)
     return pred, fits
+
+
+def _penalised_fold(
+    method: str,
+    x_train: np.ndarray,
+    x_test: np.ndarray,
+    y: np.ndarray,
+    w: np.ndarray,
+    inner: list[tuple[np.ndarray, np.ndarray]],
+    names: list[str],
+) -> tuple[np.ndarray, FoldFit]:
+    """One fold of ridge or elastic net: the held-out predictions and the fit."""
+    fit = _penalised(method, x_train, y, w, inner)
+    return fit.predict(x_test), FoldFit(
+        selected=tuple(n for n, c in zip(names, fit.coef_, strict=True) if c != 0),
+        alpha=float(fit.alpha_),
+        coef=tuple(float(c) for c in fit.coef_),
+        intercept=float(fit.intercept_),
+    )
+
+
+def _lasso_ols_fold(
+    x_train: np.ndarray,
+    x_test: np.ndarray,
+    y: np.ndarray,
+    w: np.ndarray,
+    inner: list[tuple[np.ndarray, np.ndarray]],
+    names: list[str],
+    seed: int,
+) -> tuple[np.ndarray | float, FoldFit]:
+    """One fold of Lasso selection + weighted OLS (no usable or no selected feature: the
+    training mean): the held-out predictions and the fit."""
+    from sklearn.linear_model import LassoCV
+
+    selected: list[int] = []
+    alpha = float("nan")
+    if x_train.shape[1]:
+        model = LassoCV(cv=inner, max_iter=100_000, random_state=seed)
+        model.fit(x_train, y, sample_weight=w)
+        alpha = float(model.alpha_)
+        selected = [k for k, c in enumerate(model.coef_) if abs(c) > 0]
+    pred: np.ndarray | float
+    if selected:
+        coef = _wls(x_train[:, selected], y, w)
+        pred = x_test[:, selected] @ coef[:-1] + coef[-1]
+    else:
+        coef = np.array([np.average(y, weights=w)])
+        pred = coef[0]
+    return pred, FoldFit(
+        selected=tuple(names[k] for k in selected),
+        alpha=alpha,
+        coef=tuple(float(c) for c in coef[:-1]),
+        intercept=float(coef[-1]),
+    )
 
 
 def _penalised(

@@ -25,7 +25,7 @@ Everything is computed from the files: nothing is tuned on the test folds.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -177,80 +177,19 @@ def validate_risee(
     settings : ValidationSettings, optional
     """
     settings = settings or ValidationSettings()
-    ratings = read_ratings(data_dir)
-    tracks = read_scenarios(data_dir, scenarios)
-    missing = [s for s in tracks if s not in ratings.index]
-    if missing:
-        raise InputError(f"ratings.csv has no row for scenario(s) {missing[:5]}")
-    table = scenario_table(tracks).join(ratings, how="left")
-    pairs = same_vehicle_pairs(track_signatures(tracks))
-    groups = scenario_groups(list(table.index), pairs)
-    table["group"] = groups
+    table, pairs = _scenario_table(data_dir, scenarios)
     y = table["sub_avg"].to_numpy(float)
     w = table["n_raters"].to_numpy(float) if settings.weighted else np.ones(len(table))
     g = table["group"].to_numpy()
     folds = outer_folds(g, settings.n_splits)
-
-    preds: dict[str, np.ndarray] = {}
-    selections: dict[str, list[tuple[str, ...]]] = {}
-    for name in ("paper", "extended"):
-        preds[name], fits = lasso_ols_oof(
-            table[_columns(name)],
-            y,
-            w,
-            g,
-            folds,
-            inner_splits=settings.inner_splits,
-            seed=settings.seed,
-            method=settings.method,
-        )
-        selections[name] = [f.selected for f in fits]
-    preds[PRIMARY_MODEL], fits = lasso_ols_oof(
-        table[_columns(PRIMARY["feature_set"])],
-        y,
-        w,
-        g,
-        folds,
-        inner_splits=settings.inner_splits,
-        seed=settings.seed,
-        method=PRIMARY["method"],
-        transformed=PRIMARY["transforms"] == "declared",
-    )
-    primary_alphas = [f.alpha for f in fits]
-    log_ttc = np.log(np.minimum(table["ttc_s"].to_numpy(float), TTC_CAP_S))
-    preds["ttc"] = linear_oof(log_ttc, y, w, folds)
-    preds["dnda"] = linear_oof(table["dnda"].to_numpy(float), y, w, folds)
-    preds["headway4"] = ols_oof(table[list(HEADWAY4)], y, w, folds)
-    raw_scores = {role: _zero_shot(table, role, folds) for role in ROLES}
-    preds["zero_shot"] = linear_oof(raw_scores["mia"], y, w, folds)
-    preds["zero_shot_ego"] = linear_oof(raw_scores["ego"], y, w, folds)
-
+    oof = _OutOfFold.run(table, y, w, g, folds, settings)
+    preds = oof.preds
     pairs_to_compare = [(m, b) for m in MODELS if m not in BASELINES for b in BASELINES]
     pairs_to_compare.append(("extended", "paper"))
     intervals, differences = cluster_bootstrap(
         y, preds, g, pairs=pairs_to_compare, n_boot=settings.n_boot, seed=settings.seed
     )
-    models: dict[str, Any] = {}
-    for name in MODELS:
-        entry: dict[str, Any] = metrics(y, preds[name])
-        entry["pearson_r_ci95"] = list(intervals[name])
-        if name in selections:
-            counts = pd.Series([f for sel in selections[name] for f in sel]).value_counts()
-            entry["selected_features"] = {
-                k: round(int(v) / len(folds), 3) for k, v in counts.items()
-            }
-            entry["n_selected_per_fold"] = [len(s) for s in selections[name]]
-        models[name] = entry
-    models[PRIMARY_MODEL].update(
-        {**PRIMARY, "penalty_alpha_per_fold": primary_alphas, "pre_registered": True}
-    )
-    models["headway4"]["features"] = list(HEADWAY4)
-    models["headway4"]["note"] = (
-        "exploratory: the four features issue #10 names; OLS refitted per fold, no selection. "
-        "Not chosen out of sample, so not the method's result"
-    )
-    models["zero_shot"]["raw_pearson_r"] = metrics(y, _finite(raw_scores["mia"]))["pearson_r"]
-    models["zero_shot_ego"]["raw_pearson_r"] = metrics(y, _finite(raw_scores["ego"]))["pearson_r"]
+    models = oof.model_entries(y, intervals, n_folds=len(folds))
     sensitivity = _sensitivity(table, y, w, g, folds, settings)
     target, primary_target = _targets(models, differences)
     report = {
@@ -287,6 +226,106 @@ def validate_risee(
     for name in MODELS:
         predictions[name] = preds[name]
     return ValidationResult(report=report, predictions=predictions, table=table, pairs=pairs)
+
+
+def _scenario_table(
+    data_dir: str | Path, scenarios: Iterable[int] | None
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """One row per scenario (features, ratings and its ``group`` of scenarios sharing a
+    vehicle), and the same-vehicle pairs the groups come from."""
+    ratings = read_ratings(data_dir)
+    tracks = read_scenarios(data_dir, scenarios)
+    missing = [s for s in tracks if s not in ratings.index]
+    if missing:
+        raise InputError(f"ratings.csv has no row for scenario(s) {missing[:5]}")
+    table = scenario_table(tracks).join(ratings, how="left")
+    pairs = same_vehicle_pairs(track_signatures(tracks))
+    table["group"] = scenario_groups(list(table.index), pairs)
+    return table, pairs
+
+
+@dataclass
+class _OutOfFold:
+    """Every model's out-of-fold predictions, and what the selecting models chose per fold."""
+
+    preds: dict[str, np.ndarray]
+    selections: dict[str, list[tuple[str, ...]]]
+    primary_alphas: list[float]
+    raw_scores: dict[str, np.ndarray]
+
+    @classmethod
+    def run(
+        cls,
+        table: pd.DataFrame,
+        y: np.ndarray,
+        w: np.ndarray,
+        g: np.ndarray,
+        folds: list[tuple[np.ndarray, np.ndarray]],
+        settings: ValidationSettings,
+    ) -> _OutOfFold:
+        preds: dict[str, np.ndarray] = {}
+        selections: dict[str, list[tuple[str, ...]]] = {}
+        for name in ("paper", "extended"):
+            preds[name], fits = lasso_ols_oof(
+                table[_columns(name)],
+                y,
+                w,
+                g,
+                folds,
+                inner_splits=settings.inner_splits,
+                seed=settings.seed,
+                method=settings.method,
+            )
+            selections[name] = [f.selected for f in fits]
+        preds[PRIMARY_MODEL], fits = lasso_ols_oof(
+            table[_columns(PRIMARY["feature_set"])],
+            y,
+            w,
+            g,
+            folds,
+            inner_splits=settings.inner_splits,
+            seed=settings.seed,
+            method=PRIMARY["method"],
+            transformed=PRIMARY["transforms"] == "declared",
+        )
+        primary_alphas = [f.alpha for f in fits]
+        log_ttc = np.log(np.minimum(table["ttc_s"].to_numpy(float), TTC_CAP_S))
+        preds["ttc"] = linear_oof(log_ttc, y, w, folds)
+        preds["dnda"] = linear_oof(table["dnda"].to_numpy(float), y, w, folds)
+        preds["headway4"] = ols_oof(table[list(HEADWAY4)], y, w, folds)
+        raw_scores = {role: _zero_shot(table, role, folds) for role in ROLES}
+        preds["zero_shot"] = linear_oof(raw_scores["mia"], y, w, folds)
+        preds["zero_shot_ego"] = linear_oof(raw_scores["ego"], y, w, folds)
+        return cls(preds, selections, primary_alphas, raw_scores)
+
+    def model_entries(
+        self, y: np.ndarray, intervals: Mapping[str, Any], *, n_folds: int
+    ) -> dict[str, Any]:
+        """The report's entry of every model: metrics, interval, selections, notes."""
+        models: dict[str, Any] = {}
+        for name in MODELS:
+            entry: dict[str, Any] = metrics(y, self.preds[name])
+            entry["pearson_r_ci95"] = list(intervals[name])
+            if name in self.selections:
+                chosen = self.selections[name]
+                counts = pd.Series([f for sel in chosen for f in sel]).value_counts()
+                entry["selected_features"] = {
+                    k: round(int(v) / n_folds, 3) for k, v in counts.items()
+                }
+                entry["n_selected_per_fold"] = [len(s) for s in chosen]
+            models[name] = entry
+        models[PRIMARY_MODEL].update(
+            {**PRIMARY, "penalty_alpha_per_fold": self.primary_alphas, "pre_registered": True}
+        )
+        models["headway4"]["features"] = list(HEADWAY4)
+        models["headway4"]["note"] = (
+            "exploratory: the four features issue #10 names; OLS refitted per fold, no "
+            "selection. Not chosen out of sample, so not the method's result"
+        )
+        for name, role in (("zero_shot", "mia"), ("zero_shot_ego", "ego")):
+            raw = metrics(y, _finite(self.raw_scores[role]))
+            models[name]["raw_pearson_r"] = raw["pearson_r"]
+        return models
 
 
 def _sensitivity(
