@@ -37,6 +37,7 @@ from analysis.mapping.reliability import krippendorff_alpha_interval
 from analysis.mapping.scaling import (
     RATE_MIN_WINDOW_S,
     SCALED_CLIP,
+    FeatureScaling,
     apply_scaling,
     declared_transforms,
     percentile_scaling,
@@ -234,37 +235,9 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
     clip = SCALED_CLIP if params.transforms == "declared" else None
     scaling = percentile_scaling(raw_clip, keys, transforms=transforms)
 
-    # Lasso on every feature that can be scaled; the rest never enter (null in the payload).
-    usable = [k for k in keys if np.isfinite(scaling[k].span) and scaling[k].span > 0]
-    log10_alpha = np.full((len(TARGET_KEYS), len(keys)), np.nan)
-    if usable:
-        cols = [keys.index(k) for k in usable]
-        x_clip = apply_scaling(raw_clip[:, cols], usable, scaling, clip=clip)
-        counts = np.bincount(clip_code, minlength=n_clips).astype(float)
-        y_sums = np.zeros((n_clips, y.shape[1]))
-        np.add.at(y_sums, clip_code, y)
-        with np.errstate(divide="ignore"):
-            log10_alpha[:, cols] = np.log10(lasso_convergence_grouped(x_clip, counts, y_sums))
-
+    log10_alpha = _lasso_log10_alpha(raw_clip, keys, scaling, clip, clip_code, y)
     nb = len(BEHAVIOR_KEYS)
-    b_feats = _features_for(
-        "behavior",
-        params.behavior_features,
-        params.behavior_threshold,
-        log10_alpha,
-        list(range(nb)),
-        params.selection_aggregate,
-        keys,
-    )
-    a_feats = _features_for(
-        "attention",
-        params.attention_features,
-        params.attention_threshold,
-        log10_alpha,
-        list(range(nb, len(TARGET_KEYS))),
-        params.selection_aggregate,
-        keys,
-    )
+    b_feats, a_feats = _map_features(params, log10_alpha, keys)
     _check_size("behavior", len(b_feats), n, n_clips)
     _check_size("attention", len(a_feats), n, n_clips)
 
@@ -290,14 +263,6 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
     if params.n_boot > 0 and params.method == "lasso_ols":
         boot = _bootstrap(xb, yb, xa, ya, participants, params)
 
-    alpha = krippendorff_alpha_interval(y, clip_code)
-    pairable = int((np.bincount(clip_code) >= 2).sum())
-
-    response_ids: dict[str, Any] = {"response_id_min": None, "response_id_max": None}
-    if "response_id" in responses.columns and responses["response_id"].notna().all():
-        ids = responses["response_id"].to_numpy()
-        response_ids = {"response_id_min": int(ids.min()), "response_id_max": int(ids.max())}
-
     return Fit(
         model="fit",
         feature_set=params.feature_set,
@@ -311,38 +276,109 @@ def _fit_tdbm(responses: pd.DataFrame, clip_features: pd.DataFrame, params: FitP
         pc1_loadings={k: float(v) for k, v in zip(BEHAVIOR_KEYS, pca.components[0], strict=True)},
         pca_mean=pca.mean,
         pca_components=pca.components,
-        lasso_log10_alpha={
-            t: {
-                # A knot at α = 0 (enters only at the OLS end of the path) is -inf: null too.
-                f: (None if not np.isfinite(log10_alpha[i, j]) else float(log10_alpha[i, j]))
-                for j, f in enumerate(keys)
-            }
-            for i, t in enumerate(TARGET_KEYS)
-        },
+        lasso_log10_alpha=_lasso_payload(log10_alpha, keys),
         loocv_mae=None
         if loo is None
         else dict(zip(TARGET_KEYS, np.abs(loo).mean(axis=0).tolist(), strict=True)),
         loco_mae=dict(zip(TARGET_KEYS, np.abs(loco).mean(axis=0).tolist(), strict=True)),
         bootstrap=boot,
-        reliability={
-            "method": "krippendorff_alpha_interval",
-            "alpha": {
-                k: (None if np.isnan(a) else float(a))
-                for k, a in zip(TARGET_KEYS, alpha, strict=True)
-            },
-            "n_clips_pairable": pairable,
-        },
+        reliability=_reliability(y, clip_code),
         params=params,
         n_responses=n,
         n_participants=n_participants,
         n_clips=n_clips,
-        **response_ids,
+        **_response_id_range(responses),
         notes={
             "nan_treatment": NAN_TREATMENT,
             "scaling": "p5/p95 over the rated clips, each clip once",
             **penalty,
         },
     )
+
+
+def _lasso_log10_alpha(
+    raw_clip: np.ndarray,
+    keys: tuple[str, ...],
+    scaling: dict[str, FeatureScaling],
+    clip: tuple[float, float] | None,
+    clip_code: np.ndarray,
+    y: np.ndarray,
+) -> np.ndarray:
+    """log10 of each feature's Lasso convergence value per target, (targets, features); NaN
+    for a feature that cannot be scaled."""
+    n_clips = raw_clip.shape[0]
+    # Lasso on every feature that can be scaled; the rest never enter (null in the payload).
+    usable = [k for k in keys if np.isfinite(scaling[k].span) and scaling[k].span > 0]
+    log10_alpha = np.full((len(TARGET_KEYS), len(keys)), np.nan)
+    if usable:
+        cols = [keys.index(k) for k in usable]
+        x_clip = apply_scaling(raw_clip[:, cols], usable, scaling, clip=clip)
+        counts = np.bincount(clip_code, minlength=n_clips).astype(float)
+        y_sums = np.zeros((n_clips, y.shape[1]))
+        np.add.at(y_sums, clip_code, y)
+        with np.errstate(divide="ignore"):
+            log10_alpha[:, cols] = np.log10(lasso_convergence_grouped(x_clip, counts, y_sums))
+    return log10_alpha
+
+
+def _map_features(
+    params: FitParams, log10_alpha: np.ndarray, keys: tuple[str, ...]
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The behaviour and the attention map's features: given, or selected by threshold."""
+    nb = len(BEHAVIOR_KEYS)
+    b_feats = _features_for(
+        "behavior",
+        params.behavior_features,
+        params.behavior_threshold,
+        log10_alpha,
+        list(range(nb)),
+        params.selection_aggregate,
+        keys,
+    )
+    a_feats = _features_for(
+        "attention",
+        params.attention_features,
+        params.attention_threshold,
+        log10_alpha,
+        list(range(nb, len(TARGET_KEYS))),
+        params.selection_aggregate,
+        keys,
+    )
+    return b_feats, a_feats
+
+
+def _lasso_payload(
+    log10_alpha: np.ndarray, keys: tuple[str, ...]
+) -> dict[str, dict[str, float | None]]:
+    """The convergence values per target and feature, null where not finite."""
+    return {
+        t: {
+            # A knot at α = 0 (enters only at the OLS end of the path) is -inf: null too.
+            f: (None if not np.isfinite(log10_alpha[i, j]) else float(log10_alpha[i, j]))
+            for j, f in enumerate(keys)
+        }
+        for i, t in enumerate(TARGET_KEYS)
+    }
+
+
+def _reliability(y: np.ndarray, clip_code: np.ndarray) -> dict[str, Any]:
+    """Krippendorff's interval α per target over clips rated more than once."""
+    alpha = krippendorff_alpha_interval(y, clip_code)
+    return {
+        "method": "krippendorff_alpha_interval",
+        "alpha": {
+            k: (None if np.isnan(a) else float(a)) for k, a in zip(TARGET_KEYS, alpha, strict=True)
+        },
+        "n_clips_pairable": int((np.bincount(clip_code) >= 2).sum()),
+    }
+
+
+def _response_id_range(responses: pd.DataFrame) -> dict[str, Any]:
+    """The smallest and largest response id, null unless every response has one."""
+    if "response_id" in responses.columns and responses["response_id"].notna().all():
+        ids = responses["response_id"].to_numpy()
+        return {"response_id_min": int(ids.min()), "response_id_max": int(ids.max())}
+    return {"response_id_min": None, "response_id_max": None}
 
 
 _Maps = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, dict[str, Any]]

@@ -36,6 +36,7 @@ from __future__ import annotations
 import csv
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -43,6 +44,9 @@ import pandas as pd
 from analysis.readers._text import open_text
 from analysis.road import centre_to_front
 from analysis.tracks import TrackDataError, Tracks, from_frame
+
+if TYPE_CHECKING:  # the map reader is imported only when a file is read
+    from analysis.readers.opendrive import LaneFrame
 
 __all__ = [
     "ARTEFACT_ACCEL_MPS2",
@@ -316,64 +320,12 @@ def read_risee(path: str | Path, *, map_path: str | Path | None = None) -> list[
             rows = np.flatnonzero(_present(table, group, source))
         if rows.size == 0:
             continue
-        cx = table[f"{group}_PosX(M)"].to_numpy()[rows]
-        cy = table[f"{group}_PosY(M)"].to_numpy()[rows]
-        n_start, n_end = artefact_trim(cx, cy, fps)
-        keep = slice(n_start, len(rows) - n_end)
-        trimmed[vid] = (n_start, n_end)
-        rows, cx, cy = rows[keep], cx[keep], cy[keep]
+        rows, trimmed[vid] = _trim_artefacts(table, group, rows, fps)
         if len(rows) < MIN_TRACK_S * fps:
             left_out[vid] = f"{len(rows)} frames after trimming simulator artefacts"
             continue
-        length = table[f"{group}_SizeX(M)"].to_numpy()[rows]
-        width = table[f"{group}_SizeY(M)"].to_numpy()[rows]
-        yaw = table[f"{group}_RotZ(R)"].to_numpy()[rows]
         types[vid] = str(table[f"{group}_Type"].iloc[rows[0]])
-        s_front, _ = lane_frame.project(*centre_to_front(cx, cy, length, yaw))
-        _, lane, y_road, inside = lane_frame.road_coordinates(cx, cy)
-        if not inside.all():
-            s_c, t_c = lane_frame.project(cx, cy)
-            inner, outer = lane_frame.boundaries(s_c)
-            gap = np.maximum(outer[-1] - t_c, t_c - inner[0])
-            far = gap > OFF_MAP_M
-            if far.mean() > OFF_MAP_SHARE:
-                line = int(rows[np.flatnonzero(far)[0]]) + 2
-                raise TrackDataError(
-                    f"{group} is more than {OFF_MAP_M:g} m outside the driving lanes of "
-                    f"{lane_frame.source} in {far.mean():.0%} of its frames; is this the "
-                    "site's map?",
-                    source=source,
-                    line=line,
-                    column=f"{group}_PosY(M)",
-                )
-        if group == "Ego":
-            speed = table["Ego_Speed(M/S)"].to_numpy()[rows]
-            accel_col = "Ego_LinearAccelerationX(M/S2)"
-            accel = (
-                np.nan_to_num(table[accel_col].to_numpy()[rows])
-                if accel_col in table
-                else np.zeros(len(rows))
-            )
-        else:
-            speed = np.hypot(np.gradient(cx), np.gradient(cy)) * fps
-            accel = np.zeros(len(rows))
-        parts.append(
-            pd.DataFrame(
-                {
-                    "vehicle_id": vid,
-                    "frame": frame[rows],
-                    "x": s_front,
-                    "y": y_road,
-                    "speed": speed,
-                    "accel": accel,
-                    "lane": lane,
-                    "length": length,
-                    "width": width,
-                    "preceding": 0,
-                    "following": 0,
-                }
-            )
-        )
+        parts.append(_vehicle_rows(table, group, vid, rows, frame[rows], fps, lane_frame, source))
     if not parts or EGO_ID in left_out:
         raise TrackDataError(
             "the ego's track is shorter than 1 s once simulator artefacts are trimmed",
@@ -397,3 +349,88 @@ def read_risee(path: str | Path, *, map_path: str | Path | None = None) -> list[
             meta=meta,
         )
     ]
+
+
+def _trim_artefacts(
+    table: pd.DataFrame, group: str, rows: np.ndarray, fps: float
+) -> tuple[np.ndarray, tuple[int, int]]:
+    """``rows`` without the simulator artefacts at the track's ends, and how many frames were
+    trimmed at (start, end)."""
+    cx = table[f"{group}_PosX(M)"].to_numpy()[rows]
+    cy = table[f"{group}_PosY(M)"].to_numpy()[rows]
+    n_start, n_end = artefact_trim(cx, cy, fps)
+    return rows[n_start : len(rows) - n_end], (n_start, n_end)
+
+
+def _vehicle_rows(
+    table: pd.DataFrame,
+    group: str,
+    vid: int,
+    rows: np.ndarray,
+    frame: np.ndarray,
+    fps: float,
+    lane_frame: LaneFrame,
+    source: str,
+) -> pd.DataFrame:
+    """One vehicle's canonical rows: front bumper along the road, lane, lateral position,
+    speed and acceleration (recorded for the ego, from the positions for the others)."""
+    cx = table[f"{group}_PosX(M)"].to_numpy()[rows]
+    cy = table[f"{group}_PosY(M)"].to_numpy()[rows]
+    length = table[f"{group}_SizeX(M)"].to_numpy()[rows]
+    width = table[f"{group}_SizeY(M)"].to_numpy()[rows]
+    yaw = table[f"{group}_RotZ(R)"].to_numpy()[rows]
+    s_front, _ = lane_frame.project(*centre_to_front(cx, cy, length, yaw))
+    _, lane, y_road, inside = lane_frame.road_coordinates(cx, cy)
+    if not inside.all():
+        _check_on_map(lane_frame, cx, cy, rows, group, source)
+    if group == "Ego":
+        speed = table["Ego_Speed(M/S)"].to_numpy()[rows]
+        accel_col = "Ego_LinearAccelerationX(M/S2)"
+        accel = (
+            np.nan_to_num(table[accel_col].to_numpy()[rows])
+            if accel_col in table
+            else np.zeros(len(rows))
+        )
+    else:
+        speed = np.hypot(np.gradient(cx), np.gradient(cy)) * fps
+        accel = np.zeros(len(rows))
+    return pd.DataFrame(
+        {
+            "vehicle_id": vid,
+            "frame": frame,
+            "x": s_front,
+            "y": y_road,
+            "speed": speed,
+            "accel": accel,
+            "lane": lane,
+            "length": length,
+            "width": width,
+            "preceding": 0,
+            "following": 0,
+        }
+    )
+
+
+def _check_on_map(
+    lane_frame: LaneFrame,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    rows: np.ndarray,
+    group: str,
+    source: str,
+) -> None:
+    """Refuse a vehicle mostly far outside the map's driving lanes (the wrong map)."""
+    s_c, t_c = lane_frame.project(cx, cy)
+    inner, outer = lane_frame.boundaries(s_c)
+    gap = np.maximum(outer[-1] - t_c, t_c - inner[0])
+    far = gap > OFF_MAP_M
+    if far.mean() > OFF_MAP_SHARE:
+        line = int(rows[np.flatnonzero(far)[0]]) + 2
+        raise TrackDataError(
+            f"{group} is more than {OFF_MAP_M:g} m outside the driving lanes of "
+            f"{lane_frame.source} in {far.mean():.0%} of its frames; is this the "
+            "site's map?",
+            source=source,
+            line=line,
+            column=f"{group}_PosY(M)",
+        )

@@ -214,53 +214,13 @@ def read_sumo_fcd(
 
     path = Path(path)
     source = str(path)
-    c = _Collector(source)
-    try:
-        with _open(path) as f:
-            c.parser.ParseFile(f)
-    except xml.parsers.expat.ExpatError as err:
-        raise TrackDataError(
-            f"malformed XML: {xml.parsers.expat.errors.messages[err.code]}",
-            source=source,
-            line=err.lineno,
-        ) from None
-    except (OSError, EOFError) as err:
-        raise TrackDataError(f"cannot read: {err}", source=source) from None
-    if not c.ids:
-        raise TrackDataError("no <vehicle> rows; expected SUMO FCD output", source=source)
-    times = np.asarray(c.times)
-    step = float(np.min(np.diff(times))) if len(times) > 1 else 1.0
-    t = np.asarray(c.cols["t"])
-    frame_f = t / step
-    frame = np.round(frame_f).astype(np.int64)
-    off = np.abs(frame_f - frame) > 1e-3
-    if off.any():
-        i = int(np.flatnonzero(off)[0])
-        raise TrackDataError(
-            f"time {t[i]} is not a multiple of the step {step}; expected regular timesteps",
-            source=source,
-            column="time",
-        )
-    ids = pd.Series(c.ids)
-    numeric = pd.to_numeric(ids, errors="coerce")
+    c = _parse(path, source)
+    step, frame = _frames(c, source)
     meta: dict[str, object] = {"generator": "sumo fcd-output", "step_s": step}
-    if numeric.notna().all() and (numeric == numeric.round()).all() and (numeric > 0).all():
-        vid = numeric.to_numpy(dtype=np.int64)
-    else:
-        codes, uniques = pd.factorize(ids, sort=False)
-        vid = codes.astype(np.int64) + 1
-        meta["sumo_ids"] = {int(k + 1): str(s) for k, s in enumerate(uniques)}
+    vid = _vehicle_numbers(c, meta)
     X, Y = np.asarray(c.cols["x"]), np.asarray(c.cols["y"])
     angle = np.asarray(c.cols["angle"])
-    length = np.asarray(c.cols["length"])
-    width = np.asarray(c.cols["width"])
-    if sizes:
-        vtype = pd.Series(c.types)
-        known = vtype.isin(list(sizes))
-        given_l = vtype.map(lambda k: sizes[k][0] if k in sizes else 0.0).to_numpy(float)
-        given_w = vtype.map(lambda k: sizes[k][1] if k in sizes else 0.0).to_numpy(float)
-        length = np.where(known & (length == 0), given_l, length)
-        width = np.where(known & (width == 0), given_w, width)
+    length, width = _sizes(c, sizes)
     if geometry is None:
         geometry = _estimate_geometry(X, Y, angle, length, c.lanes)
         meta["geometry"] = "estimated"
@@ -282,3 +242,69 @@ def read_sumo_fcd(
     )
     df["preceding"], df["following"] = same_lane_neighbours(df)
     return [from_frame(df[list(CANONICAL_COLUMNS)], fps=1.0 / step, source=source, meta=meta)]
+
+
+def _parse(path: Path, source: str) -> _Collector:
+    """The file's rows, parsed; refuses malformed XML, an unreadable file, or no vehicles."""
+    c = _Collector(source)
+    try:
+        with _open(path) as f:
+            c.parser.ParseFile(f)
+    except xml.parsers.expat.ExpatError as err:
+        raise TrackDataError(
+            f"malformed XML: {xml.parsers.expat.errors.messages[err.code]}",
+            source=source,
+            line=err.lineno,
+        ) from None
+    except (OSError, EOFError) as err:
+        raise TrackDataError(f"cannot read: {err}", source=source) from None
+    if not c.ids:
+        raise TrackDataError("no <vehicle> rows; expected SUMO FCD output", source=source)
+    return c
+
+
+def _frames(c: _Collector, source: str) -> tuple[float, np.ndarray]:
+    """The step [s] (the smallest between timesteps) and every row's frame ``t / step``;
+    refuses a time off the step."""
+    times = np.asarray(c.times)
+    step = float(np.min(np.diff(times))) if len(times) > 1 else 1.0
+    t = np.asarray(c.cols["t"])
+    frame_f = t / step
+    frame = np.round(frame_f).astype(np.int64)
+    off = np.abs(frame_f - frame) > 1e-3
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise TrackDataError(
+            f"time {t[i]} is not a multiple of the step {step}; expected regular timesteps",
+            source=source,
+            column="time",
+        )
+    return step, frame
+
+
+def _vehicle_numbers(c: _Collector, meta: dict[str, object]) -> np.ndarray:
+    """Every row's vehicle id: SUMO's own when all are positive integers, else 1, 2, ... in
+    order of appearance (the SUMO ids then go to ``meta["sumo_ids"]``)."""
+    ids = pd.Series(c.ids)
+    numeric = pd.to_numeric(ids, errors="coerce")
+    if numeric.notna().all() and (numeric == numeric.round()).all() and (numeric > 0).all():
+        return numeric.to_numpy(dtype=np.int64)
+    codes, uniques = pd.factorize(ids, sort=False)
+    meta["sumo_ids"] = {int(k + 1): str(s) for k, s in enumerate(uniques)}
+    return codes.astype(np.int64) + 1
+
+
+def _sizes(
+    c: _Collector, sizes: Mapping[str, tuple[float, float]] | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every row's length and width [m]: the file's, or where it has none (0) its type's."""
+    length = np.asarray(c.cols["length"])
+    width = np.asarray(c.cols["width"])
+    if sizes:
+        vtype = pd.Series(c.types)
+        known = vtype.isin(list(sizes))
+        given_l = vtype.map(lambda k: sizes[k][0] if k in sizes else 0.0).to_numpy(float)
+        given_w = vtype.map(lambda k: sizes[k][1] if k in sizes else 0.0).to_numpy(float)
+        length = np.where(known & (length == 0), given_l, length)
+        width = np.where(known & (width == 0), given_w, width)
+    return length, width
