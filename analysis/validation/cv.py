@@ -123,52 +123,51 @@ def lasso_ols_oof(
         usable, x_train, x_test = _scaled(raw[train], raw[test], keys, transformed=transformed)
         names = [keys[j] for j in usable]
         w, yt = weights[train], y[train]
+        inner = outer_folds(groups[train], inner_splits) if x_train.shape[1] else []
+        fold = _Fold(x_train, x_test, yt, w, inner, names)
         if method != "lasso_ols" and x_train.shape[1]:
-            inner = outer_folds(groups[train], inner_splits)
-            pred[test], fold_fit = _penalised_fold(method, x_train, x_test, yt, w, inner, names)
+            pred[test], fold_fit = _penalised_fold(method, fold)
         else:
-            inner = outer_folds(groups[train], inner_splits) if x_train.shape[1] else []
-            pred[test], fold_fit = _lasso_ols_fold(x_train, x_test, yt, w, inner, names, seed)
+            pred[test], fold_fit = _lasso_ols_fold(fold, seed)
         fits.append(fold_fit)
     return pred, fits
 
 
-def _penalised_fold(
-    method: str,
-    x_train: np.ndarray,
-    x_test: np.ndarray,
-    y: np.ndarray,
-    w: np.ndarray,
-    inner: list[tuple[np.ndarray, np.ndarray]],
-    names: list[str],
-) -> tuple[np.ndarray, FoldFit]:
+@dataclass(frozen=True)
+class _Fold:
+    """One outer fold: scaled training and held-out features, the training target and
+    weights, the inner folds (none without features) and the usable features' names."""
+
+    x_train: np.ndarray
+    x_test: np.ndarray
+    y: np.ndarray
+    w: np.ndarray
+    inner: list[tuple[np.ndarray, np.ndarray]]
+    names: list[str]
+
+
+def _penalised_fold(method: str, fold: _Fold) -> tuple[np.ndarray, FoldFit]:
     """One fold of ridge or elastic net: the held-out predictions and the fit."""
-    fit = _penalised(method, x_train, y, w, inner)
-    return fit.predict(x_test), FoldFit(
-        selected=tuple(n for n, c in zip(names, fit.coef_, strict=True) if c != 0),
+    fit = _penalised(method, fold.x_train, fold.y, fold.w, fold.inner)
+    return fit.predict(fold.x_test), FoldFit(
+        selected=tuple(n for n, c in zip(fold.names, fit.coef_, strict=True) if c != 0),
         alpha=float(fit.alpha_),
         coef=tuple(float(c) for c in fit.coef_),
         intercept=float(fit.intercept_),
     )
 
 
-def _lasso_ols_fold(
-    x_train: np.ndarray,
-    x_test: np.ndarray,
-    y: np.ndarray,
-    w: np.ndarray,
-    inner: list[tuple[np.ndarray, np.ndarray]],
-    names: list[str],
-    seed: int,
-) -> tuple[np.ndarray | float, FoldFit]:
+def _lasso_ols_fold(fold: _Fold, seed: int) -> tuple[np.ndarray | float, FoldFit]:
     """One fold of Lasso selection + weighted OLS (no usable or no selected feature: the
     training mean): the held-out predictions and the fit."""
     from sklearn.linear_model import LassoCV
 
+    x_train, x_test, y, w, names = fold.x_train, fold.x_test, fold.y, fold.w, fold.names
+
     selected: list[int] = []
     alpha = float("nan")
     if x_train.shape[1]:
-        model = LassoCV(cv=inner, max_iter=100_000, random_state=seed)
+        model = LassoCV(cv=fold.inner, max_iter=100_000, random_state=seed)
         model.fit(x_train, y, sample_weight=w)
         alpha = float(model.alpha_)
         selected = [k for k, c in enumerate(model.coef_) if abs(c) > 0]

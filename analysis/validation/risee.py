@@ -182,7 +182,8 @@ def validate_risee(
     w = table["n_raters"].to_numpy(float) if settings.weighted else np.ones(len(table))
     g = table["group"].to_numpy()
     folds = outer_folds(g, settings.n_splits)
-    oof = _OutOfFold.run(table, y, w, g, folds, settings)
+    problem = _Problem(table=table, y=y, w=w, g=g, folds=folds)
+    oof = _OutOfFold.run(problem, settings)
     preds = oof.preds
     pairs_to_compare = [(m, b) for m in MODELS if m not in BASELINES for b in BASELINES]
     pairs_to_compare.append(("extended", "paper"))
@@ -190,7 +191,7 @@ def validate_risee(
         y, preds, g, pairs=pairs_to_compare, n_boot=settings.n_boot, seed=settings.seed
     )
     models = oof.model_entries(y, intervals, n_folds=len(folds))
-    sensitivity = _sensitivity(table, y, w, g, folds, settings)
+    sensitivity = _sensitivity(problem, settings)
     target, primary_target = _targets(models, differences)
     report = {
         "data": {
@@ -244,6 +245,17 @@ def _scenario_table(
     return table, pairs
 
 
+@dataclass(frozen=True)
+class _Problem:
+    """The scenario table, target ``y``, weights ``w``, groups ``g`` and outer folds."""
+
+    table: pd.DataFrame
+    y: np.ndarray
+    w: np.ndarray
+    g: np.ndarray
+    folds: list[tuple[np.ndarray, np.ndarray]]
+
+
 @dataclass
 class _OutOfFold:
     """Every model's out-of-fold predictions, and what the selecting models chose per fold."""
@@ -254,15 +266,8 @@ class _OutOfFold:
     raw_scores: dict[str, np.ndarray]
 
     @classmethod
-    def run(
-        cls,
-        table: pd.DataFrame,
-        y: np.ndarray,
-        w: np.ndarray,
-        g: np.ndarray,
-        folds: list[tuple[np.ndarray, np.ndarray]],
-        settings: ValidationSettings,
-    ) -> _OutOfFold:
+    def run(cls, problem: _Problem, settings: ValidationSettings) -> _OutOfFold:
+        table, y, w, g, folds = problem.table, problem.y, problem.w, problem.g, problem.folds
         preds: dict[str, np.ndarray] = {}
         selections: dict[str, list[tuple[str, ...]]] = {}
         for name in ("paper", "extended"):
@@ -328,17 +333,11 @@ class _OutOfFold:
         return models
 
 
-def _sensitivity(
-    table: pd.DataFrame,
-    y: np.ndarray,
-    w: np.ndarray,
-    g: np.ndarray,
-    folds: list[tuple[np.ndarray, np.ndarray]],
-    settings: ValidationSettings,
-) -> dict[str, dict[str, float]]:
+def _sensitivity(problem: _Problem, settings: ValidationSettings) -> dict[str, dict[str, float]]:
     """r of the paper and extended models with unweighted fits, and with folds that ignore
     the shared vehicles (optimistic: a vehicle can be in training and test). Stated, never
     used to choose."""
+    table, y, w, g, folds = problem.table, problem.y, problem.w, problem.g, problem.folds
     sensitivity: dict[str, dict[str, float]] = {"unweighted": {}, "ungrouped_folds": {}}
     own = np.arange(len(table))
     loose = outer_folds(own, settings.n_splits)
