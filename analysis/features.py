@@ -1017,6 +1017,7 @@ class _WindowSums:
     frame: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    n_frames: np.ndarray
     w_start: np.ndarray
     w_end: np.ndarray
 
@@ -1029,13 +1030,10 @@ class _WindowSums:
             frame=tracks.data["frame"].to_numpy(),
             lo=lo,
             hi=hi,
+            n_frames=hi - lo,
             w_start=windows["start_frame"].to_numpy(np.int64),
             w_end=windows["end_frame"].to_numpy(np.int64),
         )
-
-    @property
-    def n_frames(self) -> np.ndarray:
-        return self.hi - self.lo
 
     def time_sum(self, values: np.ndarray) -> np.ndarray:
         """Σ value × frames it stands for, inside the window (× dt gives the integral)."""
