@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.errors import InputError
 from analysis.mapping.record import METHODS
 from analysis.mapping.scaling import (
     SCALED_CLIP,
@@ -55,7 +56,7 @@ def outer_folds(groups: np.ndarray, n_splits: int) -> list[tuple[np.ndarray, np.
     n_groups = len(np.unique(groups))
     k = min(n_splits, n_groups)
     if k < 2:
-        raise ValueError(f"cross-validation needs at least 2 groups; got {n_groups}")
+        raise InputError(f"cross-validation needs at least 2 groups; got {n_groups}")
     x = np.zeros((len(groups), 1))
     return [(tr, te) for tr, te in GroupKFold(n_splits=k).split(x, groups=groups)]
 
@@ -114,8 +115,6 @@ def lasso_ols_oof(
         to :data:`~analysis.mapping.scaling.SCALED_CLIP` (:mod:`analysis.mapping.scaling`);
         False: linear and unclipped, as the mapping scaled before transforms existed.
     """
-    from sklearn.linear_model import LassoCV
-
     keys = list(features.columns)
     raw = features.to_numpy(float)
     pred = np.full(len(y), np.nan)
@@ -124,42 +123,67 @@ def lasso_ols_oof(
         usable, x_train, x_test = _scaled(raw[train], raw[test], keys, transformed=transformed)
         names = [keys[j] for j in usable]
         w, yt = weights[train], y[train]
-        selected: list[int] = []
-        alpha = float("nan")
+        inner = outer_folds(groups[train], inner_splits) if x_train.shape[1] else []
+        fold = _Fold(x_train, x_test, yt, w, inner, names)
         if method != "lasso_ols" and x_train.shape[1]:
-            inner = outer_folds(groups[train], inner_splits)
-            fit = _penalised(method, x_train, yt, w, inner)
-            pred[test] = fit.predict(x_test)
-            fits.append(
-                FoldFit(
-                    selected=tuple(n for n, c in zip(names, fit.coef_, strict=True) if c != 0),
-                    alpha=float(fit.alpha_),
-                    coef=tuple(float(c) for c in fit.coef_),
-                    intercept=float(fit.intercept_),
-                )
-            )
-            continue
-        if x_train.shape[1]:
-            inner = outer_folds(groups[train], inner_splits)
-            model = LassoCV(cv=inner, max_iter=100_000, random_state=seed)
-            model.fit(x_train, yt, sample_weight=w)
-            alpha = float(model.alpha_)
-            selected = [k for k, c in enumerate(model.coef_) if abs(c) > 0]
-        if selected:
-            coef = _wls(x_train[:, selected], yt, w)
-            pred[test] = x_test[:, selected] @ coef[:-1] + coef[-1]
+            pred[test], fold_fit = _penalised_fold(method, fold)
         else:
-            coef = np.array([np.average(yt, weights=w)])
-            pred[test] = coef[0]
-        fits.append(
-            FoldFit(
-                selected=tuple(names[k] for k in selected),
-                alpha=alpha,
-                coef=tuple(float(c) for c in coef[:-1]),
-                intercept=float(coef[-1]),
-            )
-        )
+            pred[test], fold_fit = _lasso_ols_fold(fold, seed)
+        fits.append(fold_fit)
     return pred, fits
+
+
+@dataclass(frozen=True)
+class _Fold:
+    """One outer fold: scaled training and held-out features, the training target and
+    weights, the inner folds (none without features) and the usable features' names."""
+
+    x_train: np.ndarray
+    x_test: np.ndarray
+    y: np.ndarray
+    w: np.ndarray
+    inner: list[tuple[np.ndarray, np.ndarray]]
+    names: list[str]
+
+
+def _penalised_fold(method: str, fold: _Fold) -> tuple[np.ndarray, FoldFit]:
+    """One fold of ridge or elastic net: the held-out predictions and the fit."""
+    fit = _penalised(method, fold.x_train, fold.y, fold.w, fold.inner)
+    return fit.predict(fold.x_test), FoldFit(
+        selected=tuple(n for n, c in zip(fold.names, fit.coef_, strict=True) if c != 0),
+        alpha=float(fit.alpha_),
+        coef=tuple(float(c) for c in fit.coef_),
+        intercept=float(fit.intercept_),
+    )
+
+
+def _lasso_ols_fold(fold: _Fold, seed: int) -> tuple[np.ndarray | float, FoldFit]:
+    """One fold of Lasso selection + weighted OLS (no usable or no selected feature: the
+    training mean): the held-out predictions and the fit."""
+    from sklearn.linear_model import LassoCV
+
+    x_train, x_test, y, w, names = fold.x_train, fold.x_test, fold.y, fold.w, fold.names
+
+    selected: list[int] = []
+    alpha = float("nan")
+    if x_train.shape[1]:
+        model = LassoCV(cv=fold.inner, max_iter=100_000, random_state=seed)
+        model.fit(x_train, y, sample_weight=w)
+        alpha = float(model.alpha_)
+        selected = [k for k, c in enumerate(model.coef_) if abs(c) > 0]
+    pred: np.ndarray | float
+    if selected:
+        coef = _wls(x_train[:, selected], y, w)
+        pred = x_test[:, selected] @ coef[:-1] + coef[-1]
+    else:
+        coef = np.array([np.average(y, weights=w)])
+        pred = coef[0]
+    return pred, FoldFit(
+        selected=tuple(names[k] for k in selected),
+        alpha=alpha,
+        coef=tuple(float(c) for c in coef[:-1]),
+        intercept=float(coef[-1]),
+    )
 
 
 def _penalised(
@@ -179,7 +203,7 @@ def _penalised(
     if method == "elastic_net":
         search = ElasticNetCV(l1_ratio=list(L1_RATIOS), cv=inner, max_iter=100_000)
         return search.fit(x, y, sample_weight=w)
-    raise ValueError(f"method must be one of {list(METHODS)}; got {method!r}")
+    raise InputError(f"method must be one of {list(METHODS)}; got {method!r}")
 
 
 def ols_oof(
