@@ -324,8 +324,8 @@ class _OutOfFold:
         )
         models["headway4"]["features"] = list(HEADWAY4)
         models["headway4"]["note"] = (
-            "exploratory: the four features issue #10 names; OLS refitted per fold, no "
-            "selection. Not chosen out of sample, so not the method's result"
+            "exploratory: the four plain headway, TTC, gap and distance features; OLS refitted "
+            "per fold, no selection. Not chosen out of sample, so not the method's result"
         )
         for name, role in (("zero_shot", "mia"), ("zero_shot_ego", "ego")):
             raw = metrics(y, _finite(self.raw_scores[role]))
