@@ -1,7 +1,9 @@
 """The `tdbm` command line: one Typer app, each command group in its own module.
 
-Each module under :mod:`app.commands` exposes ``register(cli)``; adding a command means adding
-a module there and naming it in :data:`COMMAND_MODULES`.
+Each module under :mod:`app.commands` exposes ``commands``, a :class:`typer.Typer` holding its
+commands (module-level functions) and command groups; adding a command means adding a module
+there and naming it in :data:`COMMAND_MODULES`. The commands parse their options, call a
+function of :mod:`app.services` and print what it returns.
 """
 
 from __future__ import annotations
@@ -41,8 +43,13 @@ cli = typer.Typer(
     rich_markup_mode=None,
 )
 
-for _name in COMMAND_MODULES:
-    importlib.import_module(f"app.commands.{_name}").register(cli)
+_modules = [importlib.import_module(f"app.commands.{name}").commands for name in COMMAND_MODULES]
+# Every module's commands, then every module's groups: `tdbm --help` lists the plain commands
+# first, in module order, and the groups (db, clips, validate, study) after them.
+for _commands in _modules:
+    cli.registered_commands += _commands.registered_commands
+for _commands in _modules:
+    cli.registered_groups += _commands.registered_groups
 
 
 def main() -> None:

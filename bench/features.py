@@ -50,7 +50,8 @@ from analysis.keys import FEATURE_KEYS  # noqa: E402
 from analysis.readers.ngsim import write_ngsim_txt  # noqa: E402
 from analysis.road import DEFAULT_LANE_WIDTH, front_to_centre  # noqa: E402
 from analysis.tracks import Tracks, from_frame  # noqa: E402
-from app.commands.features import _write, features_table  # noqa: E402
+from app.services.feature_tables import features_table  # noqa: E402
+from app.services.feature_tables import write_table as _write  # noqa: E402
 
 LANES, LANE_WIDTH, ROAD_M, FPS = 5, DEFAULT_LANE_WIDTH, 1200.0, 10.0
 # The `tdbm` entry point, for when the console script is not beside this interpreter.
@@ -66,7 +67,7 @@ marks = [now()]
 import app.cli  # every command module, as `tdbm` starts
 from analysis.features import compute_features
 from analysis.readers import read_tracks
-from app.commands.features import _write
+from app.services.feature_tables import write_table as _write
 marks.append(now())
 warnings.simplefilter("ignore")
 (tracks,) = read_tracks(sys.argv[1])

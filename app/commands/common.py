@@ -1,17 +1,17 @@
 """What every command shares: one-line errors instead of tracebacks, and TTY-only progress.
 
 Every command module is imported whenever ``tdbm`` starts (Typer builds the whole command tree
-even for ``tdbm --help``), so command modules import only the standard library, ``typer`` and
-``app.commands.common`` at top level; numpy, pandas, scipy and the rest load inside the command
-that needs them (``tests/app/test_cli_startup.py`` checks it).
+even for ``tdbm --help``), so command modules import only the standard library, ``typer``,
+``app.commands.common`` and light modules (:mod:`analysis.keys`, :mod:`analysis.errors`, the
+:mod:`app.services` modules that load their libraries inside their functions) at top level;
+numpy, pandas, scipy and the rest load inside the command that needs them
+(``tests/app/test_cli_startup.py`` checks it).
 """
 
 from __future__ import annotations
 
 import errno
-import subprocess
 import sys
-import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, NoReturn, TypeVar
@@ -23,7 +23,7 @@ from analysis.errors import TdbmError
 if TYPE_CHECKING:
     import socket
 
-__all__ = ["cli_errors", "fail", "listen_or_fail", "progress", "wait_until_up"]
+__all__ = ["cli_errors", "fail", "listen_or_fail", "progress"]
 
 T = TypeVar("T")
 
@@ -80,23 +80,3 @@ def progress(items: Iterable[T], *, total: int, description: str) -> Iterator[T]
         for item in items:
             yield item
             bar.advance(task)
-
-
-def wait_until_up(
-    url: str, *, timeout_s: float, process: subprocess.Popen[bytes] | None = None
-) -> bool:
-    """Poll ``url``/healthz until the app answers 200 (True), ``timeout_s`` passes or
-    ``process`` (the server, when this command started it) exits (False)."""
-    import httpx
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if process is not None and process.poll() is not None:
-            return False
-        try:
-            if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
-                return True
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    return False

@@ -25,14 +25,17 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from app.commands.common import cli_errors, listen_or_fail, wait_until_up
+from app.commands.common import cli_errors, listen_or_fail
+from app.services.liveness import wait_until_up
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from analysis.tracks import Tracks
 
-__all__ = ["register"]
+__all__ = ["commands", "demo"]
+
+commands = typer.Typer()
 
 SUMMARY_KEYS = ("v_avg", "v_nei", "s_front", "j_l", "s_center")
 
@@ -92,52 +95,49 @@ def _rate_and_fit(url: str, token: str, raters: int) -> None:
     )
 
 
-def register(cli: typer.Typer) -> None:
-    @cli.command("demo")
-    def demo(
-        out: Annotated[Path, typer.Option(help="Folder for the demo's outputs.")] = Path(
-            "demo_out"
-        ),
-        clips: Annotated[int, typer.Option(help="Clips to render.")] = 12,
-        workers: Annotated[int | None, typer.Option(help="Render processes.")] = None,
-        serve: Annotated[bool, typer.Option(help="Start the survey server at the end.")] = True,
-        host: Annotated[str, typer.Option(help="Server address.")] = "127.0.0.1",
-        port: Annotated[int, typer.Option(help="Server port.")] = 8000,
-        raters: Annotated[
-            int,
-            typer.Option(min=0, help="Simulated participants who take the survey once it is up."),
-        ] = 20,
-    ) -> None:
-        """Run everything on the embedded sample traffic: features, clips, survey server."""
-        from analysis.readers import read_tracks
-        from analysis.simulation import SAMPLE_TRAFFIC
-        from app.commands.survey import serve_demo
-        from app.db import upgrade
-        from app.settings import get_settings
+@commands.command("demo")
+def demo(
+    out: Annotated[Path, typer.Option(help="Folder for the demo's outputs.")] = Path("demo_out"),
+    clips: Annotated[int, typer.Option(help="Clips to render.")] = 12,
+    workers: Annotated[int | None, typer.Option(help="Render processes.")] = None,
+    serve: Annotated[bool, typer.Option(help="Start the survey server at the end.")] = True,
+    host: Annotated[str, typer.Option(help="Server address.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Server port.")] = 8000,
+    raters: Annotated[
+        int,
+        typer.Option(min=0, help="Simulated participants who take the survey once it is up."),
+    ] = 20,
+) -> None:
+    """Run everything on the embedded sample traffic: features, clips, survey server."""
+    from analysis.readers import read_tracks
+    from analysis.simulation import SAMPLE_TRAFFIC
+    from app.commands.survey import serve_demo
+    from app.db import upgrade
+    from app.settings import get_settings
 
-        # The port before anything else: a taken one is a one-line error now, not after the
-        # rendering, and the simulated raters below can only ever reach this demo's server.
-        sock = listen_or_fail(host, port) if serve else None
-        try:
-            with cli_errors():
-                out.mkdir(parents=True, exist_ok=True)
-                (tracks,) = read_tracks(SAMPLE_TRAFFIC)
-                _features(tracks, out)
-                clips_dir = _render(tracks, out, clips, workers)
-            # The demo's own database and token, unless the environment names them.
-            os.environ.setdefault("TDBM_DATABASE_URL", f"sqlite:///{(out / 'demo.db').resolve()}")
-            os.environ.setdefault("TDBM_ADMIN_TOKEN", secrets.token_urlsafe(32))
-            get_settings.cache_clear()
-            if not serve:
-                upgrade(get_settings().database_url)
-                typer.echo("database migrated; not serving (--no-serve)")
-                return
-            if raters:
-                url = f"http://{host}:{port}"
-                token = os.environ["TDBM_ADMIN_TOKEN"]
-                args = (url, token, raters)
-                threading.Thread(target=_rate_and_fit, args=args, daemon=True).start()
-            serve_demo(clips_dir, host=host, port=port, sock=sock)
-        finally:
-            if sock is not None:  # also when the rendering fails (serve_demo closes it too)
-                sock.close()
+    # The port before anything else: a taken one is a one-line error now, not after the
+    # rendering, and the simulated raters below can only ever reach this demo's server.
+    sock = listen_or_fail(host, port) if serve else None
+    try:
+        with cli_errors():
+            out.mkdir(parents=True, exist_ok=True)
+            (tracks,) = read_tracks(SAMPLE_TRAFFIC)
+            _features(tracks, out)
+            clips_dir = _render(tracks, out, clips, workers)
+        # The demo's own database and token, unless the environment names them.
+        os.environ.setdefault("TDBM_DATABASE_URL", f"sqlite:///{(out / 'demo.db').resolve()}")
+        os.environ.setdefault("TDBM_ADMIN_TOKEN", secrets.token_urlsafe(32))
+        get_settings.cache_clear()
+        if not serve:
+            upgrade(get_settings().database_url)
+            typer.echo("database migrated; not serving (--no-serve)")
+            return
+        if raters:
+            url = f"http://{host}:{port}"
+            token = os.environ["TDBM_ADMIN_TOKEN"]
+            args = (url, token, raters)
+            threading.Thread(target=_rate_and_fit, args=args, daemon=True).start()
+        serve_demo(clips_dir, host=host, port=port, sock=sock)
+    finally:
+        if sock is not None:  # also when the rendering fails (serve_demo closes it too)
+            sock.close()

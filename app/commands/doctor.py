@@ -16,6 +16,10 @@ import typer
 
 from app.commands.common import fail
 
+__all__ = ["commands", "doctor_command", "lock_mismatches"]
+
+commands = typer.Typer()
+
 #: The lock of a checkout (absent in an installed wheel, where only SUMO is checked).
 LOCK_FILE = Path(__file__).resolve().parents[2] / "requirements" / "lock.txt"
 _PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)(?:\[[^\]]*\])?==([^\s;#]+)")
@@ -42,6 +46,7 @@ def lock_mismatches(lock: Path) -> list[str]:
     return problems
 
 
+@commands.command("doctor")
 def doctor_command() -> None:
     """Check that SUMO's parts are one release and the installed packages match the lock."""
     from analysis.simulation.release import EXPECTED_SUMO_RELEASE, installed_sumo_release
@@ -69,7 +74,3 @@ def doctor_command() -> None:
     if problems:
         fail(problems[-1], code=1)
     typer.echo(f"ok: SUMO {found.release}, every locked package at its locked version")
-
-
-def register(cli: typer.Typer) -> None:
-    cli.command("doctor")(doctor_command)

@@ -13,26 +13,11 @@ import typer
 from app.commands.common import cli_errors, fail
 
 if TYPE_CHECKING:
-    from analysis.tracks import Tracks
     from renderer.clips import ClipPlan
 
-__all__ = ["format_spread", "parse_size", "register"]
+__all__ = ["commands", "format_spread", "render"]
 
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"960x540"`` -> (960, 540); both even and >= 16 (yuv420p)."""
-    w, sep, h = text.lower().partition("x")
-    try:
-        if not sep:
-            raise ValueError
-        size = (int(w), int(h))
-    except ValueError:
-        raise ValueError(
-            f"--size must be WIDTHxHEIGHT in pixels (e.g. 960x540); got {text!r}"
-        ) from None
-    if min(size) < 16 or size[0] % 2 or size[1] % 2:
-        raise ValueError(f"--size: width and height must be even and >= 16 px; got {text!r}")
-    return size
+commands = typer.Typer()
 
 
 def format_spread(plan: ClipPlan) -> list[str]:
@@ -93,99 +78,64 @@ def _progress_bar() -> Iterator[Callable[[int, int, str, bool], None] | None]:
         yield update
 
 
-def register(cli: typer.Typer) -> None:
-    @cli.command("render")
-    def render(
-        tracks: Annotated[
-            list[Path], typer.Argument(help="Trajectory files (NGSIM, highD, SUMO FCD).")
-        ],
-        out: Annotated[Path, typer.Option("--out", help="Folder for the clips and manifest.json.")],
-        n: Annotated[
-            int | None,
-            typer.Option("--n", help="Clips to choose (diverse: default 12; all: a cap)."),
-        ] = None,
-        seconds: Annotated[
-            float, typer.Option("--seconds", help="Clip length W in seconds.")
-        ] = 15.0,
-        fps: Annotated[
-            int, typer.Option("--fps", help="Video frame rate (frames per second).")
-        ] = 30,
-        size: Annotated[
-            str, typer.Option("--size", help="WIDTHxHEIGHT in pixels, both even.")
-        ] = "960x540",
-        select: Annotated[
-            str,
-            typer.Option("--select", help="diverse | all | ids:ID,ID,... (target vehicles)."),
-        ] = "diverse",
-        workers: Annotated[
-            int | None, typer.Option("--workers", help="Worker processes (default: cores).")
-        ] = None,
-        seed: Annotated[int, typer.Option("--seed", help="Seed of the diverse choice.")] = 0,
-        format: Annotated[  # noqa: A002 - the documented option name
-            str, typer.Option("--format", help="auto | ngsim | highd | sumo.")
-        ] = "auto",
-        px_per_m: Annotated[
-            float | None,
-            typer.Option(
-                "--px-per-m",
-                help="Scale of every clip in pixels per metre (default: chosen from the widest "
-                "road so it fills most of the frame height, 16-24 px/m).",
-            ),
-        ] = None,
-        scheduler: Annotated[
-            str | None,
-            typer.Option(
-                "--scheduler",
-                help="dask.distributed scheduler address, or 'local' for a LocalCluster: "
-                "render clips as Dask tasks there (workers must share --out).",
-            ),
-        ] = None,
-    ) -> None:
-        """Render top-down clips (H.264 MP4 + poster PNG) of target windows and a manifest."""
-        with cli_errors(), _os_errors():
-            frame_size = parse_size(size)
-            if workers is not None and workers < 1:
-                raise ValueError(f"--workers must be >= 1; got {workers}")
-            if n is not None and n < 1:
-                raise ValueError(f"--n must be >= 1; got {n}")
-            if px_per_m is not None and not px_per_m > 0:
-                raise ValueError(f"--px-per-m must be > 0 pixels per metre; got {px_per_m:g}")
-            # OpenCV and PyAV load here, not when any other command starts.
-            from analysis.readers import read_tracks
-            from renderer.clips import ClipsSettings, render_clips
+@commands.command("render")
+def render(
+    tracks: Annotated[
+        list[Path], typer.Argument(help="Trajectory files (NGSIM, highD, SUMO FCD).")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Folder for the clips and manifest.json.")],
+    n: Annotated[
+        int | None,
+        typer.Option("--n", help="Clips to choose (diverse: default 12; all: a cap)."),
+    ] = None,
+    seconds: Annotated[float, typer.Option("--seconds", help="Clip length W in seconds.")] = 15.0,
+    fps: Annotated[int, typer.Option("--fps", help="Video frame rate (frames per second).")] = 30,
+    size: Annotated[
+        str, typer.Option("--size", help="WIDTHxHEIGHT in pixels, both even.")
+    ] = "960x540",
+    select: Annotated[
+        str,
+        typer.Option("--select", help="diverse | all | ids:ID,ID,... (target vehicles)."),
+    ] = "diverse",
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Worker processes (default: cores).")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the diverse choice.")] = 0,
+    format: Annotated[  # noqa: A002 - the documented option name
+        str, typer.Option("--format", help="auto | ngsim | highd | sumo.")
+    ] = "auto",
+    px_per_m: Annotated[
+        float | None,
+        typer.Option(
+            "--px-per-m",
+            help="Scale of every clip in pixels per metre (default: chosen from the widest "
+            "road so it fills most of the frame height, 16-24 px/m).",
+        ),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="dask.distributed scheduler address, or 'local' for a LocalCluster: "
+            "render clips as Dask tasks there (workers must share --out).",
+        ),
+    ] = None,
+) -> None:
+    """Render top-down clips (H.264 MP4 + poster PNG) of target windows and a manifest."""
+    from app.services.rendering import render_track_files
 
-            sites: list[Tracks] = []
-            for path in tracks:
-                sites.extend(read_tracks(path, format=format))
-            counts = {"rendered": 0, "skipped": 0}
+    with cli_errors(), _os_errors(), _progress_bar() as bar:
+        run = render_track_files(
+            tracks=tracks, out=out, n=n, seconds=seconds, fps=fps, size=size, select=select,
+            workers=workers, seed=seed, format=format, px_per_m=px_per_m, scheduler=scheduler,
+            on_plan=_show_plan, on_progress=bar,
+        )  # fmt: skip
+    typer.echo(f"{run.rendered} rendered, {run.skipped} already present -> {run.manifest}")
 
-            def on_plan(plan: ClipPlan) -> None:
-                for line in plan.notes:
-                    typer.echo(f"note: {line}", err=True)
-                for line in format_spread(plan):
-                    typer.echo(line)
 
-            with _progress_bar() as bar:
-
-                def on_progress(done: int, total: int, clip_id: str, skipped: bool) -> None:
-                    counts["skipped" if skipped else "rendered"] += 1
-                    if bar is not None:
-                        bar(done, total, clip_id, skipped)
-
-                settings = ClipsSettings.of(
-                    n=(12 if n is None else n) if select.strip() == "diverse" else n,
-                    seconds=seconds,
-                    fps=fps,
-                    size=frame_size,
-                    select=select,
-                    workers=workers,
-                    seed=seed,
-                    px_per_m=px_per_m,
-                    scheduler=scheduler,
-                )
-                manifest = render_clips(
-                    sites, out, settings, on_plan=on_plan, on_progress=on_progress
-                )
-            typer.echo(
-                f"{counts['rendered']} rendered, {counts['skipped']} already present -> {manifest}"
-            )
+def _show_plan(plan: ClipPlan) -> None:
+    """The renderer's notes (stderr) and how the chosen windows spread (stdout)."""
+    for line in plan.notes:
+        typer.echo(f"note: {line}", err=True)
+    for line in format_spread(plan):
+        typer.echo(line)

@@ -19,7 +19,7 @@ from app.commands.common import fail, listen_or_fail
 if TYPE_CHECKING:
     from app.settings import Settings
 
-__all__ = ["register", "serve_demo"]
+__all__ = ["commands", "serve_demo"]
 
 
 def _build_app(settings: Settings, *, prewarm: bool = False):  # type: ignore[no-untyped-def]
@@ -121,159 +121,162 @@ def _secret(value: str):  # type: ignore[no-untyped-def]
     return SecretStr(value)
 
 
-def register(cli: typer.Typer) -> None:
-    db = typer.Typer(help="Database schema (Alembic migrations).", no_args_is_help=True)
-    clips = typer.Typer(help="Survey clips.", no_args_is_help=True)
-    cli.add_typer(db, name="db")
-    cli.add_typer(clips, name="clips")
+commands = typer.Typer()
+db = typer.Typer(help="Database schema (Alembic migrations).", no_args_is_help=True)
+clips = typer.Typer(help="Survey clips.", no_args_is_help=True)
+commands.add_typer(db, name="db")
+commands.add_typer(clips, name="clips")
 
-    @cli.command()
-    def serve(
-        host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
-        port: int = typer.Option(8000, help="TCP port."),
-        workers: int = typer.Option(
-            1,
-            min=1,
-            help="uvicorn worker processes (PostgreSQL; each has its own pool of "
-            "TDBM_MAX_CONCURRENT_REQUESTS connections). They stop when the master does, "
-            "even if it is killed.",
-        ),
-        socket_fd: int | None = typer.Option(
-            None,
-            hidden=True,
-            help="Serve on this inherited listening socket instead of binding --host/--port "
-            "(tdbm study: it holds the port from its check to the serving, so no other "
-            "program can take it in between).",
-        ),
-    ) -> None:
-        """Serve the survey, dashboard and REST API (settings from TDBM_* variables)."""
-        from app.settings import get_settings
 
-        sock = None if socket_fd is None else socket.socket(fileno=socket_fd)
-        _run(get_settings(), host, port, workers, sock=sock)
+@commands.command("serve")
+def serve_command(
+    host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
+    port: int = typer.Option(8000, help="TCP port."),
+    workers: int = typer.Option(
+        1,
+        min=1,
+        help="uvicorn worker processes (PostgreSQL; each has its own pool of "
+        "TDBM_MAX_CONCURRENT_REQUESTS connections). They stop when the master does, "
+        "even if it is killed.",
+    ),
+    socket_fd: int | None = typer.Option(
+        None,
+        hidden=True,
+        help="Serve on this inherited listening socket instead of binding --host/--port "
+        "(tdbm study: it holds the port from its check to the serving, so no other "
+        "program can take it in between).",
+    ),
+) -> None:
+    """Serve the survey, dashboard and REST API (settings from TDBM_* variables)."""
+    from app.settings import get_settings
 
-    @db.command("upgrade")
-    def db_upgrade(
-        revision: str = typer.Argument("head", help="Target revision."),
-    ) -> None:
-        """Create or update the schema of TDBM_DATABASE_URL to the latest migration."""
-        from app.revision import at_head, redact
-        from app.settings import get_settings
+    sock = None if socket_fd is None else socket.socket(fileno=socket_fd)
+    _run(get_settings(), host, port, workers, sock=sock)
 
-        url = get_settings().database_url
-        # Nearly every run finds the schema at head: say so without importing SQLAlchemy and
-        # Alembic (app/revision.py); anything else goes through Alembic.
-        if revision == "head" and at_head(url):
-            typer.echo(f"{redact(url)} is at revision head (already)")
-            return
-        from app.db import redact_url, upgrade
 
-        upgrade(url, revision)
-        typer.echo(f"{redact_url(url)} is at revision {revision}")
+@db.command("upgrade")
+def db_upgrade(
+    revision: str = typer.Argument("head", help="Target revision."),
+) -> None:
+    """Create or update the schema of TDBM_DATABASE_URL to the latest migration."""
+    from app.revision import at_head, redact
+    from app.settings import get_settings
 
-    @db.command("downgrade")
-    def db_downgrade(
-        revision: str = typer.Argument("base", help="Target revision (base = drop everything)."),
-        yes: bool = typer.Option(False, "--yes", help="Confirm: downgrading to base drops data."),
-    ) -> None:
-        """Revert migrations (to base: drops every table and its data)."""
-        from app.db import downgrade, redact_url
-        from app.settings import get_settings
+    url = get_settings().database_url
+    # Nearly every run finds the schema at head: say so without importing SQLAlchemy and
+    # Alembic (app/revision.py); anything else goes through Alembic.
+    if revision == "head" and at_head(url):
+        typer.echo(f"{redact(url)} is at revision head (already)")
+        return
+    from app.db import redact_url, upgrade
 
-        url = get_settings().database_url
-        if revision == "base" and not yes:
-            fail(
-                f"downgrading {redact_url(url)} to base deletes all data; add --yes to confirm",
-                code=1,
-            )
-        downgrade(url, revision)
-        typer.echo(f"{redact_url(url)} is at revision {revision}")
+    upgrade(url, revision)
+    typer.echo(f"{redact_url(url)} is at revision {revision}")
 
-    @clips.command("import")
-    def clips_import(
-        manifest: Path = typer.Argument(..., help="DIR/manifest.json written by `tdbm render`."),
-    ) -> None:
-        """Insert or update the clips of a renderer manifest."""
-        from sqlalchemy.orm import Session
 
-        from app.db import DatabaseNotMigratedError, check_migrated, make_engine
-        from app.services.clips import ManifestError, import_manifest
-        from app.settings import get_settings
+@db.command("downgrade")
+def db_downgrade(
+    revision: str = typer.Argument("base", help="Target revision (base = drop everything)."),
+    yes: bool = typer.Option(False, "--yes", help="Confirm: downgrading to base drops data."),
+) -> None:
+    """Revert migrations (to base: drops every table and its data)."""
+    from app.db import downgrade, redact_url
+    from app.settings import get_settings
 
-        engine = make_engine(get_settings().database_url)
-        try:
-            check_migrated(engine)
-            with Session(engine) as session:
-                report = import_manifest(session, manifest)
-        except (ManifestError, DatabaseNotMigratedError) as exc:
-            fail(str(exc), code=1)
-        finally:
-            engine.dispose()
-        typer.echo(
-            f"{report.manifest}: {report.added} added, {report.updated} updated, "
-            f"{report.unchanged} unchanged, {report.deactivated} deactivated"
+    url = get_settings().database_url
+    if revision == "base" and not yes:
+        fail(
+            f"downgrading {redact_url(url)} to base deletes all data; add --yes to confirm",
+            code=1,
         )
+    downgrade(url, revision)
+    typer.echo(f"{redact_url(url)} is at revision {revision}")
 
-    @cli.command("simulate-raters")
-    def simulate_raters_cmd(
-        url: str = typer.Option(..., help="Base URL of a running app, e.g. http://127.0.0.1:8000"),
-        participants: int = typer.Option(..., min=1, help="How many simulated participants."),
-        answer_from: str = typer.Option(
-            "model",
-            help="Where answers come from: 'model' (a feature model's predictions plus noise) "
-            "or 'type' (the clip target's SUMO driver type and parameters through the "
-            "perception model, docs/survey.md; needs --types).",
-        ),
-        types: Path | None = typer.Option(
-            None, help="'type' mode: the .types.csv of the clips' traffic."
-        ),
-        model: str = typer.Option(
-            "paper-2018", help="'model' mode: the rating model (paper-2018)."
-        ),
-        noise: float = typer.Option(
-            0.5, min=0.0, help="'model' mode: std of Gaussian noise on scores [scale points]."
-        ),
-        seed: int = typer.Option(0, help="Seed of the answers and of the participants' styles."),
-        workers: int = typer.Option(4, min=1, help="Participants taking the survey at once."),
-        admin_token: str = typer.Option(
-            None, envvar="TDBM_ADMIN_TOKEN", help="Researcher token (reads the clips)."
-        ),
-    ) -> None:
-        """Programs that take the survey over HTTP like participants (create, next, respond)."""
-        from app.services.simulate import ANSWER_FROM, RaterSimulationError, simulate_raters
 
-        if not admin_token:
-            fail("--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips", code=1)
-        if answer_from not in ANSWER_FROM:
-            fail(f"--answer-from must be one of {list(ANSWER_FROM)}; got {answer_from!r}", code=2)
-        table = None
-        if answer_from == "type":
-            if types is None:
-                fail("--answer-from type needs --types FILE.types.csv", code=2)
-            from analysis.simulation import read_driver_types
-            from analysis.tracks import TrackDataError
+@clips.command("import")
+def clips_import(
+    manifest: Path = typer.Argument(..., help="DIR/manifest.json written by `tdbm render`."),
+) -> None:
+    """Insert or update the clips of a renderer manifest."""
+    from sqlalchemy.orm import Session
 
-            try:
-                table = read_driver_types(types)
-            except TrackDataError as exc:
-                fail(str(exc), code=1)
+    from app.db import DatabaseNotMigratedError, check_migrated, make_engine
+    from app.services.clips import ManifestError, import_manifest
+    from app.settings import get_settings
+
+    engine = make_engine(get_settings().database_url)
+    try:
+        check_migrated(engine)
+        with Session(engine) as session:
+            report = import_manifest(session, manifest)
+    except (ManifestError, DatabaseNotMigratedError) as exc:
+        fail(str(exc), code=1)
+    finally:
+        engine.dispose()
+    typer.echo(
+        f"{report.manifest}: {report.added} added, {report.updated} updated, "
+        f"{report.unchanged} unchanged, {report.deactivated} deactivated"
+    )
+
+
+@commands.command("simulate-raters")
+def simulate_raters_cmd(
+    url: str = typer.Option(..., help="Base URL of a running app, e.g. http://127.0.0.1:8000"),
+    participants: int = typer.Option(..., min=1, help="How many simulated participants."),
+    answer_from: str = typer.Option(
+        "model",
+        help="Where answers come from: 'model' (a feature model's predictions plus noise) "
+        "or 'type' (the clip target's SUMO driver type and parameters through the "
+        "perception model, docs/survey.md; needs --types).",
+    ),
+    types: Path | None = typer.Option(
+        None, help="'type' mode: the .types.csv of the clips' traffic."
+    ),
+    model: str = typer.Option("paper-2018", help="'model' mode: the rating model (paper-2018)."),
+    noise: float = typer.Option(
+        0.5, min=0.0, help="'model' mode: std of Gaussian noise on scores [scale points]."
+    ),
+    seed: int = typer.Option(0, help="Seed of the answers and of the participants' styles."),
+    workers: int = typer.Option(4, min=1, help="Participants taking the survey at once."),
+    admin_token: str = typer.Option(
+        None, envvar="TDBM_ADMIN_TOKEN", help="Researcher token (reads the clips)."
+    ),
+) -> None:
+    """Programs that take the survey over HTTP like participants (create, next, respond)."""
+    from app.services.simulate import ANSWER_FROM, RaterSimulationError, simulate_raters
+
+    if not admin_token:
+        fail("--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips", code=1)
+    if answer_from not in ANSWER_FROM:
+        fail(f"--answer-from must be one of {list(ANSWER_FROM)}; got {answer_from!r}", code=2)
+    table = None
+    if answer_from == "type":
+        if types is None:
+            fail("--answer-from type needs --types FILE.types.csv", code=2)
+        from analysis.simulation import read_driver_types
+        from analysis.tracks import TrackDataError
+
         try:
-            report = simulate_raters(
-                url,
-                participants,
-                admin_token=admin_token,
-                answer_from=answer_from,
-                model=model,
-                noise=noise,
-                types=table,
-                seed=seed,
-                workers=workers,
-            )
-        except RaterSimulationError as exc:
+            table = read_driver_types(types)
+        except TrackDataError as exc:
             fail(str(exc), code=1)
-        typer.echo(
-            f"{report.participants} participants, {report.responses} responses stored, "
-            f"{report.completed} completed"
+    try:
+        report = simulate_raters(
+            url,
+            participants,
+            admin_token=admin_token,
+            answer_from=answer_from,
+            model=model,
+            noise=noise,
+            types=table,
+            seed=seed,
+            workers=workers,
         )
-        if report.completed != report.participants:
-            sys.exit(1)
+    except RaterSimulationError as exc:
+        fail(str(exc), code=1)
+    typer.echo(
+        f"{report.participants} participants, {report.responses} responses stored, "
+        f"{report.completed} completed"
+    )
+    if report.completed != report.participants:
+        sys.exit(1)

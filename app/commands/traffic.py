@@ -3,16 +3,23 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
 
 from app.commands.common import fail
 
+__all__ = ["commands", "simulate_traffic_command", "traffic_figure_command"]
+
+commands = typer.Typer()
+
 # The defaults live in analysis.simulation, which loads pandas: naming them in the help rather
 # than importing them keeps `tdbm --help` fast (every command module loads at start-up).
 
 
+@commands.command("simulate-traffic")
 def simulate_traffic_command(
     out: Path = typer.Option(..., "--out", help="Tracks file to write (NGSIM .txt or .txt.gz)."),
     minutes: float = typer.Option(5.0, "--minutes", help="Recorded duration [min]."),
@@ -40,14 +47,8 @@ def simulate_traffic_command(
     Also writes FILE.types.csv (vehicle_id, driver_type, SUMO parameters) and FILE.meta.json
     (the SUMO release and these settings) beside the tracks.
     """
-    from analysis.simulation import (
-        DEFAULT_MIX,
-        FreewayLayout,
-        SimulationError,
-        parse_mix,
-        simulate_traffic,
-        write_traffic,
-    )
+    from analysis.simulation import DEFAULT_MIX, FreewayLayout, SimulationError, parse_mix
+    from app.services.traffic import simulate_sample_traffic
 
     try:
         shares = parse_mix(DEFAULT_MIX if mix is None else mix)
@@ -55,40 +56,36 @@ def simulate_traffic_command(
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     try:
-        if sys.stderr.isatty():
-            from rich.progress import Progress
-
-            with Progress(transient=True) as bar:
-                task = bar.add_task("simulating", total=1.0)
-                result = simulate_traffic(
-                    minutes=minutes, layout=layout, demand_vphpl=demand, mix=shares,
-                    seed=seed, warmup_s=warmup_s, lateral_resolution_m=lateral_resolution,
-                    workdir=sumo_dir, progress=lambda f: bar.update(task, completed=f),
-                )  # fmt: skip
-        else:
-            result = simulate_traffic(
-                minutes=minutes, layout=layout, demand_vphpl=demand, mix=shares, seed=seed,
-                warmup_s=warmup_s, lateral_resolution_m=lateral_resolution, workdir=sumo_dir,
+        with _fraction_bar("simulating") as bar:
+            run = simulate_sample_traffic(
+                out=out, minutes=minutes, layout=layout, demand_vphpl=demand, mix=shares,
+                seed=seed, warmup_s=warmup_s, lateral_resolution_m=lateral_resolution,
+                workdir=sumo_dir, progress=bar,
             )  # fmt: skip
     except (SimulationError, ValueError) as err:
         fail(str(err), code=1)
-    meta = {
-        "sumo_release": result.sumo_release,
-        "settings": {
-            "minutes": minutes, "lanes": lanes, "length_m": length_m,
-            "mix": dict(shares), "demand_vphpl": demand, "seed": seed,
-            "on_ramp": on_ramp, "warmup_s": warmup_s, "lateral_resolution_m": lateral_resolution,
-        },
-    }  # fmt: skip
-    tracks_file, types_file = write_traffic(result.tracks, result.vehicles, out, meta=meta)
-    counts = result.vehicles["driver_type"].value_counts().sort_index()
     typer.echo(
-        f"wrote {tracks_file} ({result.tracks.n_vehicles} vehicles, {len(result.tracks)} rows, "
-        f"{tracks_file.stat().st_size} bytes) and {types_file}, SUMO {result.sumo_release}; "
-        + ", ".join(f"{k}={v}" for k, v in counts.items())
+        f"wrote {run.tracks_file} ({run.n_vehicles} vehicles, {run.n_rows} rows, "
+        f"{run.tracks_file.stat().st_size} bytes) and {run.types_file}, SUMO {run.sumo_release}; "
+        + ", ".join(f"{k}={v}" for k, v in run.counts.items())
     )
 
 
+@contextmanager
+def _fraction_bar(description: str) -> Iterator[Callable[[float], None] | None]:
+    """A rich bar fed with the done fraction (0..1) on a terminal; None when stderr is not a
+    TTY (logs)."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    from rich.progress import Progress
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task(description, total=1.0)
+        yield lambda f: bar.update(task, completed=f)
+
+
+@commands.command("traffic-figure")
 def traffic_figure_command(
     tracks: Path | None = typer.Argument(
         None,
@@ -113,8 +110,3 @@ def traffic_figure_command(
         fail(str(err), code=1)
     plot_feature_boxes(table, out)
     typer.echo(f"wrote {out} ({len(table)} vehicles)")
-
-
-def register(cli: typer.Typer) -> None:
-    cli.command("simulate-traffic")(simulate_traffic_command)
-    cli.command("traffic-figure")(traffic_figure_command)

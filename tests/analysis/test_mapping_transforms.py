@@ -201,7 +201,7 @@ def test_one_hard_brake_in_a_two_second_history_is_shrunk_and_clipped():
 
 
 def test_tdbm_score_shrinks_the_rates_of_short_windows():
-    from app.commands.fit import score_table
+    from app.services.fitting import score_table
 
     fit = hard_brake_fit(shrink=True, clip=True)
     rows = pd.DataFrame(

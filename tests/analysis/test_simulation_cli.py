@@ -12,14 +12,12 @@ from typer.testing import CliRunner
 
 from analysis.readers import read_tracks
 from analysis.simulation import SAMPLE_TRAFFIC, read_driver_types
-from app.commands.traffic import register
+from app.commands.traffic import commands
 
 
 @pytest.fixture(scope="module")
 def cli() -> typer.Typer:
-    app = typer.Typer()
-    register(app)
-    return app
+    return commands
 
 
 def test_simulate_traffic_rejects_a_bad_mix_without_running_sumo(cli: typer.Typer) -> None:

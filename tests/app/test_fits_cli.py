@@ -18,9 +18,9 @@ import analysis.mapping as mapping
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from analysis.mapping import FitParams, fit_tdbm
 from app.cli import cli
-from app.commands.fit import manifest_features
 from app.models import Fit as FitRow
 from app.models import Participant, Response
+from app.services.fitting import manifest_features
 from app.settings import get_settings
 
 SCHEMA = json.loads((Path(mapping.__file__).with_name("fit.schema.json")).read_text())

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from app.commands.study import RATE_TWINS, select_extended
+from app.services.study import RATE_TWINS, select_extended
 
 
 def test_selection_takes_the_groups_best_alpha_and_drops_rate_twins() -> None:
