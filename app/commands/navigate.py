@@ -107,9 +107,7 @@ def navigate(
                 workers=workers, out=out, duration_s=duration, scheduler=scheduler,
                 on_episodes=_printer,
             )  # fmt: skip
-            for p, entry in tuned.doc["policies"].items():
-                typer.echo(f"{p}: {entry['weights']}")
-            typer.echo(f"weights: {tuned.path}")
+            _print_weights(tuned.doc, tuned.path)
             return
         run = run_navigation(
             situations=sits, policies=pols, seeds=seed_list, out=out, model=model,
@@ -120,6 +118,12 @@ def navigate(
     except TdbmError as exc:  # SimulationError (SUMO) and every InputError
         fail(str(exc))
     typer.echo(run.summary_md.read_text())
+
+
+def _print_weights(doc: dict[str, Any], path: Path) -> None:
+    for p, entry in doc["policies"].items():
+        typer.echo(f"{p}: {entry['weights']}")
+    typer.echo(f"weights: {path}")
 
 
 def _warn(message: str) -> None:

@@ -10,13 +10,15 @@ import secrets
 import socket
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from app.commands.common import fail, listen_or_fail
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from app.settings import Settings
 
 __all__ = ["commands", "serve_demo"]
@@ -130,22 +132,26 @@ commands.add_typer(clips, name="clips")
 
 @commands.command("serve")
 def serve_command(
-    host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
-    port: int = typer.Option(8000, help="TCP port."),
-    workers: int = typer.Option(
-        1,
-        min=1,
-        help="uvicorn worker processes (PostgreSQL; each has its own pool of "
-        "TDBM_MAX_CONCURRENT_REQUESTS connections). They stop when the master does, "
-        "even if it is killed.",
-    ),
-    socket_fd: int | None = typer.Option(
-        None,
-        hidden=True,
-        help="Serve on this inherited listening socket instead of binding --host/--port "
-        "(tdbm study: it holds the port from its check to the serving, so no other "
-        "program can take it in between).",
-    ),
+    host: Annotated[str, typer.Option(help="Interface to listen on.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port.")] = 8000,
+    workers: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="uvicorn worker processes (PostgreSQL; each has its own pool of "
+            "TDBM_MAX_CONCURRENT_REQUESTS connections). They stop when the master does, "
+            "even if it is killed.",
+        ),
+    ] = 1,
+    socket_fd: Annotated[
+        int | None,
+        typer.Option(
+            hidden=True,
+            help="Serve on this inherited listening socket instead of binding --host/--port "
+            "(tdbm study: it holds the port from its check to the serving, so no other "
+            "program can take it in between).",
+        ),
+    ] = None,
 ) -> None:
     """Serve the survey, dashboard and REST API (settings from TDBM_* variables)."""
     from app.settings import get_settings
@@ -156,7 +162,7 @@ def serve_command(
 
 @db.command("upgrade")
 def db_upgrade(
-    revision: str = typer.Argument("head", help="Target revision."),
+    revision: Annotated[str, typer.Argument(help="Target revision.")] = "head",
 ) -> None:
     """Create or update the schema of TDBM_DATABASE_URL to the latest migration."""
     from app.revision import at_head, redact
@@ -176,8 +182,12 @@ def db_upgrade(
 
 @db.command("downgrade")
 def db_downgrade(
-    revision: str = typer.Argument("base", help="Target revision (base = drop everything)."),
-    yes: bool = typer.Option(False, "--yes", help="Confirm: downgrading to base drops data."),
+    revision: Annotated[
+        str, typer.Argument(help="Target revision (base = drop everything).")
+    ] = "base",
+    yes: Annotated[
+        bool, typer.Option("--yes", help="Confirm: downgrading to base drops data.")
+    ] = False,
 ) -> None:
     """Revert migrations (to base: drops every table and its data)."""
     from app.db import downgrade, redact_url
@@ -195,7 +205,7 @@ def db_downgrade(
 
 @clips.command("import")
 def clips_import(
-    manifest: Path = typer.Argument(..., help="DIR/manifest.json written by `tdbm render`."),
+    manifest: Annotated[Path, typer.Argument(help="DIR/manifest.json written by `tdbm render`.")],
 ) -> None:
     """Insert or update the clips of a renderer manifest."""
     from sqlalchemy.orm import Session
@@ -221,26 +231,36 @@ def clips_import(
 
 @commands.command("simulate-raters")
 def simulate_raters_cmd(
-    url: str = typer.Option(..., help="Base URL of a running app, e.g. http://127.0.0.1:8000"),
-    participants: int = typer.Option(..., min=1, help="How many simulated participants."),
-    answer_from: str = typer.Option(
-        "model",
-        help="Where answers come from: 'model' (a feature model's predictions plus noise) "
-        "or 'type' (the clip target's SUMO driver type and parameters through the "
-        "perception model, docs/survey.md; needs --types).",
-    ),
-    types: Path | None = typer.Option(
-        None, help="'type' mode: the .types.csv of the clips' traffic."
-    ),
-    model: str = typer.Option("paper-2018", help="'model' mode: the rating model (paper-2018)."),
-    noise: float = typer.Option(
-        0.5, min=0.0, help="'model' mode: std of Gaussian noise on scores [scale points]."
-    ),
-    seed: int = typer.Option(0, help="Seed of the answers and of the participants' styles."),
-    workers: int = typer.Option(4, min=1, help="Participants taking the survey at once."),
-    admin_token: str = typer.Option(
-        None, envvar="TDBM_ADMIN_TOKEN", help="Researcher token (reads the clips)."
-    ),
+    url: Annotated[str, typer.Option(help="Base URL of a running app, e.g. http://127.0.0.1:8000")],
+    participants: Annotated[int, typer.Option(min=1, help="How many simulated participants.")],
+    answer_from: Annotated[
+        str,
+        typer.Option(
+            help="Where answers come from: 'model' (a feature model's predictions plus noise) "
+            "or 'type' (the clip target's SUMO driver type and parameters through the "
+            "perception model, docs/survey.md; needs --types)."
+        ),
+    ] = "model",
+    types: Annotated[
+        Path | None, typer.Option(help="'type' mode: the .types.csv of the clips' traffic.")
+    ] = None,
+    model: Annotated[
+        str, typer.Option(help="'model' mode: the rating model (paper-2018).")
+    ] = "paper-2018",
+    noise: Annotated[
+        float,
+        typer.Option(min=0.0, help="'model' mode: std of Gaussian noise on scores [scale points]."),
+    ] = 0.5,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the answers and of the participants' styles.")
+    ] = 0,
+    workers: Annotated[
+        int, typer.Option(min=1, help="Participants taking the survey at once.")
+    ] = 4,
+    admin_token: Annotated[
+        str | None,
+        typer.Option(envvar="TDBM_ADMIN_TOKEN", help="Researcher token (reads the clips)."),
+    ] = None,
 ) -> None:
     """Programs that take the survey over HTTP like participants (create, next, respond)."""
     from app.services.simulate import ANSWER_FROM, RaterSimulationError, simulate_raters
@@ -249,17 +269,7 @@ def simulate_raters_cmd(
         fail("--admin-token (or TDBM_ADMIN_TOKEN) is needed to read the clips", code=1)
     if answer_from not in ANSWER_FROM:
         fail(f"--answer-from must be one of {list(ANSWER_FROM)}; got {answer_from!r}", code=2)
-    table = None
-    if answer_from == "type":
-        if types is None:
-            fail("--answer-from type needs --types FILE.types.csv", code=2)
-        from analysis.simulation import read_driver_types
-        from analysis.tracks import TrackDataError
-
-        try:
-            table = read_driver_types(types)
-        except TrackDataError as exc:
-            fail(str(exc), code=1)
+    table = _driver_types(types) if answer_from == "type" else None
     try:
         report = simulate_raters(
             url,
@@ -280,3 +290,16 @@ def simulate_raters_cmd(
     )
     if report.completed != report.participants:
         sys.exit(1)
+
+
+def _driver_types(types: Path | None) -> pd.DataFrame:
+    """'type' mode's table of the clips' driver types, or a one-line error."""
+    if types is None:
+        fail("--answer-from type needs --types FILE.types.csv", code=2)
+    from analysis.simulation import read_driver_types
+    from analysis.tracks import TrackDataError
+
+    try:
+        return read_driver_types(types)
+    except TrackDataError as exc:
+        fail(str(exc), code=1)

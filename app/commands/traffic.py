@@ -6,6 +6,7 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -21,26 +22,35 @@ commands = typer.Typer()
 
 @commands.command("simulate-traffic")
 def simulate_traffic_command(
-    out: Path = typer.Option(..., "--out", help="Tracks file to write (NGSIM .txt or .txt.gz)."),
-    minutes: float = typer.Option(5.0, "--minutes", help="Recorded duration [min]."),
-    lanes: int = typer.Option(5, "--lanes", help="Through lanes."),
-    length_m: float = typer.Option(500.0, "--length-m", help="Recorded section length [m]."),
-    mix: str | None = typer.Option(
-        None,
-        "--mix",
-        help="Driver-type shares TYPE=SHARE,... [default: DEFAULT_MIX of "
-        "analysis/simulation/drivers.py, the committed sample's mix]",
-    ),
-    demand: float = typer.Option(800.0, "--demand", help="Demand [veh/h/lane]."),
-    seed: int = typer.Option(0, "--seed", help="SUMO and weaving random seed."),
-    on_ramp: bool = typer.Option(False, "--on-ramp/--no-on-ramp", help="Add an on-ramp."),
-    warmup_s: float = typer.Option(60.0, "--warmup-s", help="Unrecorded warm-up [s]."),
-    lateral_resolution: float = typer.Option(
-        0.8, "--lateral-resolution", help="SUMO sublane width [m]."
-    ),
-    sumo_dir: Path | None = typer.Option(
-        None, "--sumo-dir", help="Keep the SUMO net/route/config files here."
-    ),
+    out: Annotated[
+        Path, typer.Option("--out", help="Tracks file to write (NGSIM .txt or .txt.gz).")
+    ],
+    minutes: Annotated[float, typer.Option("--minutes", help="Recorded duration [min].")] = 5.0,
+    lanes: Annotated[int, typer.Option("--lanes", help="Through lanes.")] = 5,
+    length_m: Annotated[
+        float, typer.Option("--length-m", help="Recorded section length [m].")
+    ] = 500.0,
+    mix: Annotated[
+        str | None,
+        typer.Option(
+            "--mix",
+            help="Driver-type shares TYPE=SHARE,... [default: DEFAULT_MIX of "
+            "analysis/simulation/drivers.py, the committed sample's mix]",
+        ),
+    ] = None,
+    demand: Annotated[float, typer.Option("--demand", help="Demand [veh/h/lane].")] = 800.0,
+    seed: Annotated[int, typer.Option("--seed", help="SUMO and weaving random seed.")] = 0,
+    on_ramp: Annotated[
+        bool, typer.Option("--on-ramp/--no-on-ramp", help="Add an on-ramp.")
+    ] = False,
+    warmup_s: Annotated[float, typer.Option("--warmup-s", help="Unrecorded warm-up [s].")] = 60.0,
+    lateral_resolution: Annotated[
+        float, typer.Option("--lateral-resolution", help="SUMO sublane width [m].")
+    ] = 0.8,
+    sumo_dir: Annotated[
+        Path | None,
+        typer.Option("--sumo-dir", help="Keep the SUMO net/route/config files here."),
+    ] = None,
 ) -> None:
     """Simulate freeway traffic of known driver types in SUMO and write it in NGSIM format.
 
@@ -87,16 +97,19 @@ def _fraction_bar(description: str) -> Iterator[Callable[[float], None] | None]:
 
 @commands.command("traffic-figure")
 def traffic_figure_command(
-    tracks: Path | None = typer.Argument(
-        None,
-        help="Simulated tracks (with FILE.types.csv) [default: the committed sample traffic, "
-        "analysis/data/sample_traffic.txt.gz]",
-        show_default=False,
-    ),
-    out: Path = typer.Option(..., "--out", help="PNG to write."),
-    window_s: float = typer.Option(
-        10.0, "--window-s", help="Feature window from each vehicle's first frame [s]."
-    ),
+    out: Annotated[Path, typer.Option("--out", help="PNG to write.")],
+    tracks: Annotated[
+        Path | None,
+        typer.Argument(
+            help="Simulated tracks (with FILE.types.csv) [default: the committed sample "
+            "traffic, analysis/data/sample_traffic.txt.gz]",
+            show_default=False,
+        ),
+    ] = None,
+    window_s: Annotated[
+        float,
+        typer.Option("--window-s", help="Feature window from each vehicle's first frame [s]."),
+    ] = 10.0,
 ) -> None:
     """Box plots of the ten features per driver type of simulated traffic (PNG)."""
     from analysis.simulation import SAMPLE_TRAFFIC, types_path
