@@ -1,1 +1,2 @@
-"""Command modules of the `tdbm` CLI; each exposes ``register(cli: typer.Typer)``."""
+"""Command modules of the `tdbm` CLI; each exposes ``commands``, a ``typer.Typer`` that
+:mod:`app.cli` adds."""

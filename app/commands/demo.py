@@ -26,72 +26,45 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from app.commands.common import cli_errors, listen_or_fail
-from app.services.liveness import wait_until_up
 
 if TYPE_CHECKING:
-    import pandas as pd
-
     from analysis.tracks import Tracks
 
 __all__ = ["commands", "demo"]
 
 commands = typer.Typer()
 
-SUMMARY_KEYS = ("v_avg", "v_nei", "s_front", "j_l", "s_center")
 
+def _features(tracks: Tracks, out_dir: Path) -> None:
+    from app.services.demo import sample_features
 
-def _features(tracks: Tracks, out_dir: Path) -> pd.DataFrame:
-    from analysis.features import compute_features
-    from analysis.simulation import SAMPLE_TRAFFIC_TYPES, read_driver_types
-
-    table = compute_features(tracks, window_s=10.0)
-    path = out_dir / "features.csv"
-    table.to_csv(path, index=False)
-    types = read_driver_types(SAMPLE_TRAFFIC_TYPES)[["vehicle_id", "driver_type"]]
-    first = table.sort_values("start_frame").groupby("vehicle_id").head(1)
-    summary = first.merge(types, on="vehicle_id").groupby("driver_type")[list(SUMMARY_KEYS)]
-    typer.echo(f"features of {tracks.n_vehicles} vehicles ({len(tracks):,} rows) -> {path}")
+    done = sample_features(tracks, out_dir)
+    typer.echo(f"features of {tracks.n_vehicles} vehicles ({len(tracks):,} rows) -> {done.path}")
     typer.echo("median over each vehicle's first 10 s, per driver type:")
-    typer.echo(summary.median().round(2).to_string())
-    return table
+    typer.echo(done.medians.round(2).to_string())
 
 
 def _render(tracks: Tracks, out_dir: Path, n: int, workers: int | None) -> Path:
-    from renderer.clips import ClipsSettings, render_clips
+    from app.services.demo import render_sample_clips
 
-    clips_dir = out_dir / "clips"
-    settings = ClipsSettings.of(n=n, seconds=15.0, workers=workers, seed=0)
-    manifest = render_clips([tracks], clips_dir, settings)
+    clips_dir, manifest = render_sample_clips(tracks, out_dir, n=n, workers=workers)
     typer.echo(f"{n} clips -> {clips_dir} (manifest {manifest.name})")
     return clips_dir
 
 
 def _rate_and_fit(url: str, token: str, raters: int) -> None:
     """Simulated participants take the survey, then the model is refitted (runs in a thread)."""
-    import httpx
+    from app.services.demo import DemoError, rate_and_refit
 
-    from app.services.simulate import RaterSimulationError, simulate_raters
-
-    if not wait_until_up(url, timeout_s=120.0):
-        typer.echo("demo: the server did not come up; no simulated raters", err=True)
-        return
     try:
-        report = simulate_raters(url, raters, admin_token=token, noise=0.7, seed=0)
-    except RaterSimulationError as exc:
-        typer.echo(f"demo: simulated raters refused: {exc}", err=True)
+        done = rate_and_refit(url, token=token, raters=raters)
+    except DemoError as exc:
+        typer.echo(f"demo: {exc}", err=True)
         return
-    reply = httpx.post(
-        f"{url}/api/v1/fits", headers={"Authorization": f"Bearer {token}"}, timeout=120.0
-    )
-    if reply.status_code != 201:
-        typer.echo(f"demo: refit refused ({reply.status_code}): {reply.text}", err=True)
-        return
-    fit = reply.json()
-    pc1 = fit["pca"]["explained_variance_ratio"][0]
     typer.echo(
-        f"demo: {report.participants} simulated participants stored {report.responses} "
-        f"responses; fit {fit['id']} on {fit['n_responses']} responses, PC1 explains "
-        f"{pc1:.0%} (see the dashboard)"
+        f"demo: {done.participants} simulated participants stored {done.responses} "
+        f"responses; fit {done.fit_id} on {done.fit_responses} responses, PC1 explains "
+        f"{done.pc1:.0%} (see the dashboard)"
     )
 
 
