@@ -54,11 +54,12 @@ def _render(tracks: Tracks, out_dir: Path, n: int, workers: int | None) -> Path:
 
 def _rate_and_fit(url: str, token: str, raters: int) -> None:
     """Simulated participants take the survey, then the model is refitted (runs in a thread)."""
-    from app.services.demo import DemoError, rate_and_refit
+    from analysis.errors import DependencyError
+    from app.services.demo import rate_and_refit
 
     try:
         done = rate_and_refit(url, token=token, raters=raters)
-    except DemoError as exc:
+    except DependencyError as exc:  # the server did not come up, or refused
         typer.echo(f"demo: {exc}", err=True)
         return
     typer.echo(

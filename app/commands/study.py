@@ -46,9 +46,8 @@ def simulate(
     ] = 0,
 ) -> None:
     """Simulate a whole study: traffic, clips, server, style-perceiving raters, two fits."""
-    from analysis.simulation import SimulationError as TrafficError
-    from app.services.simulate import RaterSimulationError as RaterError
-    from app.services.study import StudyError, StudySettings, run_study
+    from analysis.errors import DependencyError
+    from app.services.study import StudySettings, run_study
 
     settings = StudySettings(
         minutes=minutes, lanes=lanes, demand_vphpl=demand, clips=clips, raters=raters,
@@ -60,7 +59,7 @@ def simulate(
     with sock, cli_errors():
         try:
             done = run_study(out, settings, sock=sock, progress=typer.echo)
-        except (TrafficError, RaterError, StudyError) as exc:
+        except DependencyError as exc:  # SUMO, or the study's server (run_study says which)
             fail(f"study: {exc}", code=1)
     ids = " ".join(f"{k}={v['id']}" for k, v in done.record["fits"].items())
     typer.echo(f"fit ids: {ids}")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from analysis.errors import TdbmError
+from analysis.errors import DependencyError
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -22,7 +22,6 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SUMMARY_KEYS",
-    "DemoError",
     "FeatureSummary",
     "Ratings",
     "rate_and_refit",
@@ -32,10 +31,6 @@ __all__ = [
 
 #: The features the demo summarises per driver type.
 SUMMARY_KEYS = ("v_avg", "v_nei", "s_front", "j_l", "s_center")
-
-
-class DemoError(TdbmError):
-    """The demo's server did not come up, or refused the simulated raters or the refit."""
 
 
 @dataclass(frozen=True)
@@ -88,23 +83,27 @@ def render_sample_clips(
 
 def rate_and_refit(url: str, *, token: str, raters: int) -> Ratings:
     """Once the server at ``url`` answers, ``raters`` simulated participants take the survey
-    and the model is refitted (``POST /api/v1/fits``)."""
+    and the model is refitted (``POST /api/v1/fits``).
+
+    Raises :class:`~analysis.errors.DependencyError` when the server does not come up or
+    refuses the raters or the refit.
+    """
     import httpx
 
     from app.services.liveness import wait_until_up
     from app.services.simulate import RaterSimulationError, simulate_raters
 
     if not wait_until_up(url, timeout_s=120.0):
-        raise DemoError("the server did not come up; no simulated raters")
+        raise DependencyError("the server did not come up; no simulated raters")
     try:
         report = simulate_raters(url, raters, admin_token=token, noise=0.7, seed=0)
     except RaterSimulationError as exc:
-        raise DemoError(f"simulated raters refused: {exc}") from exc
+        raise DependencyError(f"simulated raters refused: {exc}") from exc
     reply = httpx.post(
         f"{url}/api/v1/fits", headers={"Authorization": f"Bearer {token}"}, timeout=120.0
     )
     if reply.status_code != 201:
-        raise DemoError(f"refit refused ({reply.status_code}): {reply.text}")
+        raise DependencyError(f"refit refused ({reply.status_code}): {reply.text}")
     fit = reply.json()
     return Ratings(
         participants=report.participants,

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from analysis.errors import TdbmError
+from analysis.errors import DependencyError
 
 if TYPE_CHECKING:
     import socket
@@ -53,16 +53,11 @@ __all__ = [
     "FIT_FILES",
     "RATE_TWINS",
     "Study",
-    "StudyError",
     "StudySettings",
     "clip_identification",
     "run_study",
     "select_extended",
 ]
-
-
-class StudyError(TdbmError):
-    """The study's own server failed it: it exited or did not answer, or refused a fit."""
 
 
 @dataclass(frozen=True)
@@ -265,8 +260,10 @@ def _wait_for_server(url: str, server: subprocess.Popen[bytes]) -> None:
 
     if not wait_until_up(url, timeout_s=120.0, process=server):
         if server.poll() is not None:
-            raise StudyError(f"the server exited with code {server.returncode} before answering")
-        raise StudyError(f"the server at {url} did not answer within 120 s")
+            raise DependencyError(
+                f"the server exited with code {server.returncode} before answering"
+            )
+        raise DependencyError(f"the server at {url} did not answer within 120 s")
 
 
 def _stop_server(server: subprocess.Popen[bytes]) -> None:
@@ -309,7 +306,7 @@ def _post_fit(url: str, token: str, body: dict[str, Any]) -> dict[str, Any]:
     auth = {"Authorization": f"Bearer {token}"}
     reply = httpx.post(f"{url}/api/v1/fits", json=body, headers=auth, timeout=600.0)
     if reply.status_code != 201:
-        raise StudyError(f"POST /api/v1/fits {body} -> {reply.status_code}: {reply.text}")
+        raise DependencyError(f"POST /api/v1/fits {body} -> {reply.status_code}: {reply.text}")
     return dict(reply.json())
 
 
@@ -417,6 +414,10 @@ def run_study(
     ``sock`` is the listening socket the server process serves on (it inherits it), taken by
     the caller before any work: the port is this study's from then on, so the raters can
     only reach this study's server. ``progress`` gets a line per finished step.
+
+    Raises :class:`~analysis.errors.DependencyError` when SUMO fails (``SimulationError``),
+    the server refuses the raters (``RaterSimulationError``), or it exits, does not answer or
+    refuses a fit.
     """
     out.mkdir(parents=True, exist_ok=True)
     s = settings
