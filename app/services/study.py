@@ -62,20 +62,21 @@ __all__ = [
 
 @dataclass(frozen=True)
 class StudySettings:
-    """What a simulated study is made of (``tdbm study simulate``'s options)."""
+    """What a simulated study is made of: ``tdbm study simulate``'s options (their defaults
+    are the command's)."""
 
-    minutes: float = 6.0
-    lanes: int = 3
-    demand_vphpl: float = 1000.0
-    clips: int = 60
-    raters: int = 150
-    clips_per_participant: int = 20
-    attention_checks: int = 2
-    extended_threshold: float = -1.5
-    n_boot: int = 200
-    seed: int = 0
+    minutes: float
+    lanes: int
+    demand_vphpl: float
+    clips: int
+    raters: int
+    clips_per_participant: int
+    attention_checks: int
+    extended_threshold: float
+    n_boot: int
+    seed: int
     #: render processes (None: one per core)
-    render_workers: int | None = None
+    render_workers: int | None
 
 
 @dataclass(frozen=True)
