@@ -3,51 +3,62 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from app.commands.common import fail
 
+__all__ = ["commands", "simulate_traffic_command", "traffic_figure_command"]
+
+commands = typer.Typer()
+
 # The defaults live in analysis.simulation, which loads pandas: naming them in the help rather
 # than importing them keeps `tdbm --help` fast (every command module loads at start-up).
 
 
+@commands.command("simulate-traffic")
 def simulate_traffic_command(
-    out: Path = typer.Option(..., "--out", help="Tracks file to write (NGSIM .txt or .txt.gz)."),
-    minutes: float = typer.Option(5.0, "--minutes", help="Recorded duration [min]."),
-    lanes: int = typer.Option(5, "--lanes", help="Through lanes."),
-    length_m: float = typer.Option(500.0, "--length-m", help="Recorded section length [m]."),
-    mix: str | None = typer.Option(
-        None,
-        "--mix",
-        help="Driver-type shares TYPE=SHARE,... [default: DEFAULT_MIX of "
-        "analysis/simulation/drivers.py, the committed sample's mix]",
-    ),
-    demand: float = typer.Option(800.0, "--demand", help="Demand [veh/h/lane]."),
-    seed: int = typer.Option(0, "--seed", help="SUMO and weaving random seed."),
-    on_ramp: bool = typer.Option(False, "--on-ramp/--no-on-ramp", help="Add an on-ramp."),
-    warmup_s: float = typer.Option(60.0, "--warmup-s", help="Unrecorded warm-up [s]."),
-    lateral_resolution: float = typer.Option(
-        0.8, "--lateral-resolution", help="SUMO sublane width [m]."
-    ),
-    sumo_dir: Path | None = typer.Option(
-        None, "--sumo-dir", help="Keep the SUMO net/route/config files here."
-    ),
+    out: Annotated[
+        Path, typer.Option("--out", help="Tracks file to write (NGSIM .txt or .txt.gz).")
+    ],
+    minutes: Annotated[float, typer.Option("--minutes", help="Recorded duration [min].")] = 5.0,
+    lanes: Annotated[int, typer.Option("--lanes", help="Through lanes.")] = 5,
+    length_m: Annotated[
+        float, typer.Option("--length-m", help="Recorded section length [m].")
+    ] = 500.0,
+    mix: Annotated[
+        str | None,
+        typer.Option(
+            "--mix",
+            help="Driver-type shares TYPE=SHARE,... [default: DEFAULT_MIX of "
+            "analysis/simulation/drivers.py, the committed sample's mix]",
+        ),
+    ] = None,
+    demand: Annotated[float, typer.Option("--demand", help="Demand [veh/h/lane].")] = 800.0,
+    seed: Annotated[int, typer.Option("--seed", help="SUMO and weaving random seed.")] = 0,
+    on_ramp: Annotated[
+        bool, typer.Option("--on-ramp/--no-on-ramp", help="Add an on-ramp.")
+    ] = False,
+    warmup_s: Annotated[float, typer.Option("--warmup-s", help="Unrecorded warm-up [s].")] = 60.0,
+    lateral_resolution: Annotated[
+        float, typer.Option("--lateral-resolution", help="SUMO sublane width [m].")
+    ] = 0.8,
+    sumo_dir: Annotated[
+        Path | None,
+        typer.Option("--sumo-dir", help="Keep the SUMO net/route/config files here."),
+    ] = None,
 ) -> None:
     """Simulate freeway traffic of known driver types in SUMO and write it in NGSIM format.
 
     Also writes FILE.types.csv (vehicle_id, driver_type, SUMO parameters) and FILE.meta.json
     (the SUMO release and these settings) beside the tracks.
     """
-    from analysis.simulation import (
-        DEFAULT_MIX,
-        FreewayLayout,
-        SimulationError,
-        parse_mix,
-        simulate_traffic,
-        write_traffic,
-    )
+    from analysis.simulation import DEFAULT_MIX, FreewayLayout, SimulationError, parse_mix
+    from app.services.traffic import simulate_sample_traffic
 
     try:
         shares = parse_mix(DEFAULT_MIX if mix is None else mix)
@@ -55,51 +66,50 @@ def simulate_traffic_command(
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     try:
-        if sys.stderr.isatty():
-            from rich.progress import Progress
-
-            with Progress(transient=True) as bar:
-                task = bar.add_task("simulating", total=1.0)
-                result = simulate_traffic(
-                    minutes=minutes, layout=layout, demand_vphpl=demand, mix=shares,
-                    seed=seed, warmup_s=warmup_s, lateral_resolution_m=lateral_resolution,
-                    workdir=sumo_dir, progress=lambda f: bar.update(task, completed=f),
-                )  # fmt: skip
-        else:
-            result = simulate_traffic(
-                minutes=minutes, layout=layout, demand_vphpl=demand, mix=shares, seed=seed,
-                warmup_s=warmup_s, lateral_resolution_m=lateral_resolution, workdir=sumo_dir,
+        with _fraction_bar("simulating") as bar:
+            run = simulate_sample_traffic(
+                out=out, minutes=minutes, layout=layout, demand_vphpl=demand, mix=shares,
+                seed=seed, warmup_s=warmup_s, lateral_resolution_m=lateral_resolution,
+                workdir=sumo_dir, progress=bar,
             )  # fmt: skip
     except (SimulationError, ValueError) as err:
         fail(str(err), code=1)
-    meta = {
-        "sumo_release": result.sumo_release,
-        "settings": {
-            "minutes": minutes, "lanes": lanes, "length_m": length_m,
-            "mix": dict(shares), "demand_vphpl": demand, "seed": seed,
-            "on_ramp": on_ramp, "warmup_s": warmup_s, "lateral_resolution_m": lateral_resolution,
-        },
-    }  # fmt: skip
-    tracks_file, types_file = write_traffic(result.tracks, result.vehicles, out, meta=meta)
-    counts = result.vehicles["driver_type"].value_counts().sort_index()
     typer.echo(
-        f"wrote {tracks_file} ({result.tracks.n_vehicles} vehicles, {len(result.tracks)} rows, "
-        f"{tracks_file.stat().st_size} bytes) and {types_file}, SUMO {result.sumo_release}; "
-        + ", ".join(f"{k}={v}" for k, v in counts.items())
+        f"wrote {run.tracks_file} ({run.n_vehicles} vehicles, {run.n_rows} rows, "
+        f"{run.tracks_file.stat().st_size} bytes) and {run.types_file}, SUMO {run.sumo_release}; "
+        + ", ".join(f"{k}={v}" for k, v in run.counts.items())
     )
 
 
+@contextmanager
+def _fraction_bar(description: str) -> Iterator[Callable[[float], None] | None]:
+    """A rich bar fed with the done fraction (0..1) on a terminal; None when stderr is not a
+    TTY (logs)."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    from rich.progress import Progress
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task(description, total=1.0)
+        yield lambda f: bar.update(task, completed=f)
+
+
+@commands.command("traffic-figure")
 def traffic_figure_command(
-    tracks: Path | None = typer.Argument(
-        None,
-        help="Simulated tracks (with FILE.types.csv) [default: the committed sample traffic, "
-        "analysis/data/sample_traffic.txt.gz]",
-        show_default=False,
-    ),
-    out: Path = typer.Option(..., "--out", help="PNG to write."),
-    window_s: float = typer.Option(
-        10.0, "--window-s", help="Feature window from each vehicle's first frame [s]."
-    ),
+    out: Annotated[Path, typer.Option("--out", help="PNG to write.")],
+    tracks: Annotated[
+        Path | None,
+        typer.Argument(
+            help="Simulated tracks (with FILE.types.csv) [default: the committed sample "
+            "traffic, analysis/data/sample_traffic.txt.gz]",
+            show_default=False,
+        ),
+    ] = None,
+    window_s: Annotated[
+        float,
+        typer.Option("--window-s", help="Feature window from each vehicle's first frame [s]."),
+    ] = 10.0,
 ) -> None:
     """Box plots of the ten features per driver type of simulated traffic (PNG)."""
     from analysis.simulation import SAMPLE_TRAFFIC, types_path
@@ -113,8 +123,3 @@ def traffic_figure_command(
         fail(str(err), code=1)
     plot_feature_boxes(table, out)
     typer.echo(f"wrote {out} ({len(table)} vehicles)")
-
-
-def register(cli: typer.Typer) -> None:
-    cli.command("simulate-traffic")(simulate_traffic_command)
-    cli.command("traffic-figure")(traffic_figure_command)
