@@ -68,10 +68,10 @@ __all__ = [
 DEFAULT_TUNED_PATH = Path(__file__).resolve().parents[1] / "data" / "tuned_weights.json"
 
 #: Grids of the free weights, 4 × 5 = 20 points per policy: the same budget for each. A first
-#: 3 × 3 grid (F 10/50/250, λ 1/3/6 m; w 6/12/24, d_t 10/15/25 m; the file
-#: docs/results/2026-12-15-closed-loop-3x3-grid.md) chose points on its edges for every policy (AutonoVi λ = 6 m,
-#: blind d_t = 10 m, online w = 24 and d_t = 25 m), so each axis was extended past the edges
-#: that bound, before any evaluation of the extended grid.
+#: 3 × 3 grid (F 10/50/250, λ 1/3/6 m; w 6/12/24, d_t 10/15/25 m; its results in
+#: docs/results/2026-12-15-closed-loop-3x3-grid.md) chose points on its edges for every policy
+#: (AutonoVi λ = 6 m, blind d_t = 10 m, online w = 24 and d_t = 25 m), so each axis was extended
+#: past the edges that bound, before any evaluation of the extended grid.
 GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
     "autonovi": {
         "f_vehicle": (10.0, 50.0, 250.0, 1250.0),
