@@ -3,7 +3,7 @@
 Start-up refuses, with a message saying what to do, when the database is not migrated, when no
 admin token is configured outside demo mode, or when the token is too short to be secret.
 When the app starts serving it imports the clips in ``TDBM_CLIPS_DIR`` (idempotent, so several
-workers may do it) and recounts the clips' assignment loads (app.services.survey).
+workers may do it) and recounts the clips' assignment loads (app.services.loads).
 
 Around every request (outermost first): :class:`app.web.headers.SecurityHeaders`, then
 :class:`app.web.limits.RequestLimits` (cross-site refusal, body cap and deadline, admission).
@@ -54,7 +54,7 @@ from app.db import REPO_DIR, check_migrated, make_engine, make_sessionmaker
 from app.heavy import HeavyPool
 from app.security import ClientLimit
 from app.services.clips import import_manifest
-from app.services.survey import recount_loads
+from app.services.loads import recount_loads
 from app.settings import MIN_ADMIN_TOKEN_LENGTH, Settings, get_settings
 from app.web.headers import SecurityHeaders
 from app.web.limits import RequestLimits

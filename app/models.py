@@ -34,6 +34,7 @@ from sqlalchemy import (
     MetaData,
     SmallInteger,
     String,
+    Table,
     Text,
     TypeDecorator,
     UniqueConstraint,
@@ -55,6 +56,7 @@ __all__ = [
     "PracticeView",
     "Response",
     "UTCDateTime",
+    "core_table",
     "utcnow",
 ]
 
@@ -99,6 +101,14 @@ class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
 
 
+def core_table(model: type[Base]) -> Table:
+    """The Core table of a model, typed as one (SQLAlchemy declares ``__table__`` as any
+    ``FromClause``, which ``insert``/``update`` do not accept)."""
+    table = model.__table__
+    assert isinstance(table, Table)
+    return table
+
+
 class Clip(Base):
     __tablename__ = "clips"
 
@@ -123,7 +133,7 @@ class Clip(Base):
     imported_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     #: Inactive clips (absent from the latest import of their manifest) get no new assignments.
     active: Mapped[bool] = mapped_column(Boolean, default=True)
-    #: The clip's load for balanced assignment (app.services.survey): its stored responses
+    #: The clip's load for balanced assignment (app.services.loads): its stored responses
     #: plus its unrated assignments still held. Kept up to date by the writes that change it,
     #: so starting a participant reads one number per clip instead of counting every row.
     assignment_load: Mapped[int] = mapped_column(Integer, default=0, server_default="0")

@@ -2,7 +2,7 @@
 
 - **Header timeout**: uvicorn limits the idle time between requests (``timeout_keep_alive``)
   but not how long a client may take to send a request's headers, so 3,000 clients each
-  sending a header line every 5 s were all held open (issue #12).
+  sending a header line every 5 s were all held open (a slow-headers flood).
   :class:`HeaderTimeoutProtocol` (uvicorn's httptools protocol plus a timer) answers 408 and
   closes a connection whose headers are not complete ``header_timeout_s`` after it opened or
   after its request's first byte. The body deadline is enforced by app.web.limits.

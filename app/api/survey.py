@@ -3,7 +3,8 @@
 The routes are ``async def`` and reach the database through one :func:`app.api.deps.in_session`
 call each: authentication and the service call share one session, closed before the route
 builds its response, so a request never holds a connection while FastAPI validates or sends
-the response (the pool/thread-pool deadlock of issue #12).
+the response (requests holding connections while waiting for the thread pool, and the pool
+full of requests waiting for connections, would wait on each other for good).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from app.api.deps import (
     participant_token,
     unknown_participant,
 )
+from app.models import Participant
 from app.schemas import (
     AttentionCheckOut,
     NextClipOut,
@@ -32,9 +34,9 @@ from app.schemas import (
     ResponseCreated,
     ResponseIn,
 )
-from app.services import survey
+from app.services import participants, responses
+from app.services.participants import NextClip
 from app.services.questions import attention_check_prompt, label_of
-from app.services.survey import NextClip
 
 router = APIRouter(tags=["survey"])
 
@@ -64,8 +66,8 @@ def next_clip_payload(found: NextClip) -> NextClipOut:
     )
 
 
-def _participant(session: Session, token: str, participant_id: str | None) -> survey.Participant:
-    participant = survey.authenticate(session, token)
+def _participant(session: Session, token: str, participant_id: str | None) -> Participant:
+    participant = participants.authenticate(session, token)
     if participant is None:
         raise UnknownTokenError("unknown or revoked participant token")
     if participant_id is not None and participant_id != participant.id:
@@ -92,16 +94,16 @@ def _start_or_resume(
     session: Session, settings: Any, fields: dict[str, Any], user_agent: str | None
 ) -> tuple[ParticipantCreated, bool]:
     """The participant of this platform attempt with a fresh token (resumed), or a new one."""
-    found = survey.find_resumable(
+    found = participants.find_resumable(
         session,
         **{k: fields[k] for k in ("external_id", "session_id", "study_id", "worker_id")},
         assignment_id=fields["assignment_id"],
     )
     if found is not None:
-        token = survey.reissue_token(session, found)
-        _, total = survey.participant_progress(session, found)
+        token = participants.reissue_token(session, found)
+        _, total = participants.participant_progress(session, found)
         return ParticipantCreated(participant_id=found.id, token=token, clips_total=total), False
-    started = survey.create_participant(
+    started = participants.create_participant(
         session, settings, platform="api", user_agent=user_agent, **fields
     )
     created = ParticipantCreated(
@@ -143,8 +145,8 @@ async def create_participant(
 
 @router.get("/participants/{participant_id}", response_model=ParticipantStatus, responses=ERRORS)
 async def participant_status(participant_id: str, request: Request) -> ParticipantStatus:
-    def run(session: Session, participant: survey.Participant) -> ParticipantStatus:
-        rated, total = survey.participant_progress(session, participant)
+    def run(session: Session, participant: Participant) -> ParticipantStatus:
+        rated, total = participants.participant_progress(session, participant)
         completed = rated >= total
         return ParticipantStatus(
             participant_id=participant.id,
@@ -163,8 +165,8 @@ async def participant_status(participant_id: str, request: Request) -> Participa
     responses={204: {"description": "every assigned clip is rated"}, **ERRORS},
 )
 async def participant_next(participant_id: str, request: Request) -> NextClipOut | Response:
-    def run(session: Session, participant: survey.Participant) -> NextClipOut | None:
-        found = survey.next_clip(session, participant)
+    def run(session: Session, participant: Participant) -> NextClipOut | None:
+        found = participants.next_clip(session, participant)
         return None if found is None else next_clip_payload(found)
 
     payload = await _as_participant(request, run, participant_id)
@@ -185,12 +187,12 @@ async def participant_next(participant_id: str, request: Request) -> NextClipOut
 )
 async def post_response(body: ResponseIn, request: Request) -> JSONResponse:
     # The hottest route: the token is checked inside the submission's own locked read
-    # (app.services.survey.submit_response), not in a transaction of its own.
+    # (app.services.responses.submit_response), not in a transaction of its own.
     token = participant_token(request)
     try:
         response_id, created = await in_session(
             request,
-            survey.submit_response,
+            responses.submit_response,
             body,
             participant_id=token.partition(".")[0],
             token=token,
@@ -208,8 +210,8 @@ async def post_response(body: ResponseIn, request: Request) -> JSONResponse:
 async def post_playback_event(
     participant_id: str, body: PlaybackEventIn, request: Request
 ) -> dict[str, int | None]:
-    def run(session: Session, participant: survey.Participant) -> int | None:
-        event = survey.log_playback_event(
+    def run(session: Session, participant: Participant) -> int | None:
+        event = responses.log_playback_event(
             session, participant, clip_id=body.clip_id, kind=body.kind, detail=body.detail
         )
         return event.id if event is not None else None

@@ -5,7 +5,7 @@ A participant is identified by an HttpOnly cookie holding their token. Reloading
 coming back with the platform's full link (Prolific's ``SESSION_ID`` or MTurk's
 ``assignmentId`` beside the participant's id), resumes at the first unrated clip. A link with
 only a ``PROLIFIC_PID`` (or ``workerId``) that has already started starts nothing and revokes
-nothing: it shows a page explaining how to resume (app.services.survey.find_resumable).
+nothing: it shows a page explaining how to resume (app.services.participants.find_resumable).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from app.api.errors import validation_detail
 from app.db import REPO_DIR, begin_write
 from app.models import Clip, Participant
 from app.schemas import PlaybackEventIn, ResponseIn
-from app.services import practice, survey
+from app.services import participants, practice, responses
 from app.services.questions import (
     AGREEMENT_SCALE,
     ATTENTION_PROMPTS,
@@ -81,7 +81,7 @@ def _set_participant_cookie(request: Request, response: Response, token: str) ->
 
 
 def current_participant(request: Request, session: SessionDep) -> Participant | None:
-    return survey.authenticate(session, request.cookies.get(PARTICIPANT_COOKIE))
+    return participants.authenticate(session, request.cookies.get(PARTICIPANT_COOKIE))
 
 
 def _platform_ids(ids: dict[str, str]) -> dict[str, str | None]:
@@ -162,7 +162,7 @@ def _resume_or_refuse(
     a bare platform id that has started already, or None (a new participant may start)."""
     columns = _platform_ids(ids)
     try:
-        found = survey.find_resumable(
+        found = participants.find_resumable(
             session,
             external_id=columns["external_id"],
             session_id=columns["session_id"],
@@ -170,14 +170,14 @@ def _resume_or_refuse(
             worker_id=columns["worker_id"],
             assignment_id=columns["assignment_id"],
         )
-    except (survey.ResumeNeedsSessionError, survey.AlreadyStartedError):
+    except (participants.ResumeNeedsSessionError, participants.AlreadyStartedError):
         return _resume_help(request, ids)
     if found is None:
         return None
     # The holder of the platform's per-attempt id is the participant: move their session to
     # this browser (the token of the old one stops working).
     response = _redirect("/survey/next")
-    _set_participant_cookie(request, response, survey.reissue_token(session, found))
+    _set_participant_cookie(request, response, participants.reissue_token(session, found))
     return response
 
 
@@ -227,7 +227,7 @@ def consent(
         busy.headers["Retry-After"] = wait
         return busy
     try:
-        _, token, _ = survey.create_participant(
+        _, token, _ = participants.create_participant(
             session,
             settings,
             platform=platform,
@@ -239,9 +239,9 @@ def consent(
             assignment_id=ids.get("assignmentId"),
             hit_id=ids.get("hitId"),
         )
-    except survey.AlreadyStartedError:  # another tab of this id started a moment ago
+    except participants.AlreadyStartedError:  # another tab of this id started a moment ago
         return _resume_help(request, ids)
-    except survey.NoClipsError:
+    except participants.NoClipsError:
         return _page(
             request,
             "message.html",
@@ -267,7 +267,7 @@ def instructions(request: Request, session: SessionDep, settings: SettingsDep) -
     participant = current_participant(request, session)
     if participant is None:
         return _redirect("/")
-    rated, total = survey.participant_progress(session, participant)
+    rated, total = participants.participant_progress(session, participant)
     clip = _practice_clip(session, settings)
     return _page(
         request,
@@ -302,7 +302,7 @@ def resume(request: Request, session: SessionDep) -> Response:
     participant = current_participant(request, session)
     if participant is None:
         return _redirect("/")
-    rated, total = survey.participant_progress(session, participant)
+    rated, total = participants.participant_progress(session, participant)
     if rated >= total:
         return _redirect("/survey/complete")
     return _redirect("/survey/clip" if rated > 0 else "/survey/instructions")
@@ -310,7 +310,7 @@ def resume(request: Request, session: SessionDep) -> Response:
 
 def _clip_page(
     request: Request,
-    found: survey.NextClip,
+    found: participants.NextClip,
     *,
     values: dict[str, Any] | None = None,
     error: str | None = None,
@@ -335,7 +335,7 @@ def clip_page(request: Request, session: SessionDep) -> Response:
     participant = current_participant(request, session)
     if participant is None:
         return _redirect("/")
-    found = survey.next_clip(session, participant)
+    found = participants.next_clip(session, participant)
     if found is None:
         return _redirect("/survey/complete")
     return _clip_page(request, found)
@@ -364,9 +364,9 @@ def submit_clip(request: Request, session: SessionDep, form: FormDep) -> Respons
     }
     try:
         body = ResponseIn.model_validate(body_values)
-        survey.submit_response(session, body, participant_id=participant.id)
-    except (ValidationError, survey.InvalidResponseError) as exc:
-        found = survey.next_clip(session, participant)
+        responses.submit_response(session, body, participant_id=participant.id)
+    except (ValidationError, responses.InvalidResponseError) as exc:
+        found = participants.next_clip(session, participant)
         if found is None:
             return _redirect("/survey/complete")
         return _clip_page(
@@ -376,7 +376,7 @@ def submit_clip(request: Request, session: SessionDep, form: FormDep) -> Respons
             error=_form_error(exc),
             status_code=422,
         )
-    except (survey.NotAssignedError, survey.ResponseConflictError):
+    except (responses.NotAssignedError, responses.ResponseConflictError):
         # A stale tab or a double submit: the stored answer stands; carry on from the server's
         # view of where this participant is.
         pass
@@ -391,7 +391,7 @@ def _float_or_zero(value: Any) -> float:
 
 
 def _form_error(exc: Exception) -> str:
-    if isinstance(exc, survey.InvalidResponseError):
+    if isinstance(exc, responses.InvalidResponseError):
         if exc.field == "watched_s":
             return "Please watch the whole clip before answering."
         return "Please answer the check question."
@@ -421,7 +421,7 @@ def playback_event(
         errors = exc.errors(include_url=False, include_context=False)
         detail = validation_detail({**e, "loc": ("body", *e["loc"])} for e in errors)
         return JSONResponse({"detail": detail}, status_code=422)
-    survey.log_playback_event(
+    responses.log_playback_event(
         session, participant, clip_id=body.clip_id, kind=body.kind, detail=body.detail
     )
     return Response(status_code=204)
@@ -446,12 +446,12 @@ def complete(request: Request, session: SessionDep, settings: SettingsDep) -> Re
     participant = current_participant(request, session)
     if participant is None:
         return _redirect("/")
-    rated, total = survey.participant_progress(session, participant)
+    rated, total = participants.participant_progress(session, participant)
     if rated < total:
         return _redirect("/survey/clip")
     if participant.completed_at is None:
         begin_write(session)
-        survey.mark_completed(session, participant)
+        responses.mark_completed(session, participant)
         session.commit()
     code = participant.completion_code
     return _page(

@@ -5,7 +5,7 @@ Revises: 0003_practice
 Create Date: 2026-12-15
 
 - ``clips.assignment_load``: each clip's load for balanced assignment, kept up to date by the
-  writes that change it (app.services.survey) instead of counted from every row per start.
+  writes that change it (app.services.loads) instead of counted from every row per start.
   Filled here from the stored rows, counting every unfinished participant's unrated clips as
   held; the app recounts with the configured hold time when it starts.
 - ``participants.hold_released_at`` and the partial index ``ix_participants_holding``: which

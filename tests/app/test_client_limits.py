@@ -99,13 +99,9 @@ def test_holds_of_participants_who_never_answer_are_released_early(
     make_settings: Any, db_session: Session, imported_clips: list[str]
 ) -> None:
     from app.schemas import ResponseIn
-    from app.services.survey import (
-        clip_loads,
-        create_participant,
-        current_loads,
-        next_clip,
-        submit_response,
-    )
+    from app.services.loads import clip_loads, current_loads
+    from app.services.participants import create_participant, next_clip
+    from app.services.responses import submit_response
 
     # Holds last 2 h, but 0.5 s for a participant who has answered nothing by then.
     settings = make_settings(clips_per_participant=2, assignment_unanswered_minutes=0.5 / 60)

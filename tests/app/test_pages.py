@@ -355,7 +355,7 @@ def test_dashboard_counts_attention_check_failures(
 def test_playback_events_are_capped_per_participant(
     client: TestClient, imported_clips: list[str], db_session: Session, monkeypatch: Any
 ) -> None:
-    from app.services import survey
+    from app.services import responses as survey
 
     monkeypatch.setattr(survey, "MAX_EVENTS_PER_PARTICIPANT", 3)
     consent(client)

@@ -94,7 +94,7 @@ def test_every_page_type_has_the_headers_and_no_inline_code(
             c.post("/api/v1/responses", content=b"x" * 70_000),  # 413 from the middleware
         ]
         # The busy page (a database that went away) is a page too.
-        from app.services import survey
+        from app.services import participants as survey
 
         def lost(*args: Any) -> Any:
             raise OperationalError("SELECT 1", {}, Exception("server closed the connection"))
@@ -291,7 +291,7 @@ def test_json_nested_too_deeply_is_422_not_400_or_500(
 def test_a_lost_database_is_503_with_retry_after_for_programs(
     client: TestClient, imported_clips: list[str], monkeypatch: Any
 ) -> None:
-    from app.services import survey
+    from app.services import responses as survey
 
     pid, auth, _ = start(client)
     clip = client.get(f"/api/v1/participants/{pid}/next", headers=auth).json()["clip_id"]

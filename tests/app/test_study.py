@@ -83,7 +83,7 @@ def test_study_simulate_end_to_end(tmp_path: Path) -> None:
 def test_one_seed_gives_the_same_study_and_the_same_fits(tmp_path: Path) -> None:
     pytest.importorskip("libsumo")
     from app.cli import cli
-    from app.services.survey import seeded_identity
+    from app.services.participants import seeded_identity
 
     def run(name: str) -> tuple[dict[str, object], list[tuple[object, ...]]]:
         out = tmp_path / name

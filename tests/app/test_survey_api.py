@@ -269,7 +269,8 @@ def test_assignment_balances_clip_loads(
 def test_assignment_prefers_least_rated_clips(
     make_settings: Any, db_session: Session, imported_clips: list[str]
 ) -> None:
-    from app.services.survey import clip_loads, create_participant
+    from app.services.loads import clip_loads
+    from app.services.participants import create_participant
 
     settings = make_settings(clips_per_participant=2)
     first, _, _ = create_participant(db_session, settings, platform="api", seed=1)
@@ -287,7 +288,7 @@ def test_assignment_prefers_least_rated_clips(
 def test_assignment_order_is_reproducible_from_the_seed(
     make_settings: Any, db_session: Session, imported_clips: list[str]
 ) -> None:
-    from app.services.survey import create_participant
+    from app.services.participants import create_participant
 
     settings = make_settings(clips_per_participant=4, assignment_hold_hours=1e-9)
     orders = []
@@ -338,13 +339,9 @@ def test_load_counters_follow_the_definition_through_every_kind_of_write(
     import time
 
     from app.schemas import ResponseIn
-    from app.services.survey import (
-        clip_loads,
-        create_participant,
-        current_loads,
-        recount_loads,
-        submit_response,
-    )
+    from app.services.loads import clip_loads, current_loads, recount_loads
+    from app.services.participants import create_participant
+    from app.services.responses import submit_response
 
     settings = make_settings(clips_per_participant=3, assignment_hold_hours=0.5 / 3600)
 

@@ -185,7 +185,7 @@ def test_two_hundred_arrivals_at_once_wait_briefly_and_all_start(
 def test_overload_is_a_503_with_retry_after_not_an_error(
     live_server: Any, imported_clips: list[str], monkeypatch: Any
 ) -> None:
-    from app.services import survey
+    from app.services import participants as survey
 
     real = survey.next_clip
 
