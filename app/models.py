@@ -49,12 +49,12 @@ __all__ = [
     "Assignment",
     "Base",
     "Clip",
-    "Fit",
+    "FitRow",
     "FitFigure",
     "Participant",
     "PlaybackEvent",
     "PracticeView",
-    "Response",
+    "ResponseRow",
     "UTCDateTime",
     "core_table",
     "utcnow",
@@ -204,8 +204,9 @@ def _range_check(key: str, bounds: tuple[int, int]) -> CheckConstraint:
     return CheckConstraint(f"{key} BETWEEN {bounds[0]} AND {bounds[1]}", name=f"{key}_range")
 
 
-class Response(Base):
-    """One participant's ratings of one clip. Append-only: rows are never updated."""
+class ResponseRow(Base):
+    """One participant's ratings of one clip (a row of ``responses``; "Row" keeps it apart from
+    an HTTP response). Append-only: rows are never updated."""
 
     __tablename__ = "responses"
     __table_args__ = (
@@ -277,7 +278,10 @@ class PracticeView(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
-class Fit(Base):
+class FitRow(Base):
+    """A stored mapping fit (a row of ``fits``; "Row" keeps it apart from
+    :class:`analysis.mapping.Fit`, the fit itself, which ``result`` holds as its payload)."""
+
     __tablename__ = "fits"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
@@ -315,4 +319,4 @@ class AdminSession(Base):
 
 
 # The rating columns above are spelled out for typing; this keeps them equal to the shared keys.
-assert all(k in Response.__table__.columns for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS))
+assert all(k in ResponseRow.__table__.columns for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS))

@@ -113,7 +113,8 @@ def bench_service(clips: pd.DataFrame, responses: pd.DataFrame, repeat: int) -> 
     from sqlalchemy.orm import Session
 
     from app.db import make_engine, upgrade
-    from app.models import Clip, Participant, Response
+    from app.models import Clip, Participant
+    from app.models import ResponseRow as Response
     from app.services import fits as service
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -201,7 +201,7 @@ def stored_responses(url: str, participant_ids: list[str]) -> dict[tuple[str, st
     from sqlalchemy.orm import Session
 
     from app.db import make_engine
-    from app.models import Response
+    from app.models import ResponseRow as Response
 
     engine = make_engine(url)
     out: dict[tuple[str, str], list[int]] = defaultdict(list)

@@ -35,8 +35,7 @@ from sqlalchemy.orm import Session
 from analysis.mapping.assignment import AdaptiveRule, choose_adaptive, choose_balanced, design_rows
 from analysis.mapping.errors import MappingError
 from analysis.mapping.record import FitParams
-from app.models import Clip
-from app.models import Fit as FitRow
+from app.models import Clip, FitRow
 from app.settings import Settings
 
 __all__ = [
@@ -204,11 +203,11 @@ class AssignmentSummary:
 
 def assignment_summary(session: Session, settings: Settings) -> AssignmentSummary:
     """The dashboard's assignment panel (reads only)."""
-    from app.models import Participant, Response
+    from app.models import Participant, ResponseRow
 
     counts = (
-        select(Clip.clip_id, func.count(Response.id))
-        .outerjoin(Response, Response.clip_id == Clip.clip_id)
+        select(Clip.clip_id, func.count(ResponseRow.id))
+        .outerjoin(ResponseRow, ResponseRow.clip_id == Clip.clip_id)
         .where(Clip.active)
         .group_by(Clip.clip_id)
     )

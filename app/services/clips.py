@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from analysis.errors import ManifestError
 from analysis.keys import FEATURE_KEYS, FEATURE_SETS
 from app.db import begin_write
-from app.models import Clip, Response, utcnow
+from app.models import Clip, ResponseRow, utcnow
 
 __all__ = ["ImportReport", "ManifestError", "import_manifest", "load_manifest"]
 
@@ -162,7 +162,9 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
         # them, so the second finds the clips present instead of failing on their keys.
         session.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": IMPORT_LOCK_KEY})
     rated = dict(
-        session.execute(select(Response.clip_id, func.count()).group_by(Response.clip_id)).all()
+        session.execute(
+            select(ResponseRow.clip_id, func.count()).group_by(ResponseRow.clip_id)
+        ).all()
     )
     # Resolve and check every file first, so a bad entry stops the import before any write.
     planned: list[tuple[str, str, dict[str, Any]]] = []

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from analysis.errors import InputError
 from analysis.keys import ATTENTION_KEYS, ATTENTION_RANGE, BEHAVIOR_KEYS, BEHAVIOR_RANGE
-from app.models import Clip, Participant, PlaybackEvent, Response
+from app.models import Clip, Participant, PlaybackEvent, ResponseRow
 
 __all__ = ["DashboardStats", "clip_histograms", "dashboard_stats", "scale_of"]
 
@@ -31,7 +31,9 @@ def dashboard_stats(session: Session) -> DashboardStats:
     def count(query: Any) -> int:
         return int(session.scalar(query) or 0)
 
-    failed = and_(Response.check_value.is_not(None), Response.check_answer != Response.check_value)
+    failed = and_(
+        ResponseRow.check_value.is_not(None), ResponseRow.check_answer != ResponseRow.check_value
+    )
     return DashboardStats(
         participants_started=count(select(func.count()).select_from(Participant)),
         participants_completed=count(
@@ -39,14 +41,16 @@ def dashboard_stats(session: Session) -> DashboardStats:
             .select_from(Participant)
             .where(Participant.completed_at.is_not(None))
         ),
-        responses=count(select(func.count()).select_from(Response)),
+        responses=count(select(func.count()).select_from(ResponseRow)),
         clips_active=count(select(func.count()).select_from(Clip).where(Clip.active)),
         checks_answered=count(
-            select(func.count()).select_from(Response).where(Response.check_value.is_not(None))
+            select(func.count())
+            .select_from(ResponseRow)
+            .where(ResponseRow.check_value.is_not(None))
         ),
-        checks_failed=count(select(func.count()).select_from(Response).where(failed)),
+        checks_failed=count(select(func.count()).select_from(ResponseRow).where(failed)),
         participants_failing_checks=count(
-            select(func.count(func.distinct(Response.participant_id))).where(failed)
+            select(func.count(func.distinct(ResponseRow.participant_id))).where(failed)
         ),
         playback_errors=count(select(func.count()).select_from(PlaybackEvent)),
     )
@@ -61,10 +65,10 @@ def clip_histograms(session: Session, key: str) -> list[dict[str, Any]]:
     """Per clip, how many responses gave each value of ``key`` (a behaviour or attention key)."""
     if key not in (*BEHAVIOR_KEYS, *ATTENTION_KEYS):
         raise InputError(f"key must be one of the ten rating keys; got {key!r}")
-    column = getattr(Response, key)
+    column = getattr(ResponseRow, key)
     counts: dict[str, dict[int, int]] = {}
     for clip_id, value, n in session.execute(
-        select(Response.clip_id, column, func.count()).group_by(Response.clip_id, column)
+        select(ResponseRow.clip_id, column, func.count()).group_by(ResponseRow.clip_id, column)
     ):
         counts.setdefault(clip_id, {})[int(value)] = int(n)
     rows = []

@@ -18,7 +18,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_SETS
-from app.models import Clip, Participant, PracticeView, Response
+from app.models import Clip, Participant, PracticeView, ResponseRow
 
 __all__ = [
     "FORMULA_TRIGGERS",
@@ -62,10 +62,10 @@ RESPONSE_COLUMNS: tuple[str, ...] = (
 def response_rows(session: Session) -> list[dict[str, Any]]:
     """Every stored response in id order."""
     rows = session.execute(
-        select(Response, Participant, PracticeView)
-        .join(Participant, Participant.id == Response.participant_id)
-        .outerjoin(PracticeView, PracticeView.participant_id == Response.participant_id)
-        .order_by(Response.id)
+        select(ResponseRow, Participant, PracticeView)
+        .join(Participant, Participant.id == ResponseRow.participant_id)
+        .outerjoin(PracticeView, PracticeView.participant_id == ResponseRow.participant_id)
+        .order_by(ResponseRow.id)
     ).all()
     out = []
     for response, participant, practice in rows:
@@ -126,7 +126,9 @@ def clip_rows(session: Session, *, feature_set: str = "paper") -> list[dict[str,
     """
     keys = FEATURE_SETS[feature_set]
     counts = dict(
-        session.execute(select(Response.clip_id, func.count()).group_by(Response.clip_id)).all()
+        session.execute(
+            select(ResponseRow.clip_id, func.count()).group_by(ResponseRow.clip_id)
+        ).all()
     )
     clips = session.scalars(select(Clip).order_by(Clip.clip_id)).all()
     return [

@@ -31,8 +31,7 @@ from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, DEFAULT_FEATURE_SET, FE
 from analysis.mapping import Fit, FitParams, MappingError, fit_tdbm, paper_2018, rebase
 from analysis.mapping.figures import FIGURE_NAMES, render_figures
 from analysis.mapping.record import check_feature_set
-from app.models import Clip, FitFigure, Participant, Response, utcnow
-from app.models import Fit as FitRow
+from app.models import Clip, FitFigure, FitRow, Participant, ResponseRow, utcnow
 
 __all__ = [
     "FitNotFoundError",
@@ -84,27 +83,27 @@ def load_snapshot(session: Session, *, feature_set: str = DEFAULT_FEATURE_SET) -
             session.connection(execution_options={"isolation_level": "REPEATABLE READ"})
         failed = set(
             session.scalars(
-                select(Response.participant_id)
-                .where(Response.check_value.is_not(None))
+                select(ResponseRow.participant_id)
+                .where(ResponseRow.check_value.is_not(None))
                 .where(
-                    (Response.check_answer.is_(None))
-                    | (Response.check_answer != Response.check_value)
+                    (ResponseRow.check_answer.is_(None))
+                    | (ResponseRow.check_answer != ResponseRow.check_value)
                 )
                 .distinct()
             )
         )
-        columns = [Response.id, Response.participant_id, Response.clip_id]
-        columns += [getattr(Response, k) for k in RATING_KEYS]
-        rows = _fetch_plain(session, select(*columns).order_by(Response.id))
+        columns = [ResponseRow.id, ResponseRow.participant_id, ResponseRow.clip_id]
+        columns += [getattr(ResponseRow, k) for k in RATING_KEYS]
+        rows = _fetch_plain(session, select(*columns).order_by(ResponseRow.id))
         clip_rows = session.execute(
             select(Clip.clip_id, Clip.features).where(
-                Clip.clip_id.in_(select(Response.clip_id).distinct())
+                Clip.clip_id.in_(select(ResponseRow.clip_id).distinct())
             )
         ).all()
         mode_of = dict(
             session.execute(
                 select(Participant.id, Participant.assignment_mode).where(
-                    Participant.id.in_(select(Response.participant_id).distinct())
+                    Participant.id.in_(select(ResponseRow.participant_id).distinct())
                 )
             ).all()
         )

@@ -37,7 +37,7 @@ from sqlalchemy import and_, bindparam, func, select, text, update
 from sqlalchemy.orm import Session
 
 from app.db import begin_write
-from app.models import Assignment, Clip, Participant, Response, core_table, utcnow
+from app.models import Assignment, Clip, Participant, ResponseRow, core_table, utcnow
 from app.settings import Settings
 
 __all__ = [
@@ -61,13 +61,13 @@ def _unrated_per_clip(*where: Any) -> Any:
     return (
         select(Assignment.clip_id, func.count())
         .outerjoin(
-            Response,
+            ResponseRow,
             and_(
-                Response.participant_id == Assignment.participant_id,
-                Response.clip_id == Assignment.clip_id,
+                ResponseRow.participant_id == Assignment.participant_id,
+                ResponseRow.clip_id == Assignment.clip_id,
             ),
         )
-        .where(Response.id.is_(None), *where)
+        .where(ResponseRow.id.is_(None), *where)
         .group_by(Assignment.clip_id)
     )
 
@@ -80,7 +80,7 @@ def clip_loads(session: Session, settings: Settings) -> dict[str, int]:
     """
     loads = {cid: 0 for cid in session.scalars(select(Clip.clip_id).where(Clip.active))}
     for clip_id, n in session.execute(
-        select(Response.clip_id, func.count()).group_by(Response.clip_id)
+        select(ResponseRow.clip_id, func.count()).group_by(ResponseRow.clip_id)
     ):
         if clip_id in loads:
             loads[clip_id] += n
@@ -124,7 +124,7 @@ def _hold_cutoffs(settings: Settings, now: Any) -> tuple[Any, Any]:
 
 #: Whether the participant of the row has stored a response (the unanswered-hold rule); an
 #: alias, so that it correlates with the participant only in queries that join responses.
-_ANY_RESPONSE = Response.__table__.alias("any_response")
+_ANY_RESPONSE = ResponseRow.__table__.alias("any_response")
 _HAS_RESPONSE = (
     select(_ANY_RESPONSE.c.id).where(_ANY_RESPONSE.c.participant_id == Participant.id).exists()
 )
@@ -140,8 +140,8 @@ _RELEASE_HOLDS = (
         (Participant.__table__.c.created_at <= bindparam("cutoff"))
         | (
             (Participant.__table__.c.created_at <= bindparam("unanswered_cutoff"))
-            & ~select(Response.__table__.c.id)
-            .where(Response.__table__.c.participant_id == Participant.__table__.c.id)
+            & ~select(ResponseRow.__table__.c.id)
+            .where(ResponseRow.__table__.c.participant_id == Participant.__table__.c.id)
             .exists()
         ),
     )
@@ -214,10 +214,10 @@ def recount_loads(session: Session, settings: Settings) -> None:
     add_load(session, {c: n for c, n in loads.items() if n})
     # Inactive clips keep a load too (a re-activated clip must not look empty).
     inactive = session.execute(
-        select(Response.clip_id, func.count())
-        .join(Clip, Clip.clip_id == Response.clip_id)
+        select(ResponseRow.clip_id, func.count())
+        .join(Clip, Clip.clip_id == ResponseRow.clip_id)
         .where(Clip.active.is_(False))
-        .group_by(Response.clip_id)
+        .group_by(ResponseRow.clip_id)
     ).all()
     add_load(session, dict(inactive))
     session.commit()

@@ -119,7 +119,7 @@ def _stored_reference(spec: ModelSpec, *, files: bool) -> int | None:
 
 
 def _stored_fit(session: Session, fit_id: int | None, spec: ModelSpec) -> Fit:
-    from app.models import Fit as FitRow
+    from app.models import FitRow
 
     if fit_id is None:
         row = session.scalars(select(FitRow).order_by(FitRow.id.desc()).limit(1)).first()

@@ -37,7 +37,7 @@ from sqlalchemy.orm import Session
 
 from analysis.errors import AlreadyStartedError, NoClipsError, ResumeNeedsSessionError
 from app.db import begin_write
-from app.models import Assignment, Clip, Participant, Response, core_table, utcnow
+from app.models import Assignment, Clip, Participant, ResponseRow, core_table, utcnow
 from app.security import hash_token
 from app.services.assignment import choose_clips
 from app.services.loads import add_load, current_loads, lock_assignment, release_expired_holds
@@ -298,7 +298,9 @@ def find_resumable(
 def participant_progress(session: Session, participant: Participant) -> tuple[int, int]:
     """(clips rated, clips assigned)."""
     rated = session.scalar(
-        select(func.count()).select_from(Response).where(Response.participant_id == participant.id)
+        select(func.count())
+        .select_from(ResponseRow)
+        .where(ResponseRow.participant_id == participant.id)
     )
     total = session.scalar(
         select(func.count())
@@ -320,13 +322,13 @@ def next_clip(session: Session, participant: Participant) -> NextClip | None:
         select(Assignment, Clip, total)
         .join(Clip, Clip.clip_id == Assignment.clip_id)
         .outerjoin(
-            Response,
+            ResponseRow,
             and_(
-                Response.participant_id == Assignment.participant_id,
-                Response.clip_id == Assignment.clip_id,
+                ResponseRow.participant_id == Assignment.participant_id,
+                ResponseRow.clip_id == Assignment.clip_id,
             ),
         )
-        .where(Assignment.participant_id == participant.id, Response.id.is_(None))
+        .where(Assignment.participant_id == participant.id, ResponseRow.id.is_(None))
         .order_by(Assignment.position)
         .limit(1)
     ).first()

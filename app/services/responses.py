@@ -31,7 +31,7 @@ from analysis.errors import (
 )
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.db import begin_write
-from app.models import Assignment, Clip, Participant, PlaybackEvent, Response, core_table, utcnow
+from app.models import Assignment, Clip, Participant, PlaybackEvent, ResponseRow, core_table, utcnow
 from app.schemas import ResponseIn
 from app.security import hash_token
 from app.services.loads import add_load
@@ -51,7 +51,7 @@ __all__ = [
 MAX_EVENTS_PER_PARTICIPANT = 200
 
 
-def _same(response: Response, body: ResponseIn) -> bool:
+def _same(response: ResponseRow, body: ResponseIn) -> bool:
     ratings = body.behavior.model_dump() | body.attention.model_dump()
     return (
         all(getattr(response, k) == ratings[k] for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS))
@@ -60,15 +60,15 @@ def _same(response: Response, body: ResponseIn) -> bool:
     )
 
 
-def _existing(session: Session, participant_id: str, clip_id: str) -> Response | None:
+def _existing(session: Session, participant_id: str, clip_id: str) -> ResponseRow | None:
     return session.scalars(
-        select(Response).where(
-            Response.participant_id == participant_id, Response.clip_id == clip_id
+        select(ResponseRow).where(
+            ResponseRow.participant_id == participant_id, ResponseRow.clip_id == clip_id
         )
     ).first()
 
 
-def _settle_existing(existing: Response, body: ResponseIn) -> tuple[int, bool]:
+def _settle_existing(existing: ResponseRow, body: ResponseIn) -> tuple[int, bool]:
     if _same(existing, body):
         return existing.id, False
     raise ResponseConflictError(
@@ -85,7 +85,7 @@ _participants, _assignments, _clips, _responses = (
     core_table(Participant),
     core_table(Assignment),
     core_table(Clip),
-    core_table(Response),
+    core_table(ResponseRow),
 )
 _RESPONSE_VALUES: dict[str, BindParameter[Any]] = {
     c.key: bindparam(c.key) for c in _responses.columns if c.key != "id"

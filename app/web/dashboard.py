@@ -22,7 +22,7 @@ from app.api.deps import (
     is_admin_token,
     record_auth_failure,
 )
-from app.models import Fit
+from app.models import FitRow
 from app.security import (
     ADMIN_SESSION_HOURS,
     check_csrf,
@@ -85,7 +85,7 @@ def dashboard(
         return _login_page(request, 401)
     if key not in (*BEHAVIOR_KEYS, *ATTENTION_KEYS):
         key = "aggressive"
-    latest_fit = session.scalars(select(Fit).order_by(Fit.id.desc()).limit(1)).first()
+    latest_fit = session.scalars(select(FitRow).order_by(FitRow.id.desc()).limit(1)).first()
     return templates.TemplateResponse(
         request,
         "dashboard.html",

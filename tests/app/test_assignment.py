@@ -21,8 +21,7 @@ from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping.assignment import AdaptiveRule, choose_adaptive, design_rows
 from analysis.mapping.record import FitParams
 from app.main import create_app
-from app.models import Assignment, Participant
-from app.models import Fit as FitRow
+from app.models import Assignment, FitRow, Participant
 from tests.app.test_survey_api import answer, start
 
 N_CLIPS = 12

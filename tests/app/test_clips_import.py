@@ -120,7 +120,8 @@ def test_clips_dir_is_imported_at_startup(
 def test_import_refuses_to_change_a_rated_clip(
     tmp_path: Path, engine: Any, write_manifest: Any
 ) -> None:
-    from app.models import Participant, Response, utcnow
+    from app.models import Participant, utcnow
+    from app.models import ResponseRow as Response
 
     manifest = write_manifest(tmp_path / "m", 2)
     with Session(engine) as session:

@@ -19,8 +19,8 @@ import analysis.mapping as mapping
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping import FitParams
 from app.main import create_app
-from app.models import Clip, FitFigure, Participant, Response
-from app.models import Fit as FitRow
+from app.models import Clip, FitFigure, FitRow, Participant
+from app.models import ResponseRow as Response
 from app.services import fits as service
 
 SCHEMA = json.loads((Path(mapping.__file__).with_name("fit.schema.json")).read_text())

@@ -19,8 +19,8 @@ from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from analysis.mapping import FitParams, fit_tdbm
 from app.cli import cli
 from app.commands.fit import manifest_features
-from app.models import Fit as FitRow
-from app.models import Participant, Response
+from app.models import FitRow, Participant
+from app.models import ResponseRow as Response
 from app.settings import get_settings
 
 SCHEMA = json.loads((Path(mapping.__file__).with_name("fit.schema.json")).read_text())

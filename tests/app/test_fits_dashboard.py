@@ -18,8 +18,8 @@ from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.main import create_app
-from app.models import Fit as FitRow
-from app.models import Participant, Response
+from app.models import FitRow, Participant
+from app.models import ResponseRow as Response
 
 pytestmark = pytest.mark.browser
 

@@ -18,7 +18,7 @@ from analysis.errors import FitNotFoundError, InputError
 from analysis.mapping import paper_2018
 from analysis.mapping.loading import load_model, read_fit_file
 from app.cli import cli
-from app.models import Fit as FitRow
+from app.models import FitRow
 from app.services.models import resolve_model
 
 

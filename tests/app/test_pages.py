@@ -14,7 +14,8 @@ from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.main import create_app
-from app.models import Participant, PlaybackEvent, Response
+from app.models import Participant, PlaybackEvent
+from app.models import ResponseRow as Response
 from app.services.questions import AGREEMENT_SCALE, ATTENTION_SCALE
 from app.web.pages import completion_link
 

@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, FEATURE_KEYS
 from analysis.mapping import paper_2018, predict
-from app.models import Fit as FitRow
+from app.models import FitRow
 
 URL = "/api/v1/planner/evaluate"
 AGGRESSIVE = {"s_tdbm": -5.0, "following": 1.5, "preceding": 1.5, "adjacent": 1.5, "far": 0.5}

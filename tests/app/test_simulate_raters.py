@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS, FEATURE_KEYS
 from analysis.mapping import paper_2018, predict
-from app.models import Clip, Participant, Response
+from app.models import Clip, Participant
+from app.models import ResponseRow as Response
 from app.services.simulate import RaterSimulationError, simulate_raters
 
 RATING_KEYS = (*BEHAVIOR_KEYS, *ATTENTION_KEYS)

@@ -11,7 +11,8 @@ from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.models import Assignment, Participant, Response
+from app.models import Assignment, Participant
+from app.models import ResponseRow as Response
 
 
 def start(client: TestClient, **body: Any) -> tuple[str, dict[str, str], int]:

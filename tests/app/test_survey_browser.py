@@ -16,7 +16,8 @@ from livesite import LiveSite, clip_manifest, live_site
 from sqlalchemy import select
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.models import Participant, PlaybackEvent, PracticeView, Response
+from app.models import Participant, PlaybackEvent, PracticeView
+from app.models import ResponseRow as Response
 
 pytestmark = pytest.mark.browser
 

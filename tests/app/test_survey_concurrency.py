@@ -23,7 +23,8 @@ from sqlalchemy.orm import Session
 
 from analysis.mapping.assignment import choose_adaptive, design_rows
 from analysis.mapping.record import FitParams
-from app.models import Assignment, Clip, Participant, Response
+from app.models import Assignment, Clip, Participant
+from app.models import ResponseRow as Response
 from app.services.assignment import adaptive_rule
 from app.settings import Settings
 from tests.app.test_survey_api import answer

@@ -48,7 +48,8 @@ from livesite import LiveSite, Platform, live_site, platform_server
 from sqlalchemy import select
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
-from app.models import Participant, PlaybackEvent, PracticeView, Response
+from app.models import Participant, PlaybackEvent, PracticeView
+from app.models import ResponseRow as Response
 from app.web import pages
 
 pytestmark = pytest.mark.browser

@@ -26,7 +26,8 @@ from serveprocess import ServeProcess
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.models import Assignment, Response
+from app.models import Assignment
+from app.models import ResponseRow as Response
 from tests.app.conftest import INSPECTOR
 from tests.app.test_survey_api import answer
 
