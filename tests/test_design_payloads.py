@@ -14,8 +14,17 @@ from pathlib import Path
 import pytest
 
 from analysis.mapping import paper_2018
-from app.api.fits import FitRequest
-from app.schemas import (
+from app.schemas.fits import FitRequest
+from app.schemas.planner import (
+    BatchIn,
+    CandidateIn,
+    EgoIn,
+    NeighborIn,
+    RoadIn,
+    SceneIn,
+    ScoresIn,
+)
+from app.schemas.survey import (
     AttentionCheckOut,
     NextClipOut,
     ParticipantCreated,
@@ -26,16 +35,7 @@ from app.schemas import (
     ResponseIn,
 )
 from app.services.exports import RESPONSE_COLUMNS
-from app.services.planner import (
-    BatchIn,
-    CandidateIn,
-    EgoIn,
-    NeighborIn,
-    RoadIn,
-    SceneIn,
-    ScoresIn,
-    evaluate_payload,
-)
+from app.services.planner import evaluate_payload
 
 DESIGN = Path(__file__).resolve().parents[1] / "docs" / "design.md"
 

@@ -21,12 +21,8 @@ from pydantic import ValidationError
 
 from app.api.errors import error_item, validation_detail
 from app.heavy import PLANNER_INLINE_BYTES, worker_sessionmaker
-from app.services.planner import (
-    BatchIn,
-    SceneIn,
-    evaluate_payload,
-    needs_database,
-)
+from app.schemas.planner import BatchIn, SceneIn
+from app.services.planner import evaluate_payload, needs_database
 
 router = APIRouter(tags=["planner"])
 

@@ -24,7 +24,7 @@ from app.api.deps import (
     unknown_participant,
 )
 from app.models import Participant
-from app.schemas import (
+from app.schemas.survey import (
     AttentionCheckOut,
     NextClipOut,
     ParticipantCreated,

@@ -32,7 +32,7 @@ from analysis.errors import (
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.db import begin_write
 from app.models import Assignment, Clip, Participant, PlaybackEvent, ResponseRow, core_table, utcnow
-from app.schemas import ResponseIn
+from app.schemas.survey import ResponseIn
 from app.security import hash_token
 from app.services.loads import add_load
 

@@ -16,7 +16,7 @@ from fastapi.responses import FileResponse, Response
 
 from app.api.deps import SessionDep
 from app.models import Clip
-from app.services.clips import CLIP_ID_PATTERN
+from app.schemas.clips import CLIP_ID_PATTERN
 
 router = APIRouter(tags=["media"])
 

@@ -29,7 +29,7 @@ from app.api.deps import SessionDep, SettingsDep, check_creation_allowed, form_d
 from app.api.errors import validation_detail
 from app.db import REPO_DIR, begin_write
 from app.models import Clip, Participant
-from app.schemas import PlaybackEventIn, ResponseIn
+from app.schemas.survey import PlaybackEventIn, ResponseIn
 from app.services import participants, practice, responses
 from app.services.questions import (
     AGREEMENT_SCALE,

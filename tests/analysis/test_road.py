@@ -123,7 +123,7 @@ def test_one_default_vehicle_size_everywhere() -> None:
     """Planner, API, simulation and renderer fall back on the same passenger car."""
     pytest.importorskip("cv2")
     from analysis.simulation.drivers import DRIVER_TYPES
-    from app.services.planner import EgoIn, NeighborIn
+    from app.schemas.planner import EgoIn, NeighborIn
     from renderer.road import display_sizes
 
     size = (DEFAULT_VEHICLE_LENGTH, DEFAULT_VEHICLE_WIDTH)

@@ -98,7 +98,7 @@ def test_creations_are_limited_per_address(
 def test_holds_of_participants_who_never_answer_are_released_early(
     make_settings: Any, db_session: Session, imported_clips: list[str]
 ) -> None:
-    from app.schemas import ResponseIn
+    from app.schemas.survey import ResponseIn
     from app.services.loads import clip_loads, current_loads
     from app.services.participants import create_participant, next_clip
     from app.services.responses import submit_response

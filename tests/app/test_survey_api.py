@@ -339,7 +339,7 @@ def test_load_counters_follow_the_definition_through_every_kind_of_write(
 ) -> None:
     import time
 
-    from app.schemas import ResponseIn
+    from app.schemas.survey import ResponseIn
     from app.services.loads import clip_loads, current_loads, recount_loads
     from app.services.participants import create_participant
     from app.services.responses import submit_response
