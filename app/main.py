@@ -21,8 +21,8 @@ import logging
 import re
 import secrets
 import sys
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+from collections.abc import AsyncIterator, Callable
+from contextlib import AbstractAsyncContextManager, asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -31,6 +31,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy import Engine
 from sqlalchemy.exc import DBAPIError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -289,13 +290,7 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
     """
     settings = settings or get_settings()
     admin_token = _admin_token(settings)
-    engine = make_engine(settings.database_url, pool_size=settings.max_concurrent_requests)
-    try:
-        check_migrated(engine)
-    finally:
-        # Close the checking connection now: an app built but never served (a script, a
-        # test) then holds no open connection; requests reopen the pool lazily.
-        engine.dispose()
+    engine = _migrated_engine(settings)
     heavy = HeavyPool(
         settings.database_url,
         workers=settings.heavy_workers,
@@ -303,6 +298,49 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
         wait_s=settings.queue_timeout_s,
         run_s=settings.heavy_timeout_s,
     )
+    app = FastAPI(
+        title="TDBM survey and analysis",
+        version="0.1.0",
+        description="Survey of driver behaviour ratings, mapping fits and planner (DESIGN §10).",
+        lifespan=_lifespan(settings, engine, heavy, prewarm=prewarm),
+        docs_url=None,
+        redoc_url=None,
+    )
+    app.state.settings = settings
+    app.state.admin_token = admin_token
+    app.state.engine = engine
+    app.state.sessionmaker = make_sessionmaker(engine)
+    app.state.heavy = heavy
+    app.state.auth_failures = ClientLimit(settings.auth_failures_limit)
+    app.state.participant_failures = ClientLimit(settings.participant_failures_limit)
+    app.state.creations = ClientLimit(settings.create_limit)
+    _install_error_handlers(app)
+    _add_health_and_docs(app)
+    _complete_openapi(app)
+    _include_routers(app)
+    # Added last = outermost: headers go on every response, the limits' refusals included.
+    app.add_middleware(RequestLimits, settings=settings, heavy=heavy)
+    app.add_middleware(SecurityHeaders)
+    return app
+
+
+def _migrated_engine(settings: Settings) -> Engine:
+    """The database engine, once the schema is checked to be at the latest revision."""
+    engine = make_engine(settings.database_url, pool_size=settings.max_concurrent_requests)
+    try:
+        check_migrated(engine)
+    finally:
+        # Close the checking connection now: an app built but never served (a script, a
+        # test) then holds no open connection; requests reopen the pool lazily.
+        engine.dispose()
+    return engine
+
+
+def _lifespan(
+    settings: Settings, engine: Engine, heavy: HeavyPool, *, prewarm: bool
+) -> Callable[[FastAPI], AbstractAsyncContextManager[None]]:
+    """What the app does when it starts serving (import ``TDBM_CLIPS_DIR``, recount the loads,
+    start the heavy workers when asked) and when it stops (close the pool)."""
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -326,23 +364,11 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
         finally:
             engine.dispose()
 
-    app = FastAPI(
-        title="TDBM survey and analysis",
-        version="0.1.0",
-        description="Survey of driver behaviour ratings, mapping fits and planner (DESIGN §10).",
-        lifespan=lifespan,
-        docs_url=None,
-        redoc_url=None,
-    )
-    app.state.settings = settings
-    app.state.admin_token = admin_token
-    app.state.engine = engine
-    app.state.sessionmaker = make_sessionmaker(engine)
-    app.state.heavy = heavy
-    app.state.auth_failures = ClientLimit(settings.auth_failures_limit)
-    app.state.participant_failures = ClientLimit(settings.participant_failures_limit)
-    app.state.creations = ClientLimit(settings.create_limit)
-    _install_error_handlers(app)
+    return lifespan
+
+
+def _add_health_and_docs(app: FastAPI) -> None:
+    """``/healthz`` and the Swagger page ``/docs`` (neither in the schema)."""
 
     @app.get("/healthz", include_in_schema=False)
     async def healthz() -> dict[str, str]:
@@ -362,7 +388,9 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
         )
         return HTMLResponse(html, headers={"Content-Security-Policy": policy})
 
-    _complete_openapi(app)
+
+def _include_routers(app: FastAPI) -> None:
+    """The API under :data:`API_PREFIX`, then the pages, media and static files."""
     app.include_router(survey_api.router, prefix=API_PREFIX)
     app.include_router(admin.router, prefix=API_PREFIX)
     app.include_router(fits.router, prefix=API_PREFIX)
@@ -374,10 +402,6 @@ def create_app(settings: Settings | None = None, *, prewarm: bool = False) -> Fa
     app.include_router(pages.router)
     app.include_router(dashboard.router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
-    # Added last = outermost: headers go on every response, the limits' refusals included.
-    app.add_middleware(RequestLimits, settings=settings, heavy=heavy)
-    app.add_middleware(SecurityHeaders)
-    return app
 
 
 def create_served_app() -> FastAPI:

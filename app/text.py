@@ -28,7 +28,7 @@ from typing import Annotated
 
 from pydantic import AfterValidator
 
-from analysis.errors import ControlCharacterError
+from analysis.errors import ControlCharacterError, InputError
 
 __all__ = [
     "SafeText",
@@ -53,10 +53,11 @@ def control_character(value: str) -> str | None:
 
 
 def refuse_control(value: str) -> str:
-    """Pydantic validator: ``value`` unchanged, or a ValueError naming the character."""
+    """Pydantic validator: ``value`` unchanged, or an :class:`InputError` (a ValueError, which
+    pydantic reports as a 422 item at the field's ``loc``) naming the character."""
     where = control_character(value)
     if where is not None:
-        raise ValueError(f"text must not contain control characters; found {where}")
+        raise InputError(f"text must not contain control characters; found {where}")
     return value
 
 

@@ -51,11 +51,15 @@ def _format_errors(path: Path, raw: dict[str, Any], exc: ValidationError) -> str
     return f"{path}: invalid manifest:\n  " + "\n  ".join(lines)
 
 
+def _manifest_file(path: Path) -> Path:
+    """The manifest a path names: the path itself, or a folder's ``manifest.json``."""
+    path = Path(path)
+    return path / "manifest.json" if path.is_dir() else path
+
+
 def load_manifest(path: Path) -> Manifest:
     """Read and validate ``manifest.json`` (a folder is taken to mean its manifest.json)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "manifest.json"
+    path = _manifest_file(path)
     if not path.is_file():
         raise ManifestError(f"{path}: no such manifest file")
     try:
@@ -101,24 +105,31 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
     or features, the import is refused (give the new clip a new ``clip_id``), because existing
     ratings describe the old seconds.
     """
-    manifest_path = Path(manifest_path)
-    if manifest_path.is_dir():
-        manifest_path = manifest_path / "manifest.json"
+    manifest_path = _manifest_file(manifest_path)
     manifest = load_manifest(manifest_path)
     manifest_path = manifest_path.resolve()
-    folder = manifest_path.parent
-    added = updated = unchanged = 0
+    # Resolve and check every file first, so a bad entry stops the import before any write.
+    planned = _planned_rows(manifest, manifest_path)
     begin_write(session)
     if session.get_bind().dialect.name == "postgresql":
         # Several uvicorn workers import TDBM_CLIPS_DIR at start-up at the same time: queue
         # them, so the second finds the clips present instead of failing on their keys.
         session.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": IMPORT_LOCK_KEY})
-    rated = dict(
-        session.execute(
-            select(ResponseRow.clip_id, func.count()).group_by(ResponseRow.clip_id)
-        ).all()
-    )
-    # Resolve and check every file first, so a bad entry stops the import before any write.
+    added, updated, unchanged = _store(session, planned)
+    deactivated = _deactivate_unlisted(session, manifest_path, {cid for cid, _, _ in planned})
+    session.commit()
+    return ImportReport(manifest_path, added, updated, unchanged, deactivated)
+
+
+#: Values that make a clip what its ratings describe: changing one under stored responses is
+#: refused (a new clip_id is a new clip).
+_IDENTITY = frozenset({"vehicle_id", "source", "start_frame", "end_frame", "features"})
+
+
+def _planned_rows(manifest: Manifest, manifest_path: Path) -> list[tuple[str, str, dict[str, Any]]]:
+    """(clip id, where for messages, column values) of every clip, its files checked to lie in
+    the manifest's folder."""
+    folder = manifest_path.parent
     planned: list[tuple[str, str, dict[str, Any]]] = []
     for i, entry in enumerate(manifest.clips):
         where = f"{manifest_path}: clips[{i}] ({entry.clip_id!r})"
@@ -145,7 +156,20 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
             "active": True,
         }
         planned.append((entry.clip_id, where, values))
-    listed = {clip_id for clip_id, _, _ in planned}
+    return planned
+
+
+def _store(
+    session: Session, planned: list[tuple[str, str, dict[str, Any]]]
+) -> tuple[int, int, int]:
+    """Add or update the planned clips; (added, updated, unchanged). Rolls back and raises
+    :class:`ManifestError` when a rated clip's identity would change."""
+    rated = dict(
+        session.execute(
+            select(ResponseRow.clip_id, func.count()).group_by(ResponseRow.clip_id)
+        ).all()
+    )
+    added = updated = unchanged = 0
     for clip_id, where, values in planned:
         clip = session.get(Clip, clip_id)
         if clip is None:
@@ -156,7 +180,7 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
         if not changed:
             unchanged += 1
             continue
-        identity = changed & {"vehicle_id", "source", "start_frame", "end_frame", "features"}
+        identity = changed & _IDENTITY
         if identity and rated.get(clip_id):
             session.rollback()
             raise ManifestError(
@@ -167,6 +191,11 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
             setattr(clip, key, values[key])
         clip.imported_at = utcnow()  # what depends on a clip's values sees they changed
         updated += 1
+    return added, updated, unchanged
+
+
+def _deactivate_unlisted(session: Session, manifest_path: Path, listed: set[str]) -> int:
+    """Mark inactive the clips this manifest imported before but no longer lists; how many."""
     stale = session.scalars(
         select(Clip).where(
             Clip.manifest_path == str(manifest_path),
@@ -176,5 +205,4 @@ def import_manifest(session: Session, manifest_path: Path) -> ImportReport:
     ).all()
     for clip in stale:
         clip.active = False
-    session.commit()
-    return ImportReport(manifest_path, added, updated, unchanged, len(stale))
+    return len(stale)

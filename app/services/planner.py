@@ -130,7 +130,11 @@ def evaluate_scene(
     config: PlannerConfig = PlannerConfig(),
     where: str = "",
 ) -> dict[str, Any]:
-    """Evaluate one validated scene and return the §10 response object."""
+    """Evaluate one validated scene and return the §10 response object.
+
+    A neighbour the TDBM cost needs but nothing scored is the planner library's own check
+    (:class:`SceneError`, answered as a :class:`PayloadError` naming the scene).
+    """
     policies = POLICIES if s.cost == "both" else (s.cost,)
     fit_cache: list[Fit] = []
 
@@ -145,31 +149,43 @@ def evaluate_scene(
         return fit_cache[0]
 
     scores = _neighbour_scores(s, fit_loader, where)
-    if "tdbm" in policies:
-        missing = [str(nb.id) for nb, sc in zip(s.neighbors, scores, strict=True) if sc is None]
-        if missing:
-            raise PayloadError(
-                f"{where}neighbors {missing[:10]}: the TDBM cost needs `scores`, `features` or "
-                "`history` for every neighbour (or ask for cost 'autonovi')",
-            )
-    scene = Scene(
+    scene = _scene(s, scores, _accelerations(s, config))
+    try:
+        ev = evaluate(scene, policies=policies, config=config, controls=_controls(s))
+    except SceneError as exc:  # the library's own input checks, phrased for the caller
+        raise PayloadError(f"{where}{exc}") from None
+    imputed = [None if sc is None else list(sc.imputed) for sc in scores]
+    out = _response(ev, policies, imputed)
+    # The feature set of the model that scored neighbours from features or histories (null
+    # when every neighbour came with its scores and no model was loaded).
+    out["feature_set"] = fit_cache[0].feature_set if fit_cache else None
+    return out
+
+
+def _scene(
+    s: SceneIn, scores: Sequence[NeighborScores | None], accelerations: Sequence[float]
+) -> Scene:
+    """The planner library's scene from the validated request, with each neighbour's scores
+    and acceleration."""
+    road, ego = s.road, s.ego
+    return Scene(
         road=PlannerRoad(
-            lanes=s.road.lanes,
-            lane_width=s.road.lane_width,
-            speed_limit=s.road.speed_limit,
-            route_lane=s.road.route_lane,
+            lanes=road.lanes,
+            lane_width=road.lane_width,
+            speed_limit=road.speed_limit,
+            route_lane=road.route_lane,
         ),
         ego=Ego(
-            x=s.ego.x,
-            y=s.ego.y,
-            speed=s.ego.speed,
-            heading=s.ego.heading,
-            lane=s.ego.lane,
-            accel=s.ego.accel,
-            steer=s.ego.steer,
-            desired_speed=s.ego.desired_speed,
-            length=s.ego.length,
-            width=s.ego.width,
+            x=ego.x,
+            y=ego.y,
+            speed=ego.speed,
+            heading=ego.heading,
+            lane=ego.lane,
+            accel=ego.accel,
+            steer=ego.steer,
+            desired_speed=ego.desired_speed,
+            length=ego.length,
+            width=ego.width,
         ),
         neighbors=[
             Neighbor(
@@ -184,28 +200,22 @@ def evaluate_scene(
                 scores=sc,
                 accel=acc,
             )
-            for nb, sc, acc in zip(s.neighbors, scores, _accelerations(s, config), strict=True)
+            for nb, sc, acc in zip(s.neighbors, scores, accelerations, strict=True)
         ],
         horizon_s=s.horizon_s,
         dt=s.dt,
     )
-    controls = None
-    if s.candidates is not None:
-        controls = (
-            [str(c.id) for c in s.candidates],
-            np.array([c.steer for c in s.candidates], dtype=np.float64),
-            np.array([c.accel for c in s.candidates], dtype=np.float64),
-        )
-    try:
-        ev = evaluate(scene, policies=policies, config=config, controls=controls)
-    except SceneError as exc:  # the library's own input checks, phrased for the caller
-        raise PayloadError(f"{where}{exc}") from None
-    imputed = [None if sc is None else list(sc.imputed) for sc in scores]
-    out = _response(ev, policies, imputed)
-    # The feature set of the model that scored neighbours from features or histories (null
-    # when every neighbour came with its scores and no model was loaded).
-    out["feature_set"] = fit_cache[0].feature_set if fit_cache else None
-    return out
+
+
+def _controls(s: SceneIn) -> tuple[list[str], np.ndarray, np.ndarray] | None:
+    """The request's own candidates as (ids, steer, accel) arrays; None: the default set."""
+    if s.candidates is None:
+        return None
+    return (
+        [str(c.id) for c in s.candidates],
+        np.array([c.steer for c in s.candidates], dtype=np.float64),
+        np.array([c.accel for c in s.candidates], dtype=np.float64),
+    )
 
 
 def _accelerations(s: SceneIn, config: PlannerConfig) -> list[float]:

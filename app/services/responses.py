@@ -166,46 +166,15 @@ def submit_response(
     """
     begin_write(session)
     dialect = session.get_bind().dialect.name
-    row = session.execute(
-        _LOCKED_ROW[dialect], {"participant_id": participant_id, "clip_id": body.clip_id}
-    ).first()
-    if token is not None and (
-        row is None or not hmac.compare_digest(row.token_hash, hash_token(token))
-    ):
-        session.rollback()
-        raise UnknownTokenError("unknown or revoked participant token")
-    if body.participant_id != participant_id:
-        session.rollback()
-        raise NotAssignedError(
-            f"participant_id {body.participant_id!r} does not match the bearer token's "
-            f"participant {participant_id!r}"
-        )
-    if row is None or row.assignment_id is None:
-        session.rollback()
-        raise NotAssignedError(
-            f"clip {body.clip_id!r} is not assigned to participant {participant_id!r}"
-        )
-    # Allow 1 s of slack for players that stop a frame or two short of the end.
-    min_watched = max(0.0, row.duration_s - 1.0)
-    too_short = body.watched_s < min_watched
-    check_missing = row.check_value is not None and body.attention_check is None
-    if too_short or check_missing:
+    row = _assignment_row(session, dialect, body, participant_id=participant_id, token=token)
+    refusal = _refusal(row, body)
+    if refusal is not None:
         # A stored response decides first (a replay is a 200, another body a 409).
         existing = _existing(session, participant_id, body.clip_id)
         session.rollback()
         if existing is not None:
             return _settle_existing(existing, body)
-        if too_short:
-            raise InvalidResponseError(
-                "watched_s",
-                f"watched_s must be at least {min_watched:g} s (clip {body.clip_id!r} lasts "
-                f"{row.duration_s:g} s, minus 1 s); got {body.watched_s:g}",
-            )
-        raise InvalidResponseError(
-            "attention_check",
-            f"attention_check is required for clip {body.clip_id!r}: this page has an "
-            "instructed-response item",
-        )
+        raise refusal
     now = utcnow()
     response_id = session.scalar(
         _INSERT_ONCE[dialect],
@@ -233,6 +202,54 @@ def submit_response(
     session.execute(_COMPLETE_IF_DONE, {"pid": participant_id, "now": now})
     session.commit()
     return response_id, True
+
+
+def _assignment_row(
+    session: Session, dialect: str, body: ResponseIn, *, participant_id: str, token: str | None
+) -> Any:
+    """The submitter's locked row with this clip's assignment (:func:`_locked_row`); rolls back
+    and raises :class:`UnknownTokenError` for a token that is not theirs, or
+    :class:`NotAssignedError` for another's participant id or a clip not assigned to them."""
+    row = session.execute(
+        _LOCKED_ROW[dialect], {"participant_id": participant_id, "clip_id": body.clip_id}
+    ).first()
+    if token is not None and (
+        row is None or not hmac.compare_digest(row.token_hash, hash_token(token))
+    ):
+        session.rollback()
+        raise UnknownTokenError("unknown or revoked participant token")
+    if body.participant_id != participant_id:
+        session.rollback()
+        raise NotAssignedError(
+            f"participant_id {body.participant_id!r} does not match the bearer token's "
+            f"participant {participant_id!r}"
+        )
+    if row is None or row.assignment_id is None:
+        session.rollback()
+        raise NotAssignedError(
+            f"clip {body.clip_id!r} is not assigned to participant {participant_id!r}"
+        )
+    return row
+
+
+def _refusal(row: Any, body: ResponseIn) -> InvalidResponseError | None:
+    """Why this body cannot be a new response to the assigned clip (watched too little, or the
+    page's attention check unanswered); None when it can."""
+    # Allow 1 s of slack for players that stop a frame or two short of the end.
+    min_watched = max(0.0, row.duration_s - 1.0)
+    if body.watched_s < min_watched:
+        return InvalidResponseError(
+            "watched_s",
+            f"watched_s must be at least {min_watched:g} s (clip {body.clip_id!r} lasts "
+            f"{row.duration_s:g} s, minus 1 s); got {body.watched_s:g}",
+        )
+    if row.check_value is not None and body.attention_check is None:
+        return InvalidResponseError(
+            "attention_check",
+            f"attention_check is required for clip {body.clip_id!r}: this page has an "
+            "instructed-response item",
+        )
+    return None
 
 
 def mark_completed(session: Session, participant: Participant) -> None:

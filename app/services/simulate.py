@@ -208,19 +208,22 @@ def _type_answers(
         expected_ratings,
     )
 
-    perception = perception or PerceptionModel()
-
-    expected = expected_ratings(types, perception)
-    targets: dict[str, int] = {}
-    for c in clips:
-        vid = int(c["vehicle_id"])
-        if vid not in expected.index:
-            raise RaterSimulationError(
-                f"clip {c['clip_id']!r}: its target vehicle {vid} (source {c['source']!r}) is "
-                "not in the driver-types table; pass the .types.csv of the clips' traffic"
-            )
-        targets[c["clip_id"]] = vid
-    raters = draw_raters(participants, seed=seed, model=perception)
+    # A table the perception model refuses (a ValueError) is the run's error, named as such.
+    try:
+        perception = perception or PerceptionModel()
+        expected = expected_ratings(types, perception)
+        targets: dict[str, int] = {}
+        for c in clips:
+            vid = int(c["vehicle_id"])
+            if vid not in expected.index:
+                raise RaterSimulationError(
+                    f"clip {c['clip_id']!r}: its target vehicle {vid} (source {c['source']!r}) is "
+                    "not in the driver-types table; pass the .types.csv of the clips' traffic"
+                )
+            targets[c["clip_id"]] = vid
+        raters = draw_raters(participants, seed=seed, model=perception)
+    except ValueError as exc:
+        raise RaterSimulationError(f"driver types: {exc}") from None
 
     def answers(index: int, clip_id: str, instructed: int | None) -> tuple[np.ndarray, int | None]:
         # A stream per (rater, clip): the answer to a clip does not depend on which clips the
@@ -230,6 +233,22 @@ def _type_answers(
         return answer(raters[index], row, rng, instructed_value=instructed, model=perception)
 
     return answers
+
+
+def _check_arguments(
+    participants: int, answer_from: str, noise: float, types: pd.DataFrame | None
+) -> None:
+    """Raise :class:`RaterSimulationError` for arguments no simulation can run with."""
+    if participants < 1:
+        raise RaterSimulationError(f"participants must be >= 1; got {participants}")
+    if answer_from not in ANSWER_FROM:
+        raise RaterSimulationError(
+            f"answer_from must be one of {list(ANSWER_FROM)}; got {answer_from!r}"
+        )
+    if noise < 0:
+        raise RaterSimulationError(f"noise must be >= 0; got {noise}")
+    if answer_from == "type" and types is None:
+        raise RaterSimulationError("answer_from='type' needs the driver-types table of the clips")
 
 
 def simulate_raters(
@@ -275,16 +294,7 @@ def simulate_raters(
     client_factory : callable, optional
         Builds the HTTP client from ``url`` (tests pass their own); default ``httpx.Client``.
     """
-    if participants < 1:
-        raise RaterSimulationError(f"participants must be >= 1; got {participants}")
-    if answer_from not in ANSWER_FROM:
-        raise RaterSimulationError(
-            f"answer_from must be one of {list(ANSWER_FROM)}; got {answer_from!r}"
-        )
-    if noise < 0:
-        raise RaterSimulationError(f"noise must be >= 0; got {noise}")
-    if answer_from == "type" and types is None:
-        raise RaterSimulationError("answer_from='type' needs the driver-types table of the clips")
+    _check_arguments(participants, answer_from, noise, types)
     factory = client_factory or (lambda base: httpx.Client(base_url=base, timeout=60.0))
     with factory(url) as client:
         r = _request(
@@ -298,11 +308,8 @@ def simulate_raters(
         if answer_from == "model":
             answers = _model_answers(clips, model, noise, seed)
         else:
-            assert types is not None
-            try:
-                answers = _type_answers(clips, types, perception, participants, seed)
-            except ValueError as exc:
-                raise RaterSimulationError(f"driver types: {exc}") from None
+            assert types is not None  # _check_arguments
+            answers = _type_answers(clips, types, perception, participants, seed)
         durations = {c["clip_id"]: float(c["duration_s"]) for c in clips}
 
         def run(i: int) -> tuple[str, int, bool]:
