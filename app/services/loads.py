@@ -178,6 +178,8 @@ _ADD_LOADS = (
 
 
 def add_load(session: Session, deltas: dict[str, int]) -> None:
+    """Add ``deltas`` (clip id → change) to the clips' counters, inside the caller's write
+    transaction (a start, a response of a released participant, a release of holds)."""
     # Core statements: with a list of parameters the ORM would read an update as a bulk update
     # by primary key. Sorted, so concurrent writers lock clip rows in one order.
     if len(set(deltas.values())) == 1:  # a start: +1 on each assigned clip, one statement
