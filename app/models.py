@@ -34,6 +34,7 @@ from sqlalchemy import (
     MetaData,
     SmallInteger,
     String,
+    Table,
     Text,
     TypeDecorator,
     UniqueConstraint,
@@ -41,6 +42,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
+from analysis.errors import InputError
 from analysis.keys import ATTENTION_KEYS, ATTENTION_RANGE, BEHAVIOR_KEYS, BEHAVIOR_RANGE
 
 __all__ = [
@@ -48,13 +50,14 @@ __all__ = [
     "Assignment",
     "Base",
     "Clip",
-    "Fit",
+    "FitRow",
     "FitFigure",
     "Participant",
     "PlaybackEvent",
     "PracticeView",
-    "Response",
+    "ResponseRow",
     "UTCDateTime",
+    "core_table",
     "utcnow",
 ]
 
@@ -86,7 +89,7 @@ class UTCDateTime(TypeDecorator[datetime]):
         if value is None:
             return None
         if value.tzinfo is None:
-            raise ValueError("naive datetime given for a timezone-aware column")
+            raise InputError("naive datetime given for a timezone-aware column")
         return value.astimezone(UTC)
 
     def process_result_value(self, value: datetime | None, dialect: Any) -> datetime | None:
@@ -97,6 +100,14 @@ class UTCDateTime(TypeDecorator[datetime]):
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+def core_table(model: type[Base]) -> Table:
+    """The Core table of a model, typed as one (SQLAlchemy declares ``__table__`` as any
+    ``FromClause``, which ``insert``/``update`` do not accept)."""
+    table = model.__table__
+    assert isinstance(table, Table)
+    return table
 
 
 class Clip(Base):
@@ -123,7 +134,7 @@ class Clip(Base):
     imported_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     #: Inactive clips (absent from the latest import of their manifest) get no new assignments.
     active: Mapped[bool] = mapped_column(Boolean, default=True)
-    #: The clip's load for balanced assignment (app.services.survey): its stored responses
+    #: The clip's load for balanced assignment (app.services.loads): its stored responses
     #: plus its unrated assignments still held. Kept up to date by the writes that change it,
     #: so starting a participant reads one number per clip instead of counting every row.
     assignment_load: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
@@ -194,8 +205,9 @@ def _range_check(key: str, bounds: tuple[int, int]) -> CheckConstraint:
     return CheckConstraint(f"{key} BETWEEN {bounds[0]} AND {bounds[1]}", name=f"{key}_range")
 
 
-class Response(Base):
-    """One participant's ratings of one clip. Append-only: rows are never updated."""
+class ResponseRow(Base):
+    """One participant's ratings of one clip (a row of ``responses``; "Row" keeps it apart from
+    an HTTP response). Append-only: rows are never updated."""
 
     __tablename__ = "responses"
     __table_args__ = (
@@ -267,7 +279,10 @@ class PracticeView(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
-class Fit(Base):
+class FitRow(Base):
+    """A stored mapping fit (a row of ``fits``; "Row" keeps it apart from
+    :class:`analysis.mapping.Fit`, the fit itself, which ``result`` holds as its payload)."""
+
     __tablename__ = "fits"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
@@ -305,4 +320,4 @@ class AdminSession(Base):
 
 
 # The rating columns above are spelled out for typing; this keeps them equal to the shared keys.
-assert all(k in Response.__table__.columns for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS))
+assert all(k in ResponseRow.__table__.columns for k in (*BEHAVIOR_KEYS, *ATTENTION_KEYS))

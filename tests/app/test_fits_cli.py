@@ -18,8 +18,8 @@ import analysis.mapping as mapping
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from analysis.mapping import FitParams, fit_tdbm
 from app.cli import cli
-from app.models import Fit as FitRow
-from app.models import Participant, Response
+from app.models import FitRow, Participant
+from app.models import ResponseRow as Response
 from app.services.fitting import manifest_features
 from app.settings import get_settings
 

@@ -14,7 +14,8 @@ from sqlalchemy.orm import Session
 
 from analysis.keys import ATTENTION_KEYS, BEHAVIOR_KEYS
 from app.main import create_app
-from app.models import Participant, PlaybackEvent, Response
+from app.models import Participant, PlaybackEvent
+from app.models import ResponseRow as Response
 from app.services.questions import AGREEMENT_SCALE, ATTENTION_SCALE
 from app.web.pages import completion_link
 
@@ -355,7 +356,7 @@ def test_dashboard_counts_attention_check_failures(
 def test_playback_events_are_capped_per_participant(
     client: TestClient, imported_clips: list[str], db_session: Session, monkeypatch: Any
 ) -> None:
-    from app.services import survey
+    from app.services import responses as survey
 
     monkeypatch.setattr(survey, "MAX_EVENTS_PER_PARTICIPANT", 3)
     consent(client)

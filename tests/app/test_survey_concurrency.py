@@ -23,7 +23,8 @@ from sqlalchemy.orm import Session
 
 from analysis.mapping.assignment import choose_adaptive, design_rows
 from analysis.mapping.record import FitParams
-from app.models import Assignment, Clip, Participant, Response
+from app.models import Assignment, Clip, Participant
+from app.models import ResponseRow as Response
 from app.services.assignment import adaptive_rule
 from app.settings import Settings
 from tests.app.test_survey_api import answer
@@ -185,7 +186,7 @@ def test_two_hundred_arrivals_at_once_wait_briefly_and_all_start(
 def test_overload_is_a_503_with_retry_after_not_an_error(
     live_server: Any, imported_clips: list[str], monkeypatch: Any
 ) -> None:
-    from app.services import survey
+    from app.services import participants as survey
 
     real = survey.next_clip
 
