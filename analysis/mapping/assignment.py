@@ -39,7 +39,7 @@ keep a study valid (:class:`AdaptiveRule`):
   times the mean, which spreads its picks over the edge of the cloud instead of a few
   vertices.
 
-Everything here is a pure function of arrays; :mod:`app.services.survey` supplies the loads.
+Everything here is a pure function of arrays; :mod:`app.services.loads` supplies the loads.
 """
 
 from __future__ import annotations

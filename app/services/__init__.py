@@ -7,6 +7,12 @@ Survey: :mod:`~app.services.participants` (start, token, resume, progress),
 :mod:`~app.services.clips` (manifest import), :mod:`~app.services.exports`,
 :mod:`~app.services.dashboard`, :mod:`~app.services.simulate` (simulated raters). Models:
 :mod:`~app.services.fits` (refit, stored fits), :mod:`~app.services.models` (which model a spec
-names), :mod:`~app.services.planner` (planner requests). Request bodies are in
-:mod:`app.schemas`.
+names), :mod:`~app.services.planner` (planner requests). The command line's jobs:
+:mod:`~app.services.feature_tables`, :mod:`~app.services.rendering`,
+:mod:`~app.services.fitting`, :mod:`~app.services.navigation`, :mod:`~app.services.study`,
+:mod:`~app.services.traffic`, :mod:`~app.services.validation`, :mod:`~app.services.demo`,
+:mod:`~app.services.liveness`. Request bodies are in :mod:`app.schemas`.
+
+Every service function takes keyword arguments, returns what it made and reports progress
+through callbacks: it never prints and never knows whether a command or a route called it.
 """
