@@ -149,6 +149,15 @@ def evaluate_scene(
         return fit_cache[0]
 
     scores = _neighbour_scores(s, fit_loader, where)
+    if "tdbm" in policies:
+        # The library refuses this too, but only the payload knows the three fields that give
+        # a neighbour its scores, and a caller needs them named.
+        missing = [str(nb.id) for nb, sc in zip(s.neighbors, scores, strict=True) if sc is None]
+        if missing:
+            raise PayloadError(
+                f"{where}neighbors {missing[:10]}: the TDBM cost needs `scores`, `features` or "
+                "`history` for every neighbour (or ask for cost 'autonovi')",
+            )
     scene = _scene(s, scores, _accelerations(s, config))
     try:
         ev = evaluate(scene, policies=policies, config=config, controls=_controls(s))
