@@ -132,8 +132,9 @@ def evaluate_scene(
 ) -> dict[str, Any]:
     """Evaluate one validated scene and return the §10 response object.
 
-    A neighbour the TDBM cost needs but nothing scored is the planner library's own check
-    (:class:`SceneError`, answered as a :class:`PayloadError` naming the scene).
+    A neighbour the TDBM cost needs but nothing scored is refused here, naming the payload's
+    fields that would score it; the library's other scene checks (:class:`SceneError`) are
+    answered as a :class:`PayloadError` naming the scene.
     """
     policies = POLICIES if s.cost == "both" else (s.cost,)
     fit_cache: list[Fit] = []

@@ -211,34 +211,12 @@ def consent(
     resumed = _resume_or_refuse(request, session, ids)
     if resumed is not None:
         return resumed
-    platform = "prolific" if "PROLIFIC_PID" in ids else "mturk" if "workerId" in ids else "direct"
     try:
         check_creation_allowed(request)
     except HTTPException as exc:
-        wait = (exc.headers or {}).get("Retry-After", "60")
-        busy = _page(
-            request,
-            "message.html",
-            429,
-            title="Too many people are starting from your network",
-            message="Many people have just started this study from the same network. Please "
-            f"try again in {wait} seconds.",
-        )
-        busy.headers["Retry-After"] = wait
-        return busy
+        return _busy_page(request, (exc.headers or {}).get("Retry-After", "60"))
     try:
-        _, token, _ = participants.create_participant(
-            session,
-            settings,
-            platform=platform,
-            user_agent=request.headers.get("user-agent"),
-            external_id=ids.get("PROLIFIC_PID"),
-            study_id=ids.get("STUDY_ID"),
-            session_id=ids.get("SESSION_ID"),
-            worker_id=ids.get("workerId"),
-            assignment_id=ids.get("assignmentId"),
-            hit_id=ids.get("hitId"),
-        )
+        token = _start(request, session, settings, ids)
     except participants.AlreadyStartedError:  # another tab of this id started a moment ago
         return _resume_help(request, ids)
     except participants.NoClipsError:
@@ -252,6 +230,38 @@ def consent(
     response = _redirect("/survey/instructions")
     _set_participant_cookie(request, response, token)
     return response
+
+
+def _busy_page(request: Request, wait: str) -> Response:
+    """429 for a network that has started too many participants just now (CREATE_LIMIT)."""
+    busy = _page(
+        request,
+        "message.html",
+        429,
+        title="Too many people are starting from your network",
+        message="Many people have just started this study from the same network. Please "
+        f"try again in {wait} seconds.",
+    )
+    busy.headers["Retry-After"] = wait
+    return busy
+
+
+def _start(request: Request, session: SessionDep, settings: Settings, ids: dict[str, str]) -> str:
+    """A new participant from the consent form's platform ids; their token."""
+    platform = "prolific" if "PROLIFIC_PID" in ids else "mturk" if "workerId" in ids else "direct"
+    _, token, _ = participants.create_participant(
+        session,
+        settings,
+        platform=platform,
+        user_agent=request.headers.get("user-agent"),
+        external_id=ids.get("PROLIFIC_PID"),
+        study_id=ids.get("STUDY_ID"),
+        session_id=ids.get("SESSION_ID"),
+        worker_id=ids.get("workerId"),
+        assignment_id=ids.get("assignmentId"),
+        hit_id=ids.get("hitId"),
+    )
+    return token
 
 
 def _practice_clip(session: SessionDep, settings: Settings) -> Clip | None:
