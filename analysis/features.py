@@ -465,8 +465,9 @@ class _PaddedChunk:
 
         half_l = half_w = None
         if sizes is not None:
-            half_l = padded(sizes[0] / 2, 0.0)
-            half_w = padded(sizes[1] / 2, 0.0)
+            # halved after padding: only the chunk's rows, not the whole column, per chunk
+            half_l = padded(sizes[0], 0.0) / 2
+            half_w = padded(sizes[1], 0.0) / 2
         return cls(
             rows, fi, si, padded(x, np.inf), padded(y, 0.0), padded(speed, 0.0), half_l, half_w
         )

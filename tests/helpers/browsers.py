@@ -176,13 +176,14 @@ COMMAND_LIMIT_S = 30
 #: How long the Selenium client waits for any one answer from a driver. Selenium's default is
 #: no limit, and WebKitWebDriver at times stops answering altogether (an engine hang, see
 #: docs/survey.md, "Browsers"): the test then blocked until pytest's 600 s timeout, and every
-#: later WebKit test wedged behind it. With this limit a hung command fails in at most
-#: 4 × CLIENT_LIMIT_S (urllib3 retries three times) with "Read timed out" (:data:`ENGINE_HANG`).
+#: later WebKit test wedged behind it. With this limit a hung command fails with "Read timed
+#: out" (:data:`ENGINE_HANG`) after CLIENT_LIMIT_S, or after 4 × CLIENT_LIMIT_S for the GET and
+#: DELETE commands, whose read timeouts urllib3 retries three times (it retries no POST).
 CLIENT_LIMIT_S = 45
 
-#: The error text of a driver that stopped answering (urllib3's ReadTimeoutError, inside
-#: Selenium's MaxRetryError). tests/conftest.py reruns a WebKit test once on it, with a new
-#: driver, and on nothing else.
+#: The error text of a driver that stopped answering (urllib3's ReadTimeoutError, bare or
+#: inside its MaxRetryError after retries). tests/conftest.py reruns a WebKit test once on it,
+#: with a new driver, and on nothing else.
 ENGINE_HANG = "Read timed out"
 
 
@@ -274,12 +275,13 @@ def start_or_skip(what: str, start: Callable[[], Any]) -> Any:
 
 @contextlib.contextmanager
 def running(what: str, start: Callable[[], Any]) -> Iterator[Any]:
-    """A started WebDriver (:func:`start_or_skip`), quit on exit."""
-    driver = start_or_skip(what, start)
+    """A started WebDriver (:func:`start_or_skip`), closed on exit as :class:`DriverKeeper`
+    closes one: killed rather than asked to quit when it no longer answers."""
+    keeper = DriverKeeper(what, start)
     try:
-        yield driver
+        yield keeper.get()
     finally:
-        driver.quit()
+        keeper.close()
 
 
 def _process_tree(pid: int) -> list[int]:
@@ -340,6 +342,10 @@ class DriverKeeper:
         self.driver = None
 
     def close(self) -> None:
+        # A hung driver is killed at once: asking it to quit would wait out the client limit,
+        # with retries, before failing.
+        if self.driver is not None and not self._answers():
+            self._kill()
         if self.driver is not None:
             try:
                 self.driver.quit()
