@@ -203,7 +203,7 @@ class PayloadError(InputError):
 
 class WorkLimitError(PayloadError):
     """Raised when a planner request asks for more candidate × neighbour × step evaluations than
-    the budget (app.services.planner.LIMITS)."""
+    the budget (app.schemas.planner.LIMITS)."""
 
 
 class ManifestError(InputError):

@@ -42,7 +42,6 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-from analysis.errors import InputError
 from analysis.keys import ATTENTION_KEYS, ATTENTION_RANGE, BEHAVIOR_KEYS, BEHAVIOR_RANGE
 
 __all__ = [
@@ -89,7 +88,8 @@ class UTCDateTime(TypeDecorator[datetime]):
         if value is None:
             return None
         if value.tzinfo is None:
-            raise InputError("naive datetime given for a timezone-aware column")
+            # our code's bug, not the caller's input: a plain ValueError (a 500), never a 4xx
+            raise ValueError("naive datetime given for a timezone-aware column")
         return value.astimezone(UTC)
 
     def process_result_value(self, value: datetime | None, dialect: Any) -> datetime | None:

@@ -326,6 +326,6 @@ def _history_features(tracks: Any, fit: Fit, feature_params: Any) -> pd.DataFram
                 params=feature_params or FeatureParams(),
                 feature_set=fit.feature_set,
             )
-        except TrackDataError as exc:  # any other ValueError is a bug, not the caller's input
+        except TrackDataError as exc:  # a bad history; any other error propagates as it is
             raise ScoreError(f"features of the histories failed: {exc}") from None
     return feats

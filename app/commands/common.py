@@ -28,6 +28,11 @@ __all__ = ["cli_errors", "fail", "listen_or_fail", "progress"]
 T = TypeVar("T")
 
 
+def warn(message: str) -> None:
+    """One warning line on stderr (a service's ``warn`` callback)."""
+    typer.echo(f"warning: {message}", err=True)
+
+
 def fail(message: str, *, code: int = 2) -> NoReturn:
     """Print ``error: message`` on stderr and exit with ``code``."""
     typer.echo(f"error: {message}", err=True)

@@ -10,7 +10,7 @@ import typer
 
 from analysis.errors import InputError
 from analysis.keys import DEFAULT_FEATURE_SET, FEATURE_SETS
-from app.commands.common import cli_errors, fail, progress
+from app.commands.common import cli_errors, fail, progress, warn
 
 __all__ = ["commands", "features", "parse_lane_centres"]
 
@@ -102,13 +102,9 @@ def features(
         written = write_feature_table(
             tracks, out=out, format=format, window_s=window, params=params,
             feature_set=feature_set, scheduler=scheduler, partition_s=partition_s,
-            warn=_warn, iterate=_bar,
+            warn=warn, iterate=_bar,
         )  # fmt: skip
     typer.echo(f"wrote {written.rows} rows to {out}", err=True)
-
-
-def _warn(message: str) -> None:
-    typer.echo(f"warning: {message}", err=True)
 
 
 def _bar(paths: list[Path]) -> Iterator[Path]:

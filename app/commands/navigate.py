@@ -17,7 +17,7 @@ from typing import Annotated, Any
 
 import typer
 
-from app.commands.common import fail
+from app.commands.common import fail, warn
 from app.services.navigation import HELD_OUT_OFFSET, run_navigation, tune_weights
 
 __all__ = ["commands", "navigate"]
@@ -113,7 +113,7 @@ def navigate(
             situations=sits, policies=pols, seeds=seed_list, out=out, model=model,
             weights=weights, workers=workers, duration_s=duration, clips=clips,
             n_boot=bootstrap, scheduler=scheduler, on_episodes=_printer, progress=typer.echo,
-            warn=_warn,
+            warn=warn,
         )  # fmt: skip
     except TdbmError as exc:  # SimulationError (SUMO) and every InputError
         fail(str(exc))
@@ -124,10 +124,6 @@ def _print_weights(doc: dict[str, Any], path: Path) -> None:
     for p, entry in doc["policies"].items():
         typer.echo(f"{p}: {entry['weights']}")
     typer.echo(f"weights: {path}")
-
-
-def _warn(message: str) -> None:
-    typer.echo(f"warning: {message}", err=True)
 
 
 def _choices(value: str, allowed: tuple[str, ...], option: str) -> list[str]:

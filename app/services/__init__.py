@@ -13,6 +13,8 @@ names), :mod:`~app.services.planner` (planner requests). The command line's jobs
 :mod:`~app.services.traffic`, :mod:`~app.services.validation`, :mod:`~app.services.demo`,
 :mod:`~app.services.liveness`. Request bodies are in :mod:`app.schemas`.
 
-Every service function takes keyword arguments, returns what it made and reports progress
-through callbacks: it never prints and never knows whether a command or a route called it.
+Service functions take their options as keyword arguments (after the session or the paths
+they work on), return what they made and report progress through callbacks: they never print.
+Some still parse a command's option text (``--size``, ``--scenarios``, comma lists) and name the
+option in their errors; those parsers belong in the commands.
 """

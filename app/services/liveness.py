@@ -16,7 +16,7 @@ def wait_until_up(
     url: str, *, timeout_s: float, process: subprocess.Popen[bytes] | None = None
 ) -> bool:
     """Poll ``url``/healthz until the app answers 200 (True), ``timeout_s`` passes or
-    ``process`` (the server, when this command started it) exits (False)."""
+    ``process`` (the server, when the caller started it) exits (False)."""
     import httpx
 
     deadline = time.monotonic() + timeout_s

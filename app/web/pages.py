@@ -249,17 +249,18 @@ def _busy_page(request: Request, wait: str) -> Response:
 def _start(request: Request, session: SessionDep, settings: Settings, ids: dict[str, str]) -> str:
     """A new participant from the consent form's platform ids; their token."""
     platform = "prolific" if "PROLIFIC_PID" in ids else "mturk" if "workerId" in ids else "direct"
+    columns = _platform_ids(ids)
     _, token, _ = participants.create_participant(
         session,
         settings,
         platform=platform,
         user_agent=request.headers.get("user-agent"),
-        external_id=ids.get("PROLIFIC_PID"),
-        study_id=ids.get("STUDY_ID"),
-        session_id=ids.get("SESSION_ID"),
-        worker_id=ids.get("workerId"),
-        assignment_id=ids.get("assignmentId"),
-        hit_id=ids.get("hitId"),
+        external_id=columns["external_id"],
+        study_id=columns["study_id"],
+        session_id=columns["session_id"],
+        worker_id=columns["worker_id"],
+        assignment_id=columns["assignment_id"],
+        hit_id=columns["hit_id"],
     )
     return token
 
