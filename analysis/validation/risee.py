@@ -14,7 +14,8 @@ Models, each evaluated by the same grouped cross-validation (:mod:`.cv`, :mod:`.
 * ``zero_shot``: ``-S_TDBM`` of the most interacting actor by ``paper-2018`` with its scaling
   rebased on the training scenarios' features (no rating is used to make the score; each fold
   only calibrates a line from it to the rating scale); ``zero_shot_ego`` the same for the ego;
-* ``headway4`` (exploratory, :data:`HEADWAY4`): OLS on the four ego features the issue names;
+* ``headway4`` (exploratory, :data:`HEADWAY4`): OLS on the ego's four plain headway, TTC, gap
+  and distance features;
 * ``perceived_ridge``, the pre-registered primary model (:data:`PRIMARY`, docs/validation.md):
   the extended set of both vehicles, each feature through its declared transform
   (:data:`analysis.keys.FEATURE_TRANSFORMS`), scaled values clipped, ridge with its penalty
@@ -77,7 +78,7 @@ BASELINES = ("ttc", "dnda")
 #: r ≈ 0.72, named there before this validation ran; fitted by OLS with no selection. An
 #: exploratory model: its features were not chosen out of sample, so it is not the method.
 HEADWAY4 = ("ego_thw_min", "ego_ttc_min", "ego_s_front_min", "ego_d_nei_min")
-#: The issue's target for the extended model's out-of-fold r (and it must beat both baselines).
+#: The project's target for the extended model's out-of-fold r (it must beat both baselines too).
 TARGET_R = 0.72
 #: The primary model must be above DNDA in at least this share of bootstrap replicates' complement.
 TARGET_P_LE_0 = 0.10

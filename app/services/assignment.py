@@ -35,7 +35,7 @@ from sqlalchemy.orm import Session
 from analysis.mapping.assignment import AdaptiveRule, choose_adaptive, choose_balanced, design_rows
 from analysis.mapping.errors import MappingError
 from analysis.mapping.record import FitParams
-from app.models import Clip, FitRow
+from app.models import Clip, FitRow, Participant, ResponseRow
 from app.settings import Settings
 
 __all__ = [
@@ -203,8 +203,6 @@ class AssignmentSummary:
 
 def assignment_summary(session: Session, settings: Settings) -> AssignmentSummary:
     """The dashboard's assignment panel (reads only)."""
-    from app.models import Participant, ResponseRow
-
     counts = (
         select(Clip.clip_id, func.count(ResponseRow.id))
         .outerjoin(ResponseRow, ResponseRow.clip_id == Clip.clip_id)
